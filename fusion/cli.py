@@ -1,0 +1,50 @@
+"""``python -m fusion COMMAND ...``: the engine's command line for pipelines.
+
+Each command lives in its own module exposing ``add_arguments(parser)`` and
+``run(args) -> int``. Bad input prints one line on stderr and exits with status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from .errors import TakeError, Cancelled
+
+COMMANDS = {
+    "inspect": ("cli_inspect", "summarise a take (take.json, NTU .skeleton, Azure JSON)"),
+    "simulate": ("sim.cli", "simulate a multi-Kinect take with ground truth"),
+    "evaluate": ("evaluate", "grade a fused.csv against ground truth"),
+    "fuse": ("cli_fuse", "fuse a take's skeletons into fused.csv"),
+}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m fusion", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    runners = {}
+    for name, (mod, help_) in COMMANDS.items():
+        try:
+            m = importlib.import_module(f".{mod}", __package__)
+        except ImportError as e:  # a command whose module is not built yet stays out
+            if f".{mod.split('.')[0]}" in str(e) or mod.split(".")[-1] in str(e):
+                continue
+            raise
+        sp = sub.add_parser(name, help=help_, description=help_)
+        m.add_arguments(sp)
+        runners[name] = m.run
+    args = p.parse_args(argv)
+    if not args.command:
+        p.print_help(sys.stderr)
+        return 2
+    try:
+        return int(runners[args.command](args) or 0)
+    except TakeError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except Cancelled:
+        print("cancelled", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,79 @@
+"""Parameters of the fusion and per-frame override rules (what the Blender panel edits)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, asdict, fields, replace
+
+from .errors import TakeError
+
+OVERRIDE_MODES = ("force", "exclude")
+
+
+@dataclass(frozen=True)
+class Override:
+    """Force or exclude one sensor for some joints over an inclusive range of output frames.
+
+    ``joints``: "all", a joint group name (see ``fusion.joints.GROUPS``), a joint name, or a
+    tuple of those. Rules apply in order before selection; a later ``force`` wins.
+    """
+    first: int
+    last: int
+    sensor: str
+    mode: str = "force"
+    joints: object = "all"
+
+    def __post_init__(self):
+        if self.mode not in OVERRIDE_MODES:
+            raise TakeError(f"override mode must be one of {OVERRIDE_MODES}, got {self.mode!r}")
+        if int(self.last) < int(self.first):
+            raise TakeError(f"override frame range {self.first}..{self.last} is empty")
+
+
+@dataclass(frozen=True)
+class FusionParams:
+    method: str = "paper"
+    # D, temporal smoothness (spec 2)
+    sigma: float = 1.2
+    rho: float = 2.0
+    min_motion_m: float = 0.005          # per frame at 30 fps; scaled by fps
+    # O, occlusion (spec 2)
+    occlusion_tol_m: float = 0.15
+    occlusion_window_px: int = 5
+    # F, normals (spec 2)
+    normal_radius_m: float = 0.08
+    normal_min_points: int = 10
+    # Face gating (spec 1)
+    face_gap_frames: int = 2
+    face_region_scale: float = 2.5       # search box = this x the expected head size
+    face_max_dist: float = 1.0           # face centre within this x head size of the Head
+    # Registration (spec 3)
+    registration_min_s1: float = 2.0
+    registration_min_joints: int = 3
+    # Selection (spec 4)
+    tie_eps: float = 1e-6
+    sensors: tuple = ()                  # camera names to use; empty: all
+    overrides: tuple = field(default_factory=tuple)
+
+    def with_(self, **kw) -> "FusionParams":
+        return replace(self, **kw)
+
+    def validate(self) -> "FusionParams":
+        if not (self.sigma > 0 and self.rho >= self.sigma):
+            raise TakeError(f"need 0 < sigma <= rho, got sigma={self.sigma}, rho={self.rho}")
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, float) and not v == v:
+                raise TakeError(f"parameter {f.name} is NaN")
+        return self
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["overrides"] = [asdict(o) for o in self.overrides]
+        return d
+
+
+# Named starting points offered in the panel. Motion-dependent, as the paper says of sigma/rho.
+PRESETS = {
+    "default": {},
+    "walking": dict(sigma=1.2, rho=2.0),
+    "boxing": dict(sigma=1.6, rho=3.0, min_motion_m=0.01),
+}

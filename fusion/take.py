@@ -1,0 +1,262 @@
+"""The in-memory take: cameras, their skeleton streams, lazy image access, one timeline.
+
+Readers (``fusion.readers``) build a :class:`Take`; every later stage reads it. Skeleton
+streams are small arrays held in memory; depth and colour frames are *never* loaded up
+front: ``Camera.read_depth(frame)`` / ``Camera.read_color(frame)`` decode one file on request.
+
+Camera space is the Kinect SDK's (see docs/take-format.md): metres, +z into the scene,
++y up, +x to the sensor's left; ``u = cx + fx*x/z``, ``v = cy - fy*y/z``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+
+from .errors import TakeError
+from .joints import JointSet
+
+NOT_TRACKED, INFERRED, TRACKED = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def project(self, xyz: np.ndarray) -> np.ndarray:
+        """Camera-space points (..., 3) -> pixel coordinates (..., 2); NaN where z <= 0."""
+        xyz = np.asarray(xyz, dtype=np.float64)
+        z = xyz[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.where(z > 1e-6, z, np.nan)
+            u = self.cx + self.fx * xyz[..., 0] / z
+            v = self.cy - self.fy * xyz[..., 1] / z
+        return np.stack([u, v], axis=-1)
+
+    def unproject(self, u, v, depth_m) -> np.ndarray:
+        """Pixels and depth in metres -> camera-space points (..., 3)."""
+        z = np.asarray(depth_m, dtype=np.float64)
+        x = (np.asarray(u, dtype=np.float64) - self.cx) * z / self.fx
+        y = -(np.asarray(v, dtype=np.float64) - self.cy) * z / self.fy
+        return np.stack([x, y, z], axis=-1)
+
+    def as_dict(self) -> dict:
+        return dict(width=self.width, height=self.height, fx=self.fx, fy=self.fy,
+                    cx=self.cx, cy=self.cy)
+
+
+@dataclass
+class SkeletonStream:
+    """One camera's skeletons. F camera frames (rows), B bodies, J joints.
+
+    positions: (F, B, J, 3) float64 camera space, NaN where not tracked or body absent
+    states:    (F, B, J) int8, 0/1/2; 0 where the body is absent
+    present:   (F, B) bool, the body has rows in that frame
+    frames:    (F,) int64 camera frame index (names the depth/colour file), non-decreasing
+    timestamps_us: (F,) int64 strictly increasing
+    body_ids:  (B,) int64 tracker ids
+    actor:     index into body_ids of the body treated as the actor (see ``pick_actor``)
+    depth_uv:  optional (F, B, J, 2) the SDK's own depth-image coordinates (NTU depthX/Y)
+    color_uv:  optional (F, B, J, 2) the SDK's own colour-image coordinates (NTU colorX/Y)
+    """
+    frames: np.ndarray
+    timestamps_us: np.ndarray
+    body_ids: np.ndarray
+    positions: np.ndarray
+    states: np.ndarray
+    present: np.ndarray
+    actor: int = 0
+    depth_uv: Optional[np.ndarray] = None
+    color_uv: Optional[np.ndarray] = None
+
+    def __len__(self):
+        return int(self.frames.shape[0])
+
+    def pick_actor(self) -> int:
+        """The actor is the body tracked in most frames (ties: the lower body id).
+
+        A documented choice: callers may set ``actor`` to another body index instead.
+        """
+        if self.present.shape[1] == 0:
+            return 0
+        tracked = (self.states == TRACKED).any(axis=2) & self.present
+        counts = tracked.sum(axis=0)
+        self.actor = int(np.argmax(counts))
+        return self.actor
+
+    def actor_positions(self) -> np.ndarray:
+        """(F, J, 3) positions of the actor body."""
+        if self.positions.shape[1] == 0:
+            return np.full(self.positions.shape[:1] + self.positions.shape[2:], np.nan)
+        return self.positions[:, self.actor]
+
+    def actor_states(self) -> np.ndarray:
+        if self.states.shape[1] == 0:
+            return np.zeros(self.states.shape[:1] + self.states.shape[2:], np.int8)
+        return self.states[:, self.actor]
+
+
+@dataclass
+class Camera:
+    name: str
+    skeleton: SkeletonStream
+    depth_intrinsics: Intrinsics
+    color_intrinsics: Optional[Intrinsics] = None   # None: colour registered to depth
+    depth_to_color: np.ndarray = field(default_factory=lambda: np.eye(4))
+    extrinsics: Optional[np.ndarray] = None         # 4x4 camera-to-world, or None
+    # Lazy frame access, set by the reader: frame index -> array. None: stream absent.
+    depth_reader: Optional[Callable[[int], np.ndarray]] = None
+    color_reader: Optional[Callable[[int], np.ndarray]] = None
+    source: str = ""                                 # file or folder it came from
+
+    @property
+    def streams(self) -> list:
+        out = ["skeleton"]
+        if self.depth_reader is not None:
+            out.append("depth")
+        if self.color_reader is not None:
+            out.append("color")
+        return out
+
+    @property
+    def color_K(self) -> Intrinsics:
+        return self.color_intrinsics or self.depth_intrinsics
+
+    def read_depth(self, frame: int) -> np.ndarray:
+        """(H, W) uint16 millimetres of camera frame ``frame``; raises TakeError if absent."""
+        if self.depth_reader is None:
+            raise TakeError("this camera has no depth stream", self.source or self.name)
+        return self.depth_reader(int(frame))
+
+    def read_color(self, frame: int) -> np.ndarray:
+        """(H, W, 3) uint8 BGR image of camera frame ``frame``; raises TakeError if absent."""
+        if self.color_reader is None:
+            raise TakeError("this camera has no colour stream", self.source or self.name)
+        return self.color_reader(int(frame))
+
+    def depth_to_color_points(self, xyz: np.ndarray) -> np.ndarray:
+        """Depth-camera-space points (..., 3) -> colour camera space."""
+        T = self.depth_to_color
+        return np.asarray(xyz) @ T[:3, :3].T + T[:3, 3]
+
+
+@dataclass
+class CameraTiming:
+    frames: int            # skeleton rows the camera delivered
+    dropped: int           # timeline frames in the camera's span with no frame within 1/2 period
+    start_offset_us: int   # first timestamp minus the take's t0
+    first_timestamp_us: int
+    last_timestamp_us: int
+
+
+@dataclass
+class Timeline:
+    """Output frame k is at ``t0_us + k * 1e6 / fps``. ``rows[c][k]`` is the row of camera
+    c's skeleton stream nearest that time within half a period, or -1."""
+    fps: float
+    t0_us: int
+    n_frames: int
+    rows: np.ndarray                 # (C, T) int64
+    timing: list                     # CameraTiming per camera
+
+    @property
+    def timestamps_us(self) -> np.ndarray:
+        return self.t0_us + np.round(np.arange(self.n_frames) * 1e6 / self.fps).astype(np.int64)
+
+
+# A take longer than this (one day at 30 fps) is refused rather than allocated.
+MAX_TIMELINE_FRAMES = 30 * 60 * 60 * 24
+
+
+def build_timeline(streams: list, fps: float) -> Timeline:
+    """Put every camera on one timeline by timestamp (nearest frame within half a period)."""
+    if not fps > 0:
+        raise TakeError(f"fps must be > 0, got {fps!r}")
+    nonempty = [s for s in streams if len(s)]
+    if not nonempty:
+        return Timeline(fps, 0, 0, np.zeros((len(streams), 0), np.int64),
+                        [CameraTiming(0, 0, 0, 0, 0) for _ in streams])
+    t0 = int(min(int(s.timestamps_us[0]) for s in nonempty))
+    t1 = int(max(int(s.timestamps_us[-1]) for s in nonempty))
+    period = 1e6 / fps
+    n = int(np.floor((t1 - t0) / period + 0.5)) + 1
+    if n > MAX_TIMELINE_FRAMES:
+        raise TakeError(f"the timeline would be {n} frames long ({(t1 - t0) / 1e6:.0f} s at "
+                        f"{fps} fps); timestamps are probably not in microseconds")
+    grid = t0 + np.arange(n) * period
+    rows = np.full((len(streams), n), -1, np.int64)
+    timing = []
+    for c, s in enumerate(streams):
+        if not len(s):
+            timing.append(CameraTiming(0, 0, 0, 0, 0))
+            continue
+        ts = s.timestamps_us.astype(np.float64)
+        j = np.searchsorted(ts, grid)
+        lo = np.clip(j - 1, 0, len(ts) - 1)
+        hi = np.clip(j, 0, len(ts) - 1)
+        pick = np.where(np.abs(ts[lo] - grid) <= np.abs(ts[hi] - grid), lo, hi)
+        ok = np.abs(ts[pick] - grid) <= period / 2
+        rows[c] = np.where(ok, pick, -1)
+        span = (grid >= ts[0] - period / 2) & (grid <= ts[-1] + period / 2)
+        timing.append(CameraTiming(
+            frames=len(s), dropped=int((span & ~ok).sum()),
+            start_offset_us=int(s.timestamps_us[0]) - t0,
+            first_timestamp_us=int(s.timestamps_us[0]),
+            last_timestamp_us=int(s.timestamps_us[-1])))
+    return Timeline(fps, t0, n, rows, timing)
+
+
+@dataclass
+class Take:
+    name: str
+    joint_set: JointSet
+    fps: float
+    cameras: list                    # list[Camera]
+    source: str = ""                 # take.json, folder or first file
+    warnings: list = field(default_factory=list)
+    _timeline: Optional[Timeline] = field(default=None, repr=False)
+
+    @property
+    def timeline(self) -> Timeline:
+        if self._timeline is None:
+            self._timeline = build_timeline([c.skeleton for c in self.cameras], self.fps)
+        return self._timeline
+
+    def camera(self, name: str) -> Camera:
+        for c in self.cameras:
+            if c.name == name:
+                return c
+        raise TakeError(f"no camera named {name!r} (cameras: "
+                        f"{', '.join(c.name for c in self.cameras)})", self.source)
+
+    @property
+    def calibrated(self) -> bool:
+        return all(c.extrinsics is not None for c in self.cameras)
+
+    def aligned(self, c: int):
+        """Camera c's actor on the timeline: positions (T, J, 3) NaN-filled, states (T, J),
+        camera frame index (T,) with -1 where the camera has no frame."""
+        tl = self.timeline
+        s = self.cameras[c].skeleton
+        r = tl.rows[c]
+        J = len(self.joint_set)
+        pos = np.full((tl.n_frames, J, 3), np.nan)
+        st = np.zeros((tl.n_frames, J), np.int8)
+        fr = np.full(tl.n_frames, -1, np.int64)
+        ok = r >= 0
+        if ok.any() and s.positions.shape[1] > 0:
+            present = s.present[r[ok], s.actor]
+            p = s.actor_positions()[r[ok]]
+            q = s.actor_states()[r[ok]]
+            p[~present] = np.nan
+            q[~present] = 0
+            pos[ok] = p
+            st[ok] = q
+        fr[ok] = s.frames[r[ok]]
+        return pos, st, fr
