@@ -1,0 +1,43 @@
+"""What the fusion hands back: fused positions, provenance, registration, cached evidence."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+import numpy as np
+
+from .joints import JointSet
+from .params import FusionParams
+
+SOURCE_NONE = -1    # no sensor saw the joint usably
+SOURCE_BLEND = -2   # several sensors combined
+
+
+@dataclass
+class FusionResult:
+    joint_set: JointSet
+    sensor_names: list             # C camera names, index = sensor id used below
+    positions: np.ndarray          # (T, J, 3) world frame, metres, Kinect axes (y up); NaN: none
+    timestamps_us: np.ndarray      # (T,) on the cameras' shared clock
+    source: np.ndarray             # (T, J) int: sensor index, SOURCE_NONE or SOURCE_BLEND
+    terms: dict                    # "R","O","D","F","S1","S" -> (C, T, J) float (NaN: no data)
+    faced: np.ndarray              # (C, T) bool: sensor is a candidate (faced) in frame t
+    face_reason: np.ndarray        # (C, T) int8 code, see fusion.engine.faces.REASONS
+    world_from_camera: np.ndarray  # (C, 4, 4) camera-to-world used for every frame
+    residuals_mm: dict             # "a->b" -> RMS residual of the registration, mm
+    params: FusionParams
+    warnings: list = field(default_factory=list)
+    evidence: Optional[Any] = field(default=None, repr=False)  # cache for refuse()
+    fps: float = 30.0
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.positions.shape[0])
+
+    def source_names(self) -> np.ndarray:
+        """(T, J) object array of the fused.csv ``source`` column."""
+        names = np.array(list(self.sensor_names) + ["blend", "none"], dtype=object)
+        idx = np.where(self.source >= 0, self.source,
+                       np.where(self.source == SOURCE_BLEND, len(self.sensor_names),
+                                len(self.sensor_names) + 1))
+        return names[idx]
