@@ -1,0 +1,315 @@
+"""File > Import > Multi-Kinect Take: each camera's raw skeleton as animated empties.
+
+A thin operator: ``fusion.readers.load_take`` reads and validates everything, then
+:func:`build_raw_take` writes the scene. Per camera it makes, in a child collection of a new
+collection named after the take:
+
+- ``<camera>``: an empty at the sensor's pose (the take's extrinsics, else side by side);
+- ``<camera>.sensor``: a camera object with the depth camera's field of view, looking where
+  the sensor looks;
+- ``<camera>.<Joint>``: one empty per joint, children of the sensor empty, whose location is
+  keyed at every timeline frame the camera saw the actor's joint (a custom property
+  ``state`` keys the SDK tracking state 0/1/2 on every frame, constant interpolation);
+- ``<camera>.bones``: a wire mesh, one edge per bone, whose vertices are hooked to the joint
+  empties, so the skeleton reads as sticks while scrubbing.
+
+Axes. Kinect camera space is +x to the sensor's left, +y up, +z forward out of the sensor.
+Blender is Z-up; the sensor looks along Blender +Y, so an actor facing the sensor faces
+Blender -Y (the "front" view, as Blender characters face). The conversion is the proper
+rotation (det +1, not a mirror)::
+
+    (x, y, z)_kinect -> (-x, z, y)_blender          KINECT_TO_BLENDER below
+
+A take's extrinsics E (camera-to-world, Kinect-style y-up world) become the sensor empty's
+matrix ``R E R^T`` with R that rotation, so a joint p keyed in the sensor's (converted) space
+lands at ``R E p`` in Blender's world.
+"""
+from __future__ import annotations
+
+import math
+import os
+
+import bpy
+import numpy as np
+from bpy.props import (BoolProperty, CollectionProperty, FloatProperty, IntProperty,
+                       StringProperty)
+from bpy.types import Operator, OperatorFileListElement
+from bpy_extras.io_utils import ImportHelper
+
+from . import compat
+
+KINECT_TO_BLENDER = np.array([[-1.0, 0.0, 0.0],
+                              [0.0, 0.0, 1.0],
+                              [0.0, 1.0, 0.0]])
+
+
+def kinect_to_blender(points) -> np.ndarray:
+    """(..., 3) Kinect-space points -> Blender Z-up coordinates (see module docstring)."""
+    return np.asarray(points, dtype=np.float64) @ KINECT_TO_BLENDER.T
+
+
+def sensor_matrices(take, spacing: float) -> list:
+    """4x4 Blender-world matrix of each camera's sensor empty.
+
+    With extrinsics on every camera: ``R E R^T``. Otherwise the sensors stand side by side
+    along Blender X, ``spacing`` metres apart, centred on the origin (the raw skeletons are
+    not registered yet: each sits in front of its own sensor).
+    """
+    R4 = np.eye(4)
+    R4[:3, :3] = KINECT_TO_BLENDER
+    out = []
+    n = len(take.cameras)
+    for i, cam in enumerate(take.cameras):
+        if take.calibrated:
+            out.append(R4 @ np.asarray(cam.extrinsics, dtype=np.float64) @ R4.T)
+        else:
+            m = np.eye(4)
+            m[0, 3] = (i - (n - 1) / 2.0) * spacing
+            out.append(m)
+    return out
+
+
+class _Created:
+    """Names of the datablocks an import made, so a failure midway can remove them all."""
+
+    def __init__(self):
+        self.items = []  # (bpy.data collection attribute, name)
+
+    def add(self, kind: str, idblock):
+        self.items.append((kind, idblock.name))
+        return idblock
+
+    def remove_all(self):
+        for kind, name in reversed(self.items):
+            coll = getattr(bpy.data, kind)
+            block = coll.get(name)
+            if block is not None:
+                coll.remove(block)
+        self.items.clear()
+
+
+def _new_empty(created, name, collection, display, size, parent=None):
+    ob = created.add("objects", bpy.data.objects.new(name, None))
+    ob.empty_display_type = display
+    ob.empty_display_size = size
+    collection.objects.link(ob)
+    if parent is not None:
+        ob.parent = parent
+    return ob
+
+
+def build_raw_take(context, take, *, spacing=3.0, frame_start=1, set_frame_range=True,
+                   progress=None) -> dict:
+    """Write ``take``'s raw per-camera skeletons into the scene. Returns a summary dict
+    (collection name, per camera object names and key counts). On any exception every
+    datablock made so far is removed again before the exception propagates."""
+    js = take.joint_set
+    tl = take.timeline
+    T = tl.n_frames
+    # Everything computed before the first datablock exists.
+    aligned = [take.aligned(c) for c in range(len(take.cameras))]
+    mats = sensor_matrices(take, spacing)
+    frames = frame_start + np.arange(T, dtype=np.float64)
+    edges = [(i, p) for i, p in enumerate(js.parents) if p >= 0]
+
+    created = _Created()
+    summary = {"collection": None, "cameras": [], "frames": T,
+               "frame_start": frame_start}
+    try:
+        top = created.add("collections", bpy.data.collections.new(take.name or "Take"))
+        context.scene.collection.children.link(top)
+        summary["collection"] = top.name
+        top["sf_source"] = take.source
+        top["sf_joint_set"] = js.name
+        top["sf_fps"] = float(take.fps)
+        top["sf_frame_start"] = int(frame_start)
+        step = 0
+        for c, cam in enumerate(take.cameras):
+            pos, states, _rows = aligned[c]
+            pos_b = kinect_to_blender(pos)                  # (T, J, 3) in the sensor's space
+            sub = created.add("collections",
+                              bpy.data.collections.new(f"{top.name}.{cam.name}"))
+            top.children.link(sub)
+            rig = _new_empty(created, cam.name, sub, 'PLAIN_AXES', 0.2)
+            rig.matrix_world = [list(r) for r in mats[c]]   # rows, as mathutils expects
+            rig["sf_camera"] = cam.name
+
+            K = cam.depth_intrinsics
+            cdata = created.add("cameras", bpy.data.cameras.new(f"{cam.name}.sensor"))
+            cdata.sensor_fit = 'HORIZONTAL'
+            cdata.angle = 2.0 * math.atan(K.width / (2.0 * K.fx))
+            cdata.display_size = 0.2
+            cam_ob = created.add("objects", bpy.data.objects.new(f"{cam.name}.sensor", cdata))
+            sub.objects.link(cam_ob)
+            cam_ob.parent = rig
+            # A Blender camera looks down its -Z with +Y up: turn it to look along +Y, Z up.
+            cam_ob.rotation_euler = (math.pi / 2, 0.0, 0.0)
+
+            joints = []
+            n_keys = 0
+            for j, jname in enumerate(js.names):
+                ob = _new_empty(created, f"{cam.name}.{jname}", sub, 'SPHERE', 0.025, rig)
+                ob["state"] = 0
+                act = created.add("actions", compat.ensure_action(ob, f"{cam.name}.{jname}"))
+                for axis in range(3):
+                    fc = compat.fcurve(act, ob, "location", axis, group="Location")
+                    n_keys += compat.write_keys(fc, frames, pos_b[:, j, axis])
+                fc = compat.fcurve(act, ob, '["state"]', 0, group="State")
+                compat.write_keys(fc, frames, states[:, j].astype(np.float64), 'CONSTANT')
+                joints.append(ob)
+                step += 1
+                if progress is not None:
+                    progress(step)
+
+            mesh = created.add("meshes", bpy.data.meshes.new(f"{cam.name}.bones"))
+            mesh.from_pydata([(0.0, 0.0, 0.0)] * len(js), edges, [])
+            mesh.update()
+            sticks = created.add("objects", bpy.data.objects.new(f"{cam.name}.bones", mesh))
+            sub.objects.link(sticks)
+            sticks.parent = rig
+            # Vertices sit at the origin; each hook moves its vertex onto its joint empty.
+            for j, ob in enumerate(joints):
+                hook = sticks.modifiers.new(name=js.names[j], type='HOOK')
+                hook.object = ob
+                hook.vertex_indices_set([j])
+
+            summary["cameras"].append({
+                "name": cam.name, "collection": sub.name, "rig": rig.name,
+                "sensor": cam_ob.name, "bones": sticks.name,
+                "joints": [ob.name for ob in joints], "location_keys": n_keys})
+
+        if set_frame_range and T > 0:
+            scene = context.scene
+            scene.frame_start = frame_start
+            scene.frame_end = frame_start + T - 1
+            fps = float(take.fps)
+            scene.render.fps = max(1, int(round(fps)))
+            scene.render.fps_base = scene.render.fps / fps
+    except BaseException:
+        created.remove_all()
+        raise
+    return summary
+
+
+def _source_paths(op) -> list:
+    """The files the user picked: several from ``files`` + ``directory``, else ``filepath``."""
+    names = [f.name for f in op.files if f.name]
+    if names and op.directory:
+        return [os.path.join(op.directory, n) for n in names]
+    if op.filepath:
+        return [op.filepath]
+    if op.directory:  # a take folder
+        return [op.directory]
+    return []
+
+
+class IMPORT_SCENE_OT_multikinect_take(Operator, ImportHelper):
+    """Import a multi-Kinect take's raw per-camera skeletons (take.json, NTU .skeleton files
+    or Azure Kinect body-tracking JSON) as animated empties"""
+    bl_idname = "import_scene.multikinect_take"
+    bl_label = "Import Multi-Kinect Take"
+    bl_options = {'REGISTER', 'UNDO', 'PRESET'}
+
+    filter_glob: StringProperty(default="*.json;*.skeleton", options={'HIDDEN'})
+    files: CollectionProperty(type=OperatorFileListElement,
+                              options={'HIDDEN', 'SKIP_SAVE'})
+    directory: StringProperty(subtype='DIR_PATH', options={'HIDDEN', 'SKIP_SAVE'})
+
+    spacing: FloatProperty(
+        name="Sensor Spacing", default=3.0, min=0.0, soft_max=20.0, unit='LENGTH',
+        description="Distance between the sensors placed side by side when the take has no "
+                    "extrinsics (uncalibrated raw skeletons are not registered yet)")
+    frame_start: IntProperty(
+        name="Start Frame", default=1,
+        description="Scene frame of the take's first timeline frame")
+    set_frame_range: BoolProperty(
+        name="Set Scene Range", default=True,
+        description="Set the scene's frame range and frame rate to the take's")
+
+    @classmethod
+    def poll(cls, context):
+        if context.scene is None:
+            cls.poll_message_set("Needs a scene to import into")
+            return False
+        if context.mode != 'OBJECT':
+            cls.poll_message_set("Switch to Object Mode to import a take")
+            return False
+        return True
+
+    def invoke(self, context, event):
+        # Dropped on the viewport (FileHandler): the paths are set, confirm in a popup.
+        if self.properties.is_property_set("filepath") or (
+                self.properties.is_property_set("files") and len(self.files)):
+            return self.invoke_popup(context)
+        return ImportHelper.invoke(self, context, event)
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        layout.prop(self, "spacing")
+        layout.prop(self, "frame_start")
+        layout.prop(self, "set_frame_range")
+
+    def execute(self, context):
+        from ..fusion.errors import TakeError
+        from ..fusion.readers import load_take
+
+        paths = _source_paths(self)
+        if not paths:
+            self.report({'ERROR'}, "No take selected: pick a take.json, .skeleton or .json file")
+            return {'CANCELLED'}
+        wm = context.window_manager
+        status = _StatusText(context)
+        status.set(f"Reading take {os.path.basename(paths[0])} ...")
+        try:
+            try:
+                take = load_take(paths)
+                take.timeline  # validate the timing before anything is created
+            except TakeError as err:
+                self.report({'ERROR'}, str(err))
+                return {'CANCELLED'}
+            total = max(1, len(take.cameras) * len(take.joint_set))
+            wm.progress_begin(0, total)
+            try:
+                status.set(f"Importing take {take.name}: {len(take.cameras)} cameras, "
+                           f"{take.timeline.n_frames} frames")
+                summary = build_raw_take(context, take, spacing=self.spacing,
+                                         frame_start=self.frame_start,
+                                         set_frame_range=self.set_frame_range,
+                                         progress=wm.progress_update)
+            except TakeError as err:
+                self.report({'ERROR'}, str(err))
+                return {'CANCELLED'}
+            finally:
+                wm.progress_end()
+        finally:
+            status.clear()
+        for w in take.warnings:
+            self.report({'WARNING'}, str(w))
+        self.report({'INFO'}, f"Imported take {summary['collection']}: "
+                              f"{len(summary['cameras'])} cameras, {summary['frames']} frames")
+        return {'FINISHED'}
+
+
+class _StatusText:
+    """The status-bar message while importing (no-op in background mode)."""
+
+    def __init__(self, context):
+        self.ws = getattr(context, "workspace", None)
+
+    def set(self, text):
+        if self.ws is not None:
+            self.ws.status_text_set(text)
+
+    def clear(self):
+        if self.ws is not None:
+            self.ws.status_text_set(None)
+
+
+def menu_func_import(self, context):
+    self.layout.operator(IMPORT_SCENE_OT_multikinect_take.bl_idname,
+                         text="Multi-Kinect Take (.json, .skeleton)")
+
+
+classes = (IMPORT_SCENE_OT_multikinect_take,)

@@ -1,0 +1,82 @@
+"""Build and validate the extension zip with Blender's own extension builder.
+
+    python tools/build_extension.py [--output-dir dist] [--split-platforms]
+
+Uses ``blender --command extension build/validate`` when BLENDER_BIN names a Blender
+binary, else the ``blender_ext.py`` that ships inside the installed ``bpy`` package
+(``bpy/<ver>/scripts/addons_core/bl_pkg/cli/blender_ext.py``), run with this Python.
+Prints the path of every zip it made (one line each, last on stdout).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import pathlib
+import subprocess
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+
+def find_blender_ext() -> pathlib.Path:
+    """blender_ext.py of the bpy package importable here (without importing bpy)."""
+    spec = importlib.util.find_spec("bpy")
+    if spec is None or not spec.submodule_search_locations:
+        raise SystemExit("build_extension: no bpy package here and BLENDER_BIN not set; "
+                         "run it with .venv/5.0/bin/python or set BLENDER_BIN")
+    for base in spec.submodule_search_locations:
+        hits = sorted(pathlib.Path(base).glob("*/scripts/addons_core/bl_pkg/cli/blender_ext.py"))
+        if hits:
+            return hits[-1]
+    raise SystemExit(f"build_extension: blender_ext.py not found in {spec.submodule_search_locations}")
+
+
+def _command():
+    blender = os.environ.get("BLENDER_BIN")
+    if blender:
+        return [blender, "--factory-startup", "--command", "extension"]
+    return [sys.executable, str(find_blender_ext())]
+
+
+def build(source_dir=ROOT, output_dir=ROOT / "dist", split_platforms=False) -> list:
+    """Build (and validate) the package; returns the zip paths."""
+    source_dir = pathlib.Path(source_dir).resolve()
+    output_dir = pathlib.Path(output_dir).resolve()
+    output_dir.mkdir(parents=True, exist_ok=True)
+    cmd = _command()
+    # Validate the sources first: a bad manifest fails here with Blender's own message.
+    subprocess.run([*cmd, "validate", str(source_dir)], check=True)
+    before = {p: p.stat().st_mtime_ns for p in output_dir.glob("*.zip")}
+    args = [*cmd, "build", "--source-dir", str(source_dir), "--output-dir", str(output_dir)]
+    if split_platforms:
+        args.append("--split-platforms")
+    subprocess.run(args, check=True)
+    made = sorted(p for p in output_dir.glob("*.zip")
+                  if before.get(p) != p.stat().st_mtime_ns)
+    if not made:
+        raise SystemExit(f"build_extension: the builder wrote no zip into {output_dir}")
+    for z in made:  # and the built archive, as Blender's installer will read it
+        subprocess.run([*cmd, "validate", str(z)], check=True)
+    return made
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--output-dir", default=str(ROOT / "dist"))
+    p.add_argument("--split-platforms", action="store_true",
+                   help="one smaller zip per platform instead of one for all")
+    a = p.parse_args(argv)
+    try:
+        made = build(ROOT, a.output_dir, a.split_platforms)
+    except subprocess.CalledProcessError as e:
+        print(f"build_extension: {' '.join(map(str, e.cmd[-3:]))} failed (exit {e.returncode})",
+              file=sys.stderr)
+        return 1
+    for z in made:
+        print(z)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
