@@ -52,6 +52,14 @@ class FusionParams:
     tie_eps: float = 1e-6
     sensors: tuple = ()                  # camera names to use; empty: all
     overrides: tuple = field(default_factory=tuple)
+    # Added by the fusion engine (issue 4); see docs/method.md for each.
+    face_size_factor: float = 2.0        # faces > this x smaller/larger than typical: rejected
+    face_pos_tol: float = 0.75           # face offset from the typical one, head sizes
+    face_min_neighbors: int = 3          # Haar detectMultiScale minNeighbors
+    continuity_min_dot: float = 0.0      # continuity while front . view to sensor > this
+    fallback_margin: float = 0.05        # fallback takes sensors within this of the best dot
+    registration: str = "take"           # 'take': one transform per sensor; 'frame': per frame
+    registration_iterations: int = 3     # robust Kabsch: fit, drop outliers, refit
 
     def with_(self, **kw) -> "FusionParams":
         return replace(self, **kw)

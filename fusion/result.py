@@ -29,6 +29,10 @@ class FusionResult:
     warnings: list = field(default_factory=list)
     evidence: Optional[Any] = field(default=None, repr=False)  # cache for refuse()
     fps: float = 30.0
+    # Added by the fusion engine: (C, T, 4, 4) per-frame camera-to-world when
+    # params.registration == 'frame' (None: world_from_camera holds for every frame).
+    world_from_camera_t: Optional[np.ndarray] = field(default=None, repr=False)
+    front: Optional[np.ndarray] = field(default=None, repr=False)   # (T, 3) actor's front
 
     @property
     def n_frames(self) -> int:
