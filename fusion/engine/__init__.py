@@ -1,0 +1,14 @@
+"""The fusion engine (issue 4): the paper's method and the averaging baseline.
+
+    fuse(take, params=FusionParams(), progress=None, cancel=None) -> FusionResult
+    refuse(result, params) -> FusionResult   # from result.evidence, no image decoded
+
+Stages, each a module with arrays in and out: evidence (the one streaming pass), faces,
+scores, registration, normals, select; core puts them in order. See docs/method.md.
+"""
+from .core import fuse, refuse, compute, METHODS, REGISTRATION_MODES, IMAGE_PARAMS
+from .faces import REASONS
+from .report import build_report
+
+__all__ = ["fuse", "refuse", "compute", "METHODS", "REGISTRATION_MODES", "IMAGE_PARAMS",
+           "REASONS", "build_report"]

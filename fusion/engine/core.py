@@ -1,0 +1,275 @@
+"""fuse / refuse: the stages in order, from the cached evidence to a FusionResult.
+
+Order (the spec leaves the circularity between faces, registration and normals open):
+1. scores R, O, D and S1 (no geometry needed);
+2. faces found and gap-filled (no geometry needed) -> the sensors trusted for registration;
+3. registration from those frames' joints with S1 > 2;
+4. unified normals in the world frame -> F; each sensor's root normal;
+5. continuity and fallback (they need the root normal and the sensor positions);
+6. S = S1 + F, overrides, selection with tie hysteresis.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import TakeError
+from ..params import FusionParams
+from ..result import FusionResult, SOURCE_NONE, SOURCE_BLEND
+from ..take import TRACKED, INFERRED
+from . import faces as F_
+from . import normals as N_
+from . import registration as G_
+from . import scores as S_
+from . import select as L_
+from .evidence import Evidence, collect
+
+METHODS = ("paper", "average")
+REGISTRATION_MODES = ("take", "frame")
+# Parameters whose change needs the images again (refuse raises; call fuse instead).
+IMAGE_PARAMS = ("normal_radius_m", "occlusion_window_px", "face_region_scale",
+                "face_min_neighbors")
+# The normals stage works on blocks of frames so its temporaries stay small on long takes.
+_BLOCK = 1024
+
+
+def _check(params: FusionParams) -> FusionParams:
+    if not isinstance(params, FusionParams):
+        raise TakeError(f"params must be FusionParams, got {type(params).__name__}")
+    params.validate()
+    if params.method not in METHODS:
+        raise TakeError(f"unknown method {params.method!r} (expected one of: {', '.join(METHODS)})")
+    if params.registration not in REGISTRATION_MODES:
+        raise TakeError(f"registration must be one of {REGISTRATION_MODES}, "
+                        f"got {params.registration!r}")
+    for name in ("occlusion_tol_m", "normal_radius_m", "min_motion_m", "face_max_dist",
+                 "face_region_scale", "tie_eps"):
+        if not getattr(params, name) >= 0:
+            raise TakeError(f"parameter {name} must be >= 0, got {getattr(params, name)!r}")
+    if not params.face_size_factor >= 1:
+        raise TakeError(f"face_size_factor must be >= 1, got {params.face_size_factor!r}")
+    if params.registration_min_joints < 3:
+        raise TakeError("registration_min_joints must be at least 3 (a rigid fit needs 3 "
+                        f"non-collinear joints), got {params.registration_min_joints}")
+    return params
+
+
+def fuse(take, params: FusionParams = FusionParams(), progress=None, cancel=None) -> FusionResult:
+    """Fuse a take: one streaming pass over its frames, then the method on the evidence."""
+    params = _check(params)
+    ev = collect(take, params, progress=progress, cancel=cancel,
+                 faces=params.method == "paper")
+    res = compute(ev, params)
+    if progress is not None:
+        progress(1.0, "done")
+    return res
+
+
+def refuse(result: FusionResult, params: FusionParams) -> FusionResult:
+    """Recompute from result.evidence with new parameters, without decoding any image.
+
+    sigma, rho, min_motion_m, every tolerance, overrides, the registration mode, the
+    method and a subset of the sensors all work from the evidence. A change of a parameter
+    in IMAGE_PARAMS raises TakeError (call fuse again)."""
+    params = _check(params)
+    ev = result.evidence
+    if ev is None:
+        raise TakeError("this result holds no evidence to re-fuse from; run fuse again")
+    for name in IMAGE_PARAMS:
+        old = getattr(ev, name, getattr(FusionParams(), name))
+        if getattr(params, name) != old:
+            raise TakeError(f"changing {name} ({old!r} -> {getattr(params, name)!r}) needs the "
+                            "depth/colour images again: run fuse, not refuse")
+    if params.method == "paper" and not ev.faces_searched and ev.has_color.any():
+        raise TakeError("this result was fused with the 'average' method, which skips the "
+                        "face search; run fuse for the 'paper' method")
+    return compute(ev, params)
+
+
+def _subset(ev: Evidence, params) -> Evidence:
+    if not params.sensors:
+        return ev
+    idx = []
+    for s in params.sensors:
+        if s not in ev.sensor_names:
+            raise TakeError(f"unknown sensor {s!r} for this result (sensors: "
+                            f"{', '.join(ev.sensor_names)}); run fuse to add sensors")
+        if ev.sensor_names.index(s) not in idx:
+            idx.append(ev.sensor_names.index(s))
+    if idx == list(range(len(ev.sensor_names))):
+        return ev
+    import copy
+    sub = copy.copy(ev)
+    sub.sensor_names = [ev.sensor_names[i] for i in idx]
+    for k in ("positions", "states", "frames", "has_depth", "has_color", "depth_done",
+              "color_done", "surface_z", "moments", "faces"):
+        setattr(sub, k, getattr(ev, k)[idx])
+    if ev.extrinsics is not None:
+        sub.extrinsics = ev.extrinsics[idx]
+    return sub
+
+
+def _apply(W, P):
+    """W (C,4,4) or (C,T,4,4); P (C,T,J,3) -> world points."""
+    if W.ndim == 3:
+        return np.einsum("cab,ctjb->ctja", W[:, :3, :3], P) + W[:, None, None, :3, 3]
+    return np.einsum("ctab,ctjb->ctja", W[..., :3, :3], P) + W[:, :, None, :3, 3]
+
+
+def compute(ev: Evidence, params: FusionParams) -> FusionResult:
+    full_ev = ev
+    ev = _subset(ev, params)
+    js = ev.joint_set
+    C, T, J = ev.positions.shape[:3]
+    P = ev.positions
+    valid = np.isfinite(P).all(axis=-1)
+    available = valid.any(axis=2)                                   # (C, T)
+    warnings = list(ev.warnings)
+    names = list(ev.sensor_names)
+
+    # 1. scores without geometry
+    R = S_.score_r(ev.states, valid)
+    has_d = ev.has_depth[:, None, None] & ev.depth_done[:, :, None]
+    O = np.where(has_d, S_.score_o(P[..., 2], ev.surface_z.astype(np.float64),
+                                   params.occlusion_tol_m, valid), np.where(valid, 1.0, np.nan))
+    D = S_.score_d(P, params.sigma, params.rho, params.min_motion_m, ev.fps, valid)
+    S1 = R + O + D
+    for c in np.flatnonzero(~ev.has_depth):
+        warnings.append(f"{names[c]}: no depth stream: O = 1 and F from the skeletons' torso "
+                        "normal (the actor's front) instead of the point cloud")
+
+    # 2. faces found + gap filling
+    reasons = np.zeros((C, T), np.int8)
+    if params.method == "paper":
+        found = F_.accept_candidates(ev.faces, params.face_max_dist, params.face_size_factor,
+                                     params.face_pos_tol)
+        found &= ev.has_color[:, None] & available
+        gaps = F_.fill_gaps(found, params.face_gap_frames) & available
+        faced0 = found | gaps
+        reasons[found] = F_.FACE
+        reasons[gaps] = F_.GAP_FILLED
+        nocol = ~ev.has_color
+        faced0[nocol] = available[nocol]
+        reasons[nocol] = np.where(available[nocol], F_.NO_COLOR, F_.NONE)
+        for c in np.flatnonzero(nocol):
+            warnings.append(f"{names[c]}: no colour stream: face gating skipped, the sensor is "
+                            "a candidate in every frame (reason no_color)")
+    else:
+        faced0 = available.copy()
+
+    # 3. registration
+    usable = G_.usable_joints(S1, faced0, params.registration_min_s1) & valid
+    pairs = {}
+    ref = 0
+    if ev.extrinsics is not None:
+        W = ev.extrinsics.copy()
+        world = "the take's extrinsics"
+    else:
+        counts = usable.sum(axis=(1, 2))
+        ref = 0 if counts[0] > 0 or not counts.any() else int(np.argmax(counts > 0))
+        if ref != 0:
+            warnings.append(f"{names[0]} has no joints usable for registration; the world "
+                            f"frame is {names[ref]}'s camera space")
+        pairs = G_.pairwise(P, usable, params.registration_min_joints)
+        W, _parent = G_.chain(pairs, C, ref)
+        world = f"{names[ref]}'s camera space"
+    reach = np.isfinite(W).all(axis=(1, 2))
+    for c in np.flatnonzero(~reach):
+        warnings.append(f"{names[c]}: cannot be registered (never faced together with a "
+                        "registered sensor on enough joints): its data is unused")
+    Wt = None
+    if params.registration == "frame" and ev.extrinsics is None:
+        Wt = G_.per_frame(P, usable, W, params.registration_min_joints, ref)
+    Wsafe = np.where(reach[:, None, None], W, np.eye(4))
+    Wuse = Wsafe if Wt is None else np.where(reach[:, None, None, None], Wt, np.eye(4))
+    Pw = _apply(Wuse, P)
+    Pw[~reach] = np.nan
+    valid &= reach[:, None, None]
+    centres = (Wuse[:, :3, 3][:, None, :].repeat(T, axis=1) if Wt is None
+               else Wuse[:, :, :3, 3])                                # (C, T, 3)
+    res_mm = G_.residuals_mm(P, usable, Wsafe, params.registration_min_joints)
+    residuals = {f"{names[a]}->{names[b]}": v for (a, b), v in res_mm.items()
+                 if reach[a] and reach[b]}
+
+    # 4. normals from the unified neighbourhoods
+    root, top = js.axis[0], js.axis[-1]
+    normals = np.full((C, T, J, 3), np.nan)
+    if ev.has_depth.any():
+        contrib = valid & has_d
+        for a in range(0, T, _BLOCK):
+            b = min(T, a + _BLOCK)
+            Rm = Wuse[:, :3, :3] if Wt is None else Wuse[:, a:b, :3, :3]
+            n, s, M = N_.transform_moments(ev.moments[:, a:b], Rm)
+            nrm, cen, _ = N_.unified_normals(n, s, M, Pw[:, a:b], params.normal_radius_m,
+                                             params.normal_min_points, contrib[:, a:b])
+            normals[:, a:b] = N_.orient_away_from_axis(
+                nrm, cen, Pw[:, a:b, root][:, :, None], Pw[:, a:b, top][:, :, None])
+    # each sensor's idea of the actor's front: its root normal, signed by its torso
+    torso = N_.torso_front(Pw, js)                                   # (C, T, 3)
+    rn = normals[:, :, root]
+    with np.errstate(invalid="ignore"):
+        dot = np.sum(rn * torso, axis=-1)
+        rn = np.where((dot < 0)[..., None], -rn, rn)
+        good = np.isfinite(rn).all(axis=-1) & (np.abs(dot) >= 0.5)  # within 60 deg of torso
+    sensor_front = np.where(good[..., None], rn, torso)
+
+    # 5. continuity and fallback
+    with np.errstate(invalid="ignore", divide="ignore"):
+        view = centres - Pw[:, :, root]
+        view = view / np.linalg.norm(view, axis=-1, keepdims=True)
+    avail_r = available & reach[:, None]
+    if params.method == "paper":
+        faced, front = F_.continuity_and_fallback(
+            faced0 & avail_r, reasons, sensor_front, view, avail_r,
+            params.continuity_min_dot, params.fallback_margin)
+        faced &= avail_r
+    else:
+        faced, front = avail_r.copy(), np.full((T, 3), np.nan)
+
+    # F: point-cloud normals where there is depth, else the actor's front
+    Fd = S_.score_f(normals, Pw, centres[:, :, None, :], valid)
+    Fn = S_.score_f(np.broadcast_to(front[None, :, None, :], Pw.shape), Pw,
+                    centres[:, :, None, :], valid)
+    Fs = np.where(ev.has_depth[:, None, None], Fd, Fn)
+    Fs = np.where(valid, Fs, np.nan)
+    terms = S_.combine(np.where(valid, R, np.nan), np.where(valid, O, np.nan),
+                       np.where(valid, D, np.nan), Fs)
+
+    # 6. selection
+    force, exclude = L_.override_masks(params.overrides, names, js, T)
+    if params.method == "paper":
+        cand = faced[:, :, None] & valid
+        source = L_.select(terms["S"], cand, params.tie_eps, force, exclude, usable=valid)
+        pick = np.where(source >= 0, source, 0)
+        positions = np.take_along_axis(Pw, pick[None, :, :, None], axis=0)[0]
+        positions[source < 0] = np.nan
+    else:
+        positions, source = _average(Pw, ev.states, valid & ~exclude, force & valid)
+
+    if params.method == "paper" and ev.has_color.any():
+        fr = (reasons[ev.has_color] == F_.FACE).sum() / max(avail_r[ev.has_color].sum(), 1)
+        if fr < 0.5:
+            warnings.append(f"faces found in only {100 * fr:.0f} % of the frames of the colour "
+                            "sensors: the gating leans on gap filling, continuity and fallback")
+    out = FusionResult(
+        joint_set=js, sensor_names=names, positions=positions,
+        timestamps_us=np.asarray(ev.timestamps_us), source=source, terms=terms,
+        faced=faced, face_reason=reasons, world_from_camera=W, residuals_mm=residuals,
+        params=params, warnings=warnings, evidence=full_ev, fps=ev.fps,
+        world_from_camera_t=Wt, front=front)
+    out.world = world
+    return out
+
+
+def _average(Pw, states, valid, force):
+    """Baseline: per joint the mean of every registered sensor's position where TRACKED
+    (INFERRED ones only where no sensor tracks it). A force override uses that sensor only."""
+    tracked = valid & (states == TRACKED)
+    inferred = valid & (states == INFERRED)
+    use = np.where(tracked.any(axis=0)[None], tracked, inferred)
+    use = np.where(force.any(axis=0)[None], force, use)
+    n = use.sum(axis=0)
+    with np.errstate(invalid="ignore"):
+        pos = np.where(use[..., None], Pw, 0.0).sum(axis=0) / n[..., None]
+    pos[n == 0] = np.nan
+    source = np.where(n == 0, SOURCE_NONE, np.where(n == 1, np.argmax(use, axis=0), SOURCE_BLEND))
+    return pos, source

@@ -1,0 +1,153 @@
+"""The one streaming pass over a take's frames: per-joint evidence, nothing else kept.
+
+For each output frame and each camera, the depth and colour images of that camera frame are
+decoded once, reduced to small per-joint arrays and dropped:
+
+- ``surface_z`` (C, T, J): robust depth at each joint's projection (occlusion term O);
+- ``moments`` (C, T, J, 10): the depth points near each joint (normals, see normals.py);
+- ``faces`` (C, T, K, 4): face candidates near the projected head (faces.py).
+
+Memory is therefore O(C * T * J) small numbers (about 70 bytes per camera, frame and joint:
+a 4-camera, 10-minute, 20-joint take holds ~100 MB), independent of the image size, and
+``refuse`` never decodes again.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from ..errors import TakeError, Cancelled
+from . import faces as _faces
+from . import normals as _normals
+
+
+@dataclass
+class Evidence:
+    sensor_names: list
+    joint_set: object
+    fps: float
+    timestamps_us: np.ndarray        # (T,)
+    positions: np.ndarray            # (C, T, J, 3) float64 camera space, NaN: none
+    states: np.ndarray               # (C, T, J) int8
+    frames: np.ndarray               # (C, T) int64 camera frame, -1: none
+    has_depth: np.ndarray            # (C,) bool
+    has_color: np.ndarray            # (C,) bool
+    depth_done: np.ndarray           # (C, T) bool: a depth frame was decoded
+    color_done: np.ndarray           # (C, T) bool: a colour frame was searched for faces
+    surface_z: np.ndarray            # (C, T, J) float32
+    moments: np.ndarray              # (C, T, J, 10) float32
+    faces: np.ndarray                # (C, T, K, 4) float32
+    extrinsics: Optional[np.ndarray]  # (C, 4, 4) when every used camera has them
+    # image-dependent parameters the evidence was gathered with
+    normal_radius_m: float = 0.08
+    occlusion_window_px: int = 5
+    face_region_scale: float = 2.5
+    face_min_neighbors: int = 3
+    faces_searched: bool = True      # False when fused with a method that needs no faces
+    timing_s: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+
+    @property
+    def nbytes(self) -> int:
+        return sum(getattr(self, k).nbytes for k in (
+            "positions", "states", "frames", "surface_z", "moments", "faces",
+            "depth_done", "color_done"))
+
+
+def used_cameras(take, params) -> list:
+    """Indices of the take's cameras named in params.sensors (all when empty)."""
+    if not take.cameras:
+        raise TakeError("the take has no cameras", take.source)
+    if not params.sensors:
+        return list(range(len(take.cameras)))
+    names = [c.name for c in take.cameras]
+    out = []
+    for s in params.sensors:
+        if s not in names:
+            raise TakeError(f"unknown sensor {s!r} (sensors: {', '.join(names)})", take.source)
+        if names.index(s) not in out:
+            out.append(names.index(s))
+    return out
+
+
+def collect(take, params, progress=None, cancel=None, faces=True) -> Evidence:
+    """Decode every needed depth and colour frame once, in timeline order."""
+    cams_idx = used_cameras(take, params)
+    cams = [take.cameras[i] for i in cams_idx]
+    js = take.joint_set
+    tl = take.timeline
+    C, T, J = len(cams), tl.n_frames, len(js)
+    pos = np.full((C, T, J, 3), np.nan)
+    st = np.zeros((C, T, J), np.int8)
+    fr = np.full((C, T), -1, np.int64)
+    for k, i in enumerate(cams_idx):
+        pos[k], st[k], fr[k] = take.aligned(i)
+    pos[~np.isfinite(pos).all(axis=-1)] = np.nan
+    has_depth = np.array([c.depth_reader is not None for c in cams])
+    has_color = np.array([c.color_reader is not None for c in cams])
+    search = has_color & bool(faces)
+    surface = np.full((C, T, J), np.nan, np.float32)
+    mom = np.zeros((C, T, J, _normals.MOMENTS), np.float32)
+    fc = np.full((C, T, _faces.MAX_CANDIDATES, 4), np.nan, np.float32)
+    ddone = np.zeros((C, T), bool)
+    cdone = np.zeros((C, T), bool)
+    detector = _faces.FaceDetector() if search.any() else None
+    head = js.named("head")
+    radius = float(params.normal_radius_m)
+    window = int(params.occlusion_window_px)
+    scale = float(params.face_region_scale)
+    neighbours = int(params.face_min_neighbors)
+    # the last decoded result per camera: a camera frame used twice is decoded once
+    last_depth = [(-1, None, None)] * C
+    t_depth = t_color = t_faces = 0.0
+    step = max(1, T // 100)
+    for t in range(T):
+        if cancel is not None and cancel():
+            raise Cancelled()
+        for c, cam in enumerate(cams):
+            f = int(fr[c, t])
+            if f < 0:
+                continue
+            if has_depth[c]:
+                if last_depth[c][0] == f:
+                    surface[c, t], mom[c, t] = last_depth[c][1], last_depth[c][2]
+                else:
+                    t0 = time.perf_counter()
+                    depth = cam.read_depth(f)
+                    t1 = time.perf_counter()
+                    if depth.ndim != 2:
+                        raise TakeError(f"depth frame {f} is not a single-channel image",
+                                        cam.source or cam.name, f"frame {f}")
+                    sz, mm = _normals.depth_samples(depth, cam.depth_intrinsics, pos[c, t],
+                                                    radius, window)
+                    surface[c, t], mom[c, t] = sz, mm
+                    last_depth[c] = (f, surface[c, t].copy(), mom[c, t].copy())
+                    t_depth += t1 - t0
+                ddone[c, t] = True
+            if search[c] and np.isfinite(pos[c, t, head]).all():
+                uv, hp = _faces.head_in_color(cam, pos[c, t, head])
+                if np.isfinite(uv).all() and np.isfinite(hp):
+                    t0 = time.perf_counter()
+                    img = cam.read_color(f)
+                    t1 = time.perf_counter()
+                    fc[c, t] = detector.detect(img, uv, hp, scale, neighbours)
+                    t_faces += time.perf_counter() - t1
+                    t_color += t1 - t0
+                    cdone[c, t] = True
+        if progress is not None and (t % step == 0 or t == T - 1):
+            progress(0.95 * (t + 1) / max(T, 1), f"frame {t + 1}/{T}")
+    ext = None
+    if all(c.extrinsics is not None for c in cams):
+        ext = np.stack([np.asarray(c.extrinsics, np.float64) for c in cams])
+    return Evidence(
+        sensor_names=[c.name for c in cams], joint_set=js, fps=float(take.fps),
+        timestamps_us=tl.timestamps_us, positions=pos, states=st, frames=fr,
+        has_depth=has_depth, has_color=has_color, depth_done=ddone, color_done=cdone,
+        surface_z=surface, moments=mom, faces=fc, extrinsics=ext,
+        normal_radius_m=radius, occlusion_window_px=window, face_region_scale=scale,
+        face_min_neighbors=neighbours, faces_searched=bool(faces),
+        timing_s=dict(depth_decode=t_depth, color_decode=t_color, faces=t_faces),
+        warnings=list(getattr(take, "warnings", []) or []))

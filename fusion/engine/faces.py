@@ -1,0 +1,205 @@
+"""Face gating (spec section 1): which sensors does the actor face in each frame?
+
+Two halves. ``FaceDetector.detect`` runs in the one streaming pass over the colour frames:
+Haar frontal, then (only when no frontal face is found) profile and flipped-profile cascades,
+searched in a box around the projection of the sensor's own Head joint. It returns the
+candidate rectangles *relative to the projected head* in units of the expected head size,
+which is all that is kept. Everything else (distance from the head, the sequence's size and
+position statistics, gap filling, continuity, fallback) works on those small arrays, so
+``refuse`` can change its tolerances without decoding an image.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+REASONS = ("none", "face", "gap_filled", "continuity", "fallback", "no_color")
+NONE, FACE, GAP_FILLED, CONTINUITY, FALLBACK, NO_COLOR = range(len(REASONS))
+
+# Candidate rectangles kept per (camera, frame): [dx, dy, size, kind], NaN padded.
+MAX_CANDIDATES = 3
+KIND_FRONTAL, KIND_PROFILE, KIND_PROFILE_FLIPPED = 0, 1, 2
+HEAD_SIZE_M = 0.25      # the expected head size used to scale the search (spec 1)
+
+
+class FaceDetector:
+    """The three OpenCV Haar cascades, loaded once."""
+
+    def __init__(self, frontal: str = "haarcascade_frontalface_default.xml"):
+        import cv2
+        self.cv2 = cv2
+        base = cv2.data.haarcascades
+        self.frontal = cv2.CascadeClassifier(os.path.join(base, frontal))
+        self.profile = cv2.CascadeClassifier(os.path.join(base, "haarcascade_profileface.xml"))
+        if self.frontal.empty() or self.profile.empty():
+            raise RuntimeError(f"OpenCV Haar cascades not found in {base}")
+
+    def _run(self, gray, min_px, max_px, neighbours):
+        out = []
+        cv2 = self.cv2
+        kw = dict(scaleFactor=1.1, minNeighbors=neighbours,
+                  minSize=(min_px, min_px), maxSize=(max_px, max_px))
+        r = self.frontal.detectMultiScale(gray, **kw)
+        out += [(x, y, w, h, KIND_FRONTAL) for x, y, w, h in np.reshape(r, (-1, 4))]
+        if out:
+            return out  # a frontal face decides the frame; the profiles only add cost
+        r = self.profile.detectMultiScale(gray, **kw)
+        out += [(x, y, w, h, KIND_PROFILE) for x, y, w, h in np.reshape(r, (-1, 4))]
+        flipped = cv2.flip(gray, 1)
+        r = self.profile.detectMultiScale(flipped, **kw)
+        W = gray.shape[1]
+        out += [(W - x - w, y, w, h, KIND_PROFILE_FLIPPED) for x, y, w, h in np.reshape(r, (-1, 4))]
+        return out
+
+    def detect(self, image_bgr: np.ndarray, head_uv, head_px: float, region_scale: float,
+               neighbours: int = 3) -> np.ndarray:
+        """Faces near the projected head. head_uv (2,) colour pixels, head_px the expected head
+        size in pixels. Returns (MAX_CANDIDATES, 4) [dx, dy, size, kind] with dx, dy the rect
+        centre minus the head and size the rect side, all divided by head_px; NaN padded;
+        the candidates nearest the head first."""
+        out = np.full((MAX_CANDIDATES, 4), np.nan, np.float32)
+        if not (np.isfinite(head_uv).all() and np.isfinite(head_px) and head_px >= 4):
+            return out
+        H, W = image_bgr.shape[:2]
+        half = 0.5 * region_scale * head_px
+        x0, x1 = int(max(0, head_uv[0] - half)), int(min(W, head_uv[0] + half + 1))
+        y0, y1 = int(max(0, head_uv[1] - half)), int(min(H, head_uv[1] + half + 1))
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return out
+        crop = image_bgr[y0:y1, x0:x1]
+        gray = self._gray(crop)
+        # Small heads are upscaled so the cascades' 20-24 px windows can still match.
+        scale = 1.0
+        if head_px < 48:
+            scale = min(48.0 / head_px, 4.0)
+            gray = self.cv2.resize(gray, None, fx=scale, fy=scale,
+                                   interpolation=self.cv2.INTER_LINEAR)
+        hp = head_px * scale
+        rects = self._run(gray, max(int(0.3 * hp), 20), max(int(1.6 * hp), 24), neighbours)
+        return self._pack(rects, scale, x0, y0, head_uv, head_px)
+
+    def detect_full(self, image_bgr: np.ndarray, neighbours: int = 3, min_px: int = 20):
+        """Whole-frame detection (what the region search replaces), for the benchmark:
+        list of (x, y, w, h, kind) in image pixels."""
+        gray = self._gray(image_bgr)
+        return self._run(gray, min_px, max(gray.shape), neighbours)
+
+    def _gray(self, bgr):
+        cv2 = self.cv2
+        g = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY) if bgr.ndim == 3 else bgr
+        return cv2.equalizeHist(np.ascontiguousarray(g))
+
+    @staticmethod
+    def _pack(rects, scale, x0, y0, head_uv, head_px):
+        out = np.full((MAX_CANDIDATES, 4), np.nan, np.float32)
+        rows = []
+        for x, y, w, h, kind in rects:
+            cx = x0 + (x + w / 2.0) / scale
+            cy = y0 + (y + h / 2.0) / scale
+            rows.append(((cx - head_uv[0]) / head_px, (cy - head_uv[1]) / head_px,
+                         (w / scale) / head_px, kind))
+        rows.sort(key=lambda r: r[0] ** 2 + r[1] ** 2)
+        for i, r in enumerate(rows[:MAX_CANDIDATES]):
+            out[i] = r
+        return out
+
+
+def head_in_color(camera, head_cam: np.ndarray):
+    """Project the sensor's Head joint (depth camera space, (3,)) into its colour image.
+    Returns (uv (2,), expected head size in colour pixels); NaN when behind the camera."""
+    p = camera.depth_to_color_points(np.asarray(head_cam, np.float64))
+    K = camera.color_K
+    uv = K.project(p)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        size = HEAD_SIZE_M / p[2] * K.fx if p[2] > 1e-3 else np.nan
+    return uv, float(size)
+
+
+def accept_candidates(cand: np.ndarray, max_dist: float, size_factor: float,
+                      pos_tol: float, min_stats: int = 5) -> np.ndarray:
+    """The sequence sanity checks on stored candidates cand (C, T, K, 4).
+
+    1. a face far from the head (centre beyond max_dist head sizes) is rejected;
+    2. over the whole sequence learn the plausible relative size and position (medians of
+       the survivors of 1, pooled over sensors, as all are relative to the projected head) and
+       reject rectangles more than size_factor times too small or large, or whose offset is
+       more than pos_tol head sizes from the typical one (needs min_stats faces to learn).
+    Returns (C, T) bool: a face passed."""
+    dx, dy, size = cand[..., 0], cand[..., 1], cand[..., 2]
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(size) & (np.hypot(dx, dy) <= max_dist)
+        if ok.sum() >= min_stats:
+            s_med = np.median(size[ok])
+            ox, oy = np.median(dx[ok]), np.median(dy[ok])
+            ok &= (size >= s_med / size_factor) & (size <= s_med * size_factor)
+            ok &= np.hypot(dx - ox, dy - oy) <= pos_tol
+    return ok.any(axis=-1)
+
+
+def fill_gaps(found: np.ndarray, max_gap: int) -> np.ndarray:
+    """(C, T) bool -> (C, T) bool: runs of at most max_gap frames without a face between two
+    frames with one (the face assumed occluded)."""
+    C, T = found.shape
+    out = np.zeros_like(found)
+    if max_gap <= 0:
+        return out
+    idx = np.arange(T)
+    for c in range(C):
+        f = found[c]
+        if not f.any():
+            continue
+        last = np.maximum.accumulate(np.where(f, idx, -1))            # last face at or before
+        nxt = np.minimum.accumulate(np.where(f, idx, T)[::-1])[::-1]  # next face at or after
+        gap = nxt - last - 1
+        out[c] = ~f & (last >= 0) & (nxt < T) & (gap <= max_gap)
+    return out
+
+
+def continuity_and_fallback(faced: np.ndarray, reasons: np.ndarray, sensor_front: np.ndarray,
+                            view: np.ndarray, available: np.ndarray, min_dot: float,
+                            fallback_margin: float):
+    """The sequential rules. faced (C, T) bool from faces and gap filling; reasons (C, T) int8
+    (updated in place); sensor_front (C, T, 3) each sensor's estimate of the actor's front in
+    world axes (its root normal, NaN: unknown); view (C, T, 3) unit vectors from the actor's
+    root to each sensor; available (C, T) bool: the sensor has a skeleton there.
+
+    The actor's front in frame t is the mean of the fronts of the sensors trusted then: those
+    faced in t by a face (or gap filling), else those candidates in t-1 (a front-facing
+    skeleton's torso is right; a back-facing one is mirrored, so untrusted sensors never vote).
+    continuity: a sensor faced in t-1 (by any rule) that lost its face in t stays a candidate
+    while front(t) . view > min_dot. fallback: a frame with no candidate takes the sensor(s)
+    whose view best matches the front (within fallback_margin of the best dot product), using
+    the last known front, or every available sensor when none was ever known.
+    Returns (final (C, T) bool, front (T, 3))."""
+    C, T = faced.shape
+    out = faced.copy()
+    front = np.full((T, 3), np.nan)
+    last_front = np.full(3, np.nan)
+    for t in range(T):
+        trusted = faced[:, t] & available[:, t]
+        if not trusted.any() and t > 0:
+            trusted = out[:, t - 1] & available[:, t]
+        fr = sensor_front[trusted, t]
+        fr = fr[np.isfinite(fr).all(axis=1)]
+        if len(fr):
+            m = fr.sum(axis=0)
+            nm = np.linalg.norm(m)
+            if nm > 1e-9:
+                front[t] = last_front = m / nm
+        f = front[t] if np.isfinite(front[t]).all() else last_front
+        if t > 0 and np.isfinite(f).all():
+            dots = view[:, t] @ f
+            keep = ~out[:, t] & out[:, t - 1] & available[:, t] & (dots > min_dot)
+            out[keep, t] = True
+            reasons[keep, t] = CONTINUITY
+        if not (out[:, t] & available[:, t]).any() and available[:, t].any():
+            if np.isfinite(f).all():
+                dots = view[:, t] @ f
+                dots = np.where(available[:, t] & np.isfinite(dots), dots, -np.inf)
+                pick = available[:, t] & (dots >= dots.max() - fallback_margin)
+            else:
+                pick = available[:, t].copy()
+            out[pick, t] = True
+            reasons[pick, t] = FALLBACK
+    return out, front

@@ -1,0 +1,175 @@
+"""Depth samples around joints and the unified-point-cloud normals (spec sections 2 and 3).
+
+Our implementation of the spec's unified point cloud: for every (camera, frame, joint) we
+gather that camera's depth points within ``normal_radius_m`` of its *own* joint estimate and
+keep only their moments relative to the estimate (count, sum, sum of outer products: 10
+floats). After registration the moments are moved into the world frame (a rigid map changes
+moments exactly: d' = R d) and summed over the sensors whose world joint estimates agree
+within the radius; the SVD plane fit of that union is the eigenvector of the smallest
+eigenvalue of its scatter matrix. Whole clouds are never built and no image is needed again.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+# Index of the 6 unique entries of a symmetric 3x3 matrix in the moment vector (after n, sx,
+# sy, sz): xx, xy, xz, yy, yz, zz.
+_IU = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
+MOMENTS = 10
+
+
+def _window_offsets(half: int):
+    r = np.arange(-half, half + 1)
+    return np.meshgrid(r, r, indexing="ij")
+
+
+def depth_samples(depth_mm: np.ndarray, K, joints_cam: np.ndarray, radius_m: float,
+                  window_px: int):
+    """One depth frame, all joints at once.
+
+    depth_mm (H, W) uint16; K the depth Intrinsics; joints_cam (J, 3) camera space (NaN rows
+    allowed). Returns (surface_z (J,) median valid depth in a window_px x window_px window at
+    each joint's projection, NaN when none; moments (J, 10) of the points within radius_m of
+    each joint, relative to the joint).
+    """
+    J = joints_cam.shape[0]
+    H, W = depth_mm.shape[:2]
+    surface = np.full(J, np.nan)
+    mom = np.zeros((J, MOMENTS))
+    ok = np.isfinite(joints_cam).all(axis=1) & (joints_cam[:, 2] > 0.1)
+    if not ok.any():
+        return surface, mom
+    jc = joints_cam[ok]
+    uv = K.project(jc)
+    u0 = np.rint(uv[:, 0]).astype(np.int64)
+    v0 = np.rint(uv[:, 1]).astype(np.int64)
+    inside = (u0 >= 0) & (u0 < W) & (v0 >= 0) & (v0 < H)
+
+    # Occlusion: robust depth in a small window.
+    half = max(int(window_px) // 2, 0)
+    dv, du = _window_offsets(half)
+    vv = v0[:, None, None] + dv
+    uu = u0[:, None, None] + du
+    inb = (vv >= 0) & (vv < H) & (uu >= 0) & (uu < W)
+    win = depth_mm[np.clip(vv, 0, H - 1), np.clip(uu, 0, W - 1)].astype(np.float64)
+    win = np.where(inb & (win > 0), win / 1000.0, np.nan).reshape(len(jc), -1)
+    with np.errstate(all="ignore"):
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            sz = np.nanmedian(win, axis=1)
+    sz = np.where(inside, sz, np.nan)
+    surface[np.flatnonzero(ok)] = sz
+
+    # Neighbourhood: a pixel box that covers the sphere of radius_m at the joint's depth,
+    # one common box size for all joints of the frame so the gather is one fancy index.
+    r_px = radius_m * max(K.fx, K.fy) / jc[:, 2]
+    b = int(np.clip(np.ceil(r_px.max()), 1, 200))
+    dv, du = _window_offsets(b)
+    vv = v0[:, None, None] + dv
+    uu = u0[:, None, None] + du
+    inb = (vv >= 0) & (vv < H) & (uu >= 0) & (uu < W)
+    d = depth_mm[np.clip(vv, 0, H - 1), np.clip(uu, 0, W - 1)].astype(np.float64) / 1000.0
+    inb &= d > 0
+    pts = K.unproject(uu, vv, d) - jc[:, None, None, :]
+    m = inb & (np.einsum("jabk,jabk->jab", pts, pts) <= radius_m * radius_m)
+    pts = np.where(m[..., None], pts, 0.0).reshape(len(jc), -1, 3)
+    n = m.reshape(len(jc), -1).sum(axis=1)
+    s = pts.sum(axis=1)
+    outer = np.einsum("jpa,jpb->jab", pts, pts)
+    mm = np.empty((len(jc), MOMENTS))
+    mm[:, 0] = n
+    mm[:, 1:4] = s
+    mm[:, 4:] = outer[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]
+    mom[np.flatnonzero(ok)] = mm
+    return surface, mom
+
+
+def unpack(mom: np.ndarray):
+    """(..., 10) -> n (...,), sum (..., 3), sum of outer products (..., 3, 3)."""
+    return mom[..., 0], mom[..., 1:4], mom[..., 4:][..., _IU]
+
+
+def transform_moments(mom: np.ndarray, R: np.ndarray):
+    """Moments relative to a joint, rotated into the world frame: s' = R s, M' = R M R^T.
+    mom (C, T, J, 10) float; R (C, 3, 3) or (C, T, 3, 3). Returns n, s, M in world axes."""
+    n, s, M = unpack(mom.astype(np.float64))
+    if R.ndim == 3:
+        R = R[:, None, None]
+    else:
+        R = R[:, :, None]
+    s2 = np.einsum("...ab,...b->...a", R, s)
+    M2 = np.einsum("...ab,...bc,...dc->...ad", R, M, R)
+    return n, s2, M2
+
+
+def unified_normals(n, s, M, joints_world: np.ndarray, radius_m: float, min_points: int,
+                    usable: np.ndarray):
+    """Normal at each sensor's joint estimate from the union of all sensors' neighbourhoods
+    whose estimates agree within radius_m.
+
+    n (C,T,J), s (C,T,J,3), M (C,T,J,3,3) world-axis moments relative to each sensor's own
+    world joint estimate joints_world (C,T,J,3); usable (C,T,J) bool: sensor may contribute.
+    Returns (normals (C,T,J,3) unit, unoriented, NaN where fewer than min_points points;
+    neighbourhood centres (C,T,J,3) world; count (C,T,J)).
+    """
+    C = n.shape[0]
+    P = joints_world
+    n = np.where(usable, n, 0.0)
+    tot_n = np.zeros(n.shape)
+    tot_s = np.zeros(s.shape)
+    tot_M = np.zeros(M.shape)
+    for c in range(C):
+        for c2 in range(C):
+            delta = P[c2] - P[c]                     # (T, J, 3): shift into c's frame
+            with np.errstate(invalid="ignore"):
+                agree = (np.linalg.norm(delta, axis=-1) <= radius_m) & usable[c2] & usable[c]
+            if not agree.any():
+                continue
+            delta = np.where(agree[..., None], delta, 0.0)
+            nn = np.where(agree, n[c2], 0.0)
+            ss = np.where(agree[..., None], s[c2], 0.0)
+            MM = np.where(agree[..., None, None], M[c2], 0.0)
+            tot_n[c] += nn
+            tot_s[c] += ss + nn[..., None] * delta
+            tot_M[c] += (MM + ss[..., :, None] * delta[..., None, :]
+                         + delta[..., :, None] * ss[..., None, :]
+                         + nn[..., None, None] * delta[..., :, None] * delta[..., None, :])
+    enough = tot_n >= max(int(min_points), 3)
+    safe = np.where(enough, tot_n, 1.0)
+    mean = tot_s / safe[..., None]
+    cov = tot_M / safe[..., None, None] - mean[..., :, None] * mean[..., None, :]
+    cov = np.where(enough[..., None, None], cov, np.eye(3))
+    _, vecs = np.linalg.eigh(cov)                    # ascending eigenvalues
+    normal = vecs[..., :, 0]
+    normal = np.where(enough[..., None], normal, np.nan)
+    centre = np.where(enough[..., None], P + mean, np.nan)
+    return normal, centre, tot_n
+
+
+def orient_away_from_axis(normals, centres, root, spine):
+    """Flip normals to point away from the body's central axis (the line through root and
+    spine). normals, centres (..., 3); root, spine (..., 3) broadcastable. Where the centre is
+    on the axis (radial part < 1 mm) or the axis is unknown, the sign is left as is."""
+    axis = spine - root
+    with np.errstate(invalid="ignore", divide="ignore"):
+        axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
+        rel = centres - root
+        radial = rel - np.sum(rel * axis, axis=-1, keepdims=True) * axis
+        dot = np.sum(normals * radial, axis=-1)
+        strong = np.linalg.norm(radial, axis=-1) > 1e-3
+    flip = strong & (dot < 0)
+    return np.where(flip[..., None], -normals, normals)
+
+
+def torso_front(positions, js) -> np.ndarray:
+    """The actor's front from a skeleton (..., J, 3): (shoulder_l - shoulder_r) x up with up
+    the mean of neck - root, normalised. With the Kinect's left = actor's left this points out
+    of the chest. NaN where the joints are missing."""
+    sl, sr = positions[..., js.named("shoulder_l"), :], positions[..., js.named("shoulder_r"), :]
+    hl, hr = positions[..., js.named("hip_l"), :], positions[..., js.named("hip_r"), :]
+    up = positions[..., js.named("neck"), :] - positions[..., js.named("root"), :]
+    left = (sl - sr) + (hl - hr)
+    f = np.cross(left, up)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return f / np.linalg.norm(f, axis=-1, keepdims=True)

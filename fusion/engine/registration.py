@@ -1,0 +1,222 @@
+"""Registration of the sensors from their skeletons (spec section 3).
+
+Kabsch/Umeyama rigid fit (rotation + translation, det +1) between two sensors' joint
+positions, made robust by iterative trimming; pairwise over the whole take or per frame;
+chained through a graph of sensors to one reference so that every reachable sensor lands in
+one world frame that never jumps when the set of faced sensors changes.
+"""
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+
+
+def kabsch(src: np.ndarray, dst: np.ndarray, weights=None):
+    """Rigid (R, t) minimising sum w |R src + t - dst|^2, with det R = +1.
+
+    src, dst: (N, 3). Returns (R (3,3), t (3,)) or None when the points are degenerate
+    (fewer than 3, or collinear).
+    """
+    src = np.asarray(src, np.float64)
+    dst = np.asarray(dst, np.float64)
+    n = src.shape[0]
+    if n < 3:
+        return None
+    w = np.ones(n) if weights is None else np.asarray(weights, np.float64)
+    w = w / w.sum()
+    ms = w @ src
+    md = w @ dst
+    a = src - ms
+    b = dst - md
+    h = (a * w[:, None]).T @ b
+    # Degenerate (collinear or coincident) point sets give a rank < 2 covariance.
+    sv = np.linalg.svd(a * np.sqrt(w)[:, None], compute_uv=False)
+    if sv.shape[0] < 2 or sv[1] < 1e-6 * max(sv[0], 1e-12) or sv[0] < 1e-9:
+        return None
+    u, _, vt = np.linalg.svd(h)
+    dfix = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    D = np.diag([1.0, 1.0, dfix])   # the reflection fix: det R = +1 always
+    R = vt.T @ D @ u.T
+    t = md - R @ ms
+    return R, t
+
+
+def robust_kabsch(src, dst, iterations: int = 3, keep: float = 0.8, k_mad: float = 3.0):
+    """Kabsch, then repeatedly drop correspondences whose residual is an outlier (above
+    median + k_mad * 1.4826 * MAD, and always the worst (1 - keep) fraction when that
+    exceeds 2 cm) and refit.
+
+    Returns (R, t, inlier mask, rms residual in metres over inliers) or None.
+    """
+    src = np.asarray(src, np.float64)
+    dst = np.asarray(dst, np.float64)
+    inl = np.ones(src.shape[0], bool)
+    fit = kabsch(src, dst)
+    if fit is None:
+        return None
+    for _ in range(iterations):
+        R, t = fit
+        res = np.linalg.norm(src @ R.T + t - dst, axis=1)
+        med = np.median(res[inl])
+        mad = np.median(np.abs(res[inl] - med))
+        thr = med + k_mad * 1.4826 * mad
+        q = np.quantile(res[inl], keep)
+        if q > 0.02:
+            thr = min(thr, q)
+        new = res <= max(thr, 1e-4)
+        if new.sum() < 3 or np.array_equal(new, inl):
+            break
+        f2 = kabsch(src[new], dst[new])
+        if f2 is None:
+            break
+        inl, fit = new, f2
+    R, t = fit
+    res = np.linalg.norm(src[inl] @ R.T + t - dst[inl], axis=1)
+    return R, t, inl, float(np.sqrt(np.mean(res ** 2)))
+
+
+def to_matrix(R, t) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, :3] = R
+    m[:3, 3] = t
+    return m
+
+
+def usable_joints(s1: np.ndarray, faced: np.ndarray, min_s1: float) -> np.ndarray:
+    """(C, T, J) bool: joint usable for registration (S1 > min_s1, sensor faced in t)."""
+    with np.errstate(invalid="ignore"):
+        return (s1 > min_s1) & faced[:, :, None]
+
+
+def pairwise(positions: np.ndarray, usable: np.ndarray, min_joints: int):
+    """Take-level transforms between every pair of sensors.
+
+    positions (C, T, J, 3) camera space; usable (C, T, J). For a pair (a, b) the
+    correspondences are the joints usable in both in the same frame, pooled over the take
+    (our rigs are static), and only frames with at least ``min_joints`` of them count.
+    Returns dict (a, b) -> dict(T=4x4 mapping b's space into a's, n=inliers, rms=m, frames=k).
+    """
+    C = positions.shape[0]
+    out = {}
+    for a in range(C):
+        for b in range(a + 1, C):
+            both = usable[a] & usable[b]
+            per_frame = both.sum(axis=1)
+            both &= (per_frame >= min_joints)[:, None]
+            n = int(both.sum())
+            if n < max(3, min_joints):
+                continue
+            fit = robust_kabsch(positions[b][both], positions[a][both])
+            if fit is None:
+                continue
+            R, t, inl, rms = fit
+            m = to_matrix(R, t)
+            out[(a, b)] = dict(T=m, n=int(inl.sum()), rms=rms,
+                               frames=int((per_frame >= min_joints).sum()))
+            out[(b, a)] = dict(T=np.linalg.inv(m), n=int(inl.sum()), rms=rms,
+                               frames=out[(a, b)]["frames"])
+    return out
+
+
+def chain(pairs: dict, n_sensors: int, reference: int):
+    """Chain pairwise transforms to the reference: Dijkstra over the sensor graph where an
+    edge costs one hop plus 1/support, so the path has the fewest hops and, among those, the
+    most supported links. Returns (world_from_camera (C,4,4) with NaN for unreachable, the
+    parent of each sensor on its path (-1 for the reference/unreachable))."""
+    W = np.full((n_sensors, 4, 4), np.nan)
+    parent = np.full(n_sensors, -1)
+    dist = np.full(n_sensors, np.inf)
+    dist[reference] = 0.0
+    W[reference] = np.eye(4)
+    heap = [(0.0, reference)]
+    done = np.zeros(n_sensors, bool)
+    while heap:
+        d, a = heapq.heappop(heap)
+        if done[a]:
+            continue
+        done[a] = True
+        for b in range(n_sensors):
+            e = pairs.get((a, b))
+            if e is None or done[b]:
+                continue
+            nd = d + 1.0 + 1.0 / max(e["n"], 1)
+            if nd < dist[b]:
+                dist[b] = nd
+                parent[b] = a
+                W[b] = W[a] @ e["T"]       # b -> a -> world
+                heapq.heappush(heap, (nd, b))
+    return W, parent
+
+
+def residuals_mm(positions, usable, W, min_joints: int) -> dict:
+    """RMS distance (mm) in the world frame between every two registered sensors' usable
+    joints of the frames they share: "a->b" keys by sensor index, only pairs with data."""
+    C = positions.shape[0]
+    out = {}
+    for a in range(C):
+        for b in range(a + 1, C):
+            if not (np.isfinite(W[a]).all() and np.isfinite(W[b]).all()):
+                continue
+            both = usable[a] & usable[b]
+            both &= (both.sum(axis=1) >= min_joints)[:, None]
+            if not both.any():
+                continue
+            pa = positions[a][both] @ W[a][:3, :3].T + W[a][:3, 3]
+            pb = positions[b][both] @ W[b][:3, :3].T + W[b][:3, 3]
+            out[(a, b)] = float(np.sqrt(np.mean(np.sum((pa - pb) ** 2, axis=1))) * 1000.0)
+    return out
+
+
+def per_frame(positions, usable, W_take, min_joints: int, reference: int):
+    """The paper's per-frame registration, kept in one fixed world frame.
+
+    For each frame, each sensor usable in it is registered by a Kabsch fit of that frame's
+    joints against an already placed sensor of the same frame (the reference if it is faced,
+    else the best-supported placed one, whose own pose is carried from the previous frame, or
+    from the take-level registration the first time). A sensor without such a fit keeps its
+    last pose. So the world frame never jumps when the faced set changes: every pose is tied
+    to a pose that already existed. Returns (C, T, 4, 4).
+    """
+    C, T = positions.shape[:2]
+    Wt = np.repeat(W_take[:, None], T, axis=1)
+    last = W_take.copy()
+    for t in range(T):
+        here = [c for c in range(C) if usable[c, t].sum() >= min_joints
+                and np.isfinite(W_take[c]).all()]
+        placed = {}
+        if reference in here:
+            placed[reference] = last[reference] = W_take[reference]
+        todo = [c for c in here if c not in placed]
+        if not placed and todo:
+            # anchor: the sensor with the most usable joints keeps its current pose
+            a = max(todo, key=lambda c: usable[c, t].sum())
+            placed[a] = last[a]
+            todo.remove(a)
+        progress = True
+        while todo and progress:
+            progress = False
+            for c in list(todo):
+                best = None
+                for a in placed:
+                    both = usable[c, t] & usable[a, t]
+                    if both.sum() >= min_joints and (best is None or both.sum() > best[1]):
+                        best = (a, int(both.sum()), both)
+                if best is None:
+                    continue
+                a, _, both = best
+                fit = kabsch(positions[c, t][both], positions[a, t][both])
+                if fit is None:
+                    continue
+                placed[c] = last[c] = placed[a] @ to_matrix(*fit)
+                todo.remove(c)
+                progress = True
+        for c in range(C):
+            Wt[c, t] = last[c]
+    return Wt
+
+
+def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
+    """Angle of rotation matrices (..., 3, 3) in degrees."""
+    tr = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    return np.degrees(np.arccos(tr))

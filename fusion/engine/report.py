@@ -1,0 +1,58 @@
+"""The provenance / registration report of a fusion (what ``fuse --report`` writes)."""
+from __future__ import annotations
+
+import numpy as np
+
+from .faces import REASONS
+from .select import switches
+
+
+def _num(x):
+    x = float(x)
+    return round(x, 6) if np.isfinite(x) else None
+
+
+def build_report(result) -> dict:
+    """A JSON-ready dict: per sensor coverage, faced fraction and reasons, registration
+    (world frame, residuals per pair, poses), switches per joint, warnings and params."""
+    js = result.joint_set
+    T = result.n_frames
+    C = len(result.sensor_names)
+    sensors = {}
+    for c, name in enumerate(result.sensor_names):
+        have = np.isfinite(result.terms["R"][c]).any(axis=1) if T else np.zeros(0, bool)
+        reasons = {r: int((result.face_reason[c] == k).sum()) for k, r in enumerate(REASONS)}
+        W = result.world_from_camera[c]
+        sensors[name] = dict(
+            frames_with_skeleton=int(have.sum()),
+            coverage=_num(have.mean()) if T else 0.0,
+            faced_fraction=_num(result.faced[c].mean()) if T else 0.0,
+            face_reasons=reasons,
+            joints_used=int((result.source == c).sum()),
+            registered=bool(np.isfinite(W).all()),
+            world_from_camera=[[_num(v) for v in row] for row in W],
+        )
+    sw = switches(result.source) if T else np.zeros(len(js), int)
+    used = np.isfinite(result.positions).all(axis=-1)
+    rep = dict(
+        method=result.params.method,
+        frames=T, fps=result.fps, joint_set=js.name,
+        world_frame=getattr(result, "world", ""),
+        coverage=_num(used.mean()) if T else 0.0,
+        sensors=sensors,
+        registration=dict(mode=result.params.registration,
+                          residuals_mm={k: _num(v) for k, v in result.residuals_mm.items()}),
+        switches_per_joint={js.names[j]: int(sw[j]) for j in range(len(js))},
+        warnings=list(result.warnings),
+        params=result.params.as_dict(),
+    )
+    if result.world_from_camera_t is not None and T:
+        from .registration import rotation_angle_deg
+        Wt, W = result.world_from_camera_t, result.world_from_camera
+        ok = np.isfinite(W).all(axis=(1, 2))
+        dt = np.linalg.norm(Wt[ok, :, :3, 3] - W[ok, None, :3, 3], axis=-1) * 1000
+        rel = np.einsum("ctba,cbd->ctad", Wt[ok, :, :3, :3], W[ok, :3, :3])
+        rep["registration"]["per_frame_vs_take"] = dict(
+            max_translation_mm=_num(dt.max()) if dt.size else None,
+            max_rotation_deg=_num(rotation_angle_deg(rel).max()) if dt.size else None)
+    return rep
