@@ -173,10 +173,10 @@ def per_frame(positions, usable, W_take, min_joints: int, reference: int):
 
     For each frame, each sensor usable in it is registered by a Kabsch fit of that frame's
     joints against an already placed sensor of the same frame (the reference if it is faced,
-    else the best-supported placed one, whose own pose is carried from the previous frame, or
-    from the take-level registration the first time). A sensor without such a fit keeps its
-    last pose. So the world frame never jumps when the faced set changes: every pose is tied
-    to a pose that already existed. Returns (C, T, 4, 4).
+    else the sensor with the most usable joints, at its take-level pose). A sensor without
+    such a fit keeps its last pose. So the world frame never jumps when the faced set changes:
+    every per-frame pose is one Kabsch fit away from a take-level pose tied to the reference.
+    Returns (C, T, 4, 4).
     """
     C, T = positions.shape[:2]
     Wt = np.repeat(W_take[:, None], T, axis=1)
@@ -189,9 +189,11 @@ def per_frame(positions, usable, W_take, min_joints: int, reference: int):
             placed[reference] = last[reference] = W_take[reference]
         todo = [c for c in here if c not in placed]
         if not placed and todo:
-            # anchor: the sensor with the most usable joints keeps its current pose
+            # anchor: the sensor with the most usable joints, at its take-level pose (which
+            # is tied to the reference); carrying per-frame poses instead would let errors
+            # accumulate into a drift of the world frame over a 360-degree turn
             a = max(todo, key=lambda c: usable[c, t].sum())
-            placed[a] = last[a]
+            placed[a] = last[a] = W_take[a]
             todo.remove(a)
         progress = True
         while todo and progress:

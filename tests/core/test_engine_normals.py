@@ -1,0 +1,95 @@
+"""Depth samples, moments in the world frame, unified normals and their sign."""
+import numpy as np
+import pytest
+
+from fusion.take import Intrinsics
+from fusion.engine import normals as N
+
+K = Intrinsics(640, 480, 585.0, 585.0, 319.5, 239.5)
+
+
+def _plane_depth(z0=2.0, slope=0.0):
+    """Depth image (mm) of the plane z = z0 + slope * x (camera space)."""
+    v, u = np.mgrid[0:480, 0:640].astype(float)
+    # z = z0 + slope * (u - cx) z / fx  ->  z = z0 / (1 - slope (u - cx) / fx)
+    z = z0 / (1.0 - slope * (u - K.cx) / K.fx)
+    return np.round(z * 1000).astype(np.uint16)
+
+
+def test_depth_samples_plane_normal_and_occlusion():
+    depth = _plane_depth(2.0, slope=0.5)
+    joints = np.array([[0.0, 0.0, 2.0], [0.0, 0.2, 2.3], [np.nan, np.nan, np.nan]])
+    surf, mom = N.depth_samples(depth, K, joints, 0.08, 5)
+    assert surf[0] == pytest.approx(2.0, abs=0.003)
+    assert surf[1] == pytest.approx(2.0, abs=0.003)   # the plane lies 30 cm in front
+    assert np.isnan(surf[2]) and mom[2, 0] == 0
+    assert mom[0, 0] > 100                            # a full disc of points
+    n, s, M = N.unpack(mom[:1])
+    mean = s[0] / n[0]
+    cov = M[0] / n[0] - np.outer(mean, mean)
+    nrm = np.linalg.eigh(cov)[1][:, 0]
+    expect = np.array([-0.5, 0.0, 1.0]) / np.sqrt(1.25)  # gradient of z - 0.5 x
+    assert abs(abs(nrm @ expect) - 1) < 1e-3
+
+
+def test_window_without_valid_depth():
+    depth = np.zeros((480, 640), np.uint16)
+    surf, mom = N.depth_samples(depth, K, np.array([[0.0, 0.0, 2.0]]), 0.08, 5)
+    assert np.isnan(surf[0]) and mom[0, 0] == 0
+
+
+def test_moments_transform_match_points():
+    rng = np.random.default_rng(0)
+    pts = rng.normal(scale=0.05, size=(50, 3))       # relative to a joint
+    mom = np.zeros((1, 1, 1, 10))
+    mom[..., 0] = len(pts)
+    mom[..., 1:4] = pts.sum(0)
+    o = pts.T @ pts
+    mom[..., 4:] = o[[0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]
+    a = np.radians(40)
+    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    n, s, M = N.transform_moments(mom, R[None])
+    q = pts @ R.T
+    assert np.allclose(s[0, 0, 0], q.sum(0)) and np.allclose(M[0, 0, 0], q.T @ q)
+
+
+def test_unified_normals_merge_agreeing_sensors_only():
+    # two sensors' neighbourhoods of the same plane patch (z = 0 plane), one more sensor far
+    rng = np.random.default_rng(1)
+    C = 3
+    P = np.array([[0, 0, 0], [0.01, 0, 0], [0.5, 0, 0]], float).reshape(C, 1, 1, 3)
+    n = np.zeros((C, 1, 1)); s = np.zeros((C, 1, 1, 3)); M = np.zeros((C, 1, 1, 3, 3))
+    for c in range(C):
+        pts = np.c_[rng.uniform(-0.05, 0.05, (40, 2)), rng.normal(scale=1e-3, size=40)]
+        if c == 2:
+            pts = pts[:, [2, 1, 0]]                   # a wall facing x: would tilt the fit
+        n[c], s[c], M[c] = len(pts), pts.sum(0), pts.T @ pts
+    nrm, cen, cnt = N.unified_normals(n, s, M, P, 0.08, 10, np.ones((C, 1, 1), bool))
+    assert cnt[0, 0, 0] == 80 and cnt[2, 0, 0] == 40
+    assert abs(abs(nrm[0, 0, 0, 2]) - 1) < 1e-2
+    assert abs(abs(nrm[2, 0, 0, 0]) - 1) < 1e-2
+    few, _, _ = N.unified_normals(n, s, M, P, 0.08, 100, np.ones((C, 1, 1), bool))
+    assert np.isnan(few).all()                        # under normal_min_points: no normal
+
+
+def test_normal_sign_away_from_axis():
+    root = np.array([0.0, 0.0, 2.0]); spine = np.array([0.0, 0.5, 2.0])
+    # a patch on the front of the body (towards the camera at the origin: -z side)
+    centre = np.array([[0.0, 0.2, 1.85], [0.15, 0.2, 2.0]])
+    n = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]])      # both pointing inwards
+    out = N.orient_away_from_axis(n, centre, root, spine)
+    assert np.allclose(out, [[0, 0, -1], [1, 0, 0]])
+    out2 = N.orient_away_from_axis(-n, centre, root, spine)   # already outward: kept
+    assert np.allclose(out2, [[0, 0, -1], [1, 0, 0]])
+
+
+def test_torso_front_points_out_of_the_chest():
+    from fusion.joints import KINECT_V1 as js
+    p = np.zeros((len(js), 3))
+    p[:, 2] = 2.0
+    # actor facing the camera: the actor's left is the camera's -x (camera +x is its left)
+    p[js.named("shoulder_l")] = [-0.2, 0.5, 2.0]; p[js.named("shoulder_r")] = [0.2, 0.5, 2.0]
+    p[js.named("hip_l")] = [-0.1, 0.0, 2.0]; p[js.named("hip_r")] = [0.1, 0.0, 2.0]
+    p[js.named("neck")] = [0, 0.5, 2.0]; p[js.named("root")] = [0, 0.0, 2.0]
+    f = N.torso_front(p, js)
+    assert np.allclose(f, [0, 0, -1])
