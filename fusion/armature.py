@@ -6,8 +6,10 @@ arrays computed here into edit bones and F-curves, so everything can be tested h
 Conventions
 -----------
 * World conversion. Kinect world space is y-up (metres); Blender is z-up. We use the proper
-  rotation (x, y, z)_kinect -> (x, -z, y)_blender (det +1, no mirroring), times ``scale``,
-  then shift z so the floor estimated from the feet lies at z = 0 (see :func:`estimate_floor`).
+  rotation (x, y, z)_kinect -> (-x, z, y)_blender (det +1, no mirroring; the same as the raw
+  importer, operators/import_raw.py), times ``scale``: a sensor looks along Blender +Y, so an
+  actor facing the reference sensor faces -Y as Blender characters do. Then we
+  shift z so the floor estimated from the feet lies at z = 0 (see :func:`estimate_floor`).
   ``up_axis="Z"`` takes data that is already z-up unchanged.
 * Rig. One bone per joint, named after the joint, with its *head at the joint* (the BVH
   convention: Blender's BVH exporter writes bone heads as joints). The tail points at the
@@ -47,8 +49,8 @@ from .errors import TakeError
 from .joints import JointSet
 
 # Kinect world (y up) -> Blender world (z up): a proper rotation, documented above.
-KINECT_TO_BLENDER = np.array([[1.0, 0.0, 0.0],
-                              [0.0, 0.0, -1.0],
+KINECT_TO_BLENDER = np.array([[-1.0, 0.0, 0.0],
+                              [0.0, 0.0, 1.0],
                               [0.0, 1.0, 0.0]])
 UP_AXES = ("Y", "Z")
 FORWARD = np.array([0.0, -1.0, 0.0])     # the rest pose faces -Y
@@ -459,9 +461,13 @@ def camera_matrix(world_from_camera: np.ndarray, world: np.ndarray) -> np.ndarra
 
 
 def bake(positions: np.ndarray, joint_set: JointSet, up_axis: str = "Y", scale: float = 1.0,
-         floor: bool = True, residuals: bool = True) -> ArmatureBake:
+         floor: bool = True, residuals: bool = True, lengths=None, world=None) -> ArmatureBake:
     """Fused positions (T, J, 3) in the take's world (NaN where missing) -> the armature's
-    rest pose and per-frame pose-bone channels. See the module docstring for conventions."""
+    rest pose and per-frame pose-bone channels. See the module docstring for conventions.
+
+    A re-bake onto an existing armature passes its ``lengths`` (the rig's rest) and ``world``
+    (the 4x4 conversion with its floor shift) so neither the rest pose nor the floor moves;
+    ``up_axis``, ``scale`` and ``floor`` are then ignored."""
     pos = np.asarray(positions, dtype=np.float64)
     J = len(joint_set)
     if pos.ndim != 3 or pos.shape[1:] != (J, 3):
@@ -469,9 +475,19 @@ def bake(positions: np.ndarray, joint_set: JointSet, up_axis: str = "Y", scale: 
     if pos.shape[0] == 0:
         raise TakeError("the fused take has no frames: nothing to bake")
     pos = np.where(np.isfinite(pos), pos, np.nan)
-    W, f = world_matrix(pos, joint_set, up_axis, scale, floor)
+    if world is None:
+        W, f = world_matrix(pos, joint_set, up_axis, scale, floor)
+    else:
+        W = np.asarray(world, dtype=np.float64).reshape(4, 4)
+        f = -float(W[2, 3])
     P = to_blender_world(pos, W)
-    rig = build_rig(joint_set, median_bone_lengths(P, joint_set))
+    if not np.isfinite(P).any():
+        raise TakeError("no joint has a position in any frame: nothing to bake")
+    if lengths is None:
+        lengths = median_bone_lengths(P, joint_set)
+    elif np.shape(lengths) != (J,):
+        raise TakeError(f"rig has {np.size(lengths)} bone lengths, expected {J}")
+    rig = build_rig(joint_set, np.asarray(lengths, dtype=np.float64))
     P, missing = fill_gaps(P)
     names, parents = joint_set.names, joint_set.parents
     for j in rig.order:        # never observed: hang from the parent at the rest offset

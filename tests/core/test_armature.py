@@ -243,7 +243,8 @@ def test_camera_matrix_looks_along_the_sensor_axis():
     # Blender cameras look along local -Z: that must be the Kinect's +z in Blender axes
     assert np.allclose(M[:3, :3] @ [0, 0, -1], A.KINECT_TO_BLENDER @ [0, 0, 1])
     assert np.allclose(M[:3, :3] @ [0, 1, 0], [0, 0, 1])          # camera up is world up
-    assert np.allclose(M[:3, 3], [0.0, 2.5, 1.0])
+    assert np.allclose(M[:3, 3], [0.0, -2.5, 1.0])
+    assert np.allclose(M[:3, :3] @ [0, 0, -1], [0, 1, 0])          # looks along +Y
 
 
 def test_source_switches():
@@ -292,3 +293,17 @@ def test_real_ntu_skeleton_bakes_faithfully(shared_data):
     rigid = A.bake(pos, take.joint_set, residuals=False)
     err = np.linalg.norm(A.bone_heads(rigid) - rigid.targets, axis=-1)
     assert np.median(err) < 0.05                                     # lengths at the median
+
+
+def test_rebake_onto_an_existing_rig_keeps_rest_and_floor():
+    js = KINECT_V1
+    pos, _ = _rig_motion(js, np.random.default_rng(9), T=30, jitter=0.01)
+    first = A.bake(pos, js)
+    moved = pos.copy()
+    moved[:, :, 1] += 0.5                         # a re-fuse that lifts the actor
+    again = A.bake(moved, js, lengths=first.rig.lengths, world=first.world)
+    assert np.allclose(again.rig.matrices, first.rig.matrices)
+    assert np.allclose(again.targets[..., 2], first.targets[..., 2] + 0.5)
+    assert np.abs(A.bone_heads(again) - again.targets).max() < 1e-6
+    with pytest.raises(TakeError):
+        A.bake(pos, js, lengths=np.ones(3), world=first.world)
