@@ -1,0 +1,153 @@
+"""Face gating on real photos: the astronaut test face pasted near / far from a projected head,
+on real RGB-D colour frames as backgrounds; the sequence sanity checks, gap filling,
+continuity and fallback on hand-built arrays."""
+import numpy as np
+import pytest
+
+cv2 = pytest.importorskip("cv2")
+skdata = pytest.importorskip("skimage.data")
+
+from fusion.take import Camera, Intrinsics, SkeletonStream
+from fusion.engine import faces as F
+
+KC = Intrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
+# the Haar frontal rectangle of skimage's astronaut photo, (x, y, w, h)
+ASTRO_FACE = (177, 67, 93, 93)
+
+
+@pytest.fixture(scope="module")
+def face_patch():
+    img = np.ascontiguousarray(skdata.astronaut()[:, :, ::-1])
+    x, y, w, h = ASTRO_FACE
+    m = int(0.35 * w)                   # the head around the face rectangle
+    return img[max(0, y - m):y + h + m, max(0, x - m):x + w + m]
+
+
+@pytest.fixture(scope="module")
+def backgrounds(shared_data):
+    out = []
+    for p in sorted((shared_data / "rgbd" / "color").glob("*.jpg"))[:3]:
+        im = cv2.imread(str(p))
+        assert im is not None
+        out.append(cv2.resize(im, (640, 480)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def detector():
+    return F.FaceDetector()
+
+
+def _camera():
+    s = SkeletonStream(np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1, np.int64),
+                       np.zeros((1, 1, 20, 3)), np.zeros((1, 1, 20), np.int8),
+                       np.ones((1, 1), bool))
+    d2c = np.eye(4)
+    d2c[0, 3] = -0.025
+    return Camera("c", s, Intrinsics(640, 480, 585.0, 585.0, 319.5, 239.5), KC, d2c)
+
+
+def _paste(bg, patch, centre, size):
+    out = bg.copy()
+    p = cv2.resize(patch, (int(size), int(size)))
+    x0, y0 = int(centre[0] - size / 2), int(centre[1] - size / 2)
+    out[y0:y0 + p.shape[0], x0:x0 + p.shape[1]] = p
+    return out
+
+
+def test_face_near_projected_head_found(face_patch, backgrounds, detector):
+    cam = _camera()
+    head = np.array([0.1, 0.35, 2.2])           # depth camera space
+    uv, hp = F.head_in_color(cam, head)
+    assert 0 < uv[0] < 640 and 0 < uv[1] < 480
+    assert hp == pytest.approx(0.25 / 2.2 * 525, rel=0.01)
+    hits = 0
+    for bg in backgrounds:
+        img = _paste(bg, face_patch, uv, 1.2 * hp)
+        cand = detector.detect(img, uv, hp, 2.5)
+        if np.isfinite(cand[0, 0]):
+            hits += 1
+            assert np.hypot(cand[0, 0], cand[0, 1]) < 0.5     # centred on the head
+            assert 0.3 < cand[0, 2] < 1.6
+    assert hits == len(backgrounds)
+    ok = F.accept_candidates(cand[None, None], 1.0, 2.0, 0.75)
+    assert ok.all()
+
+
+def test_face_far_from_head_rejected(face_patch, backgrounds, detector):
+    cam = _camera()
+    uv, hp = F.head_in_color(cam, np.array([0.1, 0.35, 2.2]))
+    img = _paste(backgrounds[0], face_patch, (uv[0] + 3.0 * hp, uv[1] + 0.5 * hp), 1.2 * hp)
+    # the default region (2.5 head sizes) does not even reach it
+    assert not np.isfinite(detector.detect(img, uv, hp, 2.5)).any()
+    # searched in a much larger region it is found, and the distance check rejects it
+    cand = detector.detect(img, uv, hp, 8.0)
+    assert np.isfinite(cand[0, 0]) and np.hypot(cand[0, 0], cand[0, 1]) > 2.5
+    assert not F.accept_candidates(cand[None, None], 1.0, 2.0, 0.75).any()
+    # a whole-frame search finds it: the region search is what kills the false positive
+    assert len(detector.detect_full(img)) >= 1
+
+
+def test_no_face_on_real_background(backgrounds, detector):
+    cam = _camera()
+    uv, hp = F.head_in_color(cam, np.array([0.1, 0.35, 2.2]))
+    for bg in backgrounds:
+        assert not np.isfinite(detector.detect(bg, uv, hp, 2.5)).any()
+
+
+def _cand(C, T, found, size=0.7):
+    c = np.full((C, T, F.MAX_CANDIDATES, 4), np.nan, np.float32)
+    for (ci, t) in found:
+        c[ci, t, 0] = (0.05, -0.1, size, 0)
+    return c
+
+
+def test_size_and_position_statistics():
+    c = _cand(1, 20, [(0, t) for t in range(20)])
+    c[0, 5, 0, 2] = 0.1             # far too small for this sequence
+    c[0, 6, 0, 2] = 3.0             # far too large (and beyond max_dist it is not)
+    c[0, 7, 0, :2] = (0.6, 0.6)     # within max_dist 1.0 but far from the typical offset
+    ok = F.accept_candidates(c, 1.0, 2.0, 0.5)[0]
+    assert not ok[5] and not ok[6] and not ok[7] and ok[[0, 4, 8, 19]].all()
+
+
+def test_gap_filling():
+    found = np.zeros((2, 12), bool)
+    found[0, [0, 1, 4, 5, 9]] = True      # gap of 2 (filled), gap of 3 (not)
+    found[1, [3]] = True                  # nothing before: no fill
+    g = F.fill_gaps(found, 2)
+    assert g[0].tolist() == [False, False, True, True] + [False] * 8
+    assert not g[1].any()
+    assert not F.fill_gaps(found, 0).any()
+    assert F.fill_gaps(found, 3)[0, 6:9].all()
+
+
+def test_continuity_and_fallback():
+    C, T = 3, 6
+    faced = np.zeros((C, T), bool)
+    faced[0, :2] = True                   # face lost after frame 1
+    reasons = np.where(faced, F.FACE, F.NONE).astype(np.int8)
+    front = np.zeros((C, T, 3))
+    front[:] = [0, 0, -1.0]
+    # sensor 0 at -z (faced while front.view > 0), 1 at +x, 2 at +z (behind)
+    view = np.zeros((C, T, 3))
+    view[0] = [0, 0, -1.0]
+    view[1] = [1.0, 0, 0]
+    view[2] = [0, 0, 1.0]
+    # actor turns: from frame 4 on sensor 1 is the best (front rotates to +x)
+    front[:, 4:] = [1.0, 0, 0]
+    out, fr = F.continuity_and_fallback(faced, reasons, front, view, np.ones((C, T), bool),
+                                        0.0, 0.05)
+    assert out[0].tolist() == [True, True, True, True, False, False]
+    assert reasons[0, 2] == F.CONTINUITY and reasons[0, 3] == F.CONTINUITY
+    # frame 4: sensor 0 no longer faced by its root normal -> fallback picks sensor 1
+    assert out[1, 4] and reasons[1, 4] == F.FALLBACK and not out[2].any()
+    assert np.allclose(fr[4], [1, 0, 0])
+
+
+def test_fallback_without_any_front():
+    faced = np.zeros((2, 3), bool)
+    reasons = np.zeros((2, 3), np.int8)
+    out, _ = F.continuity_and_fallback(faced, reasons, np.full((2, 3, 3), np.nan),
+                                       np.zeros((2, 3, 3)), np.ones((2, 3), bool), 0.0, 0.05)
+    assert out.all() and (reasons == F.FALLBACK).all()
