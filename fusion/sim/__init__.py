@@ -1,0 +1,315 @@
+"""The multi-Kinect simulator: a motion in, a take-v1 folder with ground truth out.
+
+    from fusion.sim import simulate
+    info = simulate("out/walk", motion="walk360", sensors=4, frames=200, seed=1)
+
+writes ``out/walk/take.json`` (read it with ``fusion.readers.load_take``), each camera's
+``skeleton.csv`` with the Kinect's failure modes (see :mod:`fusion.sim.sensor_model`),
+optional depth PNGs and colour JPEGs, and beside the take, where the fusion never reads it:
+
+- ``ground_truth/joints.csv``: ``frame,timestamp_us,joint,x,y,z`` world positions (y up,
+  metres, floor y = 0) of every joint of the take's joint set at the mocap rate, timestamps
+  on the cameras' shared clock;
+- ``ground_truth/rig.json``: per camera the true camera-to-world 4x4, intrinsics,
+  depth_to_color and start offset; the motion source, the seed and every parameter;
+- ``ground_truth/<camera>_frames.csv``: per camera frame what the simulator did to it
+  (facing angle, mirrored labels, body present, hidden and glitched joint counts).
+
+Everything is deterministic for a given seed. The take is written into a temporary folder
+beside ``out_dir`` and renamed at the end, so a failed run leaves nothing behind.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass, field, asdict
+
+import numpy as np
+
+from ..errors import TakeError, Cancelled
+from ..joints import get_joint_set
+from . import body as bodymod
+from .motion import Motion, builtin, BUILTINS, walk360
+from .rig import get_preset, make_rig, preset_dict
+from .render import Room, room_hits
+from .sensor_model import (SensorModel, get_model, simulate_skeleton, frame_times)
+
+__all__ = ["simulate", "SimInfo", "SensorModel", "get_model", "Motion"]
+
+T0_US = 1_000_000          # the shared clock starts here (timestamps stay positive)
+MOCAP_FPS_BUILTIN = 120.0
+MAX_FRAMES = 100_000
+
+
+@dataclass
+class SimInfo:
+    take_dir: str
+    joint_set: str
+    fps: float
+    frames: int
+    cameras: list
+    warnings: list = field(default_factory=list)
+    seconds: dict = field(default_factory=dict)     # time spent: skeleton, depth, color
+
+
+def _load_motion(motion, duration_s, seed, mapping, warnings) -> Motion:
+    if isinstance(motion, Motion):
+        return motion
+    if not isinstance(motion, (str, os.PathLike)):
+        raise TakeError(f"motion must be a builtin name ({', '.join(BUILTINS)}), a .bvh path "
+                        f"or a Motion, got {type(motion).__name__}")
+    s = os.fspath(motion)
+    if s in BUILTINS:
+        return builtin(s, duration_s, MOCAP_FPS_BUILTIN, seed)
+    if s.lower().endswith(".bvh"):
+        from .mapping import motion_from_bvh
+        m = motion_from_bvh(s, mapping=mapping)
+        warnings.extend(m.warnings)
+        return m
+    raise TakeError(f"unknown motion {s!r}: expected a builtin ({', '.join(BUILTINS)}) or a "
+                    f".bvh file")
+
+
+def _check_out(out_dir, force):
+    out_dir = os.path.abspath(os.fspath(out_dir))
+    if os.path.exists(out_dir):
+        if not os.path.isdir(out_dir):
+            raise TakeError("the output exists and is not a folder", out_dir)
+        if os.listdir(out_dir) and not force:
+            raise TakeError("the output folder is not empty (use --force / force=True to "
+                            "replace it)", out_dir)
+    parent = os.path.dirname(out_dir)
+    os.makedirs(parent, exist_ok=True)
+    return out_dir
+
+
+def simulate(out_dir, motion="walk360", *, sensors: int = 4, seed: int = 0,
+             frames: "int | None" = 200, joint_set: str = "kinect_v1",
+             difficulty: str = "normal", model: "SensorModel | None" = None,
+             preset: str = "kinect_v1", depth: bool = True, color: bool = True,
+             extrinsics: bool = False, radius: float = 2.5, height: float = 1.0,
+             turn360: bool = False, in_place: bool = False, face_yaw_deg: float = 0.0,
+             second_person: bool = False, face_image=None, face_poster: bool = False,
+             image_scale: float = 1.0, color_scale: "float | None" = None,
+             mapping=None, fps: "float | None" = None, force: bool = False,
+             progress=None, cancel=None) -> SimInfo:
+    """Simulate a take into ``out_dir``; returns a :class:`SimInfo` (warnings included).
+
+    ``motion``: "walk360", "boxing", a .bvh path or a :class:`Motion`. ``frames``: sensor
+    frames per camera (None: as many as the motion allows). ``model``: a SensorModel (else
+    the ``difficulty`` preset). ``preset``: kinect_v1 | kinect_v2 | azure_kinect sensor.
+    ``image_scale`` / ``color_scale`` shrink the images (fast tests). ``turn360`` adds a
+    smooth 360-degree yaw ramp; ``in_place`` removes the walk's travel; the actor is centred
+    in the rig facing ``face_yaw_deg`` (0: camera 1). ``progress(fraction, text)`` and
+    ``cancel() -> bool`` are optional callbacks.
+    """
+    warnings: list = []
+    js = get_joint_set(joint_set)
+    pre = get_preset(preset)
+    fps = float(fps or pre.fps)
+    if not (1 <= fps <= 120):
+        raise TakeError(f"fps must be 1-120, got {fps}")
+    if model is None:
+        model = get_model(difficulty)
+    else:
+        model = model.validate()
+    if not isinstance(sensors, (int, np.integer)) or not 1 <= sensors <= 8:
+        raise TakeError(f"sensors must be 1-8, got {sensors!r}")
+    if frames is not None and not (2 <= int(frames) <= MAX_FRAMES):
+        raise TakeError(f"frames must be 2-{MAX_FRAMES}, got {frames}")
+    if not (0.05 <= image_scale <= 1.0) or (color_scale is not None and
+                                            not 0.05 <= color_scale <= 1.0):
+        raise TakeError("image_scale / color_scale must be in [0.05, 1]")
+    out_dir = _check_out(out_dir, force)
+    ss = np.random.SeedSequence(int(seed))
+    r_rig, r_time, r_motion, r_cams = [np.random.default_rng(s) for s in ss.spawn(4)]
+    cam_seeds = np.random.SeedSequence(int(r_cams.integers(2 ** 63))).spawn(sensors)
+
+    cams = make_rig(sensors, pre, r_rig, radius=radius, height=height,
+                    image_scale=image_scale, color_scale=color_scale)
+    offsets = r_time.uniform(0, model.start_offset_max_s, sensors)
+    offsets -= offsets.min()
+    offsets_us = np.round(offsets * 1e6).astype(np.int64)
+    for c, o in zip(cams, offsets_us):
+        c.start_offset_us = int(o)
+    margin = float(offsets.max()) + 2.0 / fps
+    n_req = int(frames) if frames is not None else None
+    dur = (n_req - 1) / fps + margin if n_req else 10.0
+    mot = _load_motion(motion, dur, int(r_motion.integers(2 ** 31)), mapping, warnings)
+    mot = mot.placed(center=(0.0, 0.0), face_yaw_deg=face_yaw_deg, in_place=in_place)
+    if turn360:
+        mot = mot.turned(360.0)
+    avail = int(np.floor((mot.duration_s - margin) * fps)) + 1
+    if avail < 2:
+        raise TakeError(f"the motion lasts {mot.duration_s:.2f} s, too short for a take at "
+                        f"{fps} fps", mot.source)
+    if n_req is None:
+        n_req = min(avail, MAX_FRAMES)
+    elif n_req > avail:
+        warnings.append(f"the motion lasts {mot.duration_s:.2f} s: {avail} frames per "
+                        f"camera instead of {n_req}")
+        n_req = avail
+    extra = None
+    if second_person:
+        extra = walk360(len(mot), fps=mot.fps, radius=1.3, laps=0.3,
+                        seed=int(seed) + 7).placed(center=(0.0, 0.0))
+        # shift it so it starts beside, not inside, the actor
+        extra = extra.transformed(np.eye(3), np.zeros(3))
+
+    face = None
+    if color:
+        from .color import load_face_image
+        face = load_face_image(face_image, warnings)
+
+    tmp = tempfile.mkdtemp(prefix=".sim-", dir=os.path.dirname(out_dir))
+    try:
+        info = _run(tmp, js, fps, cams, pre, model, mot, extra, n_req, offsets_us,
+                    cam_seeds, depth, color, extrinsics, face, face_poster, progress, cancel,
+                    warnings)
+        _write_ground_truth(tmp, js, mot, cams, pre, model, info, dict(
+            motion=mot.source, motion_name=mot.name, seed=int(seed), sensors=int(sensors),
+            frames=int(n_req), joint_set=js.name, difficulty=difficulty, preset=pre.name,
+            fps=fps, depth=bool(depth), color=bool(color), extrinsics=bool(extrinsics),
+            radius=float(radius), height=float(height), turn360=bool(turn360),
+            in_place=bool(in_place), face_yaw_deg=float(face_yaw_deg),
+            second_person=bool(second_person), face_poster=bool(face_poster),
+            face_image=(os.fspath(face_image) if isinstance(face_image, (str, os.PathLike))
+                        else ("user array" if face_image is not None else
+                              ("skimage.data.astronaut" if face is not None else None))),
+            image_scale=float(image_scale),
+            color_scale=None if color_scale is None else float(color_scale)))
+        if os.path.isdir(out_dir):
+            shutil.rmtree(out_dir)
+        os.replace(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    info.take_dir = out_dir
+    info.warnings = warnings
+    return info
+
+
+def _run(folder, js, fps, cams, pre, model, mot, extra, n_frames, offsets_us, cam_seeds,
+         want_depth, want_color, extrinsics, face, face_poster, progress, cancel, warnings):
+    import time
+    from ..writer import TakeWriter
+    from .motion import canon_index
+    cidx = canon_index(js)
+    mirror = np.array(js.mirror)
+    room = Room()
+    secs = dict(skeleton=0.0, depth=0.0, color=0.0, write=0.0)
+    per_cam = []
+    w = TakeWriter(folder, js.name, fps)
+    with w:
+        for c in cams:
+            w.add_camera(c.name, depth_intrinsics=c.depth_K, color_intrinsics=c.color_K,
+                         depth_to_color=c.depth_to_color,
+                         extrinsics=c.cam_to_world if extrinsics else None,
+                         depth=want_depth, color=want_color and face is not False)
+        total = len(cams) * n_frames
+        done = 0
+        for ci, c in enumerate(cams):
+            rs = [np.random.default_rng(s) for s in cam_seeds[ci].spawn(4)]
+            r_time, r_skel, r_depth, r_color = rs
+            t0 = time.perf_counter()
+            fr, ts = frame_times(r_time, n_frames, fps, T0_US, int(offsets_us[ci]), model)
+            ts_s = (ts - T0_US) / 1e6
+            sm = mot.sample(ts_s)
+            bodies_w = [bodymod.build(sm.points, sm.head_fwd, sm.head_up)]
+            people = [sm]
+            if extra is not None:
+                se = extra.sample(ts_s)
+                # the second person is only in the room for the middle half of the take
+                span = ts_s[-1] if len(ts_s) else 1.0
+                inside = (ts_s > 0.25 * span) & (ts_s < 0.75 * span)
+                se.points = np.where(inside[:, None, None], se.points, se.points + 50.0)
+                bodies_w.append(bodymod.build(se.points, se.head_fwd, se.head_up))
+                people.append(se)
+            allb = bodymod.Bodies.concat(bodies_w)
+            bc = allb.to_camera(c.world_to_cam)
+            body_ids = [int(r_skel.integers(1, 2 ** 31)) for _ in people]
+            sims = []
+            for bi, p in enumerate(people):
+                sims.append(simulate_skeleton(
+                    p.points[:, cidx], p.forward(), bc, bi, cidx, mirror, c.world_to_cam,
+                    c.depth_K, fps, pre.min_range_m, pre.max_range_m, model, r_skel))
+            secs["skeleton"] += time.perf_counter() - t0
+            actor = sims[0]
+            per_cam.append(dict(name=c.name, frames=fr, timestamps_us=ts,
+                                facing_deg=actor.facing_deg, mirrored=actor.mirrored,
+                                present=actor.present, hidden=actor.hidden.sum(1),
+                                glitched=actor.glitched.sum(1)))
+            dren = cren = None
+            if want_depth:
+                from .depth import DepthRenderer
+                rt, _, _ = room_hits(c.depth_K, c.cam_to_world, room)
+                dren = DepthRenderer(c.depth_K, rt, pre, model, len(cams))
+            if want_color and face is not False:
+                from .color import ColorRenderer
+                cren = ColorRenderer(c, room, face, model, face_poster=face_poster)
+            for k in range(len(fr)):
+                if cancel is not None and cancel():
+                    raise Cancelled()
+                t1 = time.perf_counter()
+                for bi, s in enumerate(sims):
+                    if s.present[k]:
+                        w.write_skeleton(c.name, int(fr[k]), int(ts[k]), body_ids[bi],
+                                         s.positions[k], s.states[k])
+                t2 = time.perf_counter()
+                secs["write"] += t2 - t1
+                if dren is not None:
+                    d = dren.render(bc.frame(k), r_depth)
+                    t3 = time.perf_counter()
+                    secs["depth"] += t3 - t2
+                    w.write_depth(c.name, int(fr[k]), d)
+                    t2 = time.perf_counter()
+                    secs["write"] += t2 - t3
+                if cren is not None:
+                    img = cren.render(bodies_w, k, r_color)
+                    t3 = time.perf_counter()
+                    secs["color"] += t3 - t2
+                    w.write_color(c.name, int(fr[k]), img)
+                    secs["write"] += time.perf_counter() - t3
+                done += 1
+                if progress is not None and (done % 10 == 0 or done == total):
+                    progress(done / total, f"{c.name} frame {k + 1}/{len(fr)}")
+            done += n_frames - len(fr)
+    return SimInfo(folder, js.name, fps, n_frames, per_cam, warnings, secs)
+
+
+def _write_ground_truth(folder, js, mot, cams, pre, model, info, params):
+    gt = os.path.join(folder, "ground_truth")
+    os.makedirs(gt, exist_ok=True)
+    # the ground truth covers every camera's span, at the mocap rate
+    last = max(int(c["timestamps_us"][-1]) for c in info.cameras)
+    n = int(np.floor((last - T0_US) / 1e6 * mot.fps)) + 2
+    n = min(n, len(mot))
+    J = mot.joints(js)[:n]
+    ts = T0_US + np.round(np.arange(n) * 1e6 / mot.fps).astype(np.int64)
+    names = js.names
+    lines = ["frame,timestamp_us,joint,x,y,z\n"]
+    for i in range(n):
+        pre_ = f"{i},{int(ts[i])},"
+        lines.extend(f"{pre_}{names[j]},{J[i, j, 0]:.6f},{J[i, j, 1]:.6f},{J[i, j, 2]:.6f}\n"
+                     for j in range(len(names)))
+    with open(os.path.join(gt, "joints.csv"), "w", encoding="utf-8") as f:
+        f.write("".join(lines))
+    for c in info.cameras:
+        with open(os.path.join(gt, f"{c['name']}_frames.csv"), "w", encoding="utf-8") as f:
+            f.write("frame,timestamp_us,facing_deg,mirrored,present,hidden_joints,"
+                    "glitched_joints\n")
+            for k in range(len(c["frames"])):
+                f.write(f"{int(c['frames'][k])},{int(c['timestamps_us'][k])},"
+                        f"{c['facing_deg'][k]:.2f},{int(c['mirrored'][k])},"
+                        f"{int(c['present'][k])},{int(c['hidden'][k])},"
+                        f"{int(c['glitched'][k])}\n")
+    rig = dict(format="skeleton-fusion-ground-truth", version=1, joint_set=js.name,
+               mocap_fps=float(mot.fps), t0_us=T0_US, world="y up, metres, floor y = 0",
+               cameras=[c.as_dict() for c in cams], sensor_preset=preset_dict(pre),
+               sensor_model=model.as_dict(), params=params,
+               seconds={k: round(v, 3) for k, v in info.seconds.items()})
+    with open(os.path.join(gt, "rig.json"), "w", encoding="utf-8") as f:
+        json.dump(rig, f, indent=2)
+        f.write("\n")
