@@ -13,6 +13,11 @@ collection named after the take:
 - ``<camera>.bones``: a wire mesh, one edge per bone, whose vertices are hooked to the joint
   empties, so the skeleton reads as sticks while scrubbing.
 
+Names may get Blender's ``.001`` suffixes on a second import; every object carries custom
+properties ``sf_camera``, ``sf_role`` (rig / sensor / joint / bones) and, for joints,
+``sf_joint``, so code finds them without relying on names. The take collection carries
+``sf_source``, ``sf_joint_set``, ``sf_fps`` and ``sf_frame_start``.
+
 Axes. Kinect camera space is +x to the sensor's left, +y up, +z forward out of the sensor.
 Blender is Z-up; the sensor looks along Blender +Y, so an actor facing the sensor faces
 Blender -Y (the "front" view, as Blender characters face). The conversion is the proper
@@ -35,6 +40,7 @@ from bpy.props import (BoolProperty, CollectionProperty, FloatProperty, IntPrope
                        StringProperty)
 from bpy.types import Operator, OperatorFileListElement
 from bpy_extras.io_utils import ImportHelper
+from mathutils import Matrix
 
 from . import compat
 
@@ -88,6 +94,14 @@ class _Created:
         self.items.clear()
 
 
+def _tag(ob, camera, role, joint=None):
+    """Custom properties that identify what an object is, whatever Blender renamed it to."""
+    ob["sf_camera"] = camera
+    ob["sf_role"] = role
+    if joint is not None:
+        ob["sf_joint"] = joint
+
+
 def _new_empty(created, name, collection, display, size, parent=None):
     ob = created.add("objects", bpy.data.objects.new(name, None))
     ob.empty_display_type = display
@@ -131,8 +145,9 @@ def build_raw_take(context, take, *, spacing=3.0, frame_start=1, set_frame_range
                               bpy.data.collections.new(f"{top.name}.{cam.name}"))
             top.children.link(sub)
             rig = _new_empty(created, cam.name, sub, 'PLAIN_AXES', 0.2)
-            rig.matrix_world = [list(r) for r in mats[c]]   # rows, as mathutils expects
-            rig["sf_camera"] = cam.name
+            # (a plain nested list would be silently ignored here; a Matrix is taken by rows)
+            rig.matrix_world = Matrix(mats[c].tolist())
+            _tag(rig, cam.name, "rig")
 
             K = cam.depth_intrinsics
             cdata = created.add("cameras", bpy.data.cameras.new(f"{cam.name}.sensor"))
@@ -142,6 +157,7 @@ def build_raw_take(context, take, *, spacing=3.0, frame_start=1, set_frame_range
             cam_ob = created.add("objects", bpy.data.objects.new(f"{cam.name}.sensor", cdata))
             sub.objects.link(cam_ob)
             cam_ob.parent = rig
+            _tag(cam_ob, cam.name, "sensor")
             # A Blender camera looks down its -Z with +Y up: turn it to look along +Y, Z up.
             cam_ob.rotation_euler = (math.pi / 2, 0.0, 0.0)
 
@@ -149,6 +165,7 @@ def build_raw_take(context, take, *, spacing=3.0, frame_start=1, set_frame_range
             n_keys = 0
             for j, jname in enumerate(js.names):
                 ob = _new_empty(created, f"{cam.name}.{jname}", sub, 'SPHERE', 0.025, rig)
+                _tag(ob, cam.name, "joint", jname)
                 ob["state"] = 0
                 act = created.add("actions", compat.ensure_action(ob, f"{cam.name}.{jname}"))
                 for axis in range(3):
@@ -167,6 +184,7 @@ def build_raw_take(context, take, *, spacing=3.0, frame_start=1, set_frame_range
             sticks = created.add("objects", bpy.data.objects.new(f"{cam.name}.bones", mesh))
             sub.objects.link(sticks)
             sticks.parent = rig
+            _tag(sticks, cam.name, "bones")
             # Vertices sit at the origin; each hook moves its vertex onto its joint empty.
             for j, ob in enumerate(joints):
                 hook = sticks.modifiers.new(name=js.names[j], type='HOOK')

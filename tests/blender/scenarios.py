@@ -1,0 +1,561 @@
+"""Blender test scenarios, run against the extension as a user gets it.
+
+Each scenario runs in a Blender whose user folders (config, scripts, extensions) all point
+into a temporary directory, so the developer's own ~/.config/blender is never read or
+written. The extension zip (built by Blender's own ``blender_ext.py``) is installed there
+with Blender's real installer, ``bpy.ops.extensions.package_install_files``, and enabled;
+the scenarios then drive the installed add-on (``bl_ext.user_default.skeleton_fusion``)
+through its operators, never the source tree.
+
+Two ways to run them:
+
+- ``python tests/blender/scenarios.py --zip Z --work DIR [--json OUT] [NAME ...]`` with a
+  Python that has the ``bpy`` module (what ``tests/blender/test_install.py`` does, one
+  subprocess per pytest session because bpy can be imported only once per process);
+- inside a Blender binary via ``tests/blender_run.py``.
+
+A scenario passes by returning, fails by raising, and is skipped by raising ``Skip``.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import pathlib
+import sys
+import time
+import traceback
+
+HERE = pathlib.Path(__file__).resolve().parent
+ROOT = HERE.parent.parent
+PKG = "bl_ext.user_default.skeleton_fusion"
+NTU_DATA = pathlib.Path(os.environ.get("SKELETON_FUSION_DATA", ROOT.parent / "shared" / "data")) / "ntu"
+USER_DIRS = ("RESOURCES", "CONFIG", "SCRIPTS", "EXTENSIONS", "DATAFILES")
+
+
+# The documented axis conversion, written out independently of the add-on: Kinect (x left,
+# y up, z forward) -> Blender (sensor looking along +Y, Z up). A proper rotation (det +1).
+KINECT_TO_BLENDER = ((-1.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, 1.0, 0.0))
+
+
+def k2b(p):
+    import numpy as np
+    return np.asarray(p, float) @ np.array(KINECT_TO_BLENDER).T
+
+
+class Skip(Exception):
+    """The scenario cannot run here (e.g. the real data is absent)."""
+
+
+SCENARIOS = {}   # name -> function(ctx); run in this order, register_cycle last
+
+
+def scenario(fn):
+    SCENARIOS[fn.__name__] = fn
+    return fn
+
+
+def isolate(user_dir) -> dict:
+    """Point every Blender user folder into ``user_dir``. Must run before ``import bpy``."""
+    if "bpy" in sys.modules and not os.environ.get("SKELETON_FUSION_ISOLATED"):
+        raise RuntimeError("isolate() must run before bpy is imported")
+    env = {}
+    for k in USER_DIRS:
+        env[f"BLENDER_USER_{k}"] = os.path.join(os.fspath(user_dir), k.lower())
+    env["SKELETON_FUSION_ISOLATED"] = "1"
+    os.environ.update(env)
+    return env
+
+
+class Ctx:
+    """What scenarios share: bpy, the installed add-on's modules, a scratch folder."""
+
+    def __init__(self, work):
+        import bpy
+        self.bpy = bpy
+        self.work = pathlib.Path(work)
+        self.work.mkdir(parents=True, exist_ok=True)
+
+    @property
+    def addon(self):
+        return importlib.import_module(PKG)
+
+    def mod(self, name):
+        return importlib.import_module(f"{PKG}.{name}")
+
+
+def install(zip_path) -> None:
+    """Install and enable the zip with Blender's extension installer (user repository)."""
+    import bpy
+    user_ext = os.environ["BLENDER_USER_EXTENSIONS"]
+    assert bpy.utils.user_resource('EXTENSIONS').startswith(user_ext), \
+        "Blender's extension folder is not the isolated one"
+    res = bpy.ops.extensions.package_install_files(
+        repo='user_default', filepath=os.fspath(zip_path), enable_on_install=True)
+    assert res == {'FINISHED'}, f"package_install_files returned {res}"
+    assert PKG in bpy.context.preferences.addons, \
+        f"{PKG} not enabled after install: {list(bpy.context.preferences.addons.keys())}"
+
+
+# --- helpers ------------------------------------------------------------------------------
+
+def _counts(bpy) -> dict:
+    names = ("objects", "meshes", "actions", "collections", "cameras", "armatures",
+             "materials", "images")
+    return {n: len(getattr(bpy.data, n)) for n in names}
+
+
+def _close(a, b, atol, what):
+    import numpy as np
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape != b.shape:
+        raise AssertionError(f"{what}: shape {a.shape} != {b.shape}")
+    err = np.abs(a - b)
+    if not (err <= atol).all():
+        i = np.unravel_index(np.argmax(err), err.shape)
+        raise AssertionError(f"{what}: max error {err[i]:.3g} at {i} ({a[i]} vs {b[i]}), "
+                             f"tolerance {atol}")
+
+
+def _objects(collection, camera) -> dict:
+    """A camera's objects by role ('rig', 'sensor', 'bones') or joint name."""
+    out = {}
+    for o in collection.objects:
+        assert o.get("sf_camera") == camera, f"{o.name} in {collection.name} is not {camera}'s"
+        out[o["sf_joint"] if o["sf_role"] == "joint" else o["sf_role"]] = o
+    return out
+
+
+def _import(ctx, paths, **kw):
+    bpy = ctx.bpy
+    before = set(c.name for c in bpy.data.collections)
+    if len(paths) == 1:
+        res = bpy.ops.import_scene.multikinect_take(filepath=os.fspath(paths[0]), **kw)
+    else:
+        d = os.path.dirname(os.fspath(paths[0]))
+        res = bpy.ops.import_scene.multikinect_take(
+            directory=d, files=[{"name": os.path.basename(os.fspath(p))} for p in paths], **kw)
+    assert res == {'FINISHED'}, f"import returned {res}"
+    new = [c for c in bpy.data.collections if c.name not in before]
+    tops = [c for c in new if c.name in bpy.context.scene.collection.children]
+    assert len(tops) == 1, f"expected one new top-level collection, got {[c.name for c in tops]}"
+    return tops[0]
+
+
+def _check_raw_import(ctx, top, take, frame_start=1, spacing=3.0):
+    """The collection holds, per camera, a rig, a sensor, J keyed joint empties and a hooked
+    bones mesh; keys sit on every timeline frame where the camera saw the joint, with the
+    take's positions after the axis conversion; returns world positions (C, T, J, 3)."""
+    import numpy as np
+    bpy = ctx.bpy
+    compat = ctx.mod("operators.compat")
+    imp = ctx.mod("operators.import_raw")
+    js = take.joint_set
+    T = take.timeline.n_frames
+    assert top.name.startswith(take.name), f"collection {top.name!r} not named after {take.name!r}"
+    assert len(top.children) == len(take.cameras), \
+        f"{len(top.children)} camera collections for {len(take.cameras)} cameras"
+    _close(imp.KINECT_TO_BLENDER, KINECT_TO_BLENDER, 0, "the add-on's axis conversion")
+    assert abs(np.linalg.det(imp.KINECT_TO_BLENDER) - 1.0) < 1e-12, "not a proper rotation"
+    R4 = np.eye(4)
+    R4[:3, :3] = KINECT_TO_BLENDER
+    if take.calibrated:  # the sensor pose is R E R^T (see operators/import_raw.py)
+        mats = [R4 @ np.asarray(cam.extrinsics) @ R4.T for cam in take.cameras]
+    else:                # side by side along X, centred
+        n = len(take.cameras)
+        mats = [np.eye(4) for _ in range(n)]
+        for i, m in enumerate(mats):
+            m[0, 3] = (i - (n - 1) / 2.0) * spacing
+    frames = frame_start + np.arange(T)
+    world = np.full((len(take.cameras), T, len(js), 3), np.nan)
+    for c, cam in enumerate(take.cameras):
+        sub = top.children[c]
+        obs = _objects(sub, cam.name)
+        rig = obs["rig"]
+        _close(np.array(rig.matrix_world), mats[c], 1e-5, f"{cam.name} sensor matrix")
+        assert obs["sensor"].type == 'CAMERA'
+        pos, states, _ = take.aligned(c)
+        expect = k2b(pos)
+        have = ~np.isnan(pos).any(axis=2)
+        for j, jn in enumerate(js.names):
+            ob = obs[jn]
+            assert ob.parent == rig
+            act = ob.animation_data.action
+            fcs = {(f.data_path, f.array_index): f for f in compat.action_fcurves(act, ob)}
+            for axis in range(3):
+                kf, kv = compat.read_keys(fcs[("location", axis)])
+                _close(kf, frames[have[:, j]], 0, f"{cam.name}.{jn} location[{axis}] key frames")
+                _close(kv, expect[have[:, j], j, axis], 2e-6 * max(1.0, np.nanmax(np.abs(expect))),
+                       f"{cam.name}.{jn} location[{axis}] values")
+            kf, kv = compat.read_keys(fcs[('["state"]', 0)])
+            _close(kf, frames, 0, f"{cam.name}.{jn} state key frames (every timeline frame)")
+            _close(kv, states[:, j], 0, f"{cam.name}.{jn} states")
+        # World positions, evaluated by Blender (parenting + keys), at a few frames.
+        sticks = obs["bones"]
+        assert len(sticks.modifiers) == len(js) and len(sticks.data.edges) == len(js) - 1
+        for k in sorted({0, T // 2, T - 1}):
+            bpy.context.scene.frame_set(int(frames[k]))
+            dg = bpy.context.evaluated_depsgraph_get()
+            for j, jn in enumerate(js.names):
+                if have[k, j]:
+                    world[c, k, j] = np.array(obs[jn].matrix_world.translation)
+            ev = sticks.evaluated_get(dg)
+            me = ev.to_mesh()
+            vw = np.array([tuple(ev.matrix_world @ v.co) for v in me.vertices])
+            ev.to_mesh_clear()
+            ok = have[k]
+            _close(vw[ok], world[c, k][ok], 1e-5, f"{cam.name} bones mesh vertices at frame {k}")
+            want = (mats[c][:3, :3] @ expect[k].T).T + mats[c][:3, 3]
+            _close(world[c, k][ok], want[ok], 1e-5, f"{cam.name} joint world positions frame {k}")
+    return world
+
+
+def _sample(ctx, name, **kw):
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        import make_sample
+    finally:
+        sys.path.pop(0)
+    return make_sample.make_sample(ctx.work / name, **kw), make_sample
+
+
+# --- scenarios ----------------------------------------------------------------------------
+
+@scenario
+def installed(ctx):
+    """The zip installed into the isolated user folder, with its wheel, and is enabled."""
+    bpy = ctx.bpy
+    user_ext = pathlib.Path(os.environ["BLENDER_USER_EXTENSIONS"])
+    mod_file = pathlib.Path(ctx.addon.__file__).resolve()
+    assert user_ext.resolve() in mod_file.parents, f"add-on loaded from {mod_file}"
+    assert pathlib.Path(bpy.utils.user_resource('CONFIG')).resolve().is_relative_to(
+        pathlib.Path(os.environ["BLENDER_USER_CONFIG"]).resolve())
+    pkg_dir = mod_file.parent
+    for kept in ("blender_manifest.toml", "LICENSE", "fusion", "operators", "ui"):
+        assert (pkg_dir / kept).exists(), f"{kept} missing from the installed package"
+    for left_out in ("tests", "tools", "docs", "bench", "Makefile", "pytest.ini", ".venv",
+                     "requirements", "dist"):
+        assert not (pkg_dir / left_out).exists(), f"{left_out} was packaged"
+    site = user_ext / ".local" / "lib" / f"python{sys.version_info[0]}.{sys.version_info[1]}" / "site-packages"
+    assert (site / "cv2").is_dir(), f"the OpenCV wheel was not installed into {site}"
+    assert hasattr(bpy.ops.import_scene, "multikinect_take")
+    fh = getattr(bpy.types, "IO_FH_multikinect_take", None)
+    assert fh is not None, "FileHandler not registered"
+    assert fh.bl_import_operator == "import_scene.multikinect_take"
+    assert set(fh.bl_file_extensions.split(";")) == {".json", ".skeleton"}
+    assert _menu_entries(bpy) == 1
+
+
+@scenario
+def import_sample(ctx):
+    """A calibrated sample take: keys on every frame, matching the take after conversion,
+    and every camera's skeleton lands on the same world positions (the extrinsics)."""
+    import numpy as np
+    bpy = ctx.bpy
+    take_json, make_sample = _sample(ctx, "sample", frames=45, cameras=3)
+    take = ctx.mod("fusion.readers").load_take([str(take_json)])
+    top = _import(ctx, [take_json])
+    world = _check_raw_import(ctx, top, take)
+    scene = bpy.context.scene
+    assert (scene.frame_start, scene.frame_end) == (1, take.timeline.n_frames)
+    assert scene.render.fps == 30
+    # All cameras saw the same actor: their world positions must agree, and equal the
+    # sample's own motion turned into Blender axes (frame k of every camera is motion row k).
+    W = make_sample.world_motion(45, 30.0)
+    imp = ctx.mod("operators.import_raw")
+    for k in sorted({0, 22, 44}):
+        for c in range(len(take.cameras)):
+            ok = ~np.isnan(world[c, k]).any(axis=1)
+            _close(world[c, k][ok], k2b(W[k])[ok], 1e-5,
+                   f"camera {c} world vs the sample's motion at frame {k}")
+    # Blender Z-up: the head is above the hips, the feet near the floor.
+    js = take.joint_set
+    assert world[0, 0, js.index["Head"], 2] > world[0, 0, js.index["HipCenter"], 2] + 0.5
+    assert abs(world[0, 0, js.index["FootLeft"], 2]) < 0.1
+
+
+@scenario
+def import_uncalibrated(ctx):
+    """Without extrinsics the sensors stand side by side; a second import of the same take
+    goes into a second collection and leaves the first alone."""
+    import numpy as np
+    take_json, _ = _sample(ctx, "uncal", frames=20, cameras=2, extrinsics=False)
+    take = ctx.mod("fusion.readers").load_take([str(take_json)])
+    assert not take.calibrated
+    top = _import(ctx, [take_json], spacing=2.0, frame_start=10)
+    _check_raw_import(ctx, top, take, frame_start=10, spacing=2.0)
+    xs = [_objects(top.children[c], cam.name)["rig"].matrix_world.translation.x
+          for c, cam in enumerate(take.cameras)]
+    _close(xs, [-1.0, 1.0], 1e-6, "side-by-side sensor x")
+    n_before = len(ctx.bpy.data.objects)
+    top2 = _import(ctx, [take_json])
+    assert top2.name != top.name and len(ctx.bpy.data.objects) > n_before
+    assert ctx.bpy.context.scene.frame_start == 1
+
+
+def _ntu_file(name):
+    p = NTU_DATA / name
+    if not p.is_file():
+        raise Skip(f"real NTU data {p} is absent")
+    return p
+
+
+def _parse_ntu(path):
+    """The file's own numbers: per body id, {frame: (25, 3) xyz, (25,) state}."""
+    import numpy as np
+    lines = path.read_text().split("\n")
+    n, i = int(lines[0]), 1
+    bodies = {}
+    for f in range(n):
+        nb = int(lines[i]); i += 1
+        for _ in range(nb):
+            bid = int(lines[i].split()[0]); i += 1
+            nj = int(lines[i]); i += 1
+            rows = np.array([[float(v) for v in lines[i + r].split()] for r in range(nj)])
+            i += nj
+            bodies.setdefault(bid, {})[f] = (rows[:, 0:3], rows[:, 11].astype(int))
+    return n, bodies
+
+
+def _check_ntu(ctx, path):
+    import numpy as np
+    n, bodies = _parse_ntu(path)
+    take = ctx.mod("fusion.readers").load_take([str(path)])
+    assert take.joint_set.name == "kinect_v2" and len(take.cameras) == 1
+    assert take.timeline.n_frames == n, f"timeline {take.timeline.n_frames} frames, file {n}"
+    # The actor: the body tracked in most frames (ties: lower id).
+    tracked = {b: sum(1 for xyz, st in fr.values() if (st == 2).any()) for b, fr in bodies.items()}
+    actor = sorted(tracked, key=lambda b: (-tracked[b], b))[0]
+    top = _import(ctx, [path])
+    _check_raw_import(ctx, top, take)
+    imp = ctx.mod("operators.import_raw")
+    compat = ctx.mod("operators.compat")
+    cam = take.cameras[0]
+    obs = _objects(top.children[0], cam.name)
+    checked = 0
+    for j, jn in enumerate(take.joint_set.names):
+        ob = obs[jn]
+        fcs = {(f.data_path, f.array_index): f
+               for f in compat.action_fcurves(ob.animation_data.action, ob)}
+        keyed = [dict(zip(*compat.read_keys(fcs[("location", a)]))) for a in range(3)]
+        for f, (xyz, st) in bodies[actor].items():
+            if st[j] == 2:  # the file's own tracked joint must be keyed at its value
+                got = [keyed[a].get(float(1 + f)) for a in range(3)]
+                assert None not in got, f"{jn} frame {f}: tracked in the file but not keyed"
+                _close(got, k2b(xyz[j]), 2e-6, f"{path.name} {jn} frame {f}")
+                checked += 1
+    assert checked > 0.5 * n * 25, f"only {checked} tracked joints compared"
+
+
+@scenario
+def import_ntu(ctx):
+    """A real NTU RGB+D file (one body): keys match the file's own x, y, z."""
+    _check_ntu(ctx, _ntu_file("S001C001P001R001A011.skeleton"))
+
+
+@scenario
+def import_ntu_two_bodies(ctx):
+    """A real NTU file with two bodies: the actor (tracked in most frames) is imported."""
+    _check_ntu(ctx, _ntu_file("S001C003P008R002A058.skeleton"))
+
+
+def _corrupt_inputs(ctx):
+    """(label, paths) of bad takes: each must fail with the reader's own message."""
+    import shutil
+    out = []
+    take_json, _ = _sample(ctx, "bad_joint", frames=5, cameras=2)
+    csv = take_json.parent / "east" / "skeleton.csv"
+    text = csv.read_text()
+    assert ",ElbowLeft," in text
+    csv.write_text(text.replace(",ElbowLeft,", ",Elbow_Left,", 1))
+    out.append(("unknown joint name in a CSV", [take_json]))
+    take_json2, _ = _sample(ctx, "bad_manifest", frames=5, cameras=1)
+    take_json2.write_text(take_json2.read_text().replace('"version": 1', '"version": 7'))
+    out.append(("wrong format version", [take_json2]))
+    take_json3, _ = _sample(ctx, "escape", frames=5, cameras=1)
+    take_json3.write_text(take_json3.read_text().replace('"north/skeleton.csv"',
+                                                         '"../escape/north/skeleton.csv"'))
+    out.append(("a path leaving the take folder", [take_json3]))
+    src = NTU_DATA / "S002C001P003R001A003.skeleton"
+    if src.is_file():
+        bad = ctx.work / "truncated" / src.name
+        bad.parent.mkdir(parents=True, exist_ok=True)
+        lines = src.read_text().split("\n")
+        bad.write_text("\n".join(lines[:len(lines) // 2]))  # ends mid-frame
+        out.append(("a truncated NTU file", [bad]))
+        junk = ctx.work / "junk" / "S009C002P001R001A001.skeleton"
+        junk.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, junk)
+        with open(junk, "r+b") as f:
+            f.seek(200)
+            f.write(b"\x00garbage\xff")
+        out.append(("binary junk inside an NTU file", [junk]))
+    return out
+
+
+@scenario
+def corrupt_take_untouched(ctx):
+    """A corrupt take: the operator fails with the reader's message, bpy.data is unchanged."""
+    bpy = ctx.bpy
+    TakeError = ctx.mod("fusion.errors").TakeError
+    load_take = ctx.mod("fusion.readers").load_take
+    scene = bpy.context.scene
+    for label, paths in _corrupt_inputs(ctx):
+        try:
+            load_take([str(p) for p in paths])
+        except TakeError as e:
+            expected = str(e)
+        else:
+            raise AssertionError(f"{label}: the reader accepted it")
+        before = _counts(bpy)
+        frame_range = (scene.frame_start, scene.frame_end)
+        try:
+            _import(ctx, paths)
+        except RuntimeError as e:  # bpy.ops raises the operator's ERROR report
+            msg = str(e)
+        else:
+            raise AssertionError(f"{label}: the import succeeded")
+        assert expected in msg, f"{label}: reported {msg!r}, expected the reader's {expected!r}"
+        assert "Traceback" not in msg, f"{label}: a traceback was reported: {msg}"
+        assert _counts(bpy) == before, f"{label}: bpy.data changed {before} -> {_counts(bpy)}"
+        assert (scene.frame_start, scene.frame_end) == frame_range
+
+
+@scenario
+def failure_midway_removes_everything(ctx):
+    """An error while the scene is being written removes every datablock made so far."""
+    bpy = ctx.bpy
+    imp = ctx.mod("operators.import_raw")
+    take_json, _ = _sample(ctx, "midway", frames=10, cameras=2)
+    take = ctx.mod("fusion.readers").load_take([str(take_json)])
+    before = _counts(bpy)
+
+    class Boom(Exception):
+        pass
+
+    def progress(step):
+        if step == 27:  # second camera, a few joints in
+            raise Boom()
+    try:
+        imp.build_raw_take(bpy.context, take, progress=progress)
+    except Boom:
+        pass
+    else:
+        raise AssertionError("the injected failure did not propagate")
+    assert _counts(bpy) == before, f"left behind: {before} -> {_counts(bpy)}"
+
+
+def _menu_entries(bpy) -> int:
+    funcs = bpy.types.TOPBAR_MT_file_import._dyn_ui_initialize()
+    return sum(1 for f in funcs if getattr(f, "__module__", "").startswith(PKG))
+
+
+def _leftovers(bpy) -> dict:
+    """Everything of the add-on still registered anywhere."""
+    handlers = sum(1 for name in dir(bpy.app.handlers) if not name.startswith("_")
+                   for h in (getattr(bpy.app.handlers, name) if isinstance(
+                       getattr(bpy.app.handlers, name), list) else [])
+                   if getattr(h, "__module__", "").startswith(PKG))
+    types = sorted(n for n in dir(bpy.types)
+                   if getattr(getattr(bpy.types, n), "__module__", "").startswith(PKG))
+    return {"menu": _menu_entries(bpy), "handlers": handlers, "types": types}
+
+
+def _rna_props(bpy) -> dict:
+    owners = ("Scene", "Object", "WindowManager", "Collection", "Armature", "Action",
+              "PoseBone", "Bone", "ViewLayer", "Preferences")
+    return {o: sorted(getattr(bpy.types, o).bl_rna.properties.keys()) for o in owners}
+
+
+@scenario
+def register_cycle(ctx):
+    """Disable / enable / disable / enable through addon_utils: nothing is left behind and
+    nothing is registered twice."""
+    import addon_utils
+    bpy = ctx.bpy
+    on = _leftovers(bpy)
+    assert on["menu"] == 1 and "IMPORT_SCENE_OT_multikinect_take" in on["types"], on
+    props_on = _rna_props(bpy)
+    addon_utils.disable(PKG, default_set=True)
+    off = _leftovers(bpy)
+    assert off == {"menu": 0, "handlers": 0, "types": []}, f"left after disable: {off}"
+    props_off = _rna_props(bpy)
+    for _ in range(2):
+        addon_utils.enable(PKG, default_set=True)
+        assert _leftovers(bpy) == on, f"after re-enable: {_leftovers(bpy)} vs {on}"
+        assert _rna_props(bpy) == props_on
+        addon_utils.disable(PKG, default_set=True)
+        assert _leftovers(bpy) == off, f"after disable: {_leftovers(bpy)}"
+        assert _rna_props(bpy) == props_off, "properties left behind after disable"
+    # The module's own register/unregister, called directly, are symmetric too.
+    addon_utils.enable(PKG, default_set=True)
+    mod = ctx.addon
+    mod.unregister()
+    assert _leftovers(bpy) == off
+    mod.register()
+    assert _leftovers(bpy) == on
+    # And the operator still works after all that.
+    take_json, _ = _sample(ctx, "after_cycle", frames=5, cameras=1)
+    _import(ctx, [take_json])
+
+
+# --- running ------------------------------------------------------------------------------
+
+def run(zip_path, work, names=None) -> list:
+    """Install ``zip_path`` and run the named scenarios (all by default), in order."""
+    ctx = Ctx(work)
+    results = []
+    t = time.perf_counter()
+    try:
+        install(zip_path)
+        results.append({"name": "install", "status": "pass", "message": "",
+                        "seconds": round(time.perf_counter() - t, 3)})
+    except Exception as e:  # nothing else can run
+        results.append({"name": "install", "status": "fail", "seconds": 0.0,
+                        "message": f"{type(e).__name__}: {e}\n{traceback.format_exc()}"})
+        return results
+    for name in names or list(SCENARIOS):
+        t = time.perf_counter()
+        try:
+            SCENARIOS[name](ctx)
+            status, msg = "pass", ""
+        except Skip as e:
+            status, msg = "skip", str(e)
+        except Exception as e:
+            status, msg = "fail", f"{type(e).__name__}: {e}\n{traceback.format_exc()}"
+        results.append({"name": name, "status": status, "message": msg,
+                        "seconds": round(time.perf_counter() - t, 3)})
+    return results
+
+
+def report(results, stream=sys.stdout) -> bool:
+    ok = True
+    for r in results:
+        print(f"{r['status'].upper():4s} {r['name']} ({r['seconds']:.2f} s)", file=stream)
+        if r["status"] != "pass" and r["message"]:
+            print("     " + r["message"].replace("\n", "\n     "), file=stream)
+        ok &= r["status"] != "fail"
+    return ok
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--zip", required=True, help="the built extension zip")
+    p.add_argument("--work", required=True, help="scratch folder (user dirs, sample takes)")
+    p.add_argument("--json", help="write the results here as JSON")
+    p.add_argument("names", nargs="*", help=f"scenarios (default: all: {', '.join(SCENARIOS)})")
+    a = p.parse_args(argv)
+    unknown = [n for n in a.names if n not in SCENARIOS]
+    if unknown:
+        p.error(f"unknown scenarios {unknown}")
+    work = pathlib.Path(a.work)
+    isolate(work / "user")
+    results = run(a.zip, work / "scratch", a.names)
+    if a.json:
+        pathlib.Path(a.json).write_text(json.dumps(results, indent=1))
+    return 0 if report(results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
