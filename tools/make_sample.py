@@ -25,18 +25,19 @@ from fusion.joints import get_joint_set  # noqa: E402
 from fusion.writer import TakeWriter  # noqa: E402
 
 # Rest pose, world metres, y up, actor facing -z (towards camera 0 at z = -2.5).
-# x is the actor's left (the actor faces -z, so its left is +x in this right-handed frame).
+# Right-handed: facing -z with +y up, the actor's right is +x and its left -x (as in Kinect
+# camera space, where +x is the sensor's left = the right of an actor facing the sensor).
 REST = {
     "HipCenter": (0.0, 0.95, 0.0), "Spine": (0.0, 1.15, 0.0),
     "ShoulderCenter": (0.0, 1.42, 0.0), "Head": (0.0, 1.62, 0.0),
-    "ShoulderLeft": (0.19, 1.38, 0.0), "ElbowLeft": (0.22, 1.10, 0.0),
-    "WristLeft": (0.23, 0.86, 0.0), "HandLeft": (0.23, 0.78, 0.0),
-    "ShoulderRight": (-0.19, 1.38, 0.0), "ElbowRight": (-0.22, 1.10, 0.0),
-    "WristRight": (-0.23, 0.86, 0.0), "HandRight": (-0.23, 0.78, 0.0),
-    "HipLeft": (0.09, 0.90, 0.0), "KneeLeft": (0.10, 0.50, 0.0),
-    "AnkleLeft": (0.10, 0.08, 0.0), "FootLeft": (0.10, 0.03, -0.10),
-    "HipRight": (-0.09, 0.90, 0.0), "KneeRight": (-0.10, 0.50, 0.0),
-    "AnkleRight": (-0.10, 0.08, 0.0), "FootRight": (-0.10, 0.03, -0.10),
+    "ShoulderLeft": (-0.19, 1.38, 0.0), "ElbowLeft": (-0.22, 1.10, 0.0),
+    "WristLeft": (-0.23, 0.86, 0.0), "HandLeft": (-0.23, 0.78, 0.0),
+    "ShoulderRight": (0.19, 1.38, 0.0), "ElbowRight": (0.22, 1.10, 0.0),
+    "WristRight": (0.23, 0.86, 0.0), "HandRight": (0.23, 0.78, 0.0),
+    "HipLeft": (-0.09, 0.90, 0.0), "KneeLeft": (-0.10, 0.50, 0.0),
+    "AnkleLeft": (-0.10, 0.08, 0.0), "FootLeft": (-0.10, 0.03, -0.10),
+    "HipRight": (0.09, 0.90, 0.0), "KneeRight": (0.10, 0.50, 0.0),
+    "AnkleRight": (0.10, 0.08, 0.0), "FootRight": (0.10, 0.03, -0.10),
 }
 
 

@@ -273,6 +273,11 @@ def import_sample(ctx):
     js = take.joint_set
     assert world[0, 0, js.index["Head"], 2] > world[0, 0, js.index["HipCenter"], 2] + 0.5
     assert abs(world[0, 0, js.index["FootLeft"], 2]) < 0.1
+    # Facing Blender -Y (toes ahead of the ankles) with the actor's left at +X, as Blender
+    # characters stand: a rotation keeps left and right, a mirror would swap them.
+    ix = js.index
+    assert world[0, 0, ix["FootLeft"], 1] < world[0, 0, ix["AnkleLeft"], 1] - 0.05
+    assert world[0, 0, ix["ShoulderLeft"], 0] > world[0, 0, ix["ShoulderRight"], 0] + 0.3
 
 
 @scenario
@@ -346,12 +351,28 @@ def _check_ntu(ctx, path):
                 _close(got, k2b(xyz[j]), 2e-6, f"{path.name} {jn} frame {f}")
                 checked += 1
     assert checked > 0.5 * n * 25, f"only {checked} tracked joints compared"
+    return take, top
+
+
+def _front_facing_left_is_plus_x(ctx, take, top):
+    """An actor facing the sensor (NTU camera 1 is the frontal one): in Blender the actor's
+    left shoulder is at +X of the right one, as for any Blender character facing -Y."""
+    import numpy as np
+    obs = _objects(top.children[0], take.cameras[0].name)
+    ctx.bpy.context.scene.frame_set(1)
+    lx = obs["ShoulderLeft"].matrix_world.translation.x
+    rx = obs["ShoulderRight"].matrix_world.translation.x
+    assert lx > rx + 0.1, f"ShoulderLeft x {lx:.3f} not right of ShoulderRight x {rx:.3f}"
+    head_y = obs["Head"].matrix_world.translation.y
+    assert head_y > 1.0, "the actor should stand in front of the sensor, along +Y"
+    assert np.isfinite(head_y)
 
 
 @scenario
 def import_ntu(ctx):
     """A real NTU RGB+D file (one body): keys match the file's own x, y, z."""
-    _check_ntu(ctx, _ntu_file("S001C001P001R001A011.skeleton"))
+    take, top = _check_ntu(ctx, _ntu_file("S001C001P001R001A011.skeleton"))
+    _front_facing_left_is_plus_x(ctx, take, top)
 
 
 @scenario
