@@ -242,6 +242,12 @@ def _parse_chunk(chunk: bytes, line0: int, path, js: JointSet):
         k = int(bad[0])
         raise TakeError(f"{int(commas[k]) + 1} columns, expected 8 "
                         f"({','.join(CSV_COLUMNS)})", path, f"line {line0 + k}")
+    # Lines whose x,y,z are all empty hold ",,,," (joint and state are never empty in a
+    # valid row); find them with array ops, then let the float parser see "nan" there.
+    c = b == 44
+    quad = np.flatnonzero(c[:-3] & c[1:-2] & c[2:-1] & c[3:]) if len(b) > 3 else []
+    empty_line = np.zeros(len(starts), bool)
+    empty_line[np.searchsorted(ends, quad)] = True
     try:
         text = chunk.decode("utf-8")
     except UnicodeDecodeError as e:
@@ -252,6 +258,8 @@ def _parse_chunk(chunk: bytes, line0: int, path, js: JointSet):
         text = "\n".join(t for t in text.split("\n") if t)  # rare: drop blank lines
         text += "\n"
     line_no = line0 + np.flatnonzero(lines_ok)
+    empty_line = empty_line[lines_ok]
+    text = text.replace(",,,,", ",nan,nan,nan,")
     n = int(lines_ok.sum())
     if n == 0:
         return None, line_no, blank
@@ -285,32 +293,28 @@ def _parse_chunk(chunk: bytes, line0: int, path, js: JointSet):
         raise TakeError(f"joint {cols[3][r]!r} is not a {js.name} joint (expected one of: "
                         f"{', '.join(js.names)})", path, f"line {int(line_no[r])}")
     xyz = np.empty((n, 3), np.float64)
-    empty = np.zeros((n, 3), bool)
     for a in range(3):
         col = cols[4 + a]
         try:
-            v = np.array([t or "nan" for t in col], dtype=np.float64)
+            xyz[:, a] = np.array(col, dtype=np.float64)
         except ValueError:
-            r, t = _bad_token([t or "nan" for t in col], float, line0)
-            raise TakeError(f"{'xyz'[a]} is {t!r}, expected a number or empty", path,
-                            f"line {int(line_no[r])}") from None
-        nf = np.flatnonzero(~np.isfinite(v))
-        for r in nf:   # only the non-finite entries: were they really empty cells?
-            if col[r] != "":
-                raise TakeError(f"{'xyz'[a]} is {col[r]!r}, expected a finite number or "
-                                f"empty", path, f"line {int(line_no[r])}")
-            empty[r, a] = True
-        if np.abs(v[np.isfinite(v)]).max(initial=0) > 1000:
-            r = int(np.flatnonzero(np.abs(np.nan_to_num(v)) > 1000)[0])
-            raise TakeError(f"{'xyz'[a]} is {v[r]}, more than 1 km; expected metres",
-                            path, f"line {int(line_no[r])}")
-        xyz[:, a] = v
-    some = empty.any(axis=1)
-    partial = np.flatnonzero(some & ~empty.all(axis=1))
-    if partial.size:
-        raise TakeError("x, y, z must be all empty or all numbers", path,
-                        f"line {int(line_no[partial[0]])}")
-    wrong = np.flatnonzero(some & (state != 0))
+            r, t = _bad_token(col, float, line0)
+            msg = ("x, y, z must be all empty or all numbers" if t == "" else
+                   f"{'xyz'[a]} is {t!r}, expected a number or empty")
+            raise TakeError(msg, path, f"line {int(line_no[r])}") from None
+    nonfinite = ~np.isfinite(xyz).all(axis=1)
+    mismatch = np.flatnonzero(nonfinite != empty_line)
+    if mismatch.size:
+        r = int(mismatch[0])
+        raise TakeError(f"x, y, z are {cols[4][r]!r}, {cols[5][r]!r}, {cols[6][r]!r}; "
+                        f"expected finite numbers, or all three empty", path,
+                        f"line {int(line_no[r])}")
+    far = np.flatnonzero(np.abs(np.where(nonfinite[:, None], 0, xyz)).max(axis=1) > 1000)
+    if far.size:
+        r = int(far[0])
+        raise TakeError(f"position {xyz[r].tolist()} is more than 1 km away; expected "
+                        f"metres", path, f"line {int(line_no[r])}")
+    wrong = np.flatnonzero(empty_line & (state != 0))
     if wrong.size:
         r = int(wrong[0])
         raise TakeError(f"x, y, z are empty but state is {int(state[r])}; empty positions "
