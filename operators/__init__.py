@@ -4,9 +4,15 @@
 functions appended to File > Import.
 """
 from . import import_raw
+from . import import_fused, refuse, overrides
 
 classes = (
     *import_raw.classes,
+    *import_fused.classes,
+    *refuse.classes,
+    *overrides.classes,
 )
 
-menu_import = (import_raw.menu_func_import,)
+# One File > Import entry for takes: the fused import (its "Raw Skeletons Only" option runs
+# import_raw's operator, which stays registered for scripts).
+menu_import = (import_fused.menu_func_import,)

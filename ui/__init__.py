@@ -3,19 +3,26 @@
 ``classes`` are registered after the operators; ``register()`` / ``unregister()`` add and
 remove the RNA properties the panels use, so an unregister leaves nothing behind.
 """
+import bpy
 
-classes = ()
+from . import props, lists, panel
+
+classes = (*props.classes, *lists.classes, *panel.classes)
 
 # (owner type, attribute name, property factory) for every property this package adds.
-PROPERTIES = ()
+PROPERTIES = (
+    (bpy.types.Object, "skeleton_fusion", props.settings_pointer),
+)
 
 
 def register():
     for owner, attr, make in PROPERTIES:
         setattr(owner, attr, make())
+    props.register_handlers()
 
 
 def unregister():
+    props.unregister_handlers()
     for owner, attr, _make in reversed(PROPERTIES):
         if hasattr(owner, attr):
             delattr(owner, attr)

@@ -1,0 +1,182 @@
+"""3D View > Sidebar > Mocap: the active fused take, its parameters, the per-frame overrides
+and, at the current frame, each joint's chosen sensor and score terms. Drawing only."""
+import bpy
+from bpy.types import Panel
+
+TERMS = ("R", "O", "D", "F", "S")
+
+
+def _take(context):
+    from ..operators.refuse import fused_armature
+    return fused_armature(context)
+
+
+class _MocapPanel:
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "Mocap"
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None
+
+
+class SKELETON_FUSION_PT_take(_MocapPanel, Panel):
+    bl_idname = "SKELETON_FUSION_PT_take"
+    bl_label = "Skeleton Fusion"
+
+    def draw(self, context):
+        layout = self.layout
+        ob = _take(context)
+        if ob is None:
+            layout.label(text="No fused take in the scene", icon='INFO')
+            layout.operator("import_scene.multikinect_fused", icon='IMPORT')
+            return
+        s = ob.skeleton_fusion
+        col = layout.column(align=True)
+        col.label(text=f"{s.take_name}  ({ob.name})", icon='ARMATURE_DATA')
+        col.label(text=f"{s.joint_set}, {s.n_frames} frames at {s.fps:g} fps, "
+                       f"from frame {s.frame_start}")
+        layout.template_list("SKELETON_FUSION_UL_sensors", "", s, "sensors", s,
+                             "sensors_index", rows=2)
+        box = layout.box()
+        box.label(text=f"Registration: {s.residuals_text}")
+        if s.last_fuse:
+            box.label(text=s.last_fuse, icon='TIME')
+        if s.warnings_text:
+            for line in s.warnings_text.splitlines()[:6]:
+                box.label(text=line, icon='ERROR')
+
+
+class SKELETON_FUSION_PT_params(_MocapPanel, Panel):
+    bl_idname = "SKELETON_FUSION_PT_params"
+    bl_label = "Parameters"
+    bl_parent_id = "SKELETON_FUSION_PT_take"
+
+    @classmethod
+    def poll(cls, context):
+        return _take(context) is not None
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        s = _take(context).skeleton_fusion
+        layout.prop(s, "preset")
+        layout.prop(s, "method")
+        col = layout.column(align=True)
+        col.prop(s, "sigma")
+        col.prop(s, "rho")
+        col = layout.column(align=True)
+        col.prop(s, "min_motion_m")
+        col.prop(s, "occlusion_tol_m")
+        col.prop(s, "face_gap_frames")
+        col.prop(s, "face_max_dist")
+        col.prop(s, "registration_min_s1")
+        col.prop(s, "tie_eps")
+        layout.operator("skeleton_fusion.refuse", icon='FILE_REFRESH')
+
+
+class SKELETON_FUSION_PT_overrides(_MocapPanel, Panel):
+    bl_idname = "SKELETON_FUSION_PT_overrides"
+    bl_label = "Overrides"
+    bl_parent_id = "SKELETON_FUSION_PT_take"
+
+    @classmethod
+    def poll(cls, context):
+        return _take(context) is not None
+
+    def draw(self, context):
+        layout = self.layout
+        s = _take(context).skeleton_fusion
+        row = layout.row()
+        row.template_list("SKELETON_FUSION_UL_overrides", "", s, "overrides", s,
+                          "overrides_index", rows=3)
+        col = row.column(align=True)
+        op = col.operator("skeleton_fusion.override_add", text="", icon='ADD')
+        op.range = 'FRAME'
+        op = col.operator("skeleton_fusion.override_add", text="", icon='KEYFRAME')
+        op.range = 'KEYS'
+        col.operator("skeleton_fusion.override_remove", text="", icon='REMOVE')
+        if 0 <= s.overrides_index < len(s.overrides):
+            r = s.overrides[s.overrides_index]
+            box = layout.box()
+            box.use_property_split = True
+            row = box.row(align=True)
+            row.prop(r, "first")
+            row.prop(r, "last")
+            box.prop(r, "sensor")
+            box.prop(r, "mode")
+            box.prop(r, "scope")
+            if r.scope == 'GROUP':
+                box.prop(r, "group")
+            elif r.scope in ('JOINT', 'LIST'):
+                box.prop(r, "joint")
+        layout.operator("skeleton_fusion.refuse", icon='FILE_REFRESH')
+
+
+class SKELETON_FUSION_PT_frame(_MocapPanel, Panel):
+    bl_idname = "SKELETON_FUSION_PT_frame"
+    bl_label = "Current Frame"
+    bl_parent_id = "SKELETON_FUSION_PT_take"
+
+    @classmethod
+    def poll(cls, context):
+        return _take(context) is not None
+
+    def draw(self, context):
+        import json
+
+        from ..operators import bake, import_fused
+        layout = self.layout
+        ob = _take(context)
+        s = ob.skeleton_fusion
+        frame = context.scene.frame_current
+        src = bake.source_at(ob, frame)
+        if src is None:
+            layout.label(text=f"Frame {frame} is outside the take", icon='INFO')
+            return
+        t = frame - s.frame_start
+        sensors = list(ob.get("sf_sensors", []))
+        names = list(ob.get("sf_joint_names", []))
+        entry = import_fused.CACHE.get(import_fused.cache_key(json.loads(s.source or "[]")))
+        result = entry["result"] if entry else None
+        if result is not None and list(result.sensor_names) != sensors:
+            result = None
+        active = ob.data.bones.active
+        layout.prop(s, "show_all_terms")
+        show = names if s.show_all_terms or active is None else [active.name]
+        if result is None:
+            layout.label(text="Score terms: Re-fuse to rebuild the evidence cache",
+                         icon='INFO')
+        for n in show:
+            if n not in names:
+                continue
+            j = names.index(n)
+            code = int(src[j])
+            label = sensors[code] if code >= 0 else ("blend" if code == -2 else "none")
+            box = layout.box()
+            box.label(text=f"{n}: {label}", icon='BONE_DATA')
+            if result is None:
+                continue
+            grid = box.grid_flow(row_major=True, columns=len(TERMS) + 1, align=True)
+            grid.label(text="")
+            for k in TERMS:
+                grid.label(text=k)
+            for c, cname in enumerate(sensors):
+                grid.label(text=("> " if c == code else "") + cname)
+                for k in TERMS:
+                    v = float(result.terms[k][c, t, j])
+                    grid.label(text="-" if v != v else f"{v:.2f}")
+        if not s.show_all_terms:
+            col = layout.column(align=True)
+            col.label(text="Sources at this frame:")
+            flow = col.grid_flow(columns=2, align=True)
+            for j, n in enumerate(names):
+                code = int(src[j])
+                flow.label(text=f"{n}: " + (sensors[code] if code >= 0 else
+                                            ("blend" if code == -2 else "none")))
+
+
+classes = (SKELETON_FUSION_PT_take, SKELETON_FUSION_PT_params, SKELETON_FUSION_PT_overrides,
+           SKELETON_FUSION_PT_frame)

@@ -1,0 +1,198 @@
+"""Properties the Mocap panel edits, stored in the .blend on the fused armature object.
+
+``Object.skeleton_fusion`` (:class:`SF_TakeSettings`) holds the take's identity and summary,
+the fusion parameters and the per-frame override rules, so they survive save/reload and the
+next Re-fuse applies them. No computation here: operators/refuse.py turns these into
+``fusion.params.FusionParams``.
+"""
+from __future__ import annotations
+
+import bpy
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
+                       IntProperty, PointerProperty, StringProperty)
+from bpy.types import PropertyGroup
+
+from ..fusion.joints import GROUPS, JOINT_SETS
+from ..fusion.params import FusionParams, PRESETS
+
+_D = FusionParams()
+
+METHOD_ITEMS = [
+    ("paper", "Paper", "The paper's method: face gating, scores R+O+D+F, per-joint choice of "
+                       "the best faced sensor"),
+    ("average", "Average", "Baseline: the average of every sensor that tracked the joint"),
+]
+PRESET_ITEMS = [(k, k.title(), f"Start from the '{k}' parameter preset "
+                 f"({', '.join(f'{a}={b}' for a, b in v.items()) or 'the spec defaults'})")
+                for k, v in PRESETS.items()]
+GROUP_ITEMS = [(g, g.replace("_", " ").title(), f"The joints of the {g.replace('_', ' ')} group")
+               for g in GROUPS]
+JOINT_SET_ITEMS = [("AUTO", "Auto", "Use the joint set the take declares")] + [
+    (k, k, f"Expect the {k} joint set ({len(v)} joints); another one is an error")
+    for k, v in JOINT_SETS.items()]
+
+
+def _owner_settings(context):
+    ob = getattr(context, "active_object", None)
+    if ob is not None and ob.skeleton_fusion.is_take:
+        return ob.skeleton_fusion
+    return None
+
+
+def _search_sensor(self, context, edit_text):
+    s = _owner_settings(context)
+    names = [x.name for x in s.sensors] if s else []
+    return [n for n in names if edit_text.lower() in n.lower()] or names
+
+
+def _search_joint(self, context, edit_text):
+    s = _owner_settings(context)
+    js = JOINT_SETS.get(s.joint_set) if s else None
+    names = list(js.names) if js else []
+    return [n for n in names if edit_text.lower() in n.lower()] or names
+
+
+def _search_kw(fn):
+    # StringProperty(search=...) exists since Blender 3.3; keep the add-on loadable anyway
+    return {"search": fn} if bpy.app.version >= (3, 3, 0) else {}
+
+
+class SF_OverrideRule(PropertyGroup):
+    """Force or exclude one sensor for some joints over a range of scene frames."""
+    enabled: BoolProperty(name="Enabled", default=True,
+                          description="Apply this rule on the next Re-fuse")
+    first: IntProperty(name="First", default=1,
+                       description="First scene frame of the rule (inclusive)")
+    last: IntProperty(name="Last", default=1,
+                      description="Last scene frame of the rule (inclusive)")
+    sensor: StringProperty(name="Sensor", default="",
+                           description="The sensor (camera name) the rule forces or excludes",
+                           **_search_kw(_search_sensor))
+    mode: EnumProperty(name="Mode", default="force", items=[
+        ("force", "Force", "Take these joints from this sensor in these frames"),
+        ("exclude", "Exclude", "Never take these joints from this sensor in these frames")],
+        description="Force the sensor, or exclude it from the choice")
+    scope: EnumProperty(name="Joints", default="ALL", items=[
+        ("ALL", "All", "Every joint"),
+        ("GROUP", "Group", "The joints of one group (torso, head, an arm or a leg)"),
+        ("JOINT", "Joint", "One joint"),
+        ("LIST", "Bones", "The joints listed (the bones selected when the rule was added)")],
+        description="Which joints the rule applies to")
+    group: EnumProperty(name="Group", items=GROUP_ITEMS, default=GROUPS[0],
+                        description="Joint group the rule applies to")
+    joint: StringProperty(name="Joint", default="",
+                          description="Joint the rule applies to (for 'Joint'), or a comma "
+                                      "separated list of joints (for 'Bones')",
+                          **_search_kw(_search_joint))
+
+
+class SF_Sensor(PropertyGroup):
+    """One sensor of the take, with whether the fusion uses it."""
+    use: BoolProperty(name="Use", default=True,
+                      description="Use this sensor in the fusion (Re-fuse to apply)")
+    palette: StringProperty(name="Colour", default="",
+                            description="Bone colour set used for joints from this sensor")
+    coverage: FloatProperty(name="Faced", default=0.0, subtype='FACTOR', min=0.0, max=1.0,
+                            description="Fraction of frames in which the actor faced this "
+                                        "sensor (a fusion candidate)")
+
+
+def _apply_preset(self, context):
+    values = dict(vars(_D))
+    values.update(PRESETS.get(self.preset, {}))
+    for name in PRESET_FIELDS:
+        setattr(self, name, values[name])
+
+
+# Parameters the panel edits, with their FusionParams field names.
+PRESET_FIELDS = ("sigma", "rho", "min_motion_m", "occlusion_tol_m", "face_gap_frames",
+                 "face_max_dist", "registration_min_s1", "tie_eps")
+
+
+class SF_TakeSettings(PropertyGroup):
+    """A fused take: what was imported, and the parameters of its next Re-fuse."""
+    is_take: BoolProperty(name="Fused Take", default=False, options={'HIDDEN'},
+                          description="This armature was made by Skeleton Fusion")
+    take_name: StringProperty(name="Take", description="Name of the imported take")
+    source: StringProperty(name="Source", subtype='NONE',
+                           description="The take's files (JSON list), used to fuse again when "
+                                       "the cached evidence is gone (after a reload)")
+    joint_set: StringProperty(name="Joint Set", description="The take's joint set")
+    fps: FloatProperty(name="FPS", default=30.0, description="The take's nominal frame rate")
+    n_frames: IntProperty(name="Frames", description="Frames on the take's timeline")
+    frame_start: IntProperty(name="Start Frame", default=1,
+                             description="Scene frame of the take's first timeline frame")
+    residuals_text: StringProperty(name="Registration",
+                                   description="RMS registration residual per sensor pair, mm")
+    warnings_text: StringProperty(name="Warnings",
+                                  description="Warnings of the last fusion, one per line")
+    last_fuse: StringProperty(name="Last Fuse",
+                              description="How the current bake was computed, and how long")
+    sensors: CollectionProperty(type=SF_Sensor, name="Sensors",
+                                description="The take's sensors")
+    sensors_index: IntProperty(name="Active Sensor", default=0,
+                               description="Sensor highlighted in the list")
+    # parameters
+    preset: EnumProperty(name="Preset", items=PRESET_ITEMS, default="default",
+                         update=_apply_preset,
+                         description="Set sigma, rho and the tolerances to a named starting "
+                                     "point (motion-dependent, as the paper says)")
+    method: EnumProperty(name="Method", items=METHOD_ITEMS, default="paper",
+                         description="Fusion method")
+    sigma: FloatProperty(name="Sigma", default=_D.sigma, min=0.01, soft_max=5.0,
+                         description="Temporal smoothness D: a joint moving at most sigma times "
+                                     "its previous displacement scores 1")
+    rho: FloatProperty(name="Rho", default=_D.rho, min=0.01, soft_max=10.0,
+                       description="Temporal smoothness D: up to rho times the previous "
+                                   "displacement scores 0.5, beyond it 0 (rho >= sigma)")
+    min_motion_m: FloatProperty(name="Minimum Motion", default=_D.min_motion_m, min=0.0,
+                                soft_max=0.05, subtype='DISTANCE', unit='LENGTH', precision=4,
+                                description="Displacement per frame (at 30 fps) below which a "
+                                            "joint counts as still (D = 1)")
+    occlusion_tol_m: FloatProperty(name="Occlusion Tolerance", default=_D.occlusion_tol_m,
+                                   min=0.0, soft_max=0.5, subtype='DISTANCE', unit='LENGTH',
+                                   description="Depth in front of a joint beyond which it "
+                                               "counts as occluded (O = 0)")
+    face_gap_frames: IntProperty(name="Face Gap", default=_D.face_gap_frames, min=0,
+                                 soft_max=30,
+                                 description="Frames of lost face detection filled as "
+                                             "still facing (short occlusions)")
+    face_max_dist: FloatProperty(name="Face Distance", default=_D.face_max_dist, min=0.0,
+                                 soft_max=5.0,
+                                 description="A face counts only within this many head sizes "
+                                             "of the projected Head joint")
+    registration_min_s1: FloatProperty(name="Registration S1", default=_D.registration_min_s1,
+                                       min=0.0, max=3.0,
+                                       description="Joints with S1 = R+O+D above this are used "
+                                                   "to register the sensors")
+    tie_eps: FloatProperty(name="Tie Tolerance", default=_D.tie_eps, min=0.0, soft_max=0.5,
+                           precision=6,
+                           description="Scores closer than this count as a tie (the previous "
+                                       "frame's sensor is kept)")
+    overrides: CollectionProperty(type=SF_OverrideRule, name="Overrides",
+                                  description="Per-frame override rules, applied in order on "
+                                              "the next Re-fuse (a later force wins)")
+    overrides_index: IntProperty(name="Active Rule", default=0,
+                                 description="The rule selected in the list")
+    show_all_terms: BoolProperty(name="All Joints", default=False,
+                                 description="Show the score terms of every joint, not only "
+                                             "the active bone's")
+
+
+def settings_pointer():
+    return PointerProperty(type=SF_TakeSettings, name="Skeleton Fusion",
+                           description="Skeleton Fusion take settings of a fused armature")
+
+
+def register_handlers():
+    # bone colours follow the current frame's source sensor (operators/bake.py)
+    from ..operators import bake
+    bake.register_handlers()
+
+
+def unregister_handlers():
+    from ..operators import bake
+    bake.unregister_handlers()
+
+
+classes = (SF_OverrideRule, SF_Sensor, SF_TakeSettings)
