@@ -381,6 +381,51 @@ def import_ntu_two_bodies(ctx):
     _check_ntu(ctx, _ntu_file("S001C003P008R002A058.skeleton"))
 
 
+@scenario
+def import_ntu_multiselect(ctx):
+    """Several files picked at once (the file browser's ``files`` + ``directory``): the
+    same NTU recording under two camera codes is one take with two cameras."""
+    import shutil
+    import numpy as np
+    src = _ntu_file("S001C001P001R001A011.skeleton")
+    d = ctx.work / "ntu_multi"
+    d.mkdir(parents=True, exist_ok=True)
+    paths = [d / "S001C001P001R001A011.skeleton", d / "S001C002P001R001A011.skeleton"]
+    for p in paths:  # scratch copies in the temporary folder, never in the repository
+        shutil.copyfile(src, p)
+    take = ctx.mod("fusion.readers").load_take([str(p) for p in paths])
+    assert len(take.cameras) == 2, [c.name for c in take.cameras]
+    top = _import(ctx, paths)
+    world = _check_raw_import(ctx, top, take)
+    ok = ~np.isnan(world[0]) & ~np.isnan(world[1])
+    # Same numbers, sensors 3 m apart along X: identical up to that offset.
+    _close((world[1] - world[0])[ok].reshape(-1, 3).mean(axis=0), [3.0, 0.0, 0.0], 1e-5,
+           "offset between the two side-by-side copies")
+
+
+@scenario
+def undo_restores_scene(ctx):
+    """Undo after an import restores bpy.data; redo brings the take back.
+
+    Headless Blender pushes no undo steps for operators by itself, so the steps the UI would
+    push around the import (the operator has the UNDO option) are pushed here."""
+    bpy = ctx.bpy
+    assert {'REGISTER', 'UNDO'} <= bpy.types.IMPORT_SCENE_OT_multikinect_take.bl_options
+    take_json, _ = _sample(ctx, "undo", frames=8, cameras=2)
+    bpy.ops.ed.undo_push(message="before import")
+    before = _counts(bpy)
+    top = _import(ctx, [take_json])
+    name = top.name
+    bpy.ops.ed.undo_push(message="Import Multi-Kinect Take")
+    after = _counts(bpy)
+    assert after["objects"] > before["objects"]
+    bpy.ops.ed.undo()
+    assert _counts(bpy) == before, f"undo left {_counts(bpy)} (before: {before})"
+    assert bpy.data.collections.get(name) is None
+    bpy.ops.ed.redo()
+    assert _counts(bpy) == after and bpy.data.collections.get(name) is not None
+
+
 def _corrupt_inputs(ctx):
     """(label, paths) of bad takes: each must fail with the reader's own message."""
     import shutil
