@@ -15,9 +15,9 @@ _NUMERIC = [(f, t) for f, t in (
     ("occlusion_window_px", int), ("normal_radius_m", float), ("normal_min_points", int),
     ("face_gap_frames", int), ("face_region_scale", float), ("face_max_dist", float),
     ("face_size_factor", float), ("face_pos_tol", float), ("face_min_neighbors", int),
-    ("continuity_min_dot", float), ("fallback_margin", float),
+    ("continuity_min_dot", float), ("continuity_max_frames", int), ("fallback_margin", float),
     ("registration_min_s1", float), ("registration_min_joints", int),
-    ("registration_iterations", int), ("tie_eps", float))]
+    ("registration_iterations", int), ("registration_near_face_frames", int), ("tie_eps", float))]
 
 
 def add_arguments(p):

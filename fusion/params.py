@@ -55,11 +55,13 @@ class FusionParams:
     # Added by the fusion engine (issue 4); see docs/method.md for each.
     face_size_factor: float = 2.0        # faces > this x smaller/larger than typical: rejected
     face_pos_tol: float = 0.75           # face offset from the typical one, head sizes
-    face_min_neighbors: int = 3          # Haar detectMultiScale minNeighbors
+    face_min_neighbors: int = 2          # Haar detectMultiScale minNeighbors
     continuity_min_dot: float = 0.0      # continuity while front . view to sensor > this
+    continuity_max_frames: int = 30      # ... for at most this many frames in a row
     fallback_margin: float = 0.05        # fallback takes sensors within this of the best dot
     registration: str = "take"           # 'take': one transform per sensor; 'frame': per frame
     registration_iterations: int = 3     # robust Kabsch: fit, drop outliers, refit
+    registration_near_face_frames: int = 15  # 1st registration pass: frames this near a face
 
     def with_(self, **kw) -> "FusionParams":
         return replace(self, **kw)

@@ -133,9 +133,10 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
                                    params.occlusion_tol_m, valid), np.where(valid, 1.0, np.nan))
     D = S_.score_d(P, params.sigma, params.rho, params.min_motion_m, ev.fps, valid)
     S1 = R + O + D
-    for c in np.flatnonzero(~ev.has_depth):
-        warnings.append(f"{names[c]}: no depth stream: O = 1 and F from the skeletons' torso "
-                        "normal (the actor's front) instead of the point cloud")
+    if (~ev.has_depth).any():
+        warnings.append(f"no depth stream for {', '.join(names[c] for c in np.flatnonzero(~ev.has_depth))}"
+                        ": O = 1 and F from the trusted skeletons' torso normal (the actor's "
+                        "front) instead of the point cloud")
 
     # 2. faces found + gap filling
     reasons = np.zeros((C, T), np.int8)
@@ -150,80 +151,46 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
         nocol = ~ev.has_color
         faced0[nocol] = available[nocol]
         reasons[nocol] = np.where(available[nocol], F_.NO_COLOR, F_.NONE)
-        for c in np.flatnonzero(nocol):
-            warnings.append(f"{names[c]}: no colour stream: face gating skipped, the sensor is "
-                            "a candidate in every frame (reason no_color)")
+        if nocol.any():
+            warnings.append(f"no colour stream for {', '.join(names[c] for c in np.flatnonzero(nocol))}"
+                            ": face gating skipped there, the sensor is a candidate in every "
+                            "frame it has a skeleton (reason no_color)")
     else:
         faced0 = available.copy()
 
-    # 3. registration
-    usable = G_.usable_joints(S1, faced0, params.registration_min_s1) & valid
-    pairs = {}
-    ref = 0
-    if ev.extrinsics is not None:
-        W = ev.extrinsics.copy()
-        world = "the take's extrinsics"
+    # 3-5. registration, normals, continuity/fallback. Continuity needs the sensors in one
+    # frame, and registration needs sensors faced together, so: register from the frames
+    # near a face (first pass), apply continuity with that geometry, then register again from
+    # the frames faced by face, gap filling or continuity (second pass).
+    regargs = (P, S1, valid, ev, params, names, ref_warn := [])
+    if params.method == "paper":
+        colour = ev.has_color[:, None]
+        first = np.where(colour, F_.near_faced(faced0, params.registration_near_face_frames),
+                         faced0)
+        reg = _register(first & available, *regargs)
+        geo = _geometry(reg, P, valid, has_d, ev, params, js)
+        faced, front = F_.continuity_and_fallback(
+            faced0 & geo["avail"], reasons, geo["sensor_front"], geo["view"], geo["avail"],
+            params.continuity_min_dot, params.fallback_margin, params.continuity_max_frames)
+        faced &= geo["avail"]
+        if ev.extrinsics is None:
+            second = faced & (reasons != F_.FALLBACK)
+            reg2 = _register(second, *regargs)
+            if reg2["reach"].sum() >= reg["reach"].sum():
+                reg = reg2
+                geo = _geometry(reg, P, valid, has_d, ev, params, js)
+                faced &= geo["avail"]
     else:
-        counts = usable.sum(axis=(1, 2))
-        ref = 0 if counts[0] > 0 or not counts.any() else int(np.argmax(counts > 0))
-        if ref != 0:
-            warnings.append(f"{names[0]} has no joints usable for registration; the world "
-                            f"frame is {names[ref]}'s camera space")
-        pairs = G_.pairwise(P, usable, params.registration_min_joints)
-        W, _parent = G_.chain(pairs, C, ref)
-        world = f"{names[ref]}'s camera space"
-    reach = np.isfinite(W).all(axis=(1, 2))
+        reg = _register(faced0, *regargs)
+        geo = _geometry(reg, P, valid, has_d, ev, params, js)
+        faced, front = geo["avail"].copy(), np.full((T, 3), np.nan)
+    W, Wt, reach, residuals, world = (reg["W"], reg["Wt"], reg["reach"], reg["residuals"],
+                                      reg["world"])
+    Pw, centres, normals, valid = geo["Pw"], geo["centres"], geo["normals"], geo["valid"]
+    warnings += ref_warn[:1]
     for c in np.flatnonzero(~reach):
         warnings.append(f"{names[c]}: cannot be registered (never faced together with a "
                         "registered sensor on enough joints): its data is unused")
-    Wt = None
-    if params.registration == "frame" and ev.extrinsics is None:
-        Wt = G_.per_frame(P, usable, W, params.registration_min_joints, ref)
-    Wsafe = np.where(reach[:, None, None], W, np.eye(4))
-    Wuse = Wsafe if Wt is None else np.where(reach[:, None, None, None], Wt, np.eye(4))
-    Pw = _apply(Wuse, P)
-    Pw[~reach] = np.nan
-    valid &= reach[:, None, None]
-    centres = (Wuse[:, :3, 3][:, None, :].repeat(T, axis=1) if Wt is None
-               else Wuse[:, :, :3, 3])                                # (C, T, 3)
-    res_mm = G_.residuals_mm(P, usable, Wsafe, params.registration_min_joints)
-    residuals = {f"{names[a]}->{names[b]}": v for (a, b), v in res_mm.items()
-                 if reach[a] and reach[b]}
-
-    # 4. normals from the unified neighbourhoods
-    root, top = js.axis[0], js.axis[-1]
-    normals = np.full((C, T, J, 3), np.nan)
-    if ev.has_depth.any():
-        contrib = valid & has_d
-        for a in range(0, T, _BLOCK):
-            b = min(T, a + _BLOCK)
-            Rm = Wuse[:, :3, :3] if Wt is None else Wuse[:, a:b, :3, :3]
-            n, s, M = N_.transform_moments(ev.moments[:, a:b], Rm)
-            nrm, cen, _ = N_.unified_normals(n, s, M, Pw[:, a:b], params.normal_radius_m,
-                                             params.normal_min_points, contrib[:, a:b])
-            normals[:, a:b] = N_.orient_away_from_axis(
-                nrm, cen, Pw[:, a:b, root][:, :, None], Pw[:, a:b, top][:, :, None])
-    # each sensor's idea of the actor's front: its root normal, signed by its torso
-    torso = N_.torso_front(Pw, js)                                   # (C, T, 3)
-    rn = normals[:, :, root]
-    with np.errstate(invalid="ignore"):
-        dot = np.sum(rn * torso, axis=-1)
-        rn = np.where((dot < 0)[..., None], -rn, rn)
-        good = np.isfinite(rn).all(axis=-1) & (np.abs(dot) >= 0.5)  # within 60 deg of torso
-    sensor_front = np.where(good[..., None], rn, torso)
-
-    # 5. continuity and fallback
-    with np.errstate(invalid="ignore", divide="ignore"):
-        view = centres - Pw[:, :, root]
-        view = view / np.linalg.norm(view, axis=-1, keepdims=True)
-    avail_r = available & reach[:, None]
-    if params.method == "paper":
-        faced, front = F_.continuity_and_fallback(
-            faced0 & avail_r, reasons, sensor_front, view, avail_r,
-            params.continuity_min_dot, params.fallback_margin)
-        faced &= avail_r
-    else:
-        faced, front = avail_r.copy(), np.full((T, 3), np.nan)
 
     # F: point-cloud normals where there is depth, else the actor's front
     Fd = S_.score_f(normals, Pw, centres[:, :, None, :], valid)
@@ -246,10 +213,12 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
         positions, source = _average(Pw, ev.states, valid & ~exclude, force & valid)
 
     if params.method == "paper" and ev.has_color.any():
-        fr = (reasons[ev.has_color] == F_.FACE).sum() / max(avail_r[ev.has_color].sum(), 1)
+        anyface = (reasons == F_.FACE).any(axis=0)
+        have = geo["avail"].any(axis=0)
+        fr = anyface.sum() / max(have.sum(), 1)
         if fr < 0.5:
-            warnings.append(f"faces found in only {100 * fr:.0f} % of the frames of the colour "
-                            "sensors: the gating leans on gap filling, continuity and fallback")
+            warnings.append(f"a face was found in only {100 * fr:.0f} % of the frames: the "
+                            "gating leans on gap filling, continuity and fallback")
     out = FusionResult(
         joint_set=js, sensor_names=names, positions=positions,
         timestamps_us=np.asarray(ev.timestamps_us), source=source, terms=terms,
@@ -258,6 +227,75 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
         world_from_camera_t=Wt, front=front)
     out.world = world
     return out
+
+
+def _register(faced, P, S1, valid, ev, params, names, ref_warn):
+    """Registration from the joints with S1 > min_s1 in the given faced frames (spec 3)."""
+    C = P.shape[0]
+    usable = G_.usable_joints(S1, faced, params.registration_min_s1) & valid
+    ref = 0
+    if ev.extrinsics is not None:
+        W = ev.extrinsics.copy()
+        world = "the take's extrinsics"
+    else:
+        counts = usable.sum(axis=(1, 2))
+        ref = 0 if counts[0] > 0 or not counts.any() else int(np.argmax(counts > 0))
+        if ref != 0:
+            ref_warn.append(f"{names[0]} has no joints usable for registration; the world "
+                            f"frame is {names[ref]}'s camera space")
+        W, _parent = G_.chain(G_.pairwise(P, usable, params.registration_min_joints,
+                                          params.registration_iterations), C, ref)
+        world = f"{names[ref]}'s camera space"
+    reach = np.isfinite(W).all(axis=(1, 2))
+    Wt = None
+    if params.registration == "frame" and ev.extrinsics is None:
+        Wt = G_.per_frame(P, usable, W, params.registration_min_joints, ref)
+    res_mm = G_.residuals_mm(P, usable, np.where(reach[:, None, None], W, np.eye(4)),
+                             params.registration_min_joints)
+    residuals = {f"{names[a]}->{names[b]}": v for (a, b), v in res_mm.items()
+                 if reach[a] and reach[b]}
+    return dict(W=W, Wt=Wt, reach=reach, residuals=residuals, world=world, ref=ref)
+
+
+def _geometry(reg, P, valid, has_d, ev, params, js):
+    """World positions, sensor centres, unified normals, each sensor's front and view."""
+    C, T, J = P.shape[:3]
+    W, Wt, reach = reg["W"], reg["Wt"], reg["reach"]
+    Wsafe = np.where(reach[:, None, None], W, np.eye(4))
+    Wuse = Wsafe if Wt is None else np.where(reach[:, None, None, None], Wt, np.eye(4))
+    Pw = _apply(Wuse, P)
+    Pw[~reach] = np.nan
+    valid = valid & reach[:, None, None]
+    centres = (Wuse[:, :3, 3][:, None, :].repeat(T, axis=1) if Wt is None
+               else Wuse[:, :, :3, 3])                                # (C, T, 3)
+    root, top = js.axis[0], js.axis[-1]
+    normals = np.full((C, T, J, 3), np.nan)
+    if ev.has_depth.any():
+        contrib = valid & has_d
+        for a in range(0, T, _BLOCK):
+            b = min(T, a + _BLOCK)
+            Rm = Wuse[:, :3, :3] if Wt is None else Wuse[:, a:b, :3, :3]
+            n, s, M = N_.transform_moments(ev.moments[:, a:b], Rm)
+            nrm, cen, _ = N_.unified_normals(n, s, M, Pw[:, a:b], params.normal_radius_m,
+                                             params.normal_min_points, contrib[:, a:b])
+            normals[:, a:b] = N_.orient_away_from_axis(
+                nrm, cen, Pw[:, a:b, root][:, :, None], Pw[:, a:b, top][:, :, None])
+    # each sensor's idea of the actor's front: its root normal, signed by its torso normal
+    # (and the torso normal itself where the root has no usable neighbourhood or the plane
+    # fit is more than 60 degrees off the torso's)
+    torso = N_.torso_front(Pw, js)                                   # (C, T, 3)
+    rn = normals[:, :, root]
+    with np.errstate(invalid="ignore"):
+        dot = np.sum(rn * torso, axis=-1)
+        rn = np.where((dot < 0)[..., None], -rn, rn)
+        good = np.isfinite(rn).all(axis=-1) & (np.abs(dot) >= 0.5)
+    sensor_front = np.where(good[..., None], rn, torso)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        view = centres - Pw[:, :, root]
+        view = view / np.linalg.norm(view, axis=-1, keepdims=True)
+    avail = valid.any(axis=2)
+    return dict(Pw=Pw, centres=centres, normals=normals, sensor_front=sensor_front,
+                view=view, valid=valid, avail=avail)
 
 
 def _average(Pw, states, valid, force):

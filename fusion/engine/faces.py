@@ -21,6 +21,8 @@ NONE, FACE, GAP_FILLED, CONTINUITY, FALLBACK, NO_COLOR = range(len(REASONS))
 MAX_CANDIDATES = 3
 KIND_FRONTAL, KIND_PROFILE, KIND_PROFILE_FLIPPED = 0, 1, 2
 HEAD_SIZE_M = 0.25      # the expected head size used to scale the search (spec 1)
+HEAD_PX = 56.0          # the head's size in the resampled search crop, pixels
+SCALE_FACTOR = 1.1      # Haar pyramid step
 
 
 class FaceDetector:
@@ -38,7 +40,7 @@ class FaceDetector:
     def _run(self, gray, min_px, max_px, neighbours):
         out = []
         cv2 = self.cv2
-        kw = dict(scaleFactor=1.1, minNeighbors=neighbours,
+        kw = dict(scaleFactor=SCALE_FACTOR, minNeighbors=neighbours,
                   minSize=(min_px, min_px), maxSize=(max_px, max_px))
         r = self.frontal.detectMultiScale(gray, **kw)
         out += [(x, y, w, h, KIND_FRONTAL) for x, y, w, h in np.reshape(r, (-1, 4))]
@@ -68,15 +70,18 @@ class FaceDetector:
         if x1 - x0 < 8 or y1 - y0 < 8:
             return out
         crop = image_bgr[y0:y1, x0:x1]
+        # The crop is resampled so the head spans HEAD_PX pixels: small heads become large
+        # enough for the cascades' 20-24 px windows, large ones cost no more than small ones.
+        scale = HEAD_PX / head_px
+        if abs(scale - 1.0) > 0.05:
+            crop = self.cv2.resize(crop, None, fx=scale, fy=scale,
+                                   interpolation=self.cv2.INTER_AREA if scale < 1
+                                   else self.cv2.INTER_LINEAR)
+        else:
+            scale = 1.0
         gray = self._gray(crop)
-        # Small heads are upscaled so the cascades' 20-24 px windows can still match.
-        scale = 1.0
-        if head_px < 48:
-            scale = min(48.0 / head_px, 4.0)
-            gray = self.cv2.resize(gray, None, fx=scale, fy=scale,
-                                   interpolation=self.cv2.INTER_LINEAR)
-        hp = head_px * scale
-        rects = self._run(gray, max(int(0.3 * hp), 20), max(int(1.6 * hp), 24), neighbours)
+        # a face rectangle is about half to one head size; search only those sizes
+        rects = self._run(gray, max(int(0.4 * HEAD_PX), 20), int(1.3 * HEAD_PX), neighbours)
         return self._pack(rects, scale, x0, y0, head_uv, head_px)
 
     def detect_full(self, image_bgr: np.ndarray, neighbours: int = 3, min_px: int = 20):
@@ -86,9 +91,10 @@ class FaceDetector:
         return self._run(gray, min_px, max(gray.shape), neighbours)
 
     def _gray(self, bgr):
+        # no histogram equalisation: on a small crop dominated by background and clothes it
+        # distorts the face (measured: 88 % -> 56 % of front-facing heads found)
         cv2 = self.cv2
-        g = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY) if bgr.ndim == 3 else bgr
-        return cv2.equalizeHist(np.ascontiguousarray(g))
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY) if bgr.ndim == 3 else bgr
 
     @staticmethod
     def _pack(rects, scale, x0, y0, head_uv, head_px):
@@ -156,30 +162,51 @@ def fill_gaps(found: np.ndarray, max_gap: int) -> np.ndarray:
     return out
 
 
+def near_faced(faced: np.ndarray, k: int) -> np.ndarray:
+    """(C, T) bool: within k frames (before or after) of a faced frame. The first registration
+    pass uses it: continuity needs the sensors registered, and with the sensors 90 degrees
+    apart the actor is rarely seen face-on by two at once, so frames just after (or before) a
+    face are where two sensors overlap. An actor does not turn 90 degrees in k frames."""
+    C, T = faced.shape
+    if k <= 0 or T == 0:
+        return faced.copy()
+    idx = np.arange(T)
+    out = np.zeros_like(faced)
+    for c in range(C):
+        f = faced[c]
+        if not f.any():
+            continue
+        last = np.maximum.accumulate(np.where(f, idx, -10 * T))
+        nxt = np.minimum.accumulate(np.where(f, idx, 10 * T)[::-1])[::-1]
+        out[c] = (idx - last <= k) | (nxt - idx <= k)
+    return out
+
+
 def continuity_and_fallback(faced: np.ndarray, reasons: np.ndarray, sensor_front: np.ndarray,
                             view: np.ndarray, available: np.ndarray, min_dot: float,
-                            fallback_margin: float):
+                            fallback_margin: float, max_frames: int = 30):
     """The sequential rules. faced (C, T) bool from faces and gap filling; reasons (C, T) int8
     (updated in place); sensor_front (C, T, 3) each sensor's estimate of the actor's front in
     world axes (its root normal, NaN: unknown); view (C, T, 3) unit vectors from the actor's
     root to each sensor; available (C, T) bool: the sensor has a skeleton there.
 
-    The actor's front in frame t is the mean of the fronts of the sensors trusted then: those
-    faced in t by a face (or gap filling), else those candidates in t-1 (a front-facing
-    skeleton's torso is right; a back-facing one is mirrored, so untrusted sensors never vote).
+    The actor's front in frame t is the mean of the fronts of the sensors whose face was found
+    (or gap-filled) in t: a front-facing skeleton's torso is right, while a back-facing one is
+    mirrored and points at its own sensor whatever the actor does, so only those sensors vote.
+    With no such sensor the last known front is kept.
     continuity: a sensor faced in t-1 (by any rule) that lost its face in t stays a candidate
-    while front(t) . view > min_dot. fallback: a frame with no candidate takes the sensor(s)
-    whose view best matches the front (within fallback_margin of the best dot product), using
-    the last known front, or every available sensor when none was ever known.
-    Returns (final (C, T) bool, front (T, 3))."""
+    while front . view > min_dot, for at most max_frames frames in a row (ours: the front is
+    stale while no face is seen anywhere). fallback: a frame with no candidate takes the
+    sensor(s) whose view best matches the front (within fallback_margin of the best dot
+    product), or every available sensor when no front was ever known.
+    Returns (final (C, T) bool, front (T, 3), NaN where no face-found sensor voted)."""
     C, T = faced.shape
     out = faced.copy()
     front = np.full((T, 3), np.nan)
     last_front = np.full(3, np.nan)
+    run = np.zeros(C, np.int64)
     for t in range(T):
         trusted = faced[:, t] & available[:, t]
-        if not trusted.any() and t > 0:
-            trusted = out[:, t - 1] & available[:, t]
         fr = sensor_front[trusted, t]
         fr = fr[np.isfinite(fr).all(axis=1)]
         if len(fr):
@@ -187,12 +214,15 @@ def continuity_and_fallback(faced: np.ndarray, reasons: np.ndarray, sensor_front
             nm = np.linalg.norm(m)
             if nm > 1e-9:
                 front[t] = last_front = m / nm
-        f = front[t] if np.isfinite(front[t]).all() else last_front
+        f = last_front
         if t > 0 and np.isfinite(f).all():
             dots = view[:, t] @ f
-            keep = ~out[:, t] & out[:, t - 1] & available[:, t] & (dots > min_dot)
+            with np.errstate(invalid="ignore"):
+                keep = (~out[:, t] & out[:, t - 1] & available[:, t] & (dots > min_dot)
+                        & (run < max_frames))
             out[keep, t] = True
             reasons[keep, t] = CONTINUITY
+            run = np.where(keep, run + 1, 0)
         if not (out[:, t] & available[:, t]).any() and available[:, t].any():
             if np.isfinite(f).all():
                 dots = view[:, t] @ f

@@ -16,6 +16,7 @@ import numpy as np
 # sy, sz): xx, xy, xz, yy, yz, zz.
 _IU = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
 MOMENTS = 10
+_GRID = 24           # samples across a neighbourhood box, at most
 
 
 def _window_offsets(half: int):
@@ -51,36 +52,43 @@ def depth_samples(depth_mm: np.ndarray, K, joints_cam: np.ndarray, radius_m: flo
     vv = v0[:, None, None] + dv
     uu = u0[:, None, None] + du
     inb = (vv >= 0) & (vv < H) & (uu >= 0) & (uu < W)
-    win = depth_mm[np.clip(vv, 0, H - 1), np.clip(uu, 0, W - 1)].astype(np.float64)
-    win = np.where(inb & (win > 0), win / 1000.0, np.nan).reshape(len(jc), -1)
-    with np.errstate(all="ignore"):
-        import warnings
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            sz = np.nanmedian(win, axis=1)
-    sz = np.where(inside, sz, np.nan)
+    win = depth_mm[np.clip(vv, 0, H - 1), np.clip(uu, 0, W - 1)].reshape(len(jc), -1)
+    good = (inb.reshape(len(jc), -1)) & (win > 0)
+    # median of the valid pixels by sorting (invalid ones sorted to the end); nanmedian is
+    # several times slower on these tiny windows
+    srt = np.sort(np.where(good, win, np.iinfo(np.uint16).max), axis=1).astype(np.float64)
+    k = good.sum(axis=1)
+    lo = srt[np.arange(len(jc)), np.maximum(k - 1, 0) // 2]
+    hi = srt[np.arange(len(jc)), np.maximum(k, 1) // 2 - (k == 0)]
+    sz = np.where(inside & (k > 0), (lo + hi) / 2000.0, np.nan)
     surface[np.flatnonzero(ok)] = sz
 
     # Neighbourhood: a pixel box that covers the sphere of radius_m at the joint's depth,
-    # one common box size for all joints of the frame so the gather is one fancy index.
+    # one common box size for all joints of the frame so the gather is one fancy index. Large
+    # boxes are sampled on a grid of at most ~_GRID x _GRID pixels (a plane fit needs far fewer
+    # than the thousands of pixels a close joint covers); moments are scaled by the stride^2
+    # so that counts still estimate the number of depth points.
     r_px = radius_m * max(K.fx, K.fy) / jc[:, 2]
-    b = int(np.clip(np.ceil(r_px.max()), 1, 200))
-    dv, du = _window_offsets(b)
+    b = int(np.clip(np.ceil(r_px.max()), 1, 400))
+    stride = max(1, int(np.ceil(2 * b / _GRID)))
+    r = np.arange(-b, b + 1, stride)
+    dv, du = np.meshgrid(r, r, indexing="ij")
     vv = v0[:, None, None] + dv
     uu = u0[:, None, None] + du
     inb = (vv >= 0) & (vv < H) & (uu >= 0) & (uu < W)
     d = depth_mm[np.clip(vv, 0, H - 1), np.clip(uu, 0, W - 1)].astype(np.float64) / 1000.0
     inb &= d > 0
     pts = K.unproject(uu, vv, d) - jc[:, None, None, :]
-    m = inb & (np.einsum("jabk,jabk->jab", pts, pts) <= radius_m * radius_m)
+    m = inb & ((pts * pts).sum(axis=-1) <= radius_m * radius_m)
     pts = np.where(m[..., None], pts, 0.0).reshape(len(jc), -1, 3)
     n = m.reshape(len(jc), -1).sum(axis=1)
     s = pts.sum(axis=1)
-    outer = np.einsum("jpa,jpb->jab", pts, pts)
+    outer = np.matmul(pts.transpose(0, 2, 1), pts)
     mm = np.empty((len(jc), MOMENTS))
     mm[:, 0] = n
     mm[:, 1:4] = s
     mm[:, 4:] = outer[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]
+    mm *= stride * stride
     mom[np.flatnonzero(ok)] = mm
     return surface, mom
 

@@ -89,7 +89,7 @@ def usable_joints(s1: np.ndarray, faced: np.ndarray, min_s1: float) -> np.ndarra
         return (s1 > min_s1) & faced[:, :, None]
 
 
-def pairwise(positions: np.ndarray, usable: np.ndarray, min_joints: int):
+def pairwise(positions: np.ndarray, usable: np.ndarray, min_joints: int, iterations: int = 3):
     """Take-level transforms between every pair of sensors.
 
     positions (C, T, J, 3) camera space; usable (C, T, J). For a pair (a, b) the
@@ -107,7 +107,7 @@ def pairwise(positions: np.ndarray, usable: np.ndarray, min_joints: int):
             n = int(both.sum())
             if n < max(3, min_joints):
                 continue
-            fit = robust_kabsch(positions[b][both], positions[a][both])
+            fit = robust_kabsch(positions[b][both], positions[a][both], iterations)
             if fit is None:
                 continue
             R, t, inl, rms = fit

@@ -122,27 +122,48 @@ def test_gap_filling():
     assert F.fill_gaps(found, 3)[0, 6:9].all()
 
 
-def test_continuity_and_fallback():
-    C, T = 3, 6
-    faced = np.zeros((C, T), bool)
-    faced[0, :2] = True                   # face lost after frame 1
-    reasons = np.where(faced, F.FACE, F.NONE).astype(np.int8)
-    front = np.zeros((C, T, 3))
-    front[:] = [0, 0, -1.0]
-    # sensor 0 at -z (faced while front.view > 0), 1 at +x, 2 at +z (behind)
-    view = np.zeros((C, T, 3))
+def _views():
+    # sensor 0 at -z, 1 at +x, 2 at +z (seen from the actor's root)
+    view = np.zeros((3, 6, 3))
     view[0] = [0, 0, -1.0]
     view[1] = [1.0, 0, 0]
     view[2] = [0, 0, 1.0]
-    # actor turns: from frame 4 on sensor 1 is the best (front rotates to +x)
-    front[:, 4:] = [1.0, 0, 0]
-    out, fr = F.continuity_and_fallback(faced, reasons, front, view, np.ones((C, T), bool),
-                                        0.0, 0.05)
+    return view
+
+
+def test_continuity():
+    C, T = 3, 6
+    faced = np.zeros((C, T), bool)
+    faced[0, :2] = True                   # face of sensor 0 lost after frame 1
+    faced[1, 4] = True                    # the actor has turned to sensor 1 by frame 4
+    reasons = np.where(faced, F.FACE, F.NONE).astype(np.int8)
+    front = np.zeros((C, T, 3))
+    front[:] = [0, 0, -1.0]
+    front[1] = [1.0, 0, 0]                # sensor 1's skeleton: the actor faces +x
+    front[2] = [0, 0, 1.0]                # sensor 2 is behind: mirrored, but never trusted
+    out, fr = F.continuity_and_fallback(faced, reasons, front, _views(),
+                                        np.ones((C, T), bool), 0.0, 0.05)
     assert out[0].tolist() == [True, True, True, True, False, False]
     assert reasons[0, 2] == F.CONTINUITY and reasons[0, 3] == F.CONTINUITY
-    # frame 4: sensor 0 no longer faced by its root normal -> fallback picks sensor 1
-    assert out[1, 4] and reasons[1, 4] == F.FALLBACK and not out[2].any()
-    assert np.allclose(fr[4], [1, 0, 0])
+    assert reasons[1, 4] == F.FACE and reasons[1, 5] == F.CONTINUITY and not out[2].any()
+    assert np.allclose(fr[0], [0, 0, -1]) and np.allclose(fr[4], [1, 0, 0])
+    assert np.isnan(fr[2]).all()          # no face-found sensor voted in frame 2
+
+
+def test_continuity_limit_then_fallback():
+    C, T = 3, 6
+    faced = np.zeros((C, T), bool)
+    faced[1, 0] = True
+    reasons = np.where(faced, F.FACE, F.NONE).astype(np.int8)
+    front = np.zeros((C, T, 3))
+    front[:] = [0.6, 0, -0.8]             # the actor faces between sensors 0 and 1 (nearer 0)
+    out, _ = F.continuity_and_fallback(faced, reasons, front, _views(),
+                                       np.ones((C, T), bool), 0.0, 0.05, max_frames=2)
+    assert reasons[1, 1:3].tolist() == [F.CONTINUITY] * 2
+    # continuity ends after 2 frames; then the sensor best facing the front is the fallback
+    assert reasons[0, 3] == F.FALLBACK and not out[1, 3:].any() and not out[2].any()
+    # ... and, faced in the previous frame, it stays by continuity (up to the limit again)
+    assert out[0, 3:].all() and reasons[0, 4] == F.CONTINUITY
 
 
 def test_fallback_without_any_front():
