@@ -5,11 +5,12 @@ The repository root is the add-on package. Blender loads it as
 engine (``fusion/``) never imports bpy, so it also runs under plain Python.
 """
 if "bpy" in locals():
-    # "Reload Scripts": reload the Blender-side modules (the engine is reloaded by them).
-    import importlib
-    for _m in (compat, import_raw, operators, ui):  # noqa: F821 (bound on first load)
-        importlib.reload(_m)
-    del _m
+    # "Reload Scripts" re-runs this file. Forget every submodule so the imports below load
+    # them afresh, in dependency order; reloading them one by one in place would leave
+    # names bound with ``from x import y`` pointing at the old classes.
+    import sys
+    for _name in [n for n in sys.modules if n.startswith(__name__ + ".")]:
+        del sys.modules[_name]
 
 import bpy
 

@@ -242,7 +242,11 @@ def installed(ctx):
     assert hasattr(bpy.ops.import_scene, "multikinect_take")
     fh = getattr(bpy.types, "IO_FH_multikinect_take", None)
     assert fh is not None, "FileHandler not registered"
-    assert fh.bl_import_operator == "import_scene.multikinect_take"
+    # the operator it runs exists and takes the dropped paths
+    mod_name, _, op_name = fh.bl_import_operator.partition(".")
+    op = getattr(getattr(bpy.ops, mod_name), op_name)
+    rna = op.get_rna_type().properties
+    assert {"filepath", "files", "directory"} <= set(rna.keys()), fh.bl_import_operator
     assert set(fh.bl_file_extensions.split(";")) == {".json", ".skeleton"}
     assert _menu_entries(bpy) == 1
 
@@ -532,6 +536,21 @@ def _rna_props(bpy) -> dict:
     owners = ("Scene", "Object", "WindowManager", "Collection", "Armature", "Action",
               "PoseBone", "Bone", "ViewLayer", "Preferences")
     return {o: sorted(getattr(bpy.types, o).bl_rna.properties.keys()) for o in owners}
+
+
+@scenario
+def reload_scripts(ctx):
+    """Blender's Reload Scripts: the add-on comes back registered exactly once, with the
+    reloaded operator classes, and still imports."""
+    bpy = ctx.bpy
+    on = _leftovers(bpy)
+    old_cls = bpy.types.IMPORT_SCENE_OT_multikinect_take
+    # What Reload Scripts (F8) runs; the operator itself does nothing in the bpy module.
+    bpy.utils.load_scripts(reload_scripts=True)
+    assert _leftovers(bpy) == on, f"after reload: {_leftovers(bpy)} vs {on}"
+    assert bpy.types.IMPORT_SCENE_OT_multikinect_take is not old_cls, "classes not reloaded"
+    take_json, _ = _sample(ctx, "after_reload", frames=5, cameras=1)
+    _import(ctx, [take_json])
 
 
 @scenario
