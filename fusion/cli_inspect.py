@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 
 import numpy as np
@@ -70,9 +71,14 @@ def _text(s: dict) -> str:
 def run(args) -> int:
     take = load_take(args.paths if len(args.paths) > 1 else args.paths[0], fps=args.fps)
     s = summary(take)
-    if args.json:
-        json.dump(s, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-    else:
-        print(_text(s))
+    try:
+        if args.json:
+            json.dump(s, sys.stdout, indent=2)
+            sys.stdout.write("\n")
+        else:
+            print(_text(s))
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # the reader of a pipe (e.g. `| head`) left early: no traceback, and none at exit
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return 0

@@ -25,6 +25,7 @@ MAX_FRAMES = 3_000_000
 MAX_BODIES_PER_FRAME = 16
 MAX_BODIES = 64
 MAX_CELLS = 30_000_000
+C_MAX_TS = 10 ** 17           # microseconds (about 3000 years)
 CONF_TO_STATE = np.array([0, 1, 2, 2], np.int8)
 # SDK (x right, y down, mm) -> Kinect camera space (x left, y up, m)
 AXES = np.array([-1e-3, -1e-3, 1e-3])
@@ -166,8 +167,6 @@ def read_azure_doc(doc, path, fps) -> tuple:
     s.pick_actor()
     return s, K, calibrated
 
-
-C_MAX_TS = 10 ** 17
 
 
 def load_azure(paths, docs, fps=None) -> Take:
