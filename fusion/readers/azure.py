@@ -24,7 +24,7 @@ MAX_JSON_BYTES = 1 << 30      # 1 GiB per device file (about 8 hours of one body
 MAX_FRAMES = 3_000_000
 MAX_BODIES_PER_FRAME = 16
 MAX_BODIES = 64
-MAX_CELLS = 30_000_000
+MAX_CELLS = 12_000_000
 C_MAX_TS = 10 ** 17           # microseconds (about 3000 years)
 CONF_TO_STATE = np.array([0, 1, 2, 2], np.int8)
 # SDK (x right, y down, mm) -> Kinect camera space (x left, y up, m)

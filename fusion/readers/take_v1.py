@@ -19,10 +19,10 @@ from . import _common as C
 
 MAX_MANIFEST_BYTES = 1 << 20
 MAX_CSV_BYTES = 1 << 30            # 1 GiB per camera: hours of skeletons
-MAX_CSV_ROWS = 30_000_000
+MAX_CSV_ROWS = 12_000_000        # ~50 bytes each in memory while parsing
 MAX_LINE = 4096
 MAX_BODIES = 64                    # distinct body ids per camera over the take
-MAX_CELLS = 30_000_000             # frames x bodies x joints held in memory per camera
+MAX_CELLS = 12_000_000             # frames x bodies x joints held in memory per camera
 MAX_FRAME_INDEX = 1_000_000_000
 MAX_ABS_TIMESTAMP = 10 ** 17       # microseconds (about 3000 years)
 CHUNK_BYTES = 8 << 20
@@ -284,9 +284,9 @@ def _parse_chunk(chunk: bytes, line0: int, path, js: JointSet):
     frame = ints(0, 0, MAX_FRAME_INDEX, "frame")
     ts = ints(1, -MAX_ABS_TIMESTAMP, MAX_ABS_TIMESTAMP, "timestamp_us")
     body = ints(2, -(2 ** 63), 2 ** 63 - 1, "body")
-    state = ints(7, 0, 2, "state")
+    state = ints(7, 0, 2, "state").astype(np.int8)
     idx = js.index
-    joint = np.array([idx.get(t, -1) for t in cols[3]], dtype=np.int64)
+    joint = np.array([idx.get(t, -1) for t in cols[3]], dtype=np.int16)
     badj = np.flatnonzero(joint < 0)
     if badj.size:
         r = int(badj[0])
@@ -419,7 +419,7 @@ def build_stream_from_rows(frame, ts, body, joint, xyz, state, line_no, js, path
     if F * B * J > MAX_CELLS:
         raise TakeError(f"{F} frames x {B} bodies x {J} joints is more than we hold in "
                         f"memory ({MAX_CELLS}); split the take", path)
-    lin = (fr * B + bi) * J + joint
+    lin = (fr * B + bi) * J + joint.astype(np.int64)
     order = np.argsort(lin, kind="stable")
     dup = np.flatnonzero(np.diff(lin[order]) == 0)
     if dup.size:
