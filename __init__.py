@@ -11,6 +11,10 @@ if "bpy" in locals():
     import sys
     for _name in [n for n in sys.modules if n.startswith(__name__ + ".")]:
         del sys.modules[_name]
+    # ... and the attributes bound to them: ``from . import ui`` would otherwise find the
+    # stale module as an attribute of this package and not import it again.
+    for _name in ("operators", "ui", "compat", "import_raw"):
+        globals().pop(_name, None)
 
 import bpy
 
