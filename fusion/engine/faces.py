@@ -202,18 +202,19 @@ def continuity_and_fallback(faced: np.ndarray, reasons: np.ndarray, sensor_front
     Returns (final (C, T) bool, front (T, 3), NaN where no face-found sensor voted)."""
     C, T = faced.shape
     out = faced.copy()
-    front = np.full((T, 3), np.nan)
-    last_front = np.full(3, np.nan)
+    trusted = faced & available & np.isfinite(sensor_front).all(axis=-1)
+    m = np.where(trusted[..., None], np.nan_to_num(sensor_front), 0.0).sum(axis=0)   # (T, 3)
+    nm = np.linalg.norm(m, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        front = np.where((nm > 1e-9)[:, None], m / nm[:, None], np.nan)
+    # before the first face anywhere, the first known front stands in (a fallback at the
+    # start of a take then still picks the sensor the actor is about to be seen facing)
+    known = np.flatnonzero(np.isfinite(front).all(axis=1))
+    last_front = front[known[0]] if known.size else np.full(3, np.nan)
     run = np.zeros(C, np.int64)
     for t in range(T):
-        trusted = faced[:, t] & available[:, t]
-        fr = sensor_front[trusted, t]
-        fr = fr[np.isfinite(fr).all(axis=1)]
-        if len(fr):
-            m = fr.sum(axis=0)
-            nm = np.linalg.norm(m)
-            if nm > 1e-9:
-                front[t] = last_front = m / nm
+        if np.isfinite(front[t]).all():
+            last_front = front[t]
         f = last_front
         if t > 0 and np.isfinite(f).all():
             dots = view[:, t] @ f

@@ -118,12 +118,20 @@ def unified_normals(n, s, M, joints_world: np.ndarray, radius_m: float, min_poin
 
     n (C,T,J), s (C,T,J,3), M (C,T,J,3,3) world-axis moments relative to each sensor's own
     world joint estimate joints_world (C,T,J,3); usable (C,T,J) bool: sensor may contribute.
-    Returns (normals (C,T,J,3) unit, unoriented, NaN where fewer than min_points points;
+    A sensor's patch joins only where its estimate and its points' centroid are both within
+    radius_m of c's estimate. Returns (normals (C,T,J,3) unit, unoriented, NaN where fewer
+    than min_points points;
     neighbourhood centres (C,T,J,3) world; count (C,T,J)).
     """
     C = n.shape[0]
     P = joints_world
     n = np.where(usable, n, 0.0)
+    # where each sensor's gathered points lie (their centroid, world): a sensor's patch only
+    # joins c's neighbourhood when that centroid is within the radius of c's joint estimate,
+    # so a back sensor's points on the far side of the body (each within the radius of its
+    # *own* estimate, but not of c's) do not turn c's plane fit into two parallel sheets
+    with np.errstate(invalid="ignore", divide="ignore"):
+        patch = P + s / np.where(n > 0, n, np.nan)[..., None]
     tot_n = np.zeros(n.shape)
     tot_s = np.zeros(s.shape)
     tot_M = np.zeros(M.shape)
@@ -131,7 +139,9 @@ def unified_normals(n, s, M, joints_world: np.ndarray, radius_m: float, min_poin
         for c2 in range(C):
             delta = P[c2] - P[c]                     # (T, J, 3): shift into c's frame
             with np.errstate(invalid="ignore"):
-                agree = (np.linalg.norm(delta, axis=-1) <= radius_m) & usable[c2] & usable[c]
+                agree = ((np.linalg.norm(delta, axis=-1) <= radius_m)
+                         & (np.linalg.norm(patch[c2] - P[c], axis=-1) <= radius_m)
+                         & usable[c2] & usable[c])
             if not agree.any():
                 continue
             delta = np.where(agree[..., None], delta, 0.0)
