@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 import os
 import re
 import string
@@ -37,7 +38,8 @@ def sanitize_name(stem: str, taken) -> str:
 
 
 def check_fps(fps, path=None, where="fps") -> float:
-    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) \
+    if isinstance(fps, (bool, np.bool_)) or not isinstance(fps, numbers.Real) \
+            or not math.isfinite(fps) \
             or not fps > 0 or fps > 10000:
         raise TakeError(f"fps is {fps!r}, expected a finite number > 0 (at most 10000)",
                         path, where)
@@ -45,7 +47,8 @@ def check_fps(fps, path=None, where="fps") -> float:
 
 
 def _num(v, what, path, where, positive=False):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real) \
+            or not math.isfinite(v):
         raise TakeError(f"{what} is {v!r}, expected a finite number", path, where)
     if positive and not v > 0:
         raise TakeError(f"{what} is {v!r}, expected a number > 0", path, where)
@@ -71,7 +74,8 @@ def parse_intrinsics(obj, path=None, where="intrinsics") -> Intrinsics:
                         path, where)
     w, h = obj["width"], obj["height"]
     for k, v in (("width", w), ("height", h)):
-        if isinstance(v, bool) or not isinstance(v, int) and not (
+        # numbers.Integral also admits numpy integers handed in by Python callers
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral) and not (
                 isinstance(v, float) and math.isfinite(v) and v == int(v)):
             raise TakeError(f"{k} is {v!r}, expected a whole number of pixels", path, where)
         if not 1 <= v <= MAX_IMAGE_SIDE:

@@ -186,7 +186,7 @@ def _exists(folder_real, rel) -> bool:
 # skeleton.csv
 
 def _chunks(f, path):
-    """Yield (bytes ending in a newline, number of lines before it)."""
+    """Yield the file in blocks of whole lines (each ending in a newline)."""
     carry = b""
     total = 0
     while True:
@@ -211,7 +211,8 @@ def _chunks(f, path):
         yield data[:cut + 1]
 
 
-def _bad_token(col, conv, first_line):
+def _bad_token(col, conv):
+    """(index, token) of the first token ``conv`` refuses; only run on the error path."""
     for k, t in enumerate(col):
         try:
             conv(t)
@@ -271,7 +272,7 @@ def _parse_chunk(chunk: bytes, line0: int, path, js: JointSet):
         try:
             a = np.array(cols[k], dtype=np.int64)
         except (ValueError, OverflowError):
-            r, t = _bad_token(cols[k], int, line0)
+            r, t = _bad_token(cols[k], int)
             raise TakeError(f"{what} is {t!r}, expected an integer", path,
                             f"line {int(line_no[r])}") from None
         out = np.flatnonzero((a < lo) | (a > hi))
@@ -298,7 +299,7 @@ def _parse_chunk(chunk: bytes, line0: int, path, js: JointSet):
         try:
             xyz[:, a] = np.array(col, dtype=np.float64)
         except ValueError:
-            r, t = _bad_token(col, float, line0)
+            r, t = _bad_token(col, float)
             msg = ("x, y, z must be all empty or all numbers" if t == "" else
                    f"{'xyz'[a]} is {t!r}, expected a number or empty")
             raise TakeError(msg, path, f"line {int(line_no[r])}") from None
