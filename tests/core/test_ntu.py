@@ -128,3 +128,26 @@ def test_truncated_and_bad_values(ntu_files, tmp_path):
     p.write_text("\n".join(bad))
     with pytest.raises(TakeError, match="joint count"):
         read_ntu_file(str(p))
+
+
+def test_empty_frames_and_free_names(tmp_path):
+    """Frames without bodies stay in the stream (camera delivered a frame, saw nobody)."""
+    joint = " ".join(["0.1", "0.2", "2.5", "250", "200", "1000", "500", "1", "0", "0", "0", "2"])
+    body = ["5 0 0 0 0 0 0 0 0 2", "25"] + [joint] * 25
+    text = "\n".join(["3", "1", *body, "0", "1", *body]) + "\n"
+    p = tmp_path / "my recording.skeleton"
+    p.write_text(text)
+    take = load_take(p)
+    cam = take.cameras[0]
+    assert cam.name == "my_recording"
+    s = cam.skeleton
+    assert len(s) == 3 and list(s.present[:, 0]) == [True, False, True]
+    assert np.isnan(s.positions[1]).all() and (s.states[1] == 0).all()
+    assert take.timeline.timing[0].dropped == 0
+    np.testing.assert_array_equal(s.depth_uv[0, 0, 7], [250, 200])
+    q = tmp_path / "S001C002P001R001A001.skeleton"
+    q.write_text(text)
+    with pytest.raises(TakeError, match="give it alone"):
+        load_take([q, p])
+    # a different frame rate for the timestamps
+    assert load_take(p, fps=15).cameras[0].skeleton.timestamps_us[1] == 66667

@@ -476,3 +476,42 @@ def test_colour_video_sequential_and_backwards(tmp_path):
     _rewrite(folder, m)
     with pytest.raises(TakeError, match="32x24, expected 64x48"):
         load_take(folder).cameras[0].read_color(0)
+
+
+# ---------------------------------------------------------------------------------------
+# load_take dispatch and laziness
+
+def test_nothing_is_decoded_at_load_time(take_dir, monkeypatch):
+    import fusion.images as im
+    calls = []
+    monkeypatch.setattr(im, "decode_depth", lambda *a: calls.append(a) or None)
+    monkeypatch.setattr(im, "decode_color", lambda *a: calls.append(a) or None)
+    take = load_take(take_dir)
+    take.timeline
+    assert calls == []
+    take.cameras[0].read_depth(2)
+    assert len(calls) == 1 and calls[0][0].endswith(os.path.join("north", "depth", "000002.png"))
+
+
+def test_dispatch_errors(take_dir, tmp_path):
+    with pytest.raises(TakeError, match="no such file"):
+        load_take(tmp_path / "nope.json")
+    (tmp_path / "a.txt").write_text("x")
+    with pytest.raises(TakeError, match="unknown file type '.txt'"):
+        load_take(tmp_path / "a.txt")
+    (tmp_path / "b.skeleton").write_text("0\n")
+    (tmp_path / "c.json").write_text("{}")
+    with pytest.raises(TakeError, match="cannot mix"):
+        load_take([tmp_path / "b.skeleton", tmp_path / "c.json"])
+    with pytest.raises(TakeError, match="alone"):
+        load_take([take_dir / "take.json", tmp_path / "c.json"])
+    with pytest.raises(TakeError, match="folder can only be given alone"):
+        load_take([take_dir, tmp_path / "c.json"])
+    with pytest.raises(TakeError, match="no take.json"):
+        load_take(tmp_path)
+    with pytest.raises(TakeError, match="no input"):
+        load_take([])
+    with pytest.raises(TakeError, match="frames"):
+        load_take(tmp_path / "c.json")        # neither a manifest nor Azure output
+    # a list holding one take.json, as the Blender file browser passes it
+    assert len(load_take([str(take_dir / "take.json")]).cameras) == 2
