@@ -585,6 +585,13 @@ def register_cycle(ctx):
     _import(ctx, [take_json])
 
 
+# Scenarios of other features (tests/blender/fused_*.py: the fused import, Re-fuse, the Mocap
+# panel) are executed here so they share this file's helpers; register_cycle stays last.
+for _extra in sorted(HERE.glob("fused_*.py")):
+    exec(compile(_extra.read_text(), str(_extra), "exec"), globals())
+SCENARIOS["register_cycle"] = SCENARIOS.pop("register_cycle")
+
+
 # --- running ------------------------------------------------------------------------------
 
 def run(zip_path, work, names=None) -> list:
