@@ -31,8 +31,10 @@ PALETTE_NONE = "DEFAULT"
 
 
 def _m(mat4):
-    """numpy 4x4 -> nested rows (what mathutils.Matrix and matrix_world accept)."""
-    return [list(map(float, r)) for r in np.asarray(mat4)]
+    """numpy 4x4 (rows) -> mathutils.Matrix. (Assigning a nested list to matrix_world would
+    be read column by column, i.e. transposed.)"""
+    from mathutils import Matrix
+    return Matrix([list(map(float, r)) for r in np.asarray(mat4)])
 
 
 def build_armature(context, collection, name: str, rig, created=None):
@@ -212,6 +214,7 @@ def set_markers(scene, switches, sensor_names, frame_start: int, created_markers
             created_markers.append(m.name)
 
 
+@bpy.app.handlers.persistent      # survive File > Open (handlers are cleared on load)
 def frame_change_handler(scene, depsgraph=None):
     """frame_change_post: recolour every fused armature in the scene for the new frame."""
     for ob in scene.objects:

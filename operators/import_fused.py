@@ -222,14 +222,17 @@ def build_fused_take(context, take, result, paths, *, frame_start=1, up_axis="Y"
             "frames": result.n_frames, "bake": b0}
 
 
-def import_take(context, paths, *, params, progress=None, cancel=None, **build):
-    """Read, fuse and build synchronously (what the modal operator does in steps)."""
+def import_take(context, paths, *, params, progress=None, cancel=None, fuse_progress=None,
+                **build):
+    """Read, fuse and build synchronously (what the modal operator does in steps).
+    ``fuse_progress(fraction, text)`` and ``cancel()`` go to the engine, ``progress(step)``
+    to the scene writer."""
     from ..fusion.readers import load_take
     from ..fusion.engine import fuse
     take = load_take(paths)
     take.timeline
-    result = fuse(take, params, progress=progress, cancel=cancel)
-    return build_fused_take(context, take, result, paths, **build)
+    result = fuse(take, params, progress=fuse_progress, cancel=cancel)
+    return build_fused_take(context, take, result, paths, progress=progress, **build)
 
 
 def check_joint_set(take, expected: str):

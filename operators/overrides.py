@@ -13,7 +13,20 @@ from .refuse import fused_armature
 
 
 def selected_bones(ob) -> list:
+    """Names of the selected bones (Blender 5.0 keeps selection on pose bones, 4.x on bones)."""
+    if ob.pose is not None and "select" in bpy.types.PoseBone.bl_rna.properties:
+        return [pb.name for pb in ob.pose.bones if pb.select]
     return [b.name for b in ob.data.bones if b.select]
+
+
+def select_bones(ob, names) -> None:
+    names = set(names)
+    if ob.pose is not None and "select" in bpy.types.PoseBone.bl_rna.properties:
+        for pb in ob.pose.bones:
+            pb.select = pb.name in names
+    else:
+        for b in ob.data.bones:
+            b.select = b.name in names
 
 
 def selected_key_range(ob):

@@ -5,7 +5,6 @@ the fusion parameters and the per-frame override rules, so they survive save/rel
 next Re-fuse applies them. No computation here: operators/refuse.py turns these into
 ``fusion.params.FusionParams``.
 """
-from __future__ import annotations
 
 import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,

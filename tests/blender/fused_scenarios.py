@@ -1,0 +1,520 @@
+"""Blender scenarios of the fused import, Re-fuse, overrides and the Mocap panel (issue 5).
+
+Not a module of its own: ``scenarios.py`` executes this file in its namespace (so the
+``scenario`` decorator, ``Ctx``, ``_counts``, ``_close``, ``_sample`` and ``Skip`` are the
+harness's), and the scenarios run against the installed extension like the others.
+"""
+
+
+def _sim(ctx, name, motion="boxing", frames=60, sensors=4, seed=3, **kw):
+    """A skeleton-only simulated take (fast: no depth/colour), with registered sensors."""
+    out = ctx.work / name
+    sim = ctx.mod("fusion.sim")
+    sim.simulate(out, motion, sensors=sensors, frames=frames, seed=seed, depth=False,
+                 color=False, extrinsics=True, force=True, **kw)
+    return out / "take.json"
+
+
+def _fused_import(ctx, paths, **kw):
+    import os
+    bpy = ctx.bpy
+    before = set(c.name for c in bpy.data.collections)
+    if len(paths) == 1:
+        res = bpy.ops.import_scene.multikinect_fused(filepath=os.fspath(paths[0]), **kw)
+    else:
+        d = os.path.dirname(os.fspath(paths[0]))
+        res = bpy.ops.import_scene.multikinect_fused(
+            directory=d, files=[{"name": os.path.basename(os.fspath(p))} for p in paths], **kw)
+    assert res == {'FINISHED'}, f"fused import returned {res}"
+    tops = [c for c in bpy.data.collections
+            if c.name not in before and c.name in bpy.context.scene.collection.children]
+    assert len(tops) == 1, f"expected one new top-level collection, got {[c.name for c in tops]}"
+    top = tops[0]
+    ob = bpy.data.objects[top["sf_fused"]]
+    assert ob.type == 'ARMATURE' and ob.name in top.objects
+    return top, ob
+
+
+def _entry(ctx, ob):
+    import json
+    IF = ctx.mod("operators.import_fused")
+    return IF.CACHE[IF.cache_key(json.loads(ob.skeleton_fusion.source))]
+
+
+def _expected_targets(ctx, ob, result):
+    """The engine's positions through the documented world conversion (with this
+    armature's floor shift), gaps filled: what the bone heads must show."""
+    import numpy as np
+    A = ctx.mod("fusion.armature")
+    b = A.bake(result.positions, result.joint_set,
+               lengths=np.asarray(ob["sf_lengths"]), world=np.asarray(ob["sf_world"]).reshape(4, 4))
+    return b
+
+
+def _heads(ctx, ob, frames):
+    import numpy as np
+    bpy = ctx.bpy
+    names = list(ob["sf_joint_names"])
+    out = np.zeros((len(frames), len(names), 3))
+    for i, f in enumerate(frames):
+        bpy.context.scene.frame_set(int(f))
+        for j, n in enumerate(names):
+            out[i, j] = tuple(ob.matrix_world @ ob.pose.bones[n].head)
+    return out
+
+
+def _keys(ctx, ob):
+    """{(data_path, index): (frames, values)} of the armature's action."""
+    compat = ctx.mod("operators.compat")
+    act = ob.animation_data.action
+    return {(f.data_path, f.array_index): compat.read_keys(f)
+            for f in compat.action_fcurves(act, ob)}
+
+
+def _check_fused(ctx, top, ob, take_name, n_sensors, first=True):
+    """Bones of the joint set, one action named after the take with keys on every frame,
+    heads on the engine's positions (after the documented world conversion) within 1 mm,
+    raw skeletons hidden, one camera object per sensor."""
+    import numpy as np
+    bpy = ctx.bpy
+    R = np.array(KINECT_TO_BLENDER)
+    res = _entry(ctx, ob)["result"]
+    js = res.joint_set
+    T = res.n_frames
+    assert [b.name for b in ob.data.bones] and set(b.name for b in ob.data.bones) == set(js.names)
+    act = ob.animation_data.action
+    assert act.name.startswith(take_name), f"action {act.name!r} not named after {take_name!r}"
+    assert act.get("sf_owner") == "skeleton_fusion"
+    keys = _keys(ctx, ob)
+    frames = ob.skeleton_fusion.frame_start + np.arange(T)
+    for n in js.names:
+        for k in range(4):
+            kf, kv = keys[(f'pose.bones["{n}"].rotation_quaternion', k)]
+            _close(kf, frames, 0, f"{n} rotation key frames (every frame)")
+            assert np.isfinite(kv).all()
+    root = js.names[0]
+    for k in range(3):
+        _close(keys[(f'pose.bones["{root}"].location', k)][0], frames, 0, "root location keys")
+    # world conversion: the armature's world matrix is the documented rotation + floor shift
+    W = np.asarray(ob["sf_world"]).reshape(4, 4)
+    _close(W[:3, :3], R, 1e-12, "world rotation (Kinect y-up -> Blender z-up)")
+    _close(W[:2, 3], [0.0, 0.0], 0, "world shift is vertical only")
+    # bone heads vs the engine's fused positions, at a spread of frames
+    pick = np.unique(np.linspace(0, T - 1, 7).astype(int))
+    heads = _heads(ctx, ob, frames[pick])
+    want = res.positions[pick] @ R.T + W[:3, 3]
+    ok = np.isfinite(want).all(axis=-1)
+    assert ok.mean() > 0.8, f"only {ok.mean():.0%} of the joints fused"
+    _close(heads[ok], want[ok], 1e-3, "pose-bone heads vs the engine's fused joints (m)")
+    # feet on the floor: the low percentile of the foot heights is z = 0
+    feet = [js.named("foot_l"), js.named("foot_r")]
+    fz = (res.positions[:, feet] @ R.T + W[:3, 3])[..., 2]
+    # (a Re-fuse keeps the first import's floor, so the actor does not jump)
+    assert abs(np.nanpercentile(fz, 2.0)) < (1e-6 if first else 0.02), np.nanpercentile(fz, 2.0)
+    # sign-continuous quaternions
+    q = np.stack([keys[(f'pose.bones["{n}"].rotation_quaternion', k)][1]
+                  for n in js.names for k in range(4)]).reshape(len(js), 4, T)
+    assert (np.einsum("jkt,jkt->jt", q[:, :, 1:], q[:, :, :-1]) >= -1e-6).all(), "q sign flips"
+    # the sensors as cameras, the raw skeletons hidden
+    cams = [o for o in top.all_objects if o.type == 'CAMERA']
+    assert len(cams) == n_sensors, f"{len(cams)} sensor cameras for {n_sensors} sensors"
+    raw = [o for o in top.all_objects if o.get("sf_role") == "joint"]
+    if raw:
+        assert all(o.hide_get() for o in raw), "raw skeleton joints are not hidden"
+    return res
+
+
+@scenario
+def fused_import_sim(ctx):
+    """A simulated 4-sensor take through File > Import: armature, action, sensors."""
+    bpy = ctx.bpy
+    take_json = _sim(ctx, "fused_sim")
+    top, ob = _fused_import(ctx, [take_json])
+    res = _check_fused(ctx, top, ob, top.name.split(".")[0], 4)
+    # the registration placed each sensor camera: its world position is the engine's
+    import numpy as np
+    R = np.array(KINECT_TO_BLENDER)
+    W = np.asarray(ob["sf_world"]).reshape(4, 4)
+    bpy.context.view_layer.update()
+    for c, name in enumerate(res.sensor_names):
+        cam = [o for o in top.all_objects if o.type == 'CAMERA' and o.name.startswith(name)][0]
+        want = R @ res.world_from_camera[c][:3, 3] + W[:3, 3]
+        _close(np.array(cam.matrix_world.translation), want, 1e-4, f"sensor {name} position")
+    # switches on the timeline, bones coloured by source
+    marks = [m for m in bpy.context.scene.timeline_markers if m.name.startswith("SF:")]
+    assert marks, "no sensor-switch markers"
+    bpy.context.scene.frame_set(ob.skeleton_fusion.frame_start + 5)
+    B = ctx.mod("operators.bake")
+    src = B.source_at(ob, bpy.context.scene.frame_current)
+    for j, n in enumerate(ob["sf_joint_names"]):
+        assert ob.pose.bones[n].color.palette == B.palette_for(int(src[j])), n
+
+
+@scenario
+def fused_import_sample_take(ctx):
+    """The foundation's calibrated sample take (kinect_v1, 3 sensors) fuses and bakes."""
+    take_json, _ = _sample(ctx, "fused_sample", frames=30, cameras=3)
+    top, ob = _fused_import(ctx, [take_json])
+    _check_fused(ctx, top, ob, "fused_sample", 3)
+
+
+@scenario
+def fused_import_ntu(ctx):
+    """A real NTU RGB+D file (Kinect v2, one camera) through the fused import."""
+    p = NTU_DATA / "S001C001P001R001A011.skeleton"
+    if not p.is_file():
+        raise Skip(f"real NTU data {p} is absent")
+    top, ob = _fused_import(ctx, [p])
+    _check_fused(ctx, top, ob, top.name.split(".")[0], 1)
+
+
+@scenario
+def fused_import_azure(ctx):
+    """An Azure Kinect body-tracking JSON (written from the simulator's truth in the SDK's
+    own units and axes: mm, y down) through the fused import."""
+    import json
+    import numpy as np
+    js = ctx.mod("fusion.joints").AZURE_KINECT
+    T, J = 20, len(js)
+    rng = np.random.default_rng(0)
+    rig = ctx.mod("fusion.armature").build_rig(js, np.array([0.0] + [0.12] * (J - 1)))
+    # T-pose in camera space: Blender rest -> Kinect axes, 2.5 m in front of the device
+    kin = rig.heads @ np.array(KINECT_TO_BLENDER) + [0.0, -0.9, 2.5]
+    frames = []
+    for t in range(T):
+        p = kin + rng.normal(scale=0.003, size=kin.shape)
+        sdk = np.stack([-p[:, 0], -p[:, 1], p[:, 2]], axis=1) * 1000.0   # x right, y down, mm
+        frames.append({"timestamp_usec": 1_000_000 + t * 33_333, "frame_id": t,
+                       "bodies": [{"body_id": 1, "joint_positions": sdk.tolist(),
+                                   "joint_confidences": [2] * J}]})
+    path = ctx.work / "azure" / "device0.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"frames": frames}))
+    try:
+        top, ob = _fused_import(ctx, [path])
+    except AssertionError:
+        take = ctx.mod("fusion.readers").load_take([str(path)])   # reader's message, if any
+        raise
+    _check_fused(ctx, top, ob, top.name.split(".")[0], 1)
+    assert ob.skeleton_fusion.joint_set == "azure_kinect"
+
+
+def _changed_frames(a, b, atol=1e-7):
+    import numpy as np
+    return set(np.nonzero(np.abs(a - b).reshape(a.shape[0], -1).max(axis=1) > atol)[0].tolist())
+
+
+def _key_matrix(ctx, ob):
+    """(T, bones, 7): every bone's quaternion and location keys (zeros where unkeyed)."""
+    import numpy as np
+    keys = _keys(ctx, ob)
+    names = list(ob["sf_joint_names"])
+    T = len(keys[(f'pose.bones["{names[0]}"].rotation_quaternion', 0)][1])
+    out = np.zeros((T, len(names), 7))
+    for j, n in enumerate(names):
+        for k in range(4):
+            out[:, j, k] = keys[(f'pose.bones["{n}"].rotation_quaternion', k)][1]
+        for k in range(3):
+            kv = keys.get((f'pose.bones["{n}"].location', k))
+            if kv is not None and len(kv[1]):
+                out[:, j, 4 + k] = kv[1]
+    return out
+
+
+def _changed_keys(k0, k1, atol=1e-5):
+    """Frames whose baked pose differs (q and -q are the same rotation)."""
+    import numpy as np
+    dq = np.minimum(np.abs(k0[..., :4] - k1[..., :4]).max(-1),
+                    np.abs(k0[..., :4] + k1[..., :4]).max(-1))
+    dl = np.abs(k0[..., 4:] - k1[..., 4:]).max(-1)
+    return set(np.nonzero(np.maximum(dq, dl).max(axis=1) > atol)[0].tolist())
+
+
+def _assert_changes_match(k0, k1, t0, t1, what):
+    """Keys change on exactly the frames whose fused joints changed: nowhere else (any
+    change at all in the targets), and everywhere they changed by more than 0.1 mm."""
+    got = _changed_keys(k0, k1)
+    loose = _changed_frames(t0, t1, 1e-9)
+    strict = _changed_frames(t0, t1, 1e-4)
+    assert strict, f"{what}: no frame changed, the test take is too easy"
+    assert got <= loose, f"{what}: keys changed on frames the fusion did not: {sorted(got - loose)}"
+    assert strict <= got, f"{what}: fused joints changed but keys did not: {sorted(strict - got)}"
+    return got
+
+
+@scenario
+def fused_refuse_changes_exactly(ctx):
+    """Re-fuse with other sigma/rho, then with an override: the engine's own refuse gives the
+    same positions, and the keys change on exactly the frames whose fused joints changed."""
+    import numpy as np
+    bpy = ctx.bpy
+    take_json = _sim(ctx, "fused_refuse", frames=90, seed=2)
+    top, ob = _fused_import(ctx, [take_json])
+    s = ob.skeleton_fusion
+    eng = ctx.mod("fusion.engine")
+    P = ctx.mod("fusion.params")
+    res0 = _entry(ctx, ob)["result"]
+    keys0 = _key_matrix(ctx, ob)
+    tgt0 = _expected_targets(ctx, ob, res0).targets
+    # 1. sigma / rho
+    s.sigma, s.rho = 1.05, 1.1
+    assert bpy.ops.skeleton_fusion.refuse() == {'FINISHED'}
+    res1 = _entry(ctx, ob)["result"]
+    direct = eng.refuse(res0, P.FusionParams(sigma=1.05, rho=1.1))
+    _close(np.nan_to_num(res1.positions, nan=9.0), np.nan_to_num(direct.positions, nan=9.0),
+           1e-12, "Re-fuse vs the engine's refuse (sigma/rho)")
+    keys1 = _key_matrix(ctx, ob)
+    tgt1 = _expected_targets(ctx, ob, res1).targets
+    _assert_changes_match(keys0, keys1, tgt0, tgt1, "sigma/rho")
+    assert ob.animation_data.action.get("sf_owner") == "skeleton_fusion"
+    assert len([a for a in bpy.data.actions if a.get("sf_take") == s.take_name]) == 1, \
+        "an unedited own action must be replaced, not duplicated"
+    # 2. an override forcing one sensor on frames 20-29 (scene frames 21-30)
+    forced = res1.sensor_names[2]
+    O = ctx.mod("operators.overrides")
+    O.add_rule(ob, s.frame_start + 20, s.frame_start + 29, forced, "force")
+    assert bpy.ops.skeleton_fusion.refuse() == {'FINISHED'}
+    res2 = _entry(ctx, ob)["result"]
+    k = res2.sensor_names.index(forced)
+    seen = np.isfinite(res2.evidence.positions[k, 20:30]).all(axis=-1) if hasattr(
+        res2.evidence, "positions") else np.ones((10, len(res2.joint_set)), bool)
+    assert (res2.source[20:30][seen] == k).all(), "the override did not force the sensor"
+    direct = eng.refuse(res0, P.FusionParams(sigma=1.05, rho=1.1, overrides=(
+        P.Override(20, 29, forced, "force"),)))
+    _close(np.nan_to_num(res2.positions, nan=9.0), np.nan_to_num(direct.positions, nan=9.0),
+           1e-12, "Re-fuse vs the engine's refuse (override)")
+    keys2 = _key_matrix(ctx, ob)
+    tgt2 = _expected_targets(ctx, ob, res2).targets
+    got = _assert_changes_match(keys1, keys2, tgt1, tgt2, "override")
+    assert min(got) >= 20, f"frames before the rule changed: {sorted(got)[:5]}"
+    # bake still matches the engine
+    _check_fused(ctx, top, ob, s.take_name, 4, first=False)
+
+
+@scenario
+def fused_overrides_survive_reload(ctx):
+    """Rules added with the operator are saved in the .blend, come back after reopening it,
+    and apply on the next Re-fuse; without the evidence cache Re-fuse reads the files."""
+    import numpy as np
+    bpy = ctx.bpy
+    take_json = _sim(ctx, "fused_reload", frames=40, seed=4)
+    top, ob = _fused_import(ctx, [take_json])
+    name = ob.name
+    bpy.context.scene.frame_set(ob.skeleton_fusion.frame_start + 7)
+    sensor = ob.skeleton_fusion.sensors[1].name
+    O = ctx.mod("operators.overrides")
+    O.select_bones(ob, [ob["sf_joint_names"][5], ob["sf_joint_names"][6]])
+    assert O.selected_bones(ob) == [ob["sf_joint_names"][5], ob["sf_joint_names"][6]]
+    assert bpy.ops.skeleton_fusion.override_add(range='FRAME', sensor=sensor,
+                                                mode='force') == {'FINISHED'}
+    ob.skeleton_fusion.overrides[0].last = ob.skeleton_fusion.frame_start + 12
+    path = ctx.work / "fused_reload.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    ob = bpy.data.objects[name]
+    s = ob.skeleton_fusion
+    assert s.is_take and len(s.overrides) == 1
+    r = s.overrides[0]
+    assert (r.first, r.last, r.sensor, r.mode, r.scope) == (s.frame_start + 7, s.frame_start + 12,
+                                                           sensor, "force", "LIST"), r
+    # the evidence cache is Python state: drop it to act like a fresh Blender session
+    IF = ctx.mod("operators.import_fused")
+    IF.CACHE.clear()
+    bpy.context.view_layer.objects.active = ob
+    assert bpy.ops.skeleton_fusion.refuse() == {'FINISHED'}
+    assert "files" in s.last_fuse, s.last_fuse
+    res = _entry(ctx, ob)["result"]
+    k = res.sensor_names.index(sensor)
+    j5, j6 = 5, 6
+    assert (res.source[7:13, [j5, j6]] == k).all(), res.source[7:13, [j5, j6]]
+    # and now from the cache, fast
+    assert bpy.ops.skeleton_fusion.refuse() == {'FINISHED'}
+    assert "cached" in s.last_fuse, s.last_fuse
+
+
+@scenario
+def fused_failed_and_cancelled_untouched(ctx):
+    """A corrupt take, a cancelled fusion and a failure while writing the scene all leave
+    bpy.data (datablock counts) and the scene's frame range as they were."""
+    bpy = ctx.bpy
+    IF = ctx.mod("operators.import_fused")
+    errors = ctx.mod("fusion.errors")
+    take_json = _sim(ctx, "fused_cancel", frames=40, seed=5)
+    sc = bpy.context.scene
+    sc.frame_start, sc.frame_end = 3, 77
+    before = _counts(bpy), (sc.frame_start, sc.frame_end), len(sc.timeline_markers)
+    # corrupt: a joint name the joint set does not have
+    bad = _sim(ctx, "fused_corrupt", frames=10, seed=6)
+    csv = bad.parent / "cam2" / "skeleton.csv"
+    csv.write_text(csv.read_text().replace(",HandLeft,", ",Hand_Left,", 1))
+    try:     # background Blender turns the operator's error report into RuntimeError
+        res = bpy.ops.import_scene.multikinect_fused(filepath=str(bad))
+    except RuntimeError as e:
+        assert "Hand_Left" in str(e) and "skeleton.csv" in str(e), e
+    else:
+        assert res == {'CANCELLED'}, res
+    now = _counts(bpy), (sc.frame_start, sc.frame_end), len(sc.timeline_markers)
+    assert now == before, f"corrupt take changed the file: {before} -> {now}"
+    # cancelled: the engine's cancel callback says stop after a few frames
+    calls = {"n": 0}
+
+    def cancel():
+        calls["n"] += 1
+        return calls["n"] > 5
+    params = IF.fusion_params()
+    try:
+        IF.import_take(bpy.context, [str(take_json)], params=params, cancel=cancel)
+    except errors.Cancelled:
+        pass
+    else:
+        raise AssertionError("cancel() was never honoured")
+    now = _counts(bpy), (sc.frame_start, sc.frame_end), len(sc.timeline_markers)
+    assert now == before, f"cancelled import changed the file: {before} -> {now}"
+
+    # a failure midway through writing the scene (raised from the progress callback)
+    class Boom(Exception):
+        pass
+
+    def progress(step):
+        if step == 30:
+            raise Boom()
+    try:
+        IF.import_take(bpy.context, [str(take_json)], params=params, progress=progress)
+    except Boom:
+        pass
+    else:
+        raise AssertionError("the injected failure did not propagate")
+    now = _counts(bpy), (sc.frame_start, sc.frame_end), len(sc.timeline_markers)
+    assert now == before, f"failed import left: {before} -> {now}"
+
+
+@scenario
+def fused_user_action_untouched(ctx):
+    """Re-fuse never modifies an action the user made or edited: it bakes a new one."""
+    import numpy as np
+    bpy = ctx.bpy
+    compat = ctx.mod("operators.compat")
+    take_json = _sim(ctx, "fused_user", frames=30, seed=7)
+    top, ob = _fused_import(ctx, [take_json])
+    own = ob.animation_data.action
+    # 1. the user edits the add-on's action: a Re-fuse must not overwrite the edit
+    fc = [f for f in compat.action_fcurves(own, ob) if f.data_path.endswith("rotation_quaternion")][0]
+    fc.keyframe_points[3].co[1] += 0.25
+    fc.update()
+    edited = compat.read_keys(fc)[1].copy()
+    assert bpy.ops.skeleton_fusion.refuse() == {'FINISHED'}
+    assert ob.animation_data.action != own, "the edited action was re-baked in place"
+    _close(compat.read_keys(fc)[1], edited, 0, "the user's edit")
+    assert own.name in bpy.data.actions
+    # 2. the user's own action, assigned to the armature
+    user = bpy.data.actions.new("MyHandmadeAction")
+    compat.assign_action(ob, user)
+    ufc = compat.fcurve(user, ob, 'pose.bones["%s"].location' % ob["sf_joint_names"][0], 2)
+    compat.write_keys(ufc, [1, 10], [0.0, 1.0])
+    snap = (compat.read_keys(ufc), dict(user.items()), user.name)
+    assert bpy.ops.skeleton_fusion.refuse() == {'FINISHED'}
+    assert ob.animation_data.action != user
+    assert "MyHandmadeAction" in bpy.data.actions
+    after = (compat.read_keys(ufc), dict(user.items()), user.name)
+    _close(after[0][0], snap[0][0], 0, "user action key frames")
+    _close(after[0][1], snap[0][1], 0, "user action values")
+    assert after[1] == snap[1] and after[2] == snap[2], "user action's properties changed"
+    assert user.users >= 1, "the user's action would be lost on save"
+
+
+@scenario
+def fused_undo_restores_scene(ctx):
+    """Undo after a fused import restores bpy.data; redo brings the take back. Headless
+    Blender pushes no undo steps by itself, so the steps the UI pushes around an operator
+    with the UNDO option are pushed here (as in scenarios.undo_restores_scene)."""
+    bpy = ctx.bpy
+    assert {'REGISTER', 'UNDO'} <= bpy.types.IMPORT_SCENE_OT_multikinect_fused.bl_options
+    take_json = _sim(ctx, "fused_undo", frames=20, seed=8)
+    bpy.ops.ed.undo_push(message="before import")
+    before = _counts(bpy)
+    top, ob = _fused_import(ctx, [take_json])
+    name = top.name
+    bpy.ops.ed.undo_push(message="Import Multi-Kinect Take")
+    after = _counts(bpy)
+    assert after["armatures"] == before["armatures"] + 1
+    bpy.ops.ed.undo()
+    assert _counts(bpy) == before, f"undo left {_counts(bpy)} (before: {before})"
+    assert bpy.data.collections.get(name) is None
+    bpy.ops.ed.redo()
+    assert _counts(bpy) == after and bpy.data.collections.get(name) is not None
+
+
+class _Layout:
+    """Stands in for a UILayout: accepts every call, checks the properties it is given."""
+
+    def __init__(self, log):
+        self.log = log
+
+    def __getattr__(self, name):
+        def call(*args, **kw):
+            if name in ("prop",) and len(args) >= 2:
+                data, attr = args[0], args[1]
+                assert attr in data.bl_rna.properties, f"panel draws unknown property {attr}"
+                self.log.append(attr)
+            if name in ("operator",):
+                idname = args[0]
+                mod, op = idname.split(".")
+                assert hasattr(getattr(ctx_bpy().ops, mod), op), f"unknown operator {idname}"
+                return _Props()
+            return _Layout(self.log)
+        return call
+
+    def __setattr__(self, name, value):
+        object.__setattr__(self, name, value)
+
+
+class _Props:
+    def __setattr__(self, name, value):
+        object.__setattr__(self, name, value)
+
+
+def ctx_bpy():
+    import bpy
+    return bpy
+
+
+@scenario
+def fused_panel_draws(ctx):
+    """Every Mocap panel draws (against a stand-in layout) with a fused take active, and
+    every property has a tooltip; lengths carry units."""
+    bpy = ctx.bpy
+    take_json = _sim(ctx, "fused_panel", frames=20, seed=9)
+    top, ob = _fused_import(ctx, [take_json])
+    panel = ctx.mod("ui.panel")
+    ob.data.bones.active = ob.data.bones[0]
+    for show_all in (False, True):
+        ob.skeleton_fusion.show_all_terms = show_all
+        for cls in panel.classes:
+            assert cls.bl_category == "Mocap" and cls.bl_space_type == 'VIEW_3D'
+            assert cls.poll(bpy.context)
+            import types
+            log = []
+            cls.draw(types.SimpleNamespace(layout=_Layout(log)), bpy.context)
+            if cls.bl_idname == "SKELETON_FUSION_PT_params":
+                assert {"sigma", "rho", "preset", "occlusion_tol_m"} <= set(log), log
+    props = ctx.mod("ui.props")
+    for cls in props.classes:
+        for pr in cls.bl_rna.properties:
+            if pr.identifier in ("rna_type", "name"):
+                continue
+            assert pr.description, f"{cls.__name__}.{pr.identifier} has no tooltip"
+            if pr.identifier.endswith("_m"):
+                assert pr.subtype == 'DISTANCE', f"{pr.identifier} has no length unit"
+    IF = ctx.mod("operators.import_fused")
+    op = bpy.ops.import_scene.multikinect_fused.get_rna_type()
+    own = set(IF.IMPORT_SCENE_OT_multikinect_fused.__annotations__) - {
+        "filter_glob", "files", "directory"}
+    assert {"method", "sigma", "rho", "sensors", "joint_set", "up_axis", "scale"} <= own
+    for name in own:
+        assert op.properties[name].description, f"import option {name} has no tooltip"
+    assert op.properties["spacing"].subtype == 'DISTANCE'
+    for ocls in (ctx.mod("operators.refuse").classes + ctx.mod("operators.overrides").classes):
+        m, o = ocls.bl_idname.split(".")
+        rna = getattr(getattr(bpy.ops, m), o).get_rna_type()
+        for name in getattr(ocls, "__annotations__", {}):
+            assert rna.properties[name].description, f"{ocls.__name__}.{name}"
