@@ -23,10 +23,10 @@ from .operators import compat, import_raw
 
 
 class IO_FH_multikinect_take(bpy.types.FileHandler):
-    """Dropping a take.json or .skeleton file on the 3D Viewport or Outliner imports it."""
+    """Dropping a take.json or .skeleton file on the 3D Viewport or Outliner imports and fuses it."""
     bl_idname = "IO_FH_multikinect_take"
     bl_label = "Multi-Kinect Take"
-    bl_import_operator = "import_scene.multikinect_take"
+    bl_import_operator = "import_scene.multikinect_fused"   # operators/import_fused.py
     bl_file_extensions = ".json;.skeleton"
 
     @classmethod
