@@ -56,25 +56,39 @@ def load_take(paths, *, fps=None):
     if kinds == {"ntu"}:
         from .ntu import load_ntu
         return load_ntu(paths, fps=fps)
-    # JSON: a take.json manifest or Azure Kinect body tracking output; tell them apart by
-    # content (a manifest has "format"), reading each file only once.
-    from .take_v1 import MAX_MANIFEST_BYTES, load_take_v1, parse_json
-    from . import _common as C
-    from .azure import load_azure, MAX_JSON_BYTES
-    docs = []
-    for p in paths:
-        size = os.path.getsize(p)
-        small = size <= MAX_MANIFEST_BYTES
-        doc = parse_json(C.read_limited(p, MAX_JSON_BYTES, "JSON file"), p, "JSON file")
-        if isinstance(doc, dict) and "format" in doc:
-            if not small:
-                raise TakeError(f"take.json is {size} bytes, more than the "
-                                f"{MAX_MANIFEST_BYTES} a manifest may have", p)
-            if len(paths) > 1:
+    # JSON: a take.json manifest or Azure Kinect body tracking output, told apart by content
+    # (a manifest has "format"). Azure files are parsed and converted one at a time, so
+    # only one device's parsed JSON is in memory at once.
+    from .take_v1 import MAX_MANIFEST_BYTES, load_take_v1
+    from .azure import load_azure
+    size = os.path.getsize(paths[0])
+    doc = _read_any_json(paths[0])
+    if _is_manifest(doc):
+        if size > MAX_MANIFEST_BYTES:
+            raise TakeError(f"take.json is {size} bytes, more than the "
+                            f"{MAX_MANIFEST_BYTES} a manifest may have", paths[0])
+        if len(paths) > 1:
+            raise TakeError("a take.json must be given alone", paths[0])
+        return load_take_v1(paths[0], manifest=doc)
+
+    def docs():
+        yield doc
+        for p in paths[1:]:
+            d = _read_any_json(p)
+            if _is_manifest(d):
                 raise TakeError("a take.json must be given alone", p)
-            return load_take_v1(p, manifest=doc)
-        docs.append(doc)
-    return load_azure(paths, docs, fps=fps)
+            yield d
+    return load_azure(paths, docs(), fps=fps)
+
+
+def _is_manifest(doc) -> bool:
+    return isinstance(doc, dict) and "format" in doc
+
+
+def _read_any_json(path):
+    from .take_v1 import read_json
+    from . import azure   # looked up at call time, so tests can lower the limit
+    return read_json(path, azure.MAX_JSON_BYTES, "JSON file")
 
 
 __all__ = ["load_take"]

@@ -170,19 +170,24 @@ def read_azure_doc(doc, path, fps) -> tuple:
 
 
 def load_azure(paths, docs, fps=None) -> Take:
-    """One take from one JSON document per device (already parsed by load_take)."""
+    """One take from one JSON document per device; ``docs`` yields the parsed documents
+    in the order of ``paths`` (load_take parses each file only when it is needed)."""
     fps = C.check_fps(30.0 if fps is None else fps, paths[0])
     if len(paths) > C.MAX_CAMERAS:
         raise TakeError(f"{len(paths)} files given, at most {C.MAX_CAMERAS} cameras per take",
                         paths[0])
     cameras, names, warnings = [], set(), []
     real = set()
-    for p, doc in zip(paths, docs):
+    for p in paths:
         rp = os.path.realpath(p)
         if rp in real:
             raise TakeError("the same file is given twice", p)
         real.add(rp)
+    docs = iter(docs)
+    for p in paths:
+        doc = next(docs)
         stream, K, calibrated = read_azure_doc(doc, p, fps)
+        del doc   # converted: let the parsed JSON go before the next device is read
         name = C.sanitize_name(os.path.splitext(os.path.basename(p))[0], names)
         names.add(name)
         if not calibrated:

@@ -37,8 +37,14 @@ def _reject_constant(name):
     raise ValueError(f"{name} is not a number JSON allows")
 
 
+def read_json(path: str, limit: int, what: str):
+    """Parse a JSON file of at most ``limit`` bytes, holding only one copy of its text."""
+    return parse_json(C.read_limited(path, limit, what), path, what)
+
+
 def parse_json(data: bytes, path: str, what: str):
     text = C.decode_utf8(data, path, what)
+    del data   # the caller's reference is gone too (read_json): keep one copy only
     try:
         return json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as e:
