@@ -1,6 +1,6 @@
 """Hypothesis fuzzing of every reader: whatever the bytes, the only failure is TakeError.
 
-Each reader gets ~100-150 examples (deadline off) so the whole file runs in well under a
+Each reader gets 150 examples in all (deadline off) so the whole file runs in well under a
 minute. A successful load is also pushed through the timeline, the inspect summary and a
 frame read, so a "valid" but odd take cannot crash what comes after.
 """
@@ -22,8 +22,12 @@ from fusion.writer import TakeWriter
 
 # FUSION_FUZZ_EXAMPLES=5000 runs a longer, random (not derandomized) search locally.
 _N = int(os.environ.get("FUSION_FUZZ_EXAMPLES", "0"))
-FUZZ = settings(max_examples=_N or 120, deadline=None, derandomize=not _N,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+
+
+def fuzz(n):
+    """At most 150 examples per reader in all (take v1 splits its 150 over three tests)."""
+    return settings(max_examples=_N or n, deadline=None, derandomize=not _N,
+                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 NASTY = [b"nan", b"NaN", b"inf", b"-1", b"1e999", b"99999999999999999999999", b"0", b",",
          b",,", b"\n", b"\r\n", b"\x00", b"\xff\xfe", b"Nose", b"HEAD", b"..", b"/etc/passwd",
@@ -110,7 +114,7 @@ def _fresh_copy(base, work, name):
     return dst
 
 
-@FUZZ
+@fuzz(60)
 @given(ops=st.lists(mutation, min_size=1, max_size=3))
 def test_fuzz_skeleton_csv(base_take, work, ops):
     folder = work / "csv"
@@ -121,7 +125,7 @@ def test_fuzz_skeleton_csv(base_take, work, ops):
     exercise(folder)
 
 
-@FUZZ
+@fuzz(45)
 @given(ops=st.lists(mutation, min_size=1, max_size=3))
 def test_fuzz_take_json_bytes(base_take, work, ops):
     folder = work / "json"
@@ -153,7 +157,7 @@ def _paths_in(obj, prefix=()):
             yield from _paths_in(v, prefix + (i,))
 
 
-@FUZZ
+@fuzz(45)
 @given(data=st.data())
 def test_fuzz_take_json_structure(base_take, work, data):
     """Replace any value of a valid manifest with any JSON value (hostile paths included)."""
@@ -197,7 +201,7 @@ def ntu_base(shared_data):
     return ("\n".join([str(n)] + out) + "\n").encode()
 
 
-@FUZZ
+@fuzz(150)
 @given(ops=st.lists(mutation, min_size=1, max_size=3))
 def test_fuzz_ntu(ntu_base, work, ops):
     p = work / "S001C003P008R002A058.skeleton"
@@ -218,7 +222,7 @@ def azure_base():
         indent=1).encode()
 
 
-@FUZZ
+@fuzz(150)
 @given(ops=st.lists(mutation, min_size=1, max_size=3))
 def test_fuzz_azure(azure_base, work, ops):
     p = work / "device0.json"
