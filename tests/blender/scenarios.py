@@ -252,6 +252,67 @@ def installed(ctx):
 
 
 @scenario
+def compat_api(ctx):
+    """operators/compat.py on this Blender version: actions, slots, F-curves, bulk keys."""
+    import numpy as np
+    bpy = ctx.bpy
+    compat = ctx.mod("operators.compat")
+    scene = bpy.context.scene
+    obs = []
+    for name in ("compat_a", "compat_b"):
+        ob = bpy.data.objects.new(name, None)
+        scene.collection.objects.link(ob)
+        obs.append(ob)
+    a, b = obs
+    act = compat.ensure_action(a, "compat_act")
+    assert a.animation_data.action == act and compat.ensure_action(a, "compat_act") is act
+    frames = np.arange(1, 21, dtype=float)
+    vals = np.sin(frames / 3.0)
+    vals[4] = np.nan                                   # skipped, not keyed as NaN
+    fcs = [compat.fcurve(act, a, "location", i, group="Location") for i in range(3)]
+    assert compat.fcurve(act, a, "location", 1) is fcs[1] or \
+        compat.fcurve(act, a, "location", 1) == fcs[1], "fcurve() must find the existing curve"
+    for i, fc in enumerate(fcs):
+        assert compat.write_keys(fc, frames, vals + i) == 19
+    assert all(fc.group is not None and fc.group.name == "Location" for fc in fcs)
+    kf, kv = compat.read_keys(fcs[2])
+    _close(kf, np.delete(frames, 4), 0, "key frames")
+    _close(kv, np.delete(vals, 4) + 2, 1e-6, "key values")
+    interp = {k.interpolation for k in fcs[0].keyframe_points}
+    assert interp == {'LINEAR'}, interp
+    scene.frame_set(10)
+    _close(tuple(a.location), vals[9] + np.arange(3), 1e-6, "evaluated location")
+    # A second write replaces the keys; CONSTANT interpolation is honoured.
+    assert compat.write_keys(fcs[0], [1, 5], [0.0, 1.0], 'CONSTANT') == 2
+    scene.frame_set(4)
+    assert abs(a.location[0]) < 1e-9 and len(fcs[0].keyframe_points) == 2
+    # The same action on a second object (a slot of its own on 4.4+) keeps curves apart.
+    compat.assign_action(b, act)
+    fb = compat.fcurve(act, b, "scale", 0)
+    compat.write_keys(fb, [1, 2], [2.0, 3.0])
+    names_a = {(f.data_path, f.array_index) for f in compat.action_fcurves(act, a)}
+    names_b = {(f.data_path, f.array_index) for f in compat.action_fcurves(act, b)}
+    if compat.SLOTTED:
+        assert names_a == {("location", i) for i in range(3)} and names_b == {("scale", 0)}
+        assert len(compat.action_fcurves(act)) == 4
+        assert a.animation_data.action_slot != b.animation_data.action_slot
+    else:  # one set of curves per action before 4.4
+        assert names_a == names_b and len(names_a) == 4
+    for bad in (lambda: compat.write_keys(fb, [1, 2], [1.0]),
+                lambda: compat.write_keys(fb, [1], [1.0], 'SMOOTH')):
+        try:
+            bad()
+        except ValueError:
+            pass
+        else:
+            raise AssertionError("write_keys accepted bad input")
+    compat.remove_action(act)
+    assert a.animation_data.action is None and "compat_act" not in bpy.data.actions
+    for ob in obs:
+        bpy.data.objects.remove(ob)
+
+
+@scenario
 def import_sample(ctx):
     """A calibrated sample take: keys on every frame, matching the take after conversion,
     and every camera's skeleton lands on the same world positions (the extrinsics)."""
