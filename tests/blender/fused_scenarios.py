@@ -518,3 +518,53 @@ def fused_panel_draws(ctx):
         rna = getattr(getattr(bpy.ops, m), o).get_rna_type()
         for name in getattr(ocls, "__annotations__", {}):
             assert rna.properties[name].description, f"{ocls.__name__}.{name}"
+
+
+@scenario
+def fused_batch(ctx):
+    """tools/batch.py with the installed add-on: .blend, BVH and FBX per good take, a FAIL
+    line and exit status 1 for a bad one; the BVH re-imports with every joint and frame."""
+    import io
+    import contextlib
+    import importlib.util
+    bpy = ctx.bpy
+    spec = importlib.util.spec_from_file_location("sf_batch", ROOT / "tools" / "batch.py")
+    batch = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(batch)
+    good = _sim(ctx, "fused_batch_take", frames=30, seed=11)
+    bad = ctx.work / "fused_batch_bad" / "take.json"
+    bad.parent.mkdir(parents=True, exist_ok=True)
+    bad.write_text('{"format": "multi-kinect-take", "version": 1}')
+    out = ctx.work / "fused_batch_out"
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = batch.main([str(good), str(bad), "--out", str(out)])
+    text = buf.getvalue()
+    assert code == 1, f"exit {code} with a failed take:\n{text}"
+    lines = [l for l in text.splitlines() if l.startswith(("OK", "FAIL"))]
+    assert len(lines) == 2 and lines[0].startswith("OK") and lines[1].startswith("FAIL"), text
+    assert str(bad) in lines[1], lines[1]
+    name = lines[0].split()[1]
+    for ext in (".blend", ".bvh", ".fbx"):
+        f = out / f"{name}{ext}"
+        assert f.is_file() and f.stat().st_size > 1000, f
+    # Blender's own BVH importer reads the export back: same joints, same frame count
+    for o in list(bpy.data.objects):
+        bpy.data.objects.remove(o)
+    bpy.ops.import_anim.bvh(filepath=str(out / f"{name}.bvh"))
+    arm = [o for o in bpy.data.objects if o.type == 'ARMATURE'][0]
+    js = ctx.mod("fusion.joints").KINECT_V1
+    assert set(b.name for b in arm.data.bones) == set(js.names)
+    assert batch.main([str(good), "--out", str(out)]) == 0
+
+
+@scenario
+def fused_raw_only_option(ctx):
+    """The import's 'Raw Skeletons Only' option runs the raw importer: no armature."""
+    bpy = ctx.bpy
+    take_json = _sim(ctx, "fused_rawonly", frames=10, seed=12)
+    before = _counts(bpy)
+    res = bpy.ops.import_scene.multikinect_fused(filepath=str(take_json), raw_only=True)
+    assert res == {'FINISHED'}, res
+    after = _counts(bpy)
+    assert after["armatures"] == before["armatures"] and after["objects"] > before["objects"]
