@@ -82,6 +82,7 @@ class Bodies:
     ell_mat: np.ndarray
     cap_body: np.ndarray
     ell_body: np.ndarray
+    ell_rad: np.ndarray = None      # (F, Pe) bounding-sphere radius of each ellipsoid
 
     @property
     def n_caps(self) -> int:
@@ -103,12 +104,12 @@ class Bodies:
         R, t = world_to_cam[:3, :3], world_to_cam[:3, 3]
         return Bodies(self.cap_a @ R.T + t, self.cap_b @ R.T + t, self.cap_r,
                       self.ell_c @ R.T + t, self.ell_Minv @ R.T, self.cap_mat, self.ell_mat,
-                      self.cap_body, self.ell_body)
+                      self.cap_body, self.ell_body, self.ell_rad)
 
     def frame(self, f: int) -> "Bodies":
         return Bodies(self.cap_a[f:f + 1], self.cap_b[f:f + 1], self.cap_r,
                       self.ell_c[f:f + 1], self.ell_Minv[f:f + 1], self.cap_mat, self.ell_mat,
-                      self.cap_body, self.ell_body)
+                      self.cap_body, self.ell_body, self.ell_rad[f:f + 1])
 
     @staticmethod
     def concat(items: list) -> "Bodies":
@@ -120,7 +121,8 @@ class Bodies:
                       cat([b.ell_Minv for b in items], 1), cat([b.cap_mat for b in items]),
                       cat([b.ell_mat for b in items]),
                       cat([np.full(b.n_caps, i) for i, b in enumerate(items)]),
-                      cat([np.full(len(b.ell_mat), i) for i, b in enumerate(items)]))
+                      cat([np.full(len(b.ell_mat), i) for i, b in enumerate(items)]),
+                      cat([b.ell_rad for b in items], 1))
 
     def exclusion(self, mask: np.ndarray, body: int = 0) -> np.ndarray:
         """Expand a (J, P_one_body) attachment mask of body ``body`` to this set's layout."""
@@ -158,8 +160,9 @@ def build(points: np.ndarray, head_fwd: np.ndarray, head_up: np.ndarray,
     Minv = np.linalg.inv(M)
     cap_mat = np.array([MATERIALS.index(x[4]) for x in CAPSULES])
     ell_mat = np.array([MATERIALS.index("shirt"), MATERIALS.index("head")])
+    rad = np.linalg.norm(M, axis=-2).max(-1)       # longest semi-axis
     return Bodies(a, b, r, c, Minv, cap_mat, ell_mat, np.zeros(len(CAPSULES), np.int64),
-                  np.zeros(2, np.int64))
+                  np.zeros(2, np.int64), rad)
 
 
 # ---------------------------------------------------------------------------------------
@@ -167,6 +170,10 @@ def build(points: np.ndarray, head_fwd: np.ndarray, head_up: np.ndarray,
 # Every function returns the ray parameter t of the first hit (inf: none); z = t * rd_z.
 
 def _dot(x, y):
+    if y.ndim == 1:
+        return x @ y
+    if x.ndim == 1:
+        return y @ x
     return np.einsum("...i,...i->...", x, y)
 
 

@@ -32,7 +32,7 @@ class DepthRenderer:
     def corrupt(self, z: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         p, m = self.preset, self.model
         H, W = z.shape
-        zn = z + rng.standard_normal(z.shape) * (p.noise_a + p.noise_b * z * z)
+        zn = z + rng.standard_normal(z.shape, dtype=np.float32) * (p.noise_a + p.noise_b * z * z)
         if p.disparity_k > 0:                   # structured light measures disparity steps
             zn = p.disparity_k / np.maximum(np.round(p.disparity_k / zn), 1.0)
         bad = (z < p.min_range_m) | (z > p.max_range_m) | ~np.isfinite(zn)
@@ -45,7 +45,7 @@ class DepthRenderer:
         edge[:, :-1] |= dx
         edge[1:, :] |= dy
         edge[:-1, :] |= dy
-        bad |= edge & (rng.random(z.shape) < m.depth_edge_dropout)
+        bad |= edge & (rng.random(z.shape, dtype=np.float32) < m.depth_edge_dropout)
         # The projector's shadow: background just beside the left side of a foreground edge.
         for k in range(1, p.shadow_px + 1):
             bad[:, :-k] |= (z[:, :-k] - z[:, k:]) > 0.25
@@ -64,6 +64,6 @@ class DepthRenderer:
                 vv = (np.arange(v0, v1) - cv) / max(rv, 1e-6)
                 bad[v0:v1, u0:u1] |= (uu[None] ** 2 + vv[:, None] ** 2) <= 1
         if m.speckle_rate > 0:
-            bad |= rng.random(z.shape) < m.speckle_rate
+            bad |= rng.random(z.shape, dtype=np.float32) < m.speckle_rate
         mm = np.round(np.where(bad, 0.0, zn) * 1000.0)
         return np.clip(mm, 0, 65535).astype(np.uint16)

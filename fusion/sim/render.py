@@ -106,7 +106,7 @@ def raster_bodies(K, bodies: Bodies, shading: bool = False) -> BodyRaster:
         else:
             e = p - nc
             c, Minv = bodies.ell_c[0, e], bodies.ell_Minv[0, e]
-            rad = float(np.linalg.norm(np.linalg.inv(Minv), axis=0).max())
+            rad = float(bodies.ell_rad[0, e])
             box = _bbox(K, c[None], rad)
         if box is None:
             continue

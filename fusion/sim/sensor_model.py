@@ -218,11 +218,12 @@ def simulate_skeleton(truth_world: np.ndarray, forward: np.ndarray, bodies_cam, 
 def frame_times(rng: np.random.Generator, n_frames: int, fps: float, t0_us: int,
                 offset_us: int, model: SensorModel):
     """(frame indices, timestamps_us) of one sensor: frame k at t0 + offset + k/fps with
-    jitter; dropped frames are left out (their indices skipped)."""
+    jitter (plus a quarter period, so no jittered frame falls before t0, where the ground
+    truth starts); dropped frames are left out (their indices skipped)."""
     period = 1e6 / fps
     k = np.arange(n_frames)
     jit = np.clip(rng.normal(0, model.timestamp_jitter_us, n_frames), -period / 4, period / 4)
-    ts = np.round(t0_us + offset_us + k * period + jit).astype(np.int64)
+    ts = np.round(t0_us + period / 4 + offset_us + k * period + jit).astype(np.int64)
     keep = rng.random(n_frames) >= model.drop_rate
     keep[0] = True
     return k[keep], ts[keep]
