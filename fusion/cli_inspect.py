@@ -22,7 +22,7 @@ def add_arguments(p):
 def summary(take) -> dict:
     """The inspect summary of a loaded take as a JSON-ready dict."""
     tl = take.timeline
-    cams = []
+    cams, details = [], []
     for cam, t in zip(take.cameras, tl.timing):
         s = cam.skeleton
         # state fractions over the rows where a body is present (absent bodies are not data)
@@ -35,18 +35,23 @@ def summary(take) -> dict:
             "dropped": int(t.dropped),
             "first_timestamp_us": int(t.first_timestamp_us),
             "last_timestamp_us": int(t.last_timestamp_us),
-            "start_offset_us": int(t.start_offset_us),
             "bodies": int(len(s.body_ids)),
-            "actor_body_id": int(s.body_ids[s.actor]) if len(s.body_ids) else None,
             "state_fractions": fr,
             "streams": list(cam.streams),
+        })
+        # kept apart so that each ``cameras`` entry has exactly the documented keys
+        details.append({
+            "name": cam.name,
+            "start_offset_us": int(t.start_offset_us),
+            "actor_body_id": int(s.body_ids[s.actor]) if len(s.body_ids) else None,
             "calibrated": cam.extrinsics is not None,
         })
     span = (tl.n_frames - 1) / take.fps if tl.n_frames else 0.0
     return {"name": take.name, "source": take.source, "joint_set": take.joint_set.name,
             "joints": len(take.joint_set), "fps": take.fps,
             "timeline_frames": int(tl.n_frames), "t0_us": int(tl.t0_us),
-            "span_s": float(span), "cameras": cams, "warnings": list(take.warnings)}
+            "span_s": float(span), "cameras": cams, "camera_details": details,
+            "warnings": list(take.warnings)}
 
 
 def _text(s: dict) -> str:
@@ -54,7 +59,8 @@ def _text(s: dict) -> str:
            f"joint set {s['joint_set']} ({s['joints']} joints), {s['fps']:g} fps",
            f"timeline {s['timeline_frames']} frames, {s['span_s']:.3f} s from "
            f"t0 = {s['t0_us']} us"]
-    for c in s["cameras"]:
+    for c, d in zip(s["cameras"], s["camera_details"]):
+        c = {**c, **d}
         f0, f1, f2 = c["state_fractions"]
         out.append(f"  camera {c['name']}: {c['frames']} frames, {c['dropped']} dropped, "
                    f"starts +{c['start_offset_us'] / 1000:.1f} ms, {c['bodies']} "

@@ -52,7 +52,8 @@ def test_json_via_subprocess_real_ntu(shared_data):
     n = int(path.read_text().split("\n", 1)[0])        # the file's own frame count
     assert s["timeline_frames"] == n
     (c,) = s["cameras"]
-    assert CAM_KEYS <= set(c)
+    assert set(c) == CAM_KEYS
+    assert s["camera_details"][0]["start_offset_us"] == 0
     assert c["name"] == "C003" and c["frames"] == n and c["dropped"] == 0
     assert c["bodies"] == 2 and c["streams"] == ["skeleton"]
     assert c["first_timestamp_us"] == 0 and c["last_timestamp_us"] == round((n - 1) * 1e6 / 30)
