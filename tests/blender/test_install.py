@@ -36,3 +36,23 @@ def _check(blender_results, name):
 @pytest.mark.parametrize("name", list(scenarios.SCENARIOS))
 def test_scenario(blender_results, name):
     _check(blender_results, name)
+
+
+def test_manifest_matches_the_wheel_fetcher():
+    """The manifest's metadata and wheels, and the four platforms fetch_wheels downloads."""
+    import tomllib
+
+    import fetch_wheels
+    m = tomllib.loads((HERE.parent.parent / "blender_manifest.toml").read_text())
+    assert (m["id"], m["name"], m["version"], m["type"]) == \
+        ("skeleton_fusion", "Skeleton Fusion", "0.1.0", "add-on")
+    assert m["blender_version_min"] == "4.2.0" and m["license"] == ["SPDX:GPL-3.0-or-later"]
+    assert m["permissions"]["files"]
+    plats = {"linux-x64", "windows-x64", "macos-x64", "macos-arm64"}
+    assert set(m["platforms"]) == plats
+    wheels = fetch_wheels.manifest_wheels()
+    assert set(wheels) == plats
+    assert sorted(f"./wheels/{n}" for n in wheels.values()) == sorted(m["wheels"])
+    assert all(n.startswith("opencv_python_headless-4.11.0.86-cp37-abi3-") for n in wheels.values())
+    excluded = set(m["build"]["paths_exclude_pattern"])
+    assert {"/tests/", "/docs/", "/bench/", "/tools/", "/.venv/", "/dist/", "__pycache__/"} <= excluded
