@@ -151,3 +151,16 @@ def test_empty_frames_and_free_names(tmp_path):
         load_take([q, p])
     # a different frame rate for the timestamps
     assert load_take(p, fps=15).cameras[0].skeleton.timestamps_us[1] == 66667
+
+
+def test_positions_project_onto_the_files_depth_pixels(ntu_files):
+    """Our camera space and the Kinect v2 default intrinsics reproduce NTU's own depthX/Y:
+    a sign or axis mistake would be off by hundreds of pixels."""
+    for path in ntu_files:
+        cam = load_take(path).cameras[0]
+        s = cam.skeleton
+        uv = cam.depth_intrinsics.project(s.positions)
+        ok = (s.states == 2) & np.isfinite(uv[..., 0])
+        err = np.abs(uv[ok] - s.depth_uv[ok])
+        assert ok.sum() > 1000
+        assert np.median(err) < 8.0, (path.name, np.median(err, axis=0))
