@@ -61,8 +61,8 @@ def load_take(paths, *, fps=None):
     # only one device's parsed JSON is in memory at once.
     from .take_v1 import MAX_MANIFEST_BYTES, load_take_v1
     from .azure import load_azure
+    doc = _read_any_json(paths[0])   # refuses unreadable or oversized files
     size = os.path.getsize(paths[0])
-    doc = _read_any_json(paths[0])
     if _is_manifest(doc):
         if size > MAX_MANIFEST_BYTES:
             raise TakeError(f"take.json is {size} bytes, more than the "
