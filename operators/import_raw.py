@@ -287,6 +287,10 @@ class IMPORT_SCENE_OT_multikinect_take(Operator, ImportHelper):
             except TakeError as err:
                 self.report({'ERROR'}, str(err))
                 return {'CANCELLED'}
+            if take.timeline.n_frames == 0:
+                self.report({'ERROR'}, f"{take.source}: no camera of this take saw a body "
+                                       f"(every skeleton stream is empty); nothing to import")
+                return {'CANCELLED'}
             total = max(1, len(take.cameras) * len(take.joint_set))
             wm.progress_begin(0, total)
             try:

@@ -551,6 +551,22 @@ def corrupt_take_untouched(ctx):
         assert "Traceback" not in msg, f"{label}: a traceback was reported: {msg}"
         assert _counts(bpy) == before, f"{label}: bpy.data changed {before} -> {_counts(bpy)}"
         assert (scene.frame_start, scene.frame_end) == frame_range
+    # A valid take in which no camera saw anyone: refused, nothing created.
+    empty = ctx.work / "empty_take"
+    (empty / "a").mkdir(parents=True, exist_ok=True)
+    (empty / "a" / "skeleton.csv").write_text("frame,timestamp_us,body,joint,x,y,z,state\n")
+    (empty / "take.json").write_text(json.dumps({
+        "format": "multi-kinect-take", "version": 1, "joint_set": "kinect_v2", "fps": 30,
+        "cameras": [{"name": "a", "skeleton": "a/skeleton.csv"}]}))
+    assert load_take([str(empty)]).timeline.n_frames == 0
+    before = _counts(bpy)
+    try:
+        _import(ctx, [empty / "take.json"])
+    except RuntimeError as e:
+        assert "no camera of this take saw a body" in str(e), str(e)
+    else:
+        raise AssertionError("an empty take was imported")
+    assert _counts(bpy) == before
 
 
 @scenario
