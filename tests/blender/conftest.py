@@ -42,6 +42,7 @@ def blender_results(extension_zip, tmp_path_factory):
     work = tmp_path_factory.mktemp("blender")
     out = work / "results.json"
     env = {k: v for k, v in os.environ.items() if not k.startswith("BLENDER_USER_")}
+    before = _user_config_snapshot()
     proc = subprocess.run(
         [sys.executable, str(HERE / "scenarios.py"), "--zip", str(extension_zip),
          "--work", str(work), "--json", str(out)],
@@ -51,4 +52,13 @@ def blender_results(extension_zip, tmp_path_factory):
                     f"{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}")
     results = {r["name"]: r for r in json.loads(out.read_text())}
     results["_log"] = proc.stdout + proc.stderr
+    results["_user_config"] = (before, _user_config_snapshot())
     return results
+
+
+def _user_config_snapshot() -> dict:
+    """Every file under the developer's own Blender config folder, with its mtime."""
+    base = pathlib.Path(os.environ.get("XDG_CONFIG_HOME", pathlib.Path.home() / ".config")) / "blender"
+    if not base.is_dir():
+        return {}
+    return {str(p): p.stat().st_mtime_ns for p in base.rglob("*") if p.is_file()}

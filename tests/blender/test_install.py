@@ -33,6 +33,12 @@ def _check(blender_results, name):
     assert r["status"] == "pass", r["message"]
 
 
+def test_developer_blender_config_untouched(blender_results):
+    """The whole install + scenario run wrote nothing into ~/.config/blender."""
+    before, after = blender_results["_user_config"]
+    assert after == before
+
+
 @pytest.mark.parametrize("name", list(scenarios.SCENARIOS))
 def test_scenario(blender_results, name):
     _check(blender_results, name)
