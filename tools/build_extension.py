@@ -39,11 +39,32 @@ def _command():
     return [sys.executable, str(find_blender_ext())]
 
 
+def _check_wheels_folder(source_dir: pathlib.Path) -> None:
+    """Blender's builder packs every file under wheels/, listed in the manifest or not: refuse
+    strays (an old version's wheel would silently add ~50 MB) and missing wheels."""
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        import fetch_wheels
+    finally:
+        sys.path.pop(0)
+    want = set(fetch_wheels.manifest_wheels().values())
+    folder = source_dir / "wheels"
+    have = {p.name for p in folder.iterdir()} if folder.is_dir() else set()
+    have = {n for n in have if not n.endswith(".part")}
+    if want - have:
+        raise SystemExit(f"build_extension: missing wheels {sorted(want - have)}; run "
+                         f"`make wheels` (tools/fetch_wheels.py)")
+    if have - want:
+        raise SystemExit(f"build_extension: {folder} holds files the manifest does not name: "
+                         f"{sorted(have - want)}; delete them (they would be packaged)")
+
+
 def build(source_dir=ROOT, output_dir=ROOT / "dist", split_platforms=False) -> list:
     """Build (and validate) the package; returns the zip paths."""
     source_dir = pathlib.Path(source_dir).resolve()
     output_dir = pathlib.Path(output_dir).resolve()
     output_dir.mkdir(parents=True, exist_ok=True)
+    _check_wheels_folder(source_dir)
     cmd = _command()
     # Validate the sources first: a bad manifest fails here with Blender's own message.
     subprocess.run([*cmd, "validate", str(source_dir)], check=True)

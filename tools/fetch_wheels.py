@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import os
 import pathlib
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -65,7 +66,10 @@ def fetch(platforms, dest: pathlib.Path) -> int:
             print(f"wheels: {want} already present")
             continue
         print(f"wheels: downloading {PACKAGE} for {plat}", flush=True)
-        with tempfile.TemporaryDirectory(dir=dest) as tmp:
+        # Download outside the package (Blender's builder packs every file in wheels/),
+        # then move in under a .part name (excluded by the manifest) and rename: a build
+        # running meanwhile never sees a partial wheel.
+        with tempfile.TemporaryDirectory(prefix="skeleton_fusion_wheels_") as tmp:
             cmd = [sys.executable, "-m", "pip", "download", "-q", "--disable-pip-version-check",
                    "--only-binary=:all:", "--no-deps", "--python-version", "3.11",
                    "--platform", PIP_PLATFORM[plat], PACKAGE, "-d", tmp]
@@ -79,7 +83,9 @@ def fetch(platforms, dest: pathlib.Path) -> int:
                 print(f"wheels: pip saved {got} for {plat}, but blender_manifest.toml names "
                       f"{want}; update the manifest", file=sys.stderr)
                 return 1
-            os.replace(pathlib.Path(tmp) / want, dest / want)
+            part = dest / (want + ".part")
+            shutil.move(str(pathlib.Path(tmp) / want), str(part))
+            os.replace(part, dest / want)
     return 0
 
 

@@ -31,7 +31,10 @@ def extension_zip(tmp_path_factory):
     if fetch_wheels.fetch(list(fetch_wheels.PIP_PLATFORM), ROOT / "wheels"):
         pytest.fail("could not fetch the OpenCV wheels the manifest names")
     out = tmp_path_factory.mktemp("dist")
-    made = build_extension.build(ROOT, out)
+    try:
+        made = build_extension.build(ROOT, out)
+    except SystemExit as e:  # the builder's own one-line reason
+        pytest.fail(str(e))
     assert len(made) == 1, made
     return made[0]
 
