@@ -513,8 +513,10 @@ class IMPORT_SCENE_OT_multikinect_fused(Operator, ImportHelper):
         return {'FINISHED'}
 
     def cancel(self, context):        # window closed / operator cancelled from outside
-        self._worker.cancel_flag = True
-        self._finish_modal(context)
+        w = getattr(self, "_worker", None)
+        if w is not None:
+            w.cancel_flag = True
+            self._finish_modal(context)
 
 
 def menu_func_import(self, context):

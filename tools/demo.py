@@ -237,6 +237,229 @@ def draw_report(take, result, take_dir, out_png, frame_start=1):
 
 
 # ------------------------------------------------------------------------------------------
+# pictures for docs/blender.md (--pictures DIR)
+
+def _rgb(code):
+    b, g, r = sensor_colour(code)
+    return (r / 255.0, g / 255.0, b / 255.0, 1.0)
+
+
+def render_result(bpy, ob, B, frames, path, size=(520, 440)):
+    """Workbench renders of the fused armature at a few frames, bones as tubes coloured by
+    their source sensor, the sensors as pyramids; side by side in one PNG. (Render engines
+    do not draw armatures, so each bone gets a proxy mesh with a Skin modifier.)"""
+    import cv2
+    import mathutils
+    sc = bpy.context.scene
+    col = bpy.data.collections.new("doc_render")
+    sc.collection.children.link(col)
+    made = []
+
+    def mesh_obj(name, verts, edges, faces, colour, skin=0.0):
+        me = bpy.data.meshes.new(name)
+        me.from_pydata(verts, edges, faces)
+        o = bpy.data.objects.new(name, me)
+        col.objects.link(o)
+        o.color = colour
+        if skin:
+            m = o.modifiers.new("skin", 'SKIN')
+            for v in me.skin_vertices[0].data:
+                v.radius = (skin, skin)
+            o.modifiers.new("sub", 'SUBSURF').levels = 1
+        made.append(o)
+        return o
+
+    mesh_obj("floor", [(-4, -4, 0), (4, -4, 0), (4, 4, 0), (-4, 4, 0)], [], [(0, 1, 2, 3)],
+             (0.55, 0.55, 0.55, 1.0))
+    for o in [o for o in sc.objects if o.type == 'CAMERA' and o.name.endswith(".sensor")]:
+        k = list(ob["sf_sensors"]).index(o.name[:-7]) if o.name[:-7] in ob["sf_sensors"] else 0
+        M = o.matrix_world
+        s = 0.18
+        tip = M @ mathutils.Vector((0, 0, 0))
+        base = [M @ mathutils.Vector(v) for v in ((-s, -s * .75, -2 * s), (s, -s * .75, -2 * s),
+                                                 (s, s * .75, -2 * s), (-s, s * .75, -2 * s))]
+        mesh_obj("sensor", [tuple(tip)] + [tuple(b) for b in base], [],
+                 [(0, 1, 2), (0, 2, 3), (0, 3, 4), (0, 4, 1), (1, 2, 3, 4)], _rgb(k))
+    cam_data = bpy.data.cameras.new("doc_cam")
+    cam = bpy.data.objects.new("doc_cam", cam_data)
+    col.objects.link(cam)
+    sc.camera = cam
+    cam_data.lens = 32
+    sc.render.engine = 'BLENDER_WORKBENCH'
+    sh = sc.display.shading
+    sh.light = 'STUDIO'
+    sh.color_type = 'OBJECT'
+    sh.show_shadows = True
+    sh.show_cavity = True
+    sc.render.resolution_x, sc.render.resolution_y = size
+    sc.render.film_transparent = False
+    tiles = []
+    names = list(ob["sf_joint_names"])
+    for f in frames:
+        sc.frame_set(f)
+        bpy.context.view_layer.update()
+        bones = []
+        src = B.source_at(ob, f)
+        for j, n in enumerate(names):
+            pb = ob.pose.bones[n]
+            h, t = ob.matrix_world @ pb.head, ob.matrix_world @ pb.tail
+            bones.append(mesh_obj(f"bone.{n}", [tuple(h), tuple(t)], [(0, 1)], [],
+                                  _rgb(int(src[j])), skin=0.04))
+        root = ob.matrix_world @ ob.pose.bones[names[0]].head
+        target = mathutils.Vector((root.x, root.y, 0.9))
+        cam.location = target + mathutils.Vector((1.5, -3.0, 0.9))
+        cam.rotation_euler = (target - cam.location).to_track_quat('-Z', 'Y').to_euler()
+        sc.render.filepath = str(path) + f".{f}.png"
+        bpy.ops.render.render(write_still=True)
+        img = cv2.imread(sc.render.filepath)
+        _text(img, f"frame {f}", (10, 24), 0.7, (20, 20, 20), 2)
+        tiles.append(img)
+        os.remove(sc.render.filepath)
+        for o in bones:
+            made.remove(o)
+            me = o.data
+            bpy.data.objects.remove(o)
+            bpy.data.meshes.remove(me)
+    cv2.imwrite(str(path), np.concatenate(tiles, axis=1))
+    for o in made:
+        me = o.data
+        bpy.data.objects.remove(o)
+        bpy.data.meshes.remove(me)
+    bpy.data.objects.remove(cam)
+    bpy.data.cameras.remove(cam_data)
+    bpy.data.collections.remove(col)
+
+
+class _Recorder:
+    """A stand-in UILayout that records what the panels' own draw() calls ask for."""
+
+    def __init__(self, out, depth=0):
+        self.out, self.depth = out, depth
+        self.use_property_split = self.use_property_decorate = False
+        self.active = True
+        self.alignment = 'LEFT'
+
+    def _child(self):
+        return _Recorder(self.out, self.depth + 1)
+
+    def column(self, **kw):
+        if kw.get("heading"):
+            self.out.append((self.depth, "heading", kw["heading"]))
+        return self._child()
+
+    def row(self, **kw):
+        return self._child()
+
+    def box(self):
+        self.out.append((self.depth, "box", ""))
+        return self._child()
+
+    def grid_flow(self, **kw):
+        return _GridRecorder(self.out, self.depth + 1, kw.get("columns", 2))
+
+    def label(self, text="", icon='NONE'):
+        self.out.append((self.depth, "label", text))
+
+    def prop(self, data, attr, text=None, **kw):
+        pr = data.bl_rna.properties[attr]
+        v = getattr(data, attr)
+        if pr.type == 'FLOAT':
+            unit = " m" if pr.subtype == 'DISTANCE' else ""
+            v = f"{v:.4g}{unit}"
+        self.out.append((self.depth, "prop", f"{text if text is not None else pr.name}: {v}"))
+
+    def operator(self, idname, text=None, icon='NONE'):
+        import bpy
+        m, o = idname.split(".")
+        label = getattr(getattr(bpy.ops, m), o).get_rna_type().name
+        props = types_ns()
+        self.out.append((self.depth, "button", (text or label, props)))
+        return props
+
+    def template_list(self, listtype, _id, data, prop, active_data, active_prop, rows=3):
+        items = getattr(data, prop)
+        self.out.append((self.depth, "list", [
+            (("[x] " if getattr(it, "use", getattr(it, "enabled", True)) else "[ ] ") +
+             (it.name if listtype.endswith("sensors") else
+              f"{it.first}-{it.last} {it.mode} {it.sensor} ({it.joint or it.scope.lower()})")
+             + (f"   faced {100 * it.coverage:.0f} %" if listtype.endswith("sensors") else ""))
+            for it in items]))
+
+
+def types_ns():
+    import types
+    return types.SimpleNamespace()
+
+
+class _GridRecorder(_Recorder):
+    """grid_flow: labels fill rows of ``columns`` cells."""
+
+    def __init__(self, out, depth, columns):
+        super().__init__(out, depth)
+        self.columns, self.cells = columns, []
+
+    def label(self, text="", icon='NONE'):
+        if not self.cells or len(self.cells[-1]) == self.columns:
+            self.cells.append([])
+            self.out.append((self.depth, "gridrow", self.cells[-1]))
+        self.cells[-1].append(text)
+
+
+def draw_panel_schematic(bpy, panel_mod, path):
+    """A schematic of the Mocap sidebar, drawn from what the panels' own draw() functions
+    request (headless Blender has no UI to screenshot)."""
+    import types
+    import cv2
+    lines = []
+    for cls in panel_mod.classes:
+        lines.append((0, "title", cls.bl_label))
+        rec = _Recorder(lines, 1)
+        cls.draw(types.SimpleNamespace(layout=rec), bpy.context)
+    rows = []
+    for depth, kind, text in lines:
+        if kind == "list":
+            for t in text or ["(empty)"]:
+                rows.append((depth, "listitem", t))
+        else:
+            rows.append((depth, kind, text))
+    rows = rows[:80]
+    W, lh = 560, 22
+    img = np.full((lh * len(rows) + 20, W, 3), (48, 48, 48), np.uint8)
+    y = 10
+    for depth, kind, text in rows:
+        x = 12 + 14 * max(depth - 1, 0)
+        if kind == "title":
+            cv2.rectangle(img, (4, y), (W - 4, y + lh - 2), (70, 70, 70), -1)
+            _text(img, "v " + text, (10, y + 16), 0.52, (250, 250, 250))
+        elif kind == "button":
+            label, props = text
+            extra = ", ".join(f"{k}={v}" for k, v in vars(props).items())
+            cv2.rectangle(img, (x, y + 1), (W - 14, y + lh - 3), (95, 95, 95), -1)
+            _text(img, label + (f"  ({extra})" if extra else ""), (x + 10, y + 15), 0.45,
+                  (240, 240, 240))
+        elif kind == "gridrow":
+            cw = (W - 14 - x) // max(len(text), 1)
+            for i, cell in enumerate(text):
+                _text(img, cell, (x + 4 + i * cw, y + 15), 0.42,
+                      (250, 220, 120) if cell.startswith(">") else (205, 205, 205))
+        elif kind == "prop":
+            cv2.rectangle(img, (x, y + 1), (W - 14, y + lh - 3), (34, 34, 34), -1)
+            _text(img, text, (x + 8, y + 15), 0.44, (220, 220, 220))
+        elif kind == "listitem":
+            cv2.rectangle(img, (x, y + 1), (W - 14, y + lh - 3), (40, 40, 52), -1)
+            _text(img, text, (x + 8, y + 15), 0.42, (220, 220, 230))
+        elif kind in ("heading", "box"):
+            if text:
+                _text(img, text, (x, y + 15), 0.45, (180, 180, 180))
+            else:
+                cv2.line(img, (x, y + lh // 2), (W - 14, y + lh // 2), (80, 80, 80), 1)
+        else:
+            _text(img, text[:70], (x, y + 15), 0.42, (205, 205, 205))
+        y += lh
+    cv2.imwrite(str(path), img)
+
+
+# ------------------------------------------------------------------------------------------
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -248,6 +471,9 @@ def main(argv=None) -> int:
                                                        "a .bvh file)")
     p.add_argument("--image-scale", type=float, default=1.0,
                    help="simulated image size factor (1: 640x480)")
+    p.add_argument("--pictures", default=None,
+                   help="also write the docs pictures (blender_result.png, blender_panel.png) "
+                        "into this folder")
     a = p.parse_args(argv)
     out = pathlib.Path(a.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -321,6 +547,22 @@ def main(argv=None) -> int:
                   f"best single sensor {best} {single[best]:.1f} mm "
                   f"({', '.join(f'{k} {v:.0f}' for k, v in single.items())})")
         print(f"demo: wrote {blend}, {bvh}, {png}")
+        if a.pictures:
+            pics = pathlib.Path(a.pictures)
+            pics.mkdir(parents=True, exist_ok=True)
+            B = sys.modules[f"{scenarios.PKG}.operators.bake"]
+            panel = sys.modules[f"{scenarios.PKG}.ui.panel"]
+            # an override rule and an active bone, so the panel shows them
+            O = sys.modules[f"{scenarios.PKG}.operators.overrides"]
+            f0 = s.frame_start + s.n_frames // 2
+            O.add_rule(ob, f0, f0 + 9, s.sensors[0].name, "force", ["ElbowLeft", "WristLeft"])
+            ob.data.bones.active = ob.data.bones["ElbowLeft"]
+            sc.frame_set(f0)
+            draw_panel_schematic(bpy, panel, pics / "blender_panel.png")
+            T = s.n_frames
+            render_result(bpy, ob, B, [s.frame_start + int(T * f) for f in (0.2, 0.5, 0.8)],
+                          pics / "blender_result.png")
+            print(f"demo: wrote {pics / 'blender_panel.png'}, {pics / 'blender_result.png'}")
         print(f"demo: total {time.perf_counter() - t0:.1f} s")
     return 0
 
