@@ -98,4 +98,10 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    rc = main()
+    if not IN_BLENDER:
+        sys.exit(rc)
+    # Inside Blender an uncaught exception is what --python-exit-code turns into exit status
+    # 1; success simply returns, so Blender shuts down normally.
+    if rc:
+        raise RuntimeError(f"Blender scenarios failed (status {rc})")
