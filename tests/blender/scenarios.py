@@ -491,6 +491,50 @@ def undo_restores_scene(ctx):
     assert _counts(bpy) == after and bpy.data.collections.get(name) is not None
 
 
+@scenario
+def import_azure(ctx):
+    """Two Azure Kinect body-tracking JSON files (one per device) picked together: the SDK's
+    millimetres, x right, y down become metres in Blender, end to end:
+    (X, Y, Z)_sdk -> (X, Z, -Y) / 1000 in the sensor's frame (independent of the readers)."""
+    import numpy as np
+    rng = np.random.default_rng(3)
+    d = ctx.work / "azure"
+    d.mkdir(parents=True, exist_ok=True)
+    paths, sdk = [], []
+    for dev, t0 in (("left_dev", 5_000_000), ("right_dev", 5_011_000)):
+        P = rng.uniform([-600, -900, 1800], [600, 900, 3200], (12, 32, 3))   # mm
+        conf = rng.integers(1, 4, (12, 32))
+        frames = [{"timestamp_usec": t0 + k * 33_333, "frame_id": k,
+                   "bodies": [{"body_id": 7, "joint_positions": P[k].tolist(),
+                               "joint_confidences": conf[k].tolist()}]} for k in range(12)]
+        p = d / f"{dev}.json"
+        p.write_text(json.dumps({"frames": frames}))
+        paths.append(p)
+        sdk.append((P, conf))
+    take = ctx.mod("fusion.readers").load_take([str(p) for p in paths])
+    assert take.joint_set.name == "azure_kinect" and len(take.cameras) == 2
+    top = _import(ctx, paths)
+    _check_raw_import(ctx, top, take)
+    compat = ctx.mod("operators.compat")
+    for c, (P, conf) in enumerate(sdk):
+        obs = _objects(top.children[c], take.cameras[c].name)
+        rows = take.timeline.rows[c]
+        for j in (0, 7, 26):                       # PELVIS, WRIST_LEFT, HEAD
+            ob = obs[take.joint_set.names[j]]
+            fcs = {(f.data_path, f.array_index): f
+                   for f in compat.action_fcurves(ob.animation_data.action, ob)}
+            want = np.stack([P[:, j, 0], P[:, j, 2], -P[:, j, 1]], axis=1) / 1000.0
+            for axis in range(3):
+                kf, kv = compat.read_keys(fcs[("location", axis)])
+                got = dict(zip(kf, kv))
+                for k in np.flatnonzero(rows >= 0):
+                    _close(got[float(1 + k)], want[rows[k], axis], 2e-6,
+                           f"{paths[c].name} joint {j} axis {axis} timeline frame {k}")
+            _, st = compat.read_keys(fcs[('["state"]', 0)])
+            _close(st[rows >= 0], np.array([0, 1, 2, 2])[conf[rows[rows >= 0], j]], 0,
+                   f"{paths[c].name} joint {j} states from confidences")
+
+
 def _corrupt_inputs(ctx):
     """(label, paths) of bad takes: each must fail with the reader's own message."""
     import shutil
