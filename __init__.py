@@ -13,8 +13,10 @@ if "bpy" in locals():
         del sys.modules[_name]
     # ... and the attributes bound to them: ``from . import ui`` would otherwise find the
     # stale module as an attribute of this package and not import it again.
-    for _name in ("operators", "ui", "compat", "import_raw"):
-        globals().pop(_name, None)
+    for _name in [k for k, v in globals().items()
+                  if getattr(v, "__name__", "").startswith(__name__ + ".")
+                  and type(v) is type(sys)]:
+        del globals()[_name]
 
 import bpy
 
