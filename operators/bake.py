@@ -142,9 +142,14 @@ def write_action(ob, b, take_name: str, frame_start: int, created=None):
         if created is not None:
             created.add("actions", action)
     frames = frame_start + np.arange(b.n_frames, dtype=np.float64)
+    unselected = np.zeros(b.n_frames, dtype=bool)
     for path, idx, group, values in _channels(b):
         fc = compat.fcurve(action, ob, path, idx, group=group)
-        compat.write_keys(fc, frames, values, 'LINEAR')
+        n = compat.write_keys(fc, frames, values, 'LINEAR')
+        if n == b.n_frames:    # new keys come selected; the panel's "selected keys" needs none
+            kp = fc.keyframe_points
+            for attr in ("select_control_point", "select_left_handle", "select_right_handle"):
+                kp.foreach_set(attr, unselected)
     # curves of bones no longer keyed (residuals turned off) must not keep stale keys
     wanted = {(p, i) for p, i, _g, _v in _channels(b)}
     for fc in compat.action_fcurves(action, ob):
