@@ -152,7 +152,9 @@ class ColorRenderer:
             H, W = self.face.shape[:2]
             # orthographic projection of the photo onto the front of the head; the photo's
             # subject faces the viewer, so the actor's left (+x) is the photo's right
-            front = (lz > 0.05) & (np.abs(lx) < 0.92) & (ly < 0.95) & (ly > -0.98) & is_actor
+            # an oval of the photo, fading to skin towards the sides of the head
+            front = ((lz > 0.25) & ((lx / 0.9) ** 2 + ((ly + 0.02) / 0.96) ** 2 < 1)
+                     & is_actor)
             if front.any():
                 cols = (0.5 + lx[front] / 1.84) * (W - 1)
                 rows = (0.95 - ly[front]) / 1.93 * (H - 1)
