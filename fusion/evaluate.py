@@ -321,9 +321,13 @@ def evaluate_take(fused, take_dir, *, sensors: bool = True) -> dict:
         fps = float(np.median(1e6 / np.diff(ts))) if len(ts) > 1 else 30.0
     report = dict(joint_set=js.name, ground_truth=gt.folder,
                   fused=evaluate_positions(pos, gt.at(ts), js, fps))
+    take_dir = os.path.dirname(gt.folder)
+    if sensors and not os.path.isfile(os.path.join(take_dir, "take.json")):
+        report["sensors_skipped"] = f"no take.json beside {gt.folder}"
+        sensors = False
     if sensors:
         from .readers import load_take
-        take = load_take(os.path.dirname(gt.folder))
+        take = load_take(take_dir)
         tl = take.timeline
         tts = tl.timestamps_us
         truth = gt.at(tts)
@@ -382,6 +386,8 @@ def format_report(rep: dict) -> str:
             _fmt(m["mpjpe_mm"]), _fmt(m["pa_mpjpe_mm"]), _fmt(m["p95_mm"]),
             _fmt(m["mpjpe_raw_mm"]), _fmt(m["lr_swap_fraction"], True),
             _fmt(m["jitter_mps2"]), _fmt(m["coverage"], True))))
+    if rep.get("sensors_skipped"):
+        out.append(f"single sensors skipped: {rep['sensors_skipped']}")
     g = rep["fused"].get("groups_mm", {})
     out.append("fused per group (mm): " + ", ".join(f"{k} {_fmt(v)}" for k, v in g.items()))
     return "\n".join(out)

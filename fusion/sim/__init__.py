@@ -52,9 +52,10 @@ class SimInfo:
     cameras: list
     warnings: list = field(default_factory=list)
     seconds: dict = field(default_factory=dict)     # time spent: skeleton, depth, color
+    notes: list = field(default_factory=list)       # what was detected (rig, unit), not problems
 
 
-def _load_motion(motion, duration_s, seed, mapping, warnings) -> Motion:
+def _load_motion(motion, duration_s, seed, mapping, warnings, notes) -> Motion:
     if isinstance(motion, Motion):
         return motion
     if not isinstance(motion, (str, os.PathLike)):
@@ -67,6 +68,7 @@ def _load_motion(motion, duration_s, seed, mapping, warnings) -> Motion:
         from .mapping import motion_from_bvh
         m = motion_from_bvh(s, mapping=mapping)
         warnings.extend(m.warnings)
+        notes.extend(m.notes)
         return m
     raise TakeError(f"unknown motion {s!r}: expected a builtin ({', '.join(BUILTINS)}) or a "
                     f".bvh file")
@@ -137,7 +139,8 @@ def simulate(out_dir, motion="walk360", *, sensors: int = 4, seed: int = 0,
     margin = float(offsets.max()) + 2.0 / fps
     n_req = int(frames) if frames is not None else None
     dur = (n_req - 1) / fps + margin if n_req else 10.0
-    mot = _load_motion(motion, dur, int(r_motion.integers(2 ** 31)), mapping, warnings)
+    notes: list = []
+    mot = _load_motion(motion, dur, int(r_motion.integers(2 ** 31)), mapping, warnings, notes)
     mot = mot.placed(center=(0.0, 0.0), face_yaw_deg=face_yaw_deg, in_place=in_place)
     if turn360:
         mot = mot.turned(360.0)
@@ -188,6 +191,7 @@ def simulate(out_dir, motion="walk360", *, sensors: int = 4, seed: int = 0,
         raise
     info.take_dir = out_dir
     info.warnings = warnings
+    info.notes = notes
     return info
 
 
@@ -289,13 +293,15 @@ def _write_ground_truth(folder, js, mot, cams, pre, model, info, params):
     J = mot.joints(js)[:n]
     ts = T0_US + np.round(np.arange(n) * 1e6 / mot.fps).astype(np.int64)
     names = js.names
-    lines = ["frame,timestamp_us,joint,x,y,z\n"]
-    for i in range(n):
-        pre_ = f"{i},{int(ts[i])},"
-        lines.extend(f"{pre_}{names[j]},{J[i, j, 0]:.6f},{J[i, j, 1]:.6f},{J[i, j, 2]:.6f}\n"
-                     for j in range(len(names)))
     with open(os.path.join(gt, "joints.csv"), "w", encoding="utf-8") as f:
-        f.write("".join(lines))
+        f.write("frame,timestamp_us,joint,x,y,z\n")
+        for i0 in range(0, n, 1000):        # bounded memory for long takes
+            lines = []
+            for i in range(i0, min(n, i0 + 1000)):
+                pre_ = f"{i},{int(ts[i])},"
+                lines.extend(f"{pre_}{names[j]},{J[i, j, 0]:.6f},{J[i, j, 1]:.6f},"
+                             f"{J[i, j, 2]:.6f}\n" for j in range(len(names)))
+            f.write("".join(lines))
     for c in info.cameras:
         with open(os.path.join(gt, f"{c['name']}_frames.csv"), "w", encoding="utf-8") as f:
             f.write("frame,timestamp_us,facing_deg,mirrored,present,hidden_joints,"

@@ -101,6 +101,8 @@ def run(args) -> int:
                     mapping=args.mapping, force=args.force, progress=progress)
     if not args.quiet:
         print(file=sys.stderr)
+    for n in info.notes:
+        print(f"note: {n}", file=sys.stderr)
     for w in info.warnings:
         print(f"warning: {w}", file=sys.stderr)
     dt = time.perf_counter() - start

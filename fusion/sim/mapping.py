@@ -215,8 +215,8 @@ def motion_from_bvh(path, mapping=None, name: "str | None" = None) -> Motion:
         C[:, CI[f"ear_{s}"]] = centre + sgn * hl * 0.075
     m = Motion(name or os.path.splitext(os.path.basename(os.fspath(path)))[0], bvh.fps, C,
                hf, hu, os.path.abspath(os.fspath(path)), list(bvh.warnings))
-    m.warnings.append(f"{os.path.basename(os.fspath(path))}: rig {rig}, unit {bvh.unit}, "
-                      f"{bvh.n_frames} frames at {bvh.fps:.4g} fps")
+    m.notes.append(f"{os.path.basename(os.fspath(path))}: rig {rig}, unit {bvh.unit}, "
+                   f"{bvh.n_frames} frames at {bvh.fps:.4g} fps")
     return m
 
 

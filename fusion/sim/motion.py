@@ -104,6 +104,7 @@ class Motion:
     head_up: np.ndarray
     source: str = ""
     warnings: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
 
     def __len__(self):
         return int(self.points.shape[0])

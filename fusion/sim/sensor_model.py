@@ -158,7 +158,11 @@ def simulate_skeleton(truth_world: np.ndarray, forward: np.ndarray, bodies_cam, 
     # Hidden: another part of the body (or another body) covers the joint.
     attached = bodymod.attached_mask()[canon_idx]
     excl = bodies_cam.exclusion(attached, body_index)
-    t_surf = bodymod.surface_t(rd, bodies_cam, excl)
+    # in chunks of frames: the test makes (frames, joints, primitives, 3) temporaries
+    t_surf = np.empty((F, J))
+    for f0 in range(0, F, 256):
+        sl = slice(f0, f0 + 256)
+        t_surf[sl] = bodymod.surface_t(rd[sl], _frames(bodies_cam, sl), excl)
     hidden = t_surf < dist - model.hidden_tol_m
 
     pelvis = truth_world[:, 0]
@@ -213,6 +217,12 @@ def simulate_skeleton(truth_world: np.ndarray, forward: np.ndarray, bodies_cam, 
     states[~present] = NOT_TRACKED
     pos = np.where((states > 0)[..., None], pos, np.nan)
     return SkeletonSim(pos, states, present, mirrored, hidden, glitched, facing)
+
+
+def _frames(b, sl):
+    from dataclasses import replace as _r
+    return _r(b, cap_a=b.cap_a[sl], cap_b=b.cap_b[sl], ell_c=b.ell_c[sl],
+              ell_Minv=b.ell_Minv[sl], ell_rad=b.ell_rad[sl])
 
 
 def frame_times(rng: np.random.Generator, n_frames: int, fps: float, t0_us: int,

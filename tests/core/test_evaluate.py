@@ -146,3 +146,13 @@ def test_evaluate_take_truth_and_sensors(sim_take, tmp_path):
     assert rep["fused"]["mpjpe_raw_mm"] == pytest.approx(20.0, abs=0.01)
     assert rep["best_sensor"] in rep["sensors"]
     assert main(["evaluate", str(tmp_path / "nope.csv"), str(sim_take)]) == 2
+
+
+def test_ground_truth_without_its_take_skips_the_sensors(sim_take, tmp_path):
+    import shutil
+    gt_only = tmp_path / "elsewhere" / "ground_truth"
+    shutil.copytree(sim_take / "ground_truth", gt_only)
+    gt = load_ground_truth(gt_only)
+    rep = evaluate_take((gt.timestamps_us, gt.positions), gt_only)
+    assert rep["fused"]["mpjpe_mm"] == pytest.approx(0, abs=1e-6)
+    assert "sensors" not in rep and "take.json" in rep["sensors_skipped"]

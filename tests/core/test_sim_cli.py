@@ -112,3 +112,24 @@ def test_contact_sheet(tmp_path):
     img = cv2.imread(str(out))
     assert img.shape[1] == 4 * 80 + 4 and img.shape[0] >= 2 * 60
     assert sheet_main([str(tmp_path / "missing"), str(out)]) == 2
+
+
+def test_cancel_leaves_nothing(tmp_path):
+    from fusion.errors import Cancelled
+    calls = []
+
+    def cancel():
+        calls.append(1)
+        return len(calls) > 3
+
+    with pytest.raises(Cancelled):
+        simulate(tmp_path / "c", "walk360", sensors=2, frames=10, image_scale=0.1,
+                 color=False, cancel=cancel)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_bvh_notes_are_not_warnings(tmp_path, shared_data):
+    info = simulate(tmp_path / "b", shared_data / "bvh" / "xia_neutral_01_000.bvh",
+                    sensors=1, frames=20, depth=False, color=False)
+    assert any("rig cmu" in n and "cmu_asf" in n for n in info.notes)
+    assert not any("rig cmu" in w for w in info.warnings)
