@@ -621,3 +621,33 @@ def fused_sensor_toggle_and_key_range(ctx):
     t0, t1 = 11 - s.frame_start, 16 - s.frame_start
     assert not (res.source[t0:t1 + 1] == k).any(), "excluded sensor still chosen"
     assert bpy.ops.skeleton_fusion.override_remove() == {'FINISHED'} and not len(s.overrides)
+
+
+@scenario
+def fused_worker_thread_and_cancel(ctx):
+    """The modal import's worker thread (what runs while the UI shows progress; headless
+    Blender cannot run the modal loop itself): it fuses without touching bpy, reports
+    progress, and Esc (cancel_flag) stops it with nothing written to the file."""
+    import time as _t
+    bpy = ctx.bpy
+    IF = ctx.mod("operators.import_fused")
+    take_json = _sim(ctx, "fused_worker", frames=60, seed=14)
+    before = _counts(bpy)
+    w = IF._Worker([str(take_json)], IF.fusion_params(), "AUTO")
+    w.start()
+    w.join(120)
+    assert not w.is_alive() and w.error is None and not w.cancelled, w.error
+    assert w.result is not None and w.result.n_frames > 50 and w.fraction == 1.0
+    assert _counts(bpy) == before, "the worker wrote to bpy.data"
+    # cancelled right away: the engine's cancel() is polled every frame
+    w = IF._Worker([str(take_json)], IF.fusion_params(), "AUTO")
+    w.cancel_flag = True
+    w.start()
+    w.join(120)
+    assert w.cancelled and w.result is None, (w.cancelled, w.error)
+    # a joint-set mismatch is an error message, not an exception in the thread
+    w = IF._Worker([str(take_json)], IF.fusion_params(), "azure_kinect")
+    w.start()
+    w.join(120)
+    assert w.error and "azure_kinect" in w.error, w.error
+    assert _counts(bpy) == before
