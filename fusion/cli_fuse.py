@@ -17,7 +17,7 @@ _NUMERIC = [(f, t) for f, t in (
     ("face_size_factor", float), ("face_pos_tol", float), ("face_min_neighbors", int),
     ("continuity_min_dot", float), ("continuity_max_frames", int), ("fallback_margin", float),
     ("registration_min_s1", float), ("registration_min_joints", int),
-    ("registration_iterations", int), ("registration_near_face_frames", int), ("tie_eps", float))]
+    ("registration_iterations", int), ("registration_near_face_frames", int), ("registration_frame_max_rms_m", float), ("tie_eps", float))]
 
 
 def add_arguments(p):

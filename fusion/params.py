@@ -56,12 +56,14 @@ class FusionParams:
     face_size_factor: float = 2.0        # faces > this x smaller/larger than typical: rejected
     face_pos_tol: float = 0.75           # face offset from the typical one, head sizes
     face_min_neighbors: int = 2          # Haar detectMultiScale minNeighbors
-    continuity_min_dot: float = 0.0      # continuity while front . view to sensor > this
-    continuity_max_frames: int = 30      # ... for at most this many frames in a row
+    face_min_support: int = 2            # detections within +-(face_gap_frames+1) frames
+    continuity_min_dot: float = 0.5      # continuity while front . view to sensor > this
+    continuity_max_frames: int = 15      # ... for at most this many frames in a row
     fallback_margin: float = 0.05        # fallback takes sensors within this of the best dot
     registration: str = "take"           # 'take': one transform per sensor; 'frame': per frame
     registration_iterations: int = 3     # robust Kabsch: fit, drop outliers, refit
     registration_near_face_frames: int = 15  # 1st registration pass: frames this near a face
+    registration_frame_max_rms_m: float = 0.03  # 'frame' mode: worse per-frame fits unused
 
     def with_(self, **kw) -> "FusionParams":
         return replace(self, **kw)

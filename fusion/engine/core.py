@@ -56,8 +56,9 @@ def _check(params: FusionParams) -> FusionParams:
 def fuse(take, params: FusionParams = FusionParams(), progress=None, cancel=None) -> FusionResult:
     """Fuse a take: one streaming pass over its frames, then the method on the evidence."""
     params = _check(params)
-    ev = collect(take, params, progress=progress, cancel=cancel,
-                 faces=params.method == "paper")
+    # faces are searched for both methods: the average baseline uses the same face-gated
+    # registration as the paper method, so the two differ only in how joints are chosen
+    ev = collect(take, params, progress=progress, cancel=cancel, faces=True)
     res = compute(ev, params)
     if progress is not None:
         progress(1.0, "done")
@@ -140,10 +141,12 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
 
     # 2. faces found + gap filling
     reasons = np.zeros((C, T), np.int8)
-    if params.method == "paper":
+    gate = params.method == "paper" or (ev.faces_searched and ev.has_color.any())
+    if gate:
         found = F_.accept_candidates(ev.faces, params.face_max_dist, params.face_size_factor,
                                      params.face_pos_tol)
         found &= ev.has_color[:, None] & available
+        found = F_.drop_isolated(found, params.face_gap_frames + 1, params.face_min_support)
         gaps = F_.fill_gaps(found, params.face_gap_frames) & available
         faced0 = found | gaps
         reasons[found] = F_.FACE
@@ -163,7 +166,7 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
     # near a face (first pass), apply continuity with that geometry, then register again from
     # the frames faced by face, gap filling or continuity (second pass).
     regargs = (P, S1, valid, ev, params, names, ref_warn := [])
-    if params.method == "paper":
+    if gate:
         colour = ev.has_color[:, None]
         first = np.where(colour, F_.near_faced(faced0, params.registration_near_face_frames),
                          faced0)
@@ -176,10 +179,19 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
         if ev.extrinsics is None:
             second = faced & (reasons != F_.FALLBACK)
             reg2 = _register(second, *regargs)
-            if reg2["reach"].sum() >= reg["reach"].sum():
+            # keep the second pass where it reaches as many sensors and agrees better with the
+            # joints of the frames it was fitted on: a pass that chained through a mirrored-twin
+            # fit (a back-facing skeleton matches its front-facing twin turned by 180 degrees)
+            # leaves large disagreements there
+            usable2 = G_.usable_joints(S1, second, params.registration_min_s1) & valid
+            if reg2["reach"].sum() > reg["reach"].sum() or (
+                    reg2["reach"].sum() == reg["reach"].sum()
+                    and _disagreement(P, usable2, reg2) <= _disagreement(P, usable2, reg)):
                 reg = reg2
                 geo = _geometry(reg, P, valid, has_d, ev, params, js)
                 faced &= geo["avail"]
+        if params.method != "paper":
+            faced = geo["avail"].copy()
     else:
         reg = _register(faced0, *regargs)
         geo = _geometry(reg, P, valid, has_d, ev, params, js)
@@ -229,6 +241,20 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
     return out
 
 
+def _disagreement(P, usable, reg) -> float:
+    """Median distance (m) between registered sensors' usable joints of the same frames."""
+    W = np.where(reg["reach"][:, None, None], reg["W"], np.nan)
+    Pw = _apply(W, P)
+    d = []
+    C = P.shape[0]
+    for a in range(C):
+        for b in range(a + 1, C):
+            both = usable[a] & usable[b] & reg["reach"][a] & reg["reach"][b]
+            if both.any():
+                d.append(np.linalg.norm(Pw[a][both] - Pw[b][both], axis=-1))
+    return float(np.median(np.concatenate(d))) if d else np.inf
+
+
 def _register(faced, P, S1, valid, ev, params, names, ref_warn):
     """Registration from the joints with S1 > min_s1 in the given faced frames (spec 3)."""
     C = P.shape[0]
@@ -249,7 +275,8 @@ def _register(faced, P, S1, valid, ev, params, names, ref_warn):
     reach = np.isfinite(W).all(axis=(1, 2))
     Wt = None
     if params.registration == "frame" and ev.extrinsics is None:
-        Wt = G_.per_frame(P, usable, W, params.registration_min_joints, ref)
+        Wt = G_.per_frame(P, usable, W, params.registration_min_joints, ref,
+                          params.registration_frame_max_rms_m)
     res_mm = G_.residuals_mm(P, usable, np.where(reach[:, None, None], W, np.eye(4)),
                              params.registration_min_joints)
     residuals = {f"{names[a]}->{names[b]}": v for (a, b), v in res_mm.items()

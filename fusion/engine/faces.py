@@ -143,6 +143,19 @@ def accept_candidates(cand: np.ndarray, max_dist: float, size_factor: float,
     return ok.any(axis=-1)
 
 
+def drop_isolated(found: np.ndarray, window: int, min_support: int) -> np.ndarray:
+    """(C, T) bool: keep a detection only where at least ``min_support`` detections (itself
+    included) lie within +-window frames. A face seen once in a long run without one is a
+    false positive (hair from behind, a poster) far more often than a real glimpse; left in,
+    it would make a back-facing, mirrored skeleton a candidate. Ours, part of the sequence
+    sanity checks."""
+    if min_support <= 1 or found.shape[1] == 0:
+        return found.copy()
+    k = np.ones(2 * window + 1)
+    support = np.stack([np.convolve(f.astype(float), k, mode="same") for f in found])
+    return found & (support >= min_support)
+
+
 def fill_gaps(found: np.ndarray, max_gap: int) -> np.ndarray:
     """(C, T) bool -> (C, T) bool: runs of at most max_gap frames without a face between two
     frames with one (the face assumed occluded)."""

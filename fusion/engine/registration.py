@@ -89,16 +89,66 @@ def usable_joints(s1: np.ndarray, faced: np.ndarray, min_s1: float) -> np.ndarra
         return (s1 > min_s1) & faced[:, :, None]
 
 
+def consensus_kabsch(src, dst, frame_id, iterations: int = 3, inlier_m: float = 0.1,
+                     max_hypotheses: int = 200, min_per_frame: int = 6):
+    """Frame-level consensus, then robust Kabsch on the agreeing frames.
+
+    Pooled correspondences of many frames can mix right frames with frames where one
+    sensor's skeleton is mirrored (back-facing): such a frame fits best with the sensor
+    turned by 180 degrees, and if there are many of them a plain (even trimmed) fit lands in
+    between or on the wrong side. Each frame with at least ``min_per_frame`` joints proposes
+    its own fit; the proposal under which most frames agree (median residual < inlier_m)
+    wins, and only those frames are refitted. Returns robust_kabsch's tuple or None.
+    """
+    frame_id = np.asarray(frame_id)
+    frames, inv, counts = np.unique(frame_id, return_inverse=True, return_counts=True)
+    cands = np.flatnonzero(counts >= min_per_frame)
+    if cands.size < 2:
+        return robust_kabsch(src, dst, iterations)
+    if cands.size > max_hypotheses:          # evenly spread over the take, deterministic
+        cands = cands[np.linspace(0, cands.size - 1, max_hypotheses).astype(int)]
+    best, best_n = None, -1
+    order = np.argsort(inv, kind="stable")
+    bounds = np.searchsorted(inv[order], np.arange(len(frames) + 1))
+    for k in cands:
+        sel = order[bounds[k]:bounds[k + 1]]
+        fit = kabsch(src[sel], dst[sel])
+        if fit is None:
+            continue
+        R, t = fit
+        res = np.linalg.norm(src @ R.T + t - dst, axis=1)
+        # per-frame median residual, via sorting by frame
+        med = np.array([np.median(res[order[bounds[f]:bounds[f + 1]]])
+                        for f in range(len(frames))])
+        n = int((med < inlier_m).sum())
+        if n > best_n:
+            best, best_n = med < inlier_m, n
+    if best is None:
+        return robust_kabsch(src, dst, iterations)
+    keep = best[inv]
+    if keep.sum() < 3:
+        return robust_kabsch(src, dst, iterations)
+    fit = robust_kabsch(src[keep], dst[keep], iterations)
+    if fit is None:
+        return None
+    R, t, inl, rms = fit
+    mask = np.zeros(src.shape[0], bool)
+    mask[np.flatnonzero(keep)[inl]] = True
+    return R, t, mask, rms
+
+
 def pairwise(positions: np.ndarray, usable: np.ndarray, min_joints: int, iterations: int = 3):
     """Take-level transforms between every pair of sensors.
 
     positions (C, T, J, 3) camera space; usable (C, T, J). For a pair (a, b) the
     correspondences are the joints usable in both in the same frame, pooled over the take
-    (our rigs are static), and only frames with at least ``min_joints`` of them count.
+    (our rigs are static), and only frames with at least ``min_joints`` of them count; the
+    fit is ``consensus_kabsch`` (frame-level consensus, then trimmed Kabsch).
     Returns dict (a, b) -> dict(T=4x4 mapping b's space into a's, n=inliers, rms=m, frames=k).
     """
-    C = positions.shape[0]
+    C, T = positions.shape[:2]
     out = {}
+    fidx = np.broadcast_to(np.arange(T)[:, None], usable.shape[1:])
     for a in range(C):
         for b in range(a + 1, C):
             both = usable[a] & usable[b]
@@ -107,7 +157,8 @@ def pairwise(positions: np.ndarray, usable: np.ndarray, min_joints: int, iterati
             n = int(both.sum())
             if n < max(3, min_joints):
                 continue
-            fit = robust_kabsch(positions[b][both], positions[a][both], iterations)
+            fit = consensus_kabsch(positions[b][both], positions[a][both], fidx[both],
+                                   iterations)
             if fit is None:
                 continue
             R, t, inl, rms = fit
@@ -119,10 +170,15 @@ def pairwise(positions: np.ndarray, usable: np.ndarray, min_joints: int, iterati
     return out
 
 
+# a link of the sensor graph costs 1 + LINK_SUPPORT / (its inlier joints): two well-supported
+# hops (~150 joints each) beat one link fitted on a handful of joints from 2-3 frames
+LINK_SUPPORT = 30.0
+
+
 def chain(pairs: dict, n_sensors: int, reference: int):
-    """Chain pairwise transforms to the reference: Dijkstra over the sensor graph where an
-    edge costs one hop plus 1/support, so the path has the fewest hops and, among those, the
-    most supported links. Returns (world_from_camera (C,4,4) with NaN for unreachable, the
+    """Chain pairwise transforms to the reference: Dijkstra over the sensor graph where a
+    link costs 1 + LINK_SUPPORT / inliers, so paths are short and well supported (a direct
+    link fitted on a few joints of two or three frames loses to two solid hops). Returns (world_from_camera (C,4,4) with NaN for unreachable, the
     parent of each sensor on its path (-1 for the reference/unreachable))."""
     W = np.full((n_sensors, 4, 4), np.nan)
     parent = np.full(n_sensors, -1)
@@ -140,7 +196,7 @@ def chain(pairs: dict, n_sensors: int, reference: int):
             e = pairs.get((a, b))
             if e is None or done[b]:
                 continue
-            nd = d + 1.0 + 1.0 / max(e["n"], 1)
+            nd = d + 1.0 + LINK_SUPPORT / max(e["n"], 1)
             if nd < dist[b]:
                 dist[b] = nd
                 parent[b] = a
@@ -168,13 +224,20 @@ def residuals_mm(positions, usable, W, min_joints: int) -> dict:
     return out
 
 
-def per_frame(positions, usable, W_take, min_joints: int, reference: int):
+# 'frame' registration: a per-frame pose further than this from the take-level pose is refused
+FRAME_MAX_SHIFT_M = 0.25
+FRAME_MAX_TURN_DEG = 10.0
+
+
+def per_frame(positions, usable, W_take, min_joints: int, reference: int,
+              max_rms_m: float = 0.03):
     """The paper's per-frame registration, kept in one fixed world frame.
 
     For each frame, each sensor usable in it is registered by a Kabsch fit of that frame's
     joints against an already placed sensor of the same frame (the reference if it is faced,
     else the sensor with the most usable joints, at its take-level pose). A sensor without
-    such a fit keeps its last pose. So the world frame never jumps when the faced set changes:
+    such a fit (or whose robust fit leaves an RMS residual above max_rms_m) keeps its last
+    pose. So the world frame never jumps when the faced set changes:
     every per-frame pose is one Kabsch fit away from a take-level pose tied to the reference.
     Returns (C, T, 4, 4).
     """
@@ -207,10 +270,19 @@ def per_frame(positions, usable, W_take, min_joints: int, reference: int):
                 if best is None:
                     continue
                 a, _, both = best
-                fit = kabsch(positions[c, t][both], positions[a, t][both])
-                if fit is None:
+                fit = robust_kabsch(positions[c, t][both], positions[a, t][both], 2)
+                # one frame's fit on few, possibly mislabelled joints can be far off: such a
+                # fit is not used and the sensor keeps its last pose
+                if fit is None or fit[3] > max_rms_m:
                     continue
-                placed[c] = last[c] = placed[a] @ to_matrix(*fit)
+                pose = placed[a] @ to_matrix(fit[0], fit[1])
+                # a back-facing (mirrored) skeleton fits its front-facing twin turned by
+                # 180 degrees with a small residual: per-frame poses far from the take-level
+                # one are such fits, not a moving sensor
+                if (np.linalg.norm(pose[:3, 3] - W_take[c][:3, 3]) > FRAME_MAX_SHIFT_M or
+                        rotation_angle_deg(pose[:3, :3] @ W_take[c][:3, :3].T) > FRAME_MAX_TURN_DEG):
+                    continue
+                placed[c] = last[c] = pose
                 todo.remove(c)
                 progress = True
         for c in range(C):
