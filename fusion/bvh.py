@@ -21,7 +21,7 @@ import numpy as np
 
 from .errors import TakeError
 
-MAX_BVH_BYTES = 1_000_000_000
+MAX_BVH_BYTES = 300_000_000
 MAX_JOINTS = 2000
 MAX_FRAMES = 2_000_000
 _AXES = {"X": 0, "Y": 1, "Z": 2}
@@ -326,31 +326,27 @@ def read_bvh(path) -> Bvh:
     if k.strip() != "Frame Time" or not (1e-5 <= dt <= 10):
         raise TakeError(f"found {s[:40]!r}, expected 'Frame Time: seconds' (1e-5 to 10)",
                         path, f"line {base + li}")
-    body = "\n".join(mlines[li:])
-    try:
-        vals = np.array(body.split(), dtype=np.float64)
-    except ValueError:
-        # find the offending line for the message
-        for n, line in enumerate(mlines[li:], start=base + li + 1):
-            try:
-                [float(x) for x in line.split()]
-            except ValueError:
-                raise TakeError("motion values must be numbers", path, f"line {n}") from None
-        raise TakeError("motion values must be numbers", path) from None
+    # One line per frame, parsed line by line into a preallocated array: memory stays a
+    # small multiple of the file size whatever the header claims.
+    rows = [k for k in range(li, len(mlines)) if mlines[k].strip()]
     warnings = []
-    if vals.size != n_frames * n_ch:
-        rows = [len(line.split()) for line in mlines[li:] if line.strip()]
-        for n, r in enumerate(rows):
-            if r != n_ch:
-                raise TakeError(f"frame {n} has {r} values, expected {n_ch} (one per "
-                                f"channel)", path, f"frame {n}")
-        if len(rows) < n_frames:
-            raise TakeError(f"{len(rows)} frames of motion, the header says {n_frames}",
-                            path)
+    if len(rows) < n_frames:
+        raise TakeError(f"{len(rows)} frames of motion, the header says {n_frames}", path)
+    if len(rows) > n_frames:
         # some exporters write one frame more than they declare: keep the declared ones
         warnings.append(f"{os.path.basename(path)}: {len(rows)} frames of motion, the "
                         f"header says {n_frames}; the extra frames are ignored")
-        vals = vals[:n_frames * n_ch]
+    vals = np.empty((n_frames, n_ch))
+    for n, k in enumerate(rows[:n_frames]):
+        parts = mlines[k].split()
+        if len(parts) != n_ch:
+            raise TakeError(f"frame {n} has {len(parts)} values, expected {n_ch} (one per "
+                            f"channel)", path, f"line {base + k + 1}")
+        try:
+            vals[n] = [float(x) for x in parts]
+        except ValueError:
+            raise TakeError("motion values must be numbers", path,
+                            f"line {base + k + 1}") from None
     if not np.isfinite(vals).all():
         raise TakeError("motion values must be finite", path)
     motion = vals.reshape(n_frames, n_ch)

@@ -93,6 +93,7 @@ def simulate(out_dir, motion="walk360", *, sensors: int = 4, seed: int = 0,
              preset: str = "kinect_v1", depth: bool = True, color: bool = True,
              extrinsics: bool = False, radius: float = 2.5, height: float = 1.0,
              turn360: bool = False, in_place: bool = False, face_yaw_deg: float = 0.0,
+             center=(0.0, 0.0),
              second_person: bool = False, face_image=None, face_poster: bool = False,
              image_scale: float = 1.0, color_scale: "float | None" = None,
              mapping=None, fps: "float | None" = None, force: bool = False,
@@ -103,8 +104,9 @@ def simulate(out_dir, motion="walk360", *, sensors: int = 4, seed: int = 0,
     frames per camera (None: as many as the motion allows). ``model``: a SensorModel (else
     the ``difficulty`` preset). ``preset``: kinect_v1 | kinect_v2 | azure_kinect sensor.
     ``image_scale`` / ``color_scale`` shrink the images (fast tests). ``turn360`` adds a
-    smooth 360-degree yaw ramp; ``in_place`` removes the walk's travel; the actor is centred
-    in the rig facing ``face_yaw_deg`` (0: camera 1). ``progress(fraction, text)`` and
+    smooth 360-degree yaw ramp; ``in_place`` removes the walk's travel; the actor's mean
+    position is put at ``center`` (x, z metres; default the rig's centre), facing
+    ``face_yaw_deg`` (0: camera 1) in the first frame. ``progress(fraction, text)`` and
     ``cancel() -> bool`` are optional callbacks.
     """
     warnings: list = []
@@ -141,7 +143,13 @@ def simulate(out_dir, motion="walk360", *, sensors: int = 4, seed: int = 0,
     dur = (n_req - 1) / fps + margin if n_req else 10.0
     notes: list = []
     mot = _load_motion(motion, dur, int(r_motion.integers(2 ** 31)), mapping, warnings, notes)
-    mot = mot.placed(center=(0.0, 0.0), face_yaw_deg=face_yaw_deg, in_place=in_place)
+    try:
+        cx, cz = (float(v) for v in center)
+    except (TypeError, ValueError):
+        raise TakeError(f"center must be two numbers (x, z in metres), got {center!r}") from None
+    if not (abs(cx) <= radius and abs(cz) <= radius):
+        raise TakeError(f"center ({cx}, {cz}) lies outside the rig circle of radius {radius}")
+    mot = mot.placed(center=(cx, cz), face_yaw_deg=face_yaw_deg, in_place=in_place)
     if turn360:
         mot = mot.turned(360.0)
     avail = int(np.floor((mot.duration_s - margin) * fps)) + 1
@@ -156,10 +164,8 @@ def simulate(out_dir, motion="walk360", *, sensors: int = 4, seed: int = 0,
         n_req = avail
     extra = None
     if second_person:
-        extra = walk360(len(mot), fps=mot.fps, radius=1.3, laps=0.3,
-                        seed=int(seed) + 7).placed(center=(0.0, 0.0))
-        # shift it so it starts beside, not inside, the actor
-        extra = extra.transformed(np.eye(3), np.zeros(3))
+        # a slow walk on a 1.3 m circle round the rig's centre: between actor and sensors
+        extra = walk360(len(mot), fps=mot.fps, radius=1.3, laps=0.3, seed=int(seed) + 7)
 
     face = None
     if color:
@@ -177,6 +183,7 @@ def simulate(out_dir, motion="walk360", *, sensors: int = 4, seed: int = 0,
             fps=fps, depth=bool(depth), color=bool(color), extrinsics=bool(extrinsics),
             radius=float(radius), height=float(height), turn360=bool(turn360),
             in_place=bool(in_place), face_yaw_deg=float(face_yaw_deg),
+            center=[float(cx), float(cz)],
             second_person=bool(second_person), face_poster=bool(face_poster),
             face_image=(os.fspath(face_image) if isinstance(face_image, (str, os.PathLike))
                         else ("user array" if face_image is not None else

@@ -41,6 +41,8 @@ def add_arguments(p):
                    help="remove the motion's horizontal travel (a walk on the spot)")
     p.add_argument("--face-yaw", type=float, default=0.0,
                    help="the actor's initial facing, degrees (0: towards sensor 1)")
+    p.add_argument("--center", default="0,0", metavar="X,Z",
+                   help="where the actor's mean position is put, metres (default 0,0)")
     p.add_argument("--second-person", action="store_true",
                    help="a second person walks through the room for half the take")
     p.add_argument("--face-image", metavar="IMAGE",
@@ -75,6 +77,14 @@ def _overrides(items) -> dict:
     return out
 
 
+def _pair(text):
+    try:
+        x, z = (float(v) for v in text.split(","))
+    except ValueError:
+        raise TakeError(f"--center {text!r}: expected X,Z in metres, e.g. 0.5,-0.3") from None
+    return x, z
+
+
 def run(args) -> int:
     from . import simulate
     from .sensor_model import get_model
@@ -96,6 +106,7 @@ def run(args) -> int:
                     depth=not args.no_depth, color=not args.no_color,
                     extrinsics=args.extrinsics, radius=args.radius, height=args.height,
                     turn360=args.turn360, in_place=args.in_place, face_yaw_deg=args.face_yaw,
+                    center=_pair(args.center),
                     second_person=args.second_person, face_image=args.face_image,
                     face_poster=args.face_poster, image_scale=args.image_scale,
                     mapping=args.mapping, force=args.force, progress=progress)

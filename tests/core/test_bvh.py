@@ -198,3 +198,29 @@ def test_simulate_from_bvh(tmp_path, shared_data):
     assert len(take.cameras[0].skeleton) >= 0.9 * info.frames   # a few dropped
     pel = gt.positions[:, 0]
     assert np.abs(pel[:, [0, 2]]).max() < 0.5        # in place, in the middle of the rig
+
+
+def test_fuzzed_bvh_is_parsed_or_refused(tmp_path):
+    hyp = pytest.importorskip("hypothesis")
+    from hypothesis import given, settings, strategies as st
+    base = _simple(tmp_path).read_text()
+
+    @settings(max_examples=150, deadline=None, derandomize=True)
+    @given(st.lists(st.tuples(st.integers(0, len(base) - 1), st.integers(0, 3),
+                              st.text(alphabet="{} \n0123456789.-eEXYZrotainpsJOINTEnd:",
+                                      max_size=6)), min_size=1, max_size=4))
+    def check(edits):
+        t = base
+        for pos, cut, ins in edits:
+            pos = min(pos, len(t))
+            t = t[:pos] + ins + t[pos + cut:]
+        p = tmp_path / "fuzz.bvh"
+        p.write_text(t)
+        try:
+            b = read_bvh(p)
+        except TakeError:
+            return
+        pos_, _ = b.fk()
+        assert pos_.shape == (b.n_frames, len(b.names), 3)
+
+    check()

@@ -133,3 +133,36 @@ def test_bvh_notes_are_not_warnings(tmp_path, shared_data):
                     sensors=1, frames=20, depth=False, color=False)
     assert any("rig cmu" in n and "cmu_asf" in n for n in info.notes)
     assert not any("rig cmu" in w for w in info.warnings)
+
+
+def test_center_option(tmp_path, capsys):
+    from fusion.evaluate import load_ground_truth
+    assert main(["simulate", "--builtin", "boxing", "--frames", "5", "--sensors", "1",
+                 "--no-depth", "--no-color", "--center", "0.5,-0.4", "-o",
+                 str(tmp_path / "c"), "--quiet"]) == 0
+    pel = load_ground_truth(tmp_path / "c").positions[:, 0]
+    assert np.allclose(pel[:, [0, 2]].mean(0), [0.5, -0.4], atol=0.02)
+    assert main(["simulate", "--builtin", "boxing", "--center", "9,9", "-o",
+                 str(tmp_path / "d")]) == 2
+    assert "outside the rig" in capsys.readouterr().err
+
+
+def test_face_poster_is_a_false_positive_away_from_the_head(tmp_path):
+    cv2 = pytest.importorskip("cv2")
+    pytest.importorskip("skimage")
+    from fusion.evaluate import load_ground_truth
+    # sensor 1 looks at the -z wall with the poster; the actor turns their back to it
+    simulate(tmp_path / "p", "boxing", sensors=1, frames=2, depth=False, face_poster=True,
+             face_yaw_deg=180.0)
+    take, gt = load_take(tmp_path / "p"), load_ground_truth(tmp_path / "p")
+    cam = take.cameras[0]
+    img = cv2.cvtColor(cam.read_color(int(cam.skeleton.frames[0])), cv2.COLOR_BGR2GRAY)
+    casc = cv2.CascadeClassifier(cv2.data.haarcascades +
+                                 "haarcascade_frontalface_default.xml")
+    big = cv2.resize(img, None, fx=2, fy=2)
+    faces = casc.detectMultiScale(big, 1.1, 3)
+    T = np.linalg.inv(gt.camera_to_world(cam.name))
+    head = gt.positions[0, gt.joint_set.index["Head"]]
+    u, v = cam.color_K.project(cam.depth_to_color_points(T[:3, :3] @ head + T[:3, 3]))
+    far = [f for f in faces if np.hypot((f[0] + f[2] / 2) / 2 - u, (f[1] + f[3] / 2) / 2 - v) > 60]
+    assert far                                    # the poster, not the head
