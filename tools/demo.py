@@ -83,8 +83,10 @@ def errors_mm(world_pos, gt_t, R, t):
     """Per-frame mean joint error (T,) in mm after the alignment (NaN where none)."""
     p = world_pos @ R.T + t
     e = np.linalg.norm(p - gt_t, axis=-1) * 1000.0
-    with np.errstate(invalid="ignore"):
-        return np.nanmean(np.where(np.isfinite(e), e, np.nan), axis=1)
+    ok = np.isfinite(e)
+    n = ok.sum(axis=1)
+    # frames where the sensor saw nothing stay NaN (a gap in the curve)
+    return np.where(n > 0, np.where(ok, e, 0.0).sum(axis=1) / np.maximum(n, 1), np.nan)
 
 
 # ------------------------------------------------------------------------------------------
