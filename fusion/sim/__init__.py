@@ -126,6 +126,8 @@ def simulate(out_dir, motion="walk360", *, sensors: int = 4, seed: int = 0,
     if not (0.05 <= image_scale <= 1.0) or (color_scale is not None and
                                             not 0.05 <= color_scale <= 1.0):
         raise TakeError("image_scale / color_scale must be in [0.05, 1]")
+    if not (0.2 <= height <= 2.8):
+        raise TakeError(f"sensor height must be 0.2-2.8 m (the room is 3 m high), got {height}")
     out_dir = _check_out(out_dir, force)
     ss = np.random.SeedSequence(int(seed))
     r_rig, r_time, r_motion, r_cams = [np.random.default_rng(s) for s in ss.spawn(4)]
@@ -218,7 +220,7 @@ def _run(folder, js, fps, cams, pre, model, mot, extra, n_frames, offsets_us, ca
             w.add_camera(c.name, depth_intrinsics=c.depth_K, color_intrinsics=c.color_K,
                          depth_to_color=c.depth_to_color,
                          extrinsics=c.cam_to_world if extrinsics else None,
-                         depth=want_depth, color=want_color and face is not False)
+                         depth=want_depth, color=want_color)
         total = len(cams) * n_frames
         done = 0
         for ci, c in enumerate(cams):
@@ -257,7 +259,7 @@ def _run(folder, js, fps, cams, pre, model, mot, extra, n_frames, offsets_us, ca
                 from .depth import DepthRenderer
                 rt, _, _ = room_hits(c.depth_K, c.cam_to_world, room)
                 dren = DepthRenderer(c.depth_K, rt, pre, model, len(cams))
-            if want_color and face is not False:
+            if want_color:
                 from .color import ColorRenderer
                 cren = ColorRenderer(c, room, face, model, face_poster=face_poster)
             for k in range(len(fr)):
