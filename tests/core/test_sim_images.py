@@ -110,3 +110,35 @@ def test_haar_finds_the_face_only_when_facing(tmp_path):
     assert len(front) >= 3 and len(back) >= 8
     assert np.mean(front) >= 0.7
     assert not any(back)
+
+
+def test_inferred_joints_are_behind_the_rendered_surface(quiet_take):
+    from fusion.take import INFERRED
+    take, gt = load_take(quiet_take), load_ground_truth(quiet_take)
+    inf_gap, trk_gap = [], []
+    for cam in take.cameras:
+        s = cam.skeleton
+        s.pick_actor()
+        rec = gt.frames(cam.name)
+        truth = _cam_points(gt, cam.name, gt.at(s.timestamps_us))
+        K = cam.depth_intrinsics
+        for r in range(len(s)):
+            if rec["mirrored"][r]:
+                continue
+            d = cam.read_depth(int(s.frames[r])).astype(float) / 1000
+            for j, st in enumerate(s.actor_states()[r]):
+                u, v = np.round(K.project(truth[r, j])).astype(int)
+                if not (0 <= u < K.width and 0 <= v < K.height):
+                    continue
+                z = d[max(v - 1, 0):v + 2, max(u - 1, 0):u + 2]
+                z = z[z > 0]
+                if not z.size:
+                    continue
+                gap = truth[r, j, 2] - np.median(z)     # > 0: the surface is in front
+                (inf_gap if st == INFERRED else trk_gap if st == TRACKED else []).append(gap)
+    inf_gap, trk_gap = np.array(inf_gap), np.array(trk_gap)
+    assert len(inf_gap) >= 5 and len(trk_gap) > 50
+    # hidden joints: something else of the body is well in front of them in the depth frame
+    assert np.mean(inf_gap > 0.08) > 0.8
+    # tracked joints: the visible surface is the joint's own body part, just in front
+    assert np.mean(trk_gap < 0.15) > 0.9
