@@ -13,7 +13,10 @@ a 4-camera, 10-minute, 20-joint take holds ~100 MB), independent of the image si
 """
 from __future__ import annotations
 
+import os
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -73,8 +76,9 @@ def used_cameras(take, params) -> list:
     return out
 
 
-def collect(take, params, progress=None, cancel=None, faces=True) -> Evidence:
-    """Decode every needed depth and colour frame once, in timeline order."""
+def collect(take, params, progress=None, cancel=None, faces=True, workers=None) -> Evidence:
+    """Decode every needed depth and colour frame once, in timeline order. ``workers``:
+    threads for the cameras of a frame (default: the CPU count, at most the cameras)."""
     cams_idx = used_cameras(take, params)
     cams = [take.cameras[i] for i in cams_idx]
     js = take.joint_set
@@ -94,7 +98,6 @@ def collect(take, params, progress=None, cancel=None, faces=True) -> Evidence:
     fc = np.full((C, T, _faces.MAX_CANDIDATES, 4), np.nan, np.float32)
     ddone = np.zeros((C, T), bool)
     cdone = np.zeros((C, T), bool)
-    detector = _faces.FaceDetector() if search.any() else None
     head = js.named("head")
     radius = float(params.normal_radius_m)
     window = int(params.occlusion_window_px)
@@ -102,43 +105,64 @@ def collect(take, params, progress=None, cancel=None, faces=True) -> Evidence:
     neighbours = int(params.face_min_neighbors)
     # the last decoded result per camera: a camera frame used twice is decoded once
     last_depth = [(-1, None, None)] * C
-    t_depth = t_color = t_faces = 0.0
+    timing = np.zeros((C, 3))                       # depth decode, colour decode, faces
+    local = threading.local()                       # one set of cascades per thread
+
+    def work(c, t):
+        cam = cams[c]
+        f = int(fr[c, t])
+        if f < 0:
+            return
+        if has_depth[c]:
+            if last_depth[c][0] == f:
+                surface[c, t], mom[c, t] = last_depth[c][1], last_depth[c][2]
+            else:
+                t0 = time.perf_counter()
+                depth = cam.read_depth(f)
+                timing[c, 0] += time.perf_counter() - t0
+                if depth.ndim != 2:
+                    raise TakeError(f"depth frame {f} is not a single-channel image",
+                                    cam.source or cam.name, f"frame {f}")
+                surface[c, t], mom[c, t] = _normals.depth_samples(
+                    depth, cam.depth_intrinsics, pos[c, t], radius, window)
+                last_depth[c] = (f, surface[c, t].copy(), mom[c, t].copy())
+            ddone[c, t] = True
+        if search[c] and np.isfinite(pos[c, t, head]).all():
+            uv, hp = _faces.head_in_color(cam, pos[c, t, head])
+            if np.isfinite(uv).all() and np.isfinite(hp):
+                det = getattr(local, "det", None)
+                if det is None:
+                    det = local.det = _faces.FaceDetector()
+                t0 = time.perf_counter()
+                img = cam.read_color(f)
+                t1 = time.perf_counter()
+                fc[c, t] = det.detect(img, uv, hp, scale, neighbours)
+                timing[c, 2] += time.perf_counter() - t1
+                timing[c, 1] += t1 - t0
+                cdone[c, t] = True
+
+    # The cameras of one frame are processed in parallel threads (OpenCV's decoders and
+    # cascades release the GIL); at most C frames are decoded at a time, so memory stays
+    # bounded. Each camera only writes its own slices of the arrays.
+    n_workers = max(1, min(C, int(workers if workers is not None else (os.cpu_count() or 1))))
+    pool = ThreadPoolExecutor(n_workers) if n_workers > 1 and C > 1 else None
     step = max(1, T // 100)
-    for t in range(T):
-        if cancel is not None and cancel():
-            raise Cancelled()
-        for c, cam in enumerate(cams):
-            f = int(fr[c, t])
-            if f < 0:
-                continue
-            if has_depth[c]:
-                if last_depth[c][0] == f:
-                    surface[c, t], mom[c, t] = last_depth[c][1], last_depth[c][2]
-                else:
-                    t0 = time.perf_counter()
-                    depth = cam.read_depth(f)
-                    t1 = time.perf_counter()
-                    if depth.ndim != 2:
-                        raise TakeError(f"depth frame {f} is not a single-channel image",
-                                        cam.source or cam.name, f"frame {f}")
-                    sz, mm = _normals.depth_samples(depth, cam.depth_intrinsics, pos[c, t],
-                                                    radius, window)
-                    surface[c, t], mom[c, t] = sz, mm
-                    last_depth[c] = (f, surface[c, t].copy(), mom[c, t].copy())
-                    t_depth += t1 - t0
-                ddone[c, t] = True
-            if search[c] and np.isfinite(pos[c, t, head]).all():
-                uv, hp = _faces.head_in_color(cam, pos[c, t, head])
-                if np.isfinite(uv).all() and np.isfinite(hp):
-                    t0 = time.perf_counter()
-                    img = cam.read_color(f)
-                    t1 = time.perf_counter()
-                    fc[c, t] = detector.detect(img, uv, hp, scale, neighbours)
-                    t_faces += time.perf_counter() - t1
-                    t_color += t1 - t0
-                    cdone[c, t] = True
-        if progress is not None and (t % step == 0 or t == T - 1):
-            progress(0.95 * (t + 1) / max(T, 1), f"frame {t + 1}/{T}")
+    try:
+        for t in range(T):
+            if cancel is not None and cancel():
+                raise Cancelled()
+            if pool is None:
+                for c in range(C):
+                    work(c, t)
+            else:
+                for fut in [pool.submit(work, c, t) for c in range(C)]:
+                    fut.result()                  # re-raises a TakeError of any camera
+            if progress is not None and (t % step == 0 or t == T - 1):
+                progress(0.95 * (t + 1) / max(T, 1), f"frame {t + 1}/{T}")
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True)
+    t_depth, t_color, t_faces = timing.sum(axis=0)
     ext = None
     if all(c.extrinsics is not None for c in cams):
         ext = np.stack([np.asarray(c.extrinsics, np.float64) for c in cams])
