@@ -79,9 +79,15 @@ def _check_out(out_dir, force):
     if os.path.exists(out_dir):
         if not os.path.isdir(out_dir):
             raise TakeError("the output exists and is not a folder", out_dir)
-        if os.listdir(out_dir) and not force:
+        content = os.listdir(out_dir)
+        if content and not force:
             raise TakeError("the output folder is not empty (use --force / force=True to "
                             "replace it)", out_dir)
+        # --force only ever deletes an earlier take, never an arbitrary folder
+        if content and not ({"take.json", "ground_truth"} & set(content)):
+            raise TakeError("the output folder is not empty and holds no take (no take.json "
+                            "or ground_truth); refusing to replace it even with --force",
+                            out_dir)
     parent = os.path.dirname(out_dir)
     os.makedirs(parent, exist_ok=True)
     return out_dir

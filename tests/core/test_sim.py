@@ -53,6 +53,11 @@ def test_refuses_non_empty_output(tmp_path):
     with pytest.raises(TakeError, match="not empty"):
         simulate(tmp_path / "x", "walk360", sensors=1, frames=5, depth=False, color=False)
     assert (tmp_path / "x" / "keep.txt").read_text() == "mine"
+    # --force replaces an earlier take, but never deletes a folder that is not one
+    with pytest.raises(TakeError, match="holds no take"):
+        simulate(tmp_path / "x", "walk360", sensors=1, frames=5, depth=False, color=False,
+                 force=True)
+    assert (tmp_path / "x" / "keep.txt").read_text() == "mine"
     # a failed run leaves nothing behind
     with pytest.raises(TakeError):
         simulate(tmp_path / "y", "walk360", sensors=9, frames=5)
