@@ -104,6 +104,18 @@ def test_walk360_paper_beats_best_single_sensor(walk):
     assert all((res.face_reason[c] == REASONS.index("face")).any() for c in range(4))
 
 
+def test_walk360_with_the_project_evaluator(walk):
+    from fusion.evaluate import evaluate_take
+    d, take, res = walk
+    rep = evaluate_take(res, str(d))
+    best = rep["best_sensor"]
+    print("evaluate: paper %.1f mm, best single %s %.1f mm, average %.1f mm"
+          % (rep["fused"]["mpjpe_mm"], best, rep["sensors"][best]["mpjpe_mm"],
+             rep["average"]["mpjpe_mm"]))
+    assert rep["fused"]["mpjpe_mm"] < rep["sensors"][best]["mpjpe_mm"]
+    assert rep["fused"]["lr_swap_fraction"] < rep["sensors"][best]["lr_swap_fraction"]
+
+
 def test_boxing_paper_vs_best_single_sensor(boxing):
     d, take, res = boxing
     tab = _table(d, take, res)
