@@ -292,3 +292,13 @@ def test_average_method(walk):
     from fusion.result import SOURCE_BLEND
     assert (r.source == SOURCE_BLEND).mean() > 0.5
     assert "blend" in set(r.source_names().ravel())
+
+
+def test_sensor_subset(walk):
+    _, take, res = walk
+    r = refuse(res, res.params.with_(sensors=("cam2", "cam1")))
+    assert r.sensor_names == ["cam2", "cam1"] and r.terms["S"].shape[0] == 2
+    assert np.allclose(r.world_from_camera[0], np.eye(4))     # the first used camera
+    assert set(np.unique(r.source)) <= {-1, 0, 1}
+    with pytest.raises(TakeError, match="unknown sensor 'cam7'"):
+        refuse(res, res.params.with_(sensors=("cam7",)))
