@@ -15,6 +15,7 @@ _NUMERIC = [(f, t) for f, t in (
     ("occlusion_window_px", int), ("normal_radius_m", float), ("normal_min_points", int),
     ("face_gap_frames", int), ("face_region_scale", float), ("face_max_dist", float),
     ("face_size_factor", float), ("face_pos_tol", float), ("face_min_neighbors", int),
+    ("face_min_support", int),
     ("continuity_min_dot", float), ("continuity_max_frames", int), ("fallback_margin", float),
     ("registration_min_s1", float), ("registration_min_joints", int),
     ("registration_iterations", int), ("registration_near_face_frames", int), ("registration_frame_max_rms_m", float), ("tie_eps", float))]
