@@ -13,7 +13,8 @@ truth exist:
 - ``pa_mpjpe_mm``: per-frame Procrustes (rotation, translation and scale per frame): the
   pose error alone.
 - ``p95_mm``: 95th percentile of the aligned per-joint errors.
-- ``groups_mm``: aligned MPJPE per joint group (fusion.joints.GROUPS).
+- ``groups_mm`` / ``joints_mm``: aligned MPJPE per joint group (fusion.joints.GROUPS) and
+  per joint.
 - ``lr_swap_fraction``: fraction of frames whose arm/leg joints lie closer to the truth with
   left and right exchanged than as labelled.
 - ``jitter_mps2``: mean |acceleration - true acceleration| (m/s^2, second differences at the
@@ -244,7 +245,8 @@ def evaluate_positions(pred, truth, joint_set: JointSet, fps: float = 30.0) -> d
     nan = float("nan")
     if valid.sum() < 3:
         out.update(mpjpe_mm=nan, mpjpe_raw_mm=nan, pa_mpjpe_mm=nan, p95_mm=nan,
-                   groups_mm={g: nan for g in GROUPS}, lr_swap_fraction=nan,
+                   groups_mm={g: nan for g in GROUPS},
+                   joints_mm={n: nan for n in joint_set.names}, lr_swap_fraction=nan,
                    jitter_mps2=nan, alignment=None)
         return out
     raw = np.linalg.norm(pred - truth, axis=-1)
@@ -257,6 +259,9 @@ def evaluate_positions(pred, truth, joint_set: JointSet, fps: float = 30.0) -> d
     out["p95_mm"] = float(np.percentile(e, 95) * 1000)
     ang = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
     out["alignment"] = dict(rotation_deg=ang, translation_m=[float(x) for x in t])
+    per_joint = np.where(valid, err, 0).sum(0) / np.maximum(valid.sum(0), 1) * 1000
+    out["joints_mm"] = {n: (float(per_joint[j]) if valid[:, j].any() else nan)
+                        for j, n in enumerate(joint_set.names)}
     out["groups_mm"] = {}
     for g in GROUPS:
         idx = list(joint_set.groups[g])
@@ -386,6 +391,11 @@ def format_report(rep: dict) -> str:
             _fmt(m["mpjpe_mm"]), _fmt(m["pa_mpjpe_mm"]), _fmt(m["p95_mm"]),
             _fmt(m["mpjpe_raw_mm"]), _fmt(m["lr_swap_fraction"], True),
             _fmt(m["jitter_mps2"]), _fmt(m["coverage"], True))))
+    if best:
+        f, b = rep["fused"]["mpjpe_mm"], rep["sensors"][best]["mpjpe_mm"]
+        if np.isfinite(f) and np.isfinite(b) and b > 0:
+            out.append(f"fused vs best single sensor ({best}): MPJPE {f:.1f} vs {b:.1f} mm "
+                       f"({(f - b) / b * 100:+.0f} %)")
     if rep.get("sensors_skipped"):
         out.append(f"single sensors skipped: {rep['sensors_skipped']}")
     g = rep["fused"].get("groups_mm", {})

@@ -46,6 +46,7 @@ def test_known_offset(truth):
     # 5 mm and the head by 95 mm, mean 9.5 mm (the walk's up axis is the world's y)
     assert m["mpjpe_mm"] == pytest.approx((19 * 5 + 95) / 20, abs=0.05)
     assert m["groups_mm"]["head"] > 80 and m["groups_mm"]["left_leg"] < 10
+    assert m["joints_mm"]["Head"] == pytest.approx(95.0, abs=0.05)
     # noise of known size: MPJPE of isotropic N(0, s) in 3D is s * sqrt(8/pi)
     rng = np.random.default_rng(0)
     P = truth + rng.normal(0, 0.01, truth.shape)
