@@ -20,6 +20,36 @@ from fusion.sim import simulate  # noqa: E402
 SENSORS, FRAMES = 4, 300
 
 
+def face_rates(take_dir, step=3):
+    """Frontal Haar hit rate on whole colour frames by the actor's facing angle to the
+    sensor (15-degree bins): any detection, and a detection on the head (centre within
+    40 px of the projected true Head joint)."""
+    import cv2
+    import numpy as np
+    from fusion.evaluate import load_ground_truth
+    from fusion.readers import load_take
+    take, gt = load_take(take_dir), load_ground_truth(take_dir)
+    casc = cv2.CascadeClassifier(cv2.data.haarcascades +
+                                 "haarcascade_frontalface_default.xml")
+    head = gt.joint_set.index["Head"]
+    bins = {}
+    for cam in take.cameras:
+        rec = gt.frames(cam.name)
+        T = np.linalg.inv(gt.camera_to_world(cam.name))
+        truth = gt.at(rec["timestamp_us"])[:, head] @ T[:3, :3].T + T[:3, 3]
+        uv = cam.color_K.project(cam.depth_to_color_points(truth))
+        for k in range(0, len(rec["frame"]), step):
+            img = cv2.cvtColor(cam.read_color(int(rec["frame"][k])), cv2.COLOR_BGR2GRAY)
+            det = casc.detectMultiScale(img, 1.1, 3)
+            on_head = any(np.hypot(x + w / 2 - uv[k, 0], y + h / 2 - uv[k, 1]) < 40
+                          for x, y, w, h in det)
+            b = min(int(rec["facing_deg"][k] // 15) * 15, 165)
+            bins.setdefault(b, []).append((len(det) > 0, on_head))
+    return {f"{b}-{b + 15}": dict(frames=len(v), any=round(float(np.mean([a for a, _ in v])), 2),
+                                  head=round(float(np.mean([h for _, h in v])), 2))
+            for b, v in sorted(bins.items())}
+
+
 def main():
     tmp = tempfile.mkdtemp(prefix="bench_sim_")
     try:
@@ -29,6 +59,7 @@ def main():
         wall = time.perf_counter() - t
         n = sum(len(c["frames"]) for c in info.cameras)
         size = sum(f.stat().st_size for f in pathlib.Path(out).rglob("*") if f.is_file())
+        faces = face_rates(out)
         t = time.perf_counter()
         simulate(os.path.join(tmp, "skel"), "walk360", sensors=SENSORS, frames=FRAMES,
                  seed=0, depth=False, color=False)
@@ -48,6 +79,7 @@ def main():
         skeleton_only_take_s=round(skel_only, 2),
         take_mb=round(size / 1e6, 1),
         cpus=os.cpu_count(), load_avg_1min=round(os.getloadavg()[0], 2),
+        face_hit_rate_by_facing_deg=faces,
     )
     print(f"simulate walk360, {SENSORS} sensors x {FRAMES} frames, depth + colour 640x480:")
     print(f"  {wall:.1f} s wall, {res['s_per_sensor_frame']*1000:.1f} ms per sensor frame, "
@@ -57,6 +89,11 @@ def main():
           f"{res['skeleton_s_per_frame']*1000:.2f} ms, writing {res['write_s_per_frame']*1000:.1f} ms")
     print(f"  skeleton-only take: {skel_only:.2f} s; take on disk {res['take_mb']} MB; "
           f"load average {res['load_avg_1min']} on {res['cpus']} CPUs")
+    print("  frontal Haar on whole frames by facing angle (deg): share of frames with a "
+          "detection anywhere / on the head")
+    for b, v in faces.items():
+        print(f"    {b:>8}: {v['any'] * 100:5.0f} % / {v['head'] * 100:5.0f} %  "
+              f"({v['frames']} frames)")
     (ROOT / "bench" / "results").mkdir(parents=True, exist_ok=True)
     (ROOT / "bench" / "results" / "sim.json").write_text(json.dumps(res, indent=2) + "\n")
     return 0
