@@ -31,7 +31,6 @@ import csv
 import json
 import math
 import os
-import sys
 from dataclasses import dataclass
 
 import numpy as np

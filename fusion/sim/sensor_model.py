@@ -14,7 +14,6 @@ import numpy as np
 from ..errors import TakeError
 from ..take import NOT_TRACKED, INFERRED, TRACKED
 from . import body as bodymod
-from .motion import CI
 
 
 @dataclass(frozen=True)

@@ -157,3 +157,14 @@ def test_ground_truth_without_its_take_skips_the_sensors(sim_take, tmp_path):
     rep = evaluate_take((gt.timestamps_us, gt.positions), gt_only)
     assert rep["fused"]["mpjpe_mm"] == pytest.approx(0, abs=1e-6)
     assert "sensors" not in rep and "take.json" in rep["sensors_skipped"]
+
+
+def test_evaluate_take_accepts_a_fusion_result_like_object(sim_take):
+    from types import SimpleNamespace
+    gt = load_ground_truth(sim_take)
+    ts = gt.timestamps_us[::4]
+    res = SimpleNamespace(timestamps_us=ts, positions=gt.at(ts), fps=30.0)
+    rep = evaluate_take(res, sim_take, sensors=False)
+    assert rep["fused"]["mpjpe_mm"] == pytest.approx(0, abs=1e-6)
+    with pytest.raises(TakeError, match="fused"):
+        evaluate_take(42, sim_take)
