@@ -31,10 +31,8 @@ import time
 
 import bpy
 import numpy as np
-from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
-                       IntProperty, StringProperty)
-from bpy.types import Operator, OperatorFileListElement
-from bpy_extras.io_utils import ImportHelper
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
+from bpy.types import Operator
 
 from . import bake as B
 from . import import_raw
@@ -276,16 +274,12 @@ class _Worker(threading.Thread):
             self.error = f"internal error while fusing: {type(e).__name__}: {e}"
 
 
-class IMPORT_SCENE_OT_multikinect_fused(Operator, ImportHelper):
+class IMPORT_SCENE_OT_multikinect_fused(Operator, import_raw.TakeImportHelper):
     """Import a multi-Kinect take (take.json, NTU .skeleton files or Azure Kinect JSON), fuse
     its sensors into one skeleton and bake it onto an armature"""
     bl_idname = "import_scene.multikinect_fused"
     bl_label = "Import Multi-Kinect Take"
     bl_options = {'REGISTER', 'UNDO', 'PRESET'}
-
-    filter_glob: StringProperty(default="*.json;*.skeleton", options={'HIDDEN'})
-    files: CollectionProperty(type=OperatorFileListElement, options={'HIDDEN', 'SKIP_SAVE'})
-    directory: StringProperty(subtype='DIR_PATH', options={'HIDDEN', 'SKIP_SAVE'})
 
     raw_only: BoolProperty(
         name="Raw Skeletons Only", default=False,
@@ -346,22 +340,6 @@ class IMPORT_SCENE_OT_multikinect_fused(Operator, ImportHelper):
         subtype='DISTANCE',
         description="Raw skeletons only, no extrinsics: distance between the sensors placed "
                     "side by side")
-
-    @classmethod
-    def poll(cls, context):
-        if context.scene is None:
-            cls.poll_message_set("Needs a scene to import into")
-            return False
-        if context.mode != 'OBJECT':
-            cls.poll_message_set("Switch to Object Mode to import a take")
-            return False
-        return True
-
-    def invoke(self, context, event):
-        if self.properties.is_property_set("filepath") or (
-                self.properties.is_property_set("files") and len(self.files)):
-            return self.invoke_popup(context)     # dropped on the viewport (FileHandler)
-        return ImportHelper.invoke(self, context, event)
 
     def draw(self, context):
         layout = self.layout

@@ -221,28 +221,13 @@ def _source_paths(op) -> list:
     return []
 
 
-class IMPORT_SCENE_OT_multikinect_take(Operator, ImportHelper):
-    """Import a multi-Kinect take's raw per-camera skeletons (take.json, NTU .skeleton files
-    or Azure Kinect body-tracking JSON) as animated empties"""
-    bl_idname = "import_scene.multikinect_take"
-    bl_label = "Import Multi-Kinect Take"
-    bl_options = {'REGISTER', 'UNDO', 'PRESET'}
-
+class TakeImportHelper(ImportHelper):
+    """What every take import operator shares: the file browser (one take.json or take
+    folder, or several NTU / Azure files), the poll and the drag-and-drop popup."""
     filter_glob: StringProperty(default="*.json;*.skeleton", options={'HIDDEN'})
     files: CollectionProperty(type=OperatorFileListElement,
                               options={'HIDDEN', 'SKIP_SAVE'})
     directory: StringProperty(subtype='DIR_PATH', options={'HIDDEN', 'SKIP_SAVE'})
-
-    spacing: FloatProperty(
-        name="Sensor Spacing", default=3.0, min=0.0, soft_max=20.0, unit='LENGTH',
-        description="Distance between the sensors placed side by side when the take has no "
-                    "extrinsics (uncalibrated raw skeletons are not registered yet)")
-    frame_start: IntProperty(
-        name="Start Frame", default=1,
-        description="Scene frame of the take's first timeline frame")
-    set_frame_range: BoolProperty(
-        name="Set Scene Range", default=True,
-        description="Set the scene's frame range and frame rate to the take's")
 
     @classmethod
     def poll(cls, context):
@@ -260,6 +245,25 @@ class IMPORT_SCENE_OT_multikinect_take(Operator, ImportHelper):
                 self.properties.is_property_set("files") and len(self.files)):
             return self.invoke_popup(context)
         return ImportHelper.invoke(self, context, event)
+
+
+class IMPORT_SCENE_OT_multikinect_take(Operator, TakeImportHelper):
+    """Import a multi-Kinect take's raw per-camera skeletons (take.json, NTU .skeleton files
+    or Azure Kinect body-tracking JSON) as animated empties"""
+    bl_idname = "import_scene.multikinect_take"
+    bl_label = "Import Multi-Kinect Take"
+    bl_options = {'REGISTER', 'UNDO', 'PRESET'}
+
+    spacing: FloatProperty(
+        name="Sensor Spacing", default=3.0, min=0.0, soft_max=20.0, unit='LENGTH',
+        description="Distance between the sensors placed side by side when the take has no "
+                    "extrinsics (uncalibrated raw skeletons are not registered yet)")
+    frame_start: IntProperty(
+        name="Start Frame", default=1,
+        description="Scene frame of the take's first timeline frame")
+    set_frame_range: BoolProperty(
+        name="Set Scene Range", default=True,
+        description="Set the scene's frame range and frame rate to the take's")
 
     def draw(self, context):
         layout = self.layout
