@@ -172,8 +172,10 @@ take = load_take(sys.argv[1])
 t0 = time.perf_counter()
 res = fuse(take)
 dt = time.perf_counter() - t0
-print(json.dumps(dict(frames=res.n_frames, seconds=dt,
-                      peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+# VmHWM (peak RSS of this process image): ru_maxrss would carry the parent's peak over exec
+hwm = [l for l in open("/proc/self/status") if l.startswith("VmHWM")]
+peak = int(hwm[0].split()[1]) / 1024 if hwm else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(json.dumps(dict(frames=res.n_frames, seconds=dt, peak_rss_mb=peak,
                       evidence_mb=res.evidence.nbytes / 2 ** 20)))
 """
 
@@ -245,24 +247,36 @@ def main(argv=None):
     ap.add_argument("--short", type=int, default=300)
     ap.add_argument("--long", type=int, default=3000)
     ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
+    ap.add_argument("--only", choices=("speed", "faces", "mpjpe", "memory"), action="append",
+                    help="run only these parts (results merged into fusion.json)")
     a = ap.parse_args(argv)
+    parts = set(a.only or ("speed", "faces", "mpjpe", "memory"))
     if a.quick:
         a.frames, a.short, a.long = 40, 40, 120
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="bench_fusion_"))
-    out = dict(machine=dict(cpus=os.cpu_count(), load=os.getloadavg()))
-    try:
-        d = tmp / "speed"
-        t0 = time.perf_counter()
-        simulate(str(d), "walk360", sensors=4, frames=a.frames, seed=5)
-        log(f"simulated {a.frames} frames x 4 sensors at 640x480 in {time.perf_counter() - t0:.0f} s")
-        out["speed"], _ = speed(str(d))
-        out["faces"] = face_search(str(d))
-        out["mpjpe"] = mpjpe_table(tmp, a.frames)
-        out["memory"] = memory(tmp, a.short, a.long)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     res_dir = ROOT / "bench" / "results"
     res_dir.mkdir(parents=True, exist_ok=True)
+    out = {}
+    if a.only and (res_dir / "fusion.json").is_file():
+        out = json.loads((res_dir / "fusion.json").read_text())
+    out["machine"] = dict(cpus=os.cpu_count(), load=os.getloadavg())
+    try:
+        if parts & {"speed", "faces"}:
+            d = tmp / "speed"
+            t0 = time.perf_counter()
+            simulate(str(d), "walk360", sensors=4, frames=a.frames, seed=5)
+            log(f"simulated {a.frames} frames x 4 sensors at 640x480 in "
+                f"{time.perf_counter() - t0:.0f} s")
+            if "speed" in parts:
+                out["speed"], _ = speed(str(d))
+            if "faces" in parts:
+                out["faces"] = face_search(str(d))
+        if "mpjpe" in parts:
+            out["mpjpe"] = mpjpe_table(tmp, a.frames)
+        if "memory" in parts:
+            out["memory"] = memory(tmp, a.short, a.long)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     (res_dir / "fusion.json").write_text(json.dumps(out, indent=1, default=float))
     log(f"wrote {res_dir / 'fusion.json'}")
     return 0

@@ -29,7 +29,7 @@ REGISTRATION_MODES = ("take", "frame")
 IMAGE_PARAMS = ("normal_radius_m", "occlusion_window_px", "face_region_scale",
                 "face_min_neighbors")
 # The normals stage works on blocks of frames so its temporaries stay small on long takes.
-_BLOCK = 1024
+_BLOCK = 256
 
 
 def _check(params: FusionParams) -> FusionParams:
@@ -188,6 +188,7 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
                     reg2["reach"].sum() == reg["reach"].sum()
                     and _disagreement(P, usable2, reg2) <= _disagreement(P, usable2, reg)):
                 reg = reg2
+                geo = None                      # free the first pass's arrays first
                 geo = _geometry(reg, P, valid, has_d, ev, params, js)
                 faced &= geo["avail"]
         if params.method != "paper":
@@ -205,13 +206,17 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
                         "registered sensor on enough joints): its data is unused")
 
     # F: point-cloud normals where there is depth, else the actor's front
-    Fd = S_.score_f(normals, Pw, centres[:, :, None, :], valid)
-    Fn = S_.score_f(np.broadcast_to(front[None, :, None, :], Pw.shape), Pw,
-                    centres[:, :, None, :], valid)
-    Fs = np.where(ev.has_depth[:, None, None], Fd, Fn)
-    Fs = np.where(valid, Fs, np.nan)
-    terms = S_.combine(np.where(valid, R, np.nan), np.where(valid, O, np.nan),
-                       np.where(valid, D, np.nan), Fs)
+    # F: point-cloud normals where there is depth, else the actor's front. Per camera, so
+    # the (T, J, 3) temporaries of one camera are alive at a time.
+    Fs = np.full((C, T, J), np.nan, np.float32)
+    for c in range(C):
+        n_c = normals[c] if ev.has_depth[c] else np.broadcast_to(front[:, None, :], (T, J, 3))
+        Fs[c] = S_.score_f(n_c, Pw[c], centres[c][:, None, :], valid[c])
+    geo["normals"] = normals = None
+    # the terms are kept in the result: float32 halves their memory on long takes
+    f32 = lambda a: np.where(valid, a, np.nan).astype(np.float32)
+    terms = S_.combine(f32(R), f32(O), f32(D), Fs)
+    del R, O, D, S1, regargs
 
     # 6. selection
     force, exclude = L_.override_masks(params.overrides, names, js, T)

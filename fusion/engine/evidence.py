@@ -49,7 +49,7 @@ class Evidence:
     occlusion_window_px: int = 5
     face_region_scale: float = 2.5
     face_min_neighbors: int = 3
-    faces_searched: bool = True      # False when fused with a method that needs no faces
+    faces_searched: bool = True      # False: collect(faces=False) skipped the face search
     timing_s: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
 

@@ -117,12 +117,13 @@ def consensus_kabsch(src, dst, frame_id, iterations: int = 3, inlier_m: float = 
             continue
         R, t = fit
         res = np.linalg.norm(src @ R.T + t - dst, axis=1)
-        # per-frame median residual, via sorting by frame
-        med = np.array([np.median(res[order[bounds[f]:bounds[f + 1]]])
-                        for f in range(len(frames))])
-        n = int((med < inlier_m).sum())
+        # a frame agrees when its median residual is below inlier_m, i.e. when more than
+        # half of its joints are: one bincount instead of a median per frame
+        close = np.bincount(inv, weights=(res < inlier_m).astype(float), minlength=len(frames))
+        agree = close > counts / 2.0
+        n = int(agree.sum())
         if n > best_n:
-            best, best_n = med < inlier_m, n
+            best, best_n = agree, n
     if best is None:
         return robust_kabsch(src, dst, iterations)
     keep = best[inv]
