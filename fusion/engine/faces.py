@@ -151,8 +151,10 @@ def drop_isolated(found: np.ndarray, window: int, min_support: int) -> np.ndarra
     sanity checks."""
     if min_support <= 1 or found.shape[1] == 0:
         return found.copy()
-    k = np.ones(2 * window + 1)
-    support = np.stack([np.convolve(f.astype(float), k, mode="same") for f in found])
+    T = found.shape[1]
+    cs = np.concatenate([np.zeros((found.shape[0], 1)), np.cumsum(found, axis=1)], axis=1)
+    t = np.arange(T)
+    support = cs[:, np.minimum(T, t + window + 1)] - cs[:, np.maximum(0, t - window)]
     return found & (support >= min_support)
 
 

@@ -172,3 +172,14 @@ def test_fallback_without_any_front():
     out, _ = F.continuity_and_fallback(faced, reasons, np.full((2, 3, 3), np.nan),
                                        np.zeros((2, 3, 3)), np.ones((2, 3), bool), 0.0, 0.05)
     assert out.all() and (reasons == F.FALLBACK).all()
+
+
+def test_drop_isolated():
+    found = np.zeros((2, 12), bool)
+    found[0, [1, 6, 8]] = True            # 1 alone; 6 and 8 support each other (window 3)
+    found[1, [0]] = True
+    out = F.drop_isolated(found, 3, 2)
+    assert np.flatnonzero(out[0]).tolist() == [6, 8] and not out[1].any()
+    assert (F.drop_isolated(found, 3, 1) == found).all()
+    short = np.array([[True, True, False]])  # a take shorter than the window
+    assert F.drop_isolated(short, 3, 2).tolist() == [[True, True, False]]

@@ -1,0 +1,43 @@
+"""fuse on hand-built takes without images: empty, all missing, tiny, mixed lengths."""
+import numpy as np
+import pytest
+
+from fusion.take import Take, Camera, SkeletonStream, Intrinsics
+from fusion.joints import KINECT_V1 as js
+from fusion.engine import fuse, refuse, build_report
+from fusion.params import FusionParams
+
+K = Intrinsics(640, 480, 585.0, 585.0, 319.5, 239.5)
+
+
+def _stream(F, seed=0, nan=False, shift=0.0):
+    rng = np.random.default_rng(seed)
+    p = rng.normal(scale=0.3, size=(F, 1, 20, 3)) + [shift, 0, 2.5]
+    st = np.full((F, 1, 20), 2, np.int8)
+    if nan:
+        p[:] = np.nan
+        st[:] = 0
+    return SkeletonStream(np.arange(F), 1_000_000 + np.arange(F) * 33_333,
+                          np.zeros(1, np.int64), p, st, np.ones((F, 1), bool))
+
+
+@pytest.mark.parametrize("F,nan", [(0, False), (1, False), (5, True), (5, False), (40, False)])
+def test_tiny_takes(F, nan):
+    take = Take("x", js, 30.0, [Camera("a", _stream(F, 1, nan), K),
+                                Camera("b", _stream(F, 1, nan, 0.01), K)])
+    res = fuse(take)
+    assert res.positions.shape == (take.timeline.n_frames, 20, 3)
+    assert any("no colour" in w for w in res.warnings) or F == 0
+    rep = build_report(res)
+    assert rep["frames"] == take.timeline.n_frames
+    if nan:
+        assert np.isnan(res.positions).all() and (res.source == -1).all()
+    refuse(res, FusionParams(sigma=1.5))
+
+
+def test_same_skeletons_register_to_identity():
+    s = _stream(40, 2)
+    take = Take("x", js, 30.0, [Camera("a", s, K), Camera("b", _stream(40, 2), K)])
+    res = fuse(take)
+    assert np.allclose(res.world_from_camera[1], np.eye(4), atol=1e-6)
+    assert res.residuals_mm["a->b"] < 1e-3
