@@ -81,8 +81,8 @@ def refuse(result: FusionResult, params: FusionParams) -> FusionResult:
             raise TakeError(f"changing {name} ({old!r} -> {getattr(params, name)!r}) needs the "
                             "depth/colour images again: run fuse, not refuse")
     if params.method == "paper" and not ev.faces_searched and ev.has_color.any():
-        raise TakeError("this result was fused with the 'average' method, which skips the "
-                        "face search; run fuse for the 'paper' method")
+        raise TakeError("this result's evidence was gathered without the face search; run "
+                        "fuse for the 'paper' method")
     return compute(ev, params)
 
 
