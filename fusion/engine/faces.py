@@ -22,7 +22,12 @@ MAX_CANDIDATES = 3
 KIND_FRONTAL, KIND_PROFILE, KIND_PROFILE_FLIPPED = 0, 1, 2
 HEAD_SIZE_M = 0.25      # the expected head size used to scale the search (spec 1)
 HEAD_PX = 56.0          # the head's size in the resampled search crop, pixels
-SCALE_FACTOR = 1.1      # Haar pyramid step
+SCALE_FACTOR = 1.1      # Haar pyramid step, frontal cascade
+# Profile cascades (run twice, plain and flipped, on every frame without a frontal face: with
+# 4 sensors at 90 degrees, most frames) use a coarser step: 30 % less face-search time and no
+# lost hits on simulated takes. Those takes' turned heads are squeezed frontal photos, which the
+# profile cascade rarely finds at any step, so this is not a measurement on real profiles.
+PROFILE_SCALE_FACTOR = 1.2
 
 
 class FaceDetector:
@@ -46,6 +51,7 @@ class FaceDetector:
         out += [(x, y, w, h, KIND_FRONTAL) for x, y, w, h in np.reshape(r, (-1, 4))]
         if out:
             return out  # a frontal face decides the frame; the profiles only add cost
+        kw["scaleFactor"] = PROFILE_SCALE_FACTOR
         r = self.profile.detectMultiScale(gray, **kw)
         out += [(x, y, w, h, KIND_PROFILE) for x, y, w, h in np.reshape(r, (-1, 4))]
         flipped = cv2.flip(gray, 1)
