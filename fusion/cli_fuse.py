@@ -33,6 +33,9 @@ def add_arguments(p):
                        help=f"default {getattr(d, name)} (see docs/method.md)")
     p.add_argument("--registration", choices=("take", "frame"), default=None,
                    help="one transform per sensor for the take (default) or per frame")
+    p.add_argument("--no-mirror-check", dest="mirror_check", action="store_false", default=None,
+                   help="keep candidates whose skeleton is left/right swapped against the "
+                        "actor's front (the paper has no such check)")
     p.add_argument("--sensors", default=None, help="comma-separated camera names to use")
     p.add_argument("--report", default=None, help="write the provenance/registration JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -47,6 +50,8 @@ def params_from_args(args) -> FusionParams:
             kw[name] = v
     if args.registration:
         kw["registration"] = args.registration
+    if args.mirror_check is not None:
+        kw["mirror_check"] = args.mirror_check
     if args.sensors:
         kw["sensors"] = tuple(s.strip() for s in args.sensors.split(",") if s.strip())
     return FusionParams(**kw)

@@ -57,9 +57,15 @@ class FusionParams:
     face_pos_tol: float = 0.75           # face offset from the typical one, head sizes
     face_min_neighbors: int = 2          # Haar detectMultiScale minNeighbors
     face_min_support: int = 2            # detections within +-(face_gap_frames+1) frames
-    continuity_min_dot: float = 0.5      # continuity while front . view to sensor > this
+    # continuity while front . view to the sensor > this. 0 is the paper's own rule ("the root
+    # normal still faces it"); measured better than 0.5 on simulated walk360 and boxing takes.
+    continuity_min_dot: float = 0.0
     continuity_max_frames: int = 15      # ... for at most this many frames in a row
     fallback_margin: float = 0.05        # fallback takes sensors within this of the best dot
+    # Ours, beyond the paper: a candidate whose torso front opposes the actor's front that
+    # frame is a mirrored (left/right swapped) fit, e.g. a side-on sensor that found a profile
+    # face while the SDK flipped the skeleton; it is dropped unless it is the only candidate.
+    mirror_check: bool = True
     registration: str = "take"           # 'take': one transform per sensor; 'frame': per frame
     registration_iterations: int = 3     # robust Kabsch: fit, drop outliers, refit
     registration_near_face_frames: int = 15  # 1st registration pass: frames this near a face

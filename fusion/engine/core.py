@@ -205,7 +205,16 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
         warnings.append(f"{names[c]}: cannot be registered (never faced together with a "
                         "registered sensor on enough joints): its data is unused")
 
-    # F: point-cloud normals where there is depth, else the actor's front
+    if gate and params.method == "paper" and params.mirror_check and ev.has_color.any():
+        # only where faces were searched: without colour the front is no better than the
+        # skeletons it would judge, and every sensor stays a candidate (spec 1)
+        flip = F_.mirrored_candidates(faced, N_.torso_front(Pw, js), front)
+        flip &= ev.has_color[:, None]
+        faced = faced & ~flip
+        if flip.any():
+            warnings.append(f"mirror check: {int(flip.sum())} sensor-frames dropped whose "
+                            "skeleton was left/right swapped against the actor's front")
+
     # F: point-cloud normals where there is depth, else the actor's front. Per camera, so
     # the (T, J, 3) temporaries of one camera are alive at a time.
     Fs = np.full((C, T, J), np.nan, np.float32)

@@ -216,8 +216,8 @@ def continuity_and_fallback(faced: np.ndarray, reasons: np.ndarray, sensor_front
     mirrored and points at its own sensor whatever the actor does, so only those sensors vote.
     With no such sensor the last known front is kept.
     continuity: a sensor faced in t-1 (by any rule) that lost its face in t stays a candidate
-    while front . view > min_dot, for at most max_frames frames in a row (ours: the front is
-    stale while no face is seen anywhere). fallback: a frame with no candidate takes the
+    while front . view > min_dot; while no face is seen anywhere the front is stale, and
+    then for at most max_frames frames in a row (ours). fallback: a frame with no candidate takes the
     sensor(s) whose view best matches the front (within fallback_margin of the best dot
     product), or every available sensor when no front was ever known.
     Returns (final (C, T) bool, front (T, 3), NaN where no face-found sensor voted)."""
@@ -244,7 +244,10 @@ def continuity_and_fallback(faced: np.ndarray, reasons: np.ndarray, sensor_front
                         & (run < max_frames))
             out[keep, t] = True
             reasons[keep, t] = CONTINUITY
-            run = np.where(keep, run + 1, 0)
+            # the cap is for a stale front: while some sensor sees a face, the front is fresh
+            # and the paper's rule (the root normal still faces the sensor) holds as it is
+            fresh = bool(np.isfinite(front[t]).all())
+            run = np.where(keep, 0 if fresh else run + 1, 0)
         if not (out[:, t] & available[:, t]).any() and available[:, t].any():
             if np.isfinite(f).all():
                 dots = view[:, t] @ f
@@ -255,3 +258,28 @@ def continuity_and_fallback(faced: np.ndarray, reasons: np.ndarray, sensor_front
             out[pick, t] = True
             reasons[pick, t] = FALLBACK
     return out, front
+
+
+def mirrored_candidates(faced: np.ndarray, torso_front: np.ndarray, front: np.ndarray):
+    """(C, T) bool: candidates whose own torso front opposes the actor's front (ours).
+
+    torso_front (C, T, 3) from each sensor's registered skeleton; front (T, 3) the actor's
+    front (NaN: unknown; the last known one stands in). A mirrored fit swaps left and right,
+    which turns its torso front around. A frame whose every candidate looks mirrored keeps
+    them: then the front estimate is the doubtful part, not all the sensors.
+    """
+    T = front.shape[0]
+    f = front.copy()
+    known = np.isfinite(f).all(axis=1)
+    if not known.any():
+        return np.zeros(faced.shape, bool)
+    idx = np.where(known, np.arange(T), 0)
+    np.maximum.accumulate(idx, out=idx)
+    f = f[idx]
+    f[~np.isfinite(f).all(axis=1)] = front[np.flatnonzero(known)[0]]
+    with np.errstate(invalid="ignore"):
+        d = np.einsum("ctk,tk->ct", torso_front, f)
+    flip = faced & (d < 0)
+    all_flip = faced.any(axis=0) & ~(faced & ~flip).any(axis=0)
+    flip[:, all_flip] = False
+    return flip

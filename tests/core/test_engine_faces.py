@@ -183,3 +183,45 @@ def test_drop_isolated():
     assert (F.drop_isolated(found, 3, 1) == found).all()
     short = np.array([[True, True, False]])  # a take shorter than the window
     assert F.drop_isolated(short, 3, 2).tolist() == [[True, True, False]]
+
+
+def test_continuity_cap_counts_only_stale_frames():
+    # Sensor 0 loses its face for 4 frames while sensor 1 keeps seeing a (profile) face: the
+    # front stays fresh, so the cap of 2 stale frames does not cut sensor 0's continuity.
+    C, T = 2, 6
+    faced = np.zeros((C, T), bool)
+    faced[0, 0] = True
+    faced[1, :] = True
+    reasons = np.where(faced, F.FACE, F.NONE).astype(np.int8)
+    front = np.zeros((C, T, 3))
+    front[:] = [0.3, 0, -0.95]            # the actor faces sensor 0 (at -z), a bit towards 1
+    view = _views()[:2]
+    out, _ = F.continuity_and_fallback(faced, reasons, front, view, np.ones((C, T), bool),
+                                       0.0, 0.05, max_frames=2)
+    assert out[0].all() and (reasons[0, 1:] == F.CONTINUITY).all()
+    # with no face anywhere after frame 0 the same cap ends continuity after 2 frames
+    faced[1, 1:] = False
+    reasons = np.where(faced, F.FACE, F.NONE).astype(np.int8)
+    out, _ = F.continuity_and_fallback(faced, reasons, front, view, np.ones((C, T), bool),
+                                       0.0, 0.05, max_frames=2)
+    assert reasons[0, 1:3].tolist() == [F.CONTINUITY] * 2 and reasons[0, 3] != F.CONTINUITY
+
+
+def test_mirror_check():
+    C, T = 3, 4
+    faced = np.ones((C, T), bool)
+    faced[2] = False                               # not a candidate: never flagged
+    torso = np.zeros((C, T, 3))
+    torso[0] = [0, 0, -1.0]                        # agrees with the actor's front
+    torso[1] = [0, 0, -1.0]
+    torso[1, 2] = [0, 0, 1.0]                      # sensor 1 flipped in frame 2
+    torso[2] = [0, 0, 1.0]
+    front = np.full((T, 3), np.nan)
+    front[0] = [0, 0, -1.0]                        # later frames: the last known front stands in
+    flip = F.mirrored_candidates(faced, torso, front)
+    assert np.argwhere(flip).tolist() == [[1, 2]]
+    # a frame whose every candidate looks mirrored keeps them (the front is the doubtful part)
+    torso[0, 3] = torso[1, 3] = [0, 0, 1.0]
+    assert not F.mirrored_candidates(faced, torso, front)[:, 3].any()
+    # no front ever known: nothing is flagged
+    assert not F.mirrored_candidates(faced, torso, np.full((T, 3), np.nan)).any()
