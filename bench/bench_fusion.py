@@ -227,6 +227,7 @@ def mpjpe_table(tmp, frames: int) -> dict:
             average_mm=rep_avg["fused"]["mpjpe_mm"],
             paper_mm=rep["fused"]["mpjpe_mm"],
             paper_coverage=rep["fused"]["coverage"],
+            paper_on_best_frames_mm=rep["fused_on_best_frames"]["mpjpe_mm"],
             paper_p95_mm=rep["fused"]["p95_mm"],
             paper_lr_swap=rep["fused"]["lr_swap_fraction"],
             best_single_lr_swap=rep["sensors"][best]["lr_swap_fraction"],
@@ -237,7 +238,8 @@ def mpjpe_table(tmp, frames: int) -> dict:
             f"{row['best_single_mm']:.1f} mm (coverage {row['best_single_coverage']:.2f}); "
             f"naive average {row['average_mm']:.1f} mm (true rig: {row['average_true_rig_mm']:.1f});"
             f" paper {row['paper_mm']:.1f} mm (coverage {row['paper_coverage']:.2f}, "
-            f"L/R swaps {row['paper_lr_swap']:.2f} vs {row['best_single_lr_swap']:.2f})")
+            f"L/R swaps {row['paper_lr_swap']:.2f} vs {row['best_single_lr_swap']:.2f}); "
+            f"paper on {best}'s own joint-frames {row['paper_on_best_frames_mm']:.1f} mm")
     return table
 
 

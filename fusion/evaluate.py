@@ -345,7 +345,21 @@ def evaluate_take(fused, take_dir, *, sensors: bool = True) -> dict:
             per[cam.name] = evaluate_positions(w, truth, js, take.fps)
         report["sensors"] = per
         finite = [k for k, v in per.items() if np.isfinite(v["mpjpe_mm"])]
-        report["best_sensor"] = min(finite, key=lambda k: per[k]["mpjpe_mm"]) if finite else None
+        report["best_sensor"] = best = (min(finite, key=lambda k: per[k]["mpjpe_mm"])
+                                        if finite else None)
+        if best is not None:
+            # Like for like: the fused result on exactly the joint-frames the best sensor
+            # covers. The fused output also fills frames that sensor lost (dropped frames,
+            # joints it did not track), which the sensor's own MPJPE never pays for.
+            names = [cam.name for cam in take.cameras]
+            has_b = np.isfinite(worlds[names.index(best)]).all(-1)          # (T_take, J)
+            k = np.clip(np.searchsorted(tts, ts), 0, len(tts) - 1)
+            k0 = np.clip(k - 1, 0, len(tts) - 1)
+            k = np.where(np.abs(tts[k0] - ts) < np.abs(tts[k] - ts), k0, k)
+            near = np.abs(tts[k] - ts) <= 0.5e6 / take.fps
+            mask = has_b[k] & near[:, None]
+            report["fused_on_best_frames"] = evaluate_positions(
+                np.where(mask[..., None], pos, np.nan), gt.at(ts), js, fps)
         with np.errstate(invalid="ignore"):
             W = np.stack(worlds)
             cnt = np.isfinite(W).all(-1).sum(0)
@@ -395,6 +409,10 @@ def format_report(rep: dict) -> str:
         if np.isfinite(f) and np.isfinite(b) and b > 0:
             out.append(f"fused vs best single sensor ({best}): MPJPE {f:.1f} vs {b:.1f} mm "
                        f"({(f - b) / b * 100:+.0f} %)")
+        fb = rep.get("fused_on_best_frames", {}).get("mpjpe_mm", float("nan"))
+        if np.isfinite(fb) and np.isfinite(b) and b > 0:
+            out.append(f"  on {best}'s own joint-frames only: fused {fb:.1f} vs {b:.1f} mm "
+                       f"({(fb - b) / b * 100:+.0f} %)")
     if rep.get("sensors_skipped"):
         out.append(f"single sensors skipped: {rep['sensors_skipped']}")
     g = rep["fused"].get("groups_mm", {})

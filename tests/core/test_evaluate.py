@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from fusion.errors import TakeError
-from fusion.evaluate import (evaluate_positions, evaluate_take, kabsch, load_ground_truth)
+from fusion.evaluate import (evaluate_positions, evaluate_take, format_report, kabsch,
+                             load_ground_truth)
 from fusion.fused_csv import write_fused_csv
 from fusion.joints import KINECT_V1 as JS
 from fusion.sim import simulate
@@ -168,3 +169,28 @@ def test_evaluate_take_accepts_a_fusion_result_like_object(sim_take):
     assert rep["fused"]["mpjpe_mm"] == pytest.approx(0, abs=1e-6)
     with pytest.raises(TakeError, match="fused"):
         evaluate_take(42, sim_take)
+
+
+def test_fused_on_the_best_sensors_own_joint_frames(sim_take):
+    """A 'fused' result that is the best sensor where it has data and garbage elsewhere:
+    over all frames it is worse than that sensor, on the sensor's own joint-frames equal."""
+    from fusion.readers import load_take
+    gt = load_ground_truth(sim_take)
+    take = load_take(sim_take)
+    ts = take.timeline.timestamps_us
+    rep0 = evaluate_take((ts, gt.at(ts)), sim_take)
+    best = rep0["best_sensor"]
+    c = [cam.name for cam in take.cameras].index(best)
+    p, _, _ = take.aligned(c)
+    T = gt.camera_to_world(best)
+    w = p @ T[:3, :3].T + T[:3, 3]
+    has = np.isfinite(w).all(-1)
+    assert (~has).any() and has.any()
+    fused = np.where(has[..., None], w, gt.at(ts) + [0.5, 0, 0])   # 50 cm off where it lacks
+    rep = evaluate_take((ts, fused), sim_take)
+    assert rep["best_sensor"] == best
+    b = rep["sensors"][best]
+    assert rep["fused"]["coverage"] > b["coverage"]
+    assert rep["fused_on_best_frames"]["mpjpe_mm"] == pytest.approx(b["mpjpe_mm"], rel=1e-9)
+    assert rep["fused_on_best_frames"]["coverage"] == pytest.approx(b["coverage"])
+    assert "own joint-frames only" in format_report(rep)
