@@ -20,16 +20,12 @@ COMMANDS = {
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m fusion", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m fusion", description=(
+        "Skeleton Fusion engine: inspect, simulate, fuse and evaluate multi-Kinect takes."))
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     runners = {}
     for name, (mod, help_) in COMMANDS.items():
-        try:
-            m = importlib.import_module(f".{mod}", __package__)
-        except ImportError as e:  # a command whose module is not built yet stays out
-            if f".{mod.split('.')[0]}" in str(e) or mod.split(".")[-1] in str(e):
-                continue
-            raise
+        m = importlib.import_module(f".{mod}", __package__)
         sp = sub.add_parser(name, help=help_, description=help_)
         m.add_arguments(sp)
         runners[name] = m.run
