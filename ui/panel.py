@@ -21,6 +21,15 @@ class _MocapPanel:
         return context.scene is not None
 
 
+class _TakeChildPanel(_MocapPanel):
+    """A sub-panel of the take panel: drawn only while a fused take is active."""
+    bl_parent_id = "SKELETON_FUSION_PT_take"
+
+    @classmethod
+    def poll(cls, context):
+        return _take(context) is not None
+
+
 class SKELETON_FUSION_PT_take(_MocapPanel, Panel):
     bl_idname = "SKELETON_FUSION_PT_take"
     bl_label = "Skeleton Fusion"
@@ -48,14 +57,9 @@ class SKELETON_FUSION_PT_take(_MocapPanel, Panel):
                 box.label(text=line, icon='ERROR')
 
 
-class SKELETON_FUSION_PT_params(_MocapPanel, Panel):
+class SKELETON_FUSION_PT_params(_TakeChildPanel, Panel):
     bl_idname = "SKELETON_FUSION_PT_params"
     bl_label = "Parameters"
-    bl_parent_id = "SKELETON_FUSION_PT_take"
-
-    @classmethod
-    def poll(cls, context):
-        return _take(context) is not None
 
     def draw(self, context):
         layout = self.layout
@@ -77,14 +81,9 @@ class SKELETON_FUSION_PT_params(_MocapPanel, Panel):
         layout.operator("skeleton_fusion.refuse", icon='FILE_REFRESH')
 
 
-class SKELETON_FUSION_PT_overrides(_MocapPanel, Panel):
+class SKELETON_FUSION_PT_overrides(_TakeChildPanel, Panel):
     bl_idname = "SKELETON_FUSION_PT_overrides"
     bl_label = "Overrides"
-    bl_parent_id = "SKELETON_FUSION_PT_take"
-
-    @classmethod
-    def poll(cls, context):
-        return _take(context) is not None
 
     def draw(self, context):
         layout = self.layout
@@ -115,14 +114,9 @@ class SKELETON_FUSION_PT_overrides(_MocapPanel, Panel):
         layout.operator("skeleton_fusion.refuse", icon='FILE_REFRESH')
 
 
-class SKELETON_FUSION_PT_frame(_MocapPanel, Panel):
+class SKELETON_FUSION_PT_frame(_TakeChildPanel, Panel):
     bl_idname = "SKELETON_FUSION_PT_frame"
     bl_label = "Current Frame"
-    bl_parent_id = "SKELETON_FUSION_PT_take"
-
-    @classmethod
-    def poll(cls, context):
-        return _take(context) is not None
 
     def draw(self, context):
         import json
