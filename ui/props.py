@@ -122,7 +122,7 @@ class SF_TakeSettings(PropertyGroup):
     frame_start: IntProperty(name="Start Frame", default=1,
                              description="Scene frame of the take's first timeline frame")
     residuals_text: StringProperty(name="Registration",
-                                   description="RMS registration residual per sensor pair, mm")
+                                   description="RMS registration residual per sensor pair over the fit's inliers, mm")
     warnings_text: StringProperty(name="Warnings",
                                   description="Warnings of the last fusion, one per line")
     last_fuse: StringProperty(name="Last Fuse",

@@ -208,7 +208,11 @@ def chain(pairs: dict, n_sensors: int, reference: int):
 
 def residuals_mm(positions, usable, W, min_joints: int) -> dict:
     """RMS distance (mm) in the world frame between every two registered sensors' usable
-    joints of the frames they share: "a->b" keys by sensor index, only pairs with data."""
+    joints of the frames they share: "a->b" keys by sensor index, only pairs with data.
+
+    Over the inliers, by the trimmed fit's own rule (distance <= median + 3 MAD): the joints a
+    fit ignores (a mirrored or glitched frame) would otherwise dominate an RMS and make a good
+    registration look bad."""
     C = positions.shape[0]
     out = {}
     for a in range(C):
@@ -221,7 +225,10 @@ def residuals_mm(positions, usable, W, min_joints: int) -> dict:
                 continue
             pa = positions[a][both] @ W[a][:3, :3].T + W[a][:3, 3]
             pb = positions[b][both] @ W[b][:3, :3].T + W[b][:3, 3]
-            out[(a, b)] = float(np.sqrt(np.mean(np.sum((pa - pb) ** 2, axis=1))) * 1000.0)
+            d = np.linalg.norm(pa - pb, axis=1)
+            med = np.median(d)
+            d = d[d <= med + 3.0 * np.median(np.abs(d - med))]
+            out[(a, b)] = float(np.sqrt(np.mean(d ** 2)) * 1000.0)
     return out
 
 

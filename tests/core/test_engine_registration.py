@@ -115,3 +115,18 @@ def test_per_frame_registration_is_stable():
     # poses scatter around the take-level ones by that, but never drift or jump further
     assert np.median(dt) < 0.015 and dt.max() < 0.05 and ang.max() < 2.0
     assert np.allclose(Wt[0], np.eye(4))         # the reference stays the reference
+
+
+def test_residuals_ignore_what_the_fit_ignores():
+    # Two sensors 1 cm apart on 200 joint observations, and 5 % mirrored-like outliers
+    # 60 cm off: the residual reports the registration (about 10 mm), not the outliers.
+    rng = np.random.default_rng(4)
+    P = np.zeros((2, 20, 10, 3))
+    P[0] = rng.normal(0, 0.3, (20, 10, 3)) + [0, 0, 2.5]
+    P[1] = P[0] + [0.01, 0, 0]
+    P[1, :1] += [0.6, 0, 0]                                  # one bad frame of 10 joints
+    usable = np.ones((2, 20, 10), bool)
+    res = G.residuals_mm(P, usable, np.stack([np.eye(4)] * 2), 3)
+    assert res[(0, 1)] == pytest.approx(10.0, abs=0.5)
+    d = np.linalg.norm(P[1] - P[0], axis=-1)
+    assert np.sqrt(np.mean(d ** 2)) * 1000 > 100              # what a plain RMS would say
