@@ -16,20 +16,8 @@ def _sim(ctx, name, motion="boxing", frames=60, sensors=4, seed=3, **kw):
 
 
 def _fused_import(ctx, paths, **kw):
-    import os
     bpy = ctx.bpy
-    before = set(c.name for c in bpy.data.collections)
-    if len(paths) == 1:
-        res = bpy.ops.import_scene.multikinect_fused(filepath=os.fspath(paths[0]), **kw)
-    else:
-        d = os.path.dirname(os.fspath(paths[0]))
-        res = bpy.ops.import_scene.multikinect_fused(
-            directory=d, files=[{"name": os.path.basename(os.fspath(p))} for p in paths], **kw)
-    assert res == {'FINISHED'}, f"fused import returned {res}"
-    tops = [c for c in bpy.data.collections
-            if c.name not in before and c.name in bpy.context.scene.collection.children]
-    assert len(tops) == 1, f"expected one new top-level collection, got {[c.name for c in tops]}"
-    top = tops[0]
+    top = _import(ctx, paths, operator="multikinect_fused", label="fused import", **kw)
     ob = bpy.data.objects[top["sf_fused"]]
     assert ob.type == 'ARMATURE' and ob.name in top.objects
     return top, ob

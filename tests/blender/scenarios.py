@@ -127,16 +127,19 @@ def _objects(collection, camera) -> dict:
     return out
 
 
-def _import(ctx, paths, **kw):
+def _import(ctx, paths, operator="multikinect_take", label="import", **kw):
+    """Run an import_scene take operator on one path or several files of one folder (as
+    the file browser passes them); return the one new top-level collection it made."""
     bpy = ctx.bpy
+    op = getattr(bpy.ops.import_scene, operator)
     before = set(c.name for c in bpy.data.collections)
     if len(paths) == 1:
-        res = bpy.ops.import_scene.multikinect_take(filepath=os.fspath(paths[0]), **kw)
+        res = op(filepath=os.fspath(paths[0]), **kw)
     else:
         d = os.path.dirname(os.fspath(paths[0]))
-        res = bpy.ops.import_scene.multikinect_take(
-            directory=d, files=[{"name": os.path.basename(os.fspath(p))} for p in paths], **kw)
-    assert res == {'FINISHED'}, f"import returned {res}"
+        res = op(directory=d, files=[{"name": os.path.basename(os.fspath(p))} for p in paths],
+                 **kw)
+    assert res == {'FINISHED'}, f"{label} returned {res}"
     new = [c for c in bpy.data.collections if c.name not in before]
     tops = [c for c in new if c.name in bpy.context.scene.collection.children]
     assert len(tops) == 1, f"expected one new top-level collection, got {[c.name for c in tops]}"
