@@ -17,6 +17,7 @@ _NUMERIC = [(f, t) for f, t in (
     ("face_size_factor", float), ("face_pos_tol", float), ("face_min_neighbors", int),
     ("face_min_support", int),
     ("continuity_min_dot", float), ("continuity_max_frames", int), ("fallback_margin", float),
+    ("front_max_turn_deg", float),
     ("registration_min_s1", float), ("registration_min_joints", int),
     ("registration_iterations", int), ("registration_near_face_frames", int), ("registration_frame_max_rms_m", float), ("tie_eps", float))]
 
@@ -36,6 +37,12 @@ def add_arguments(p):
     p.add_argument("--no-mirror-check", dest="mirror_check", action="store_false", default=None,
                    help="keep candidates whose skeleton is left/right swapped against the "
                         "actor's front (the paper has no such check)")
+    p.add_argument("--no-front-tracking", dest="front_tracking", action="store_false",
+                   default=None, help="the actor's front only from face-found sensors (stale "
+                   "between faces) instead of tracked frame by frame")
+    p.add_argument("--no-unmirror", dest="unmirror_last_resort", action="store_false",
+                   default=None, help="keep a frame's candidates mirrored when all of them are "
+                   "(instead of swapping left and right back)")
     p.add_argument("--sensors", default=None, help="comma-separated camera names to use")
     p.add_argument("--report", default=None, help="write the provenance/registration JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -50,8 +57,9 @@ def params_from_args(args) -> FusionParams:
             kw[name] = v
     if args.registration:
         kw["registration"] = args.registration
-    if args.mirror_check is not None:
-        kw["mirror_check"] = args.mirror_check
+    for flag in ("mirror_check", "front_tracking", "unmirror_last_resort"):
+        if getattr(args, flag) is not None:
+            kw[flag] = getattr(args, flag)
     if args.sensors:
         kw["sensors"] = tuple(s.strip() for s in args.sensors.split(",") if s.strip())
     return FusionParams(**kw)

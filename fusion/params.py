@@ -62,10 +62,19 @@ class FusionParams:
     continuity_min_dot: float = 0.0
     continuity_max_frames: int = 15      # ... for at most this many frames in a row
     fallback_margin: float = 0.05        # fallback takes sensors within this of the best dot
+    # Ours: the actor's front is tracked frame to frame from every registered sensor's torso
+    # line (sign from the previous frame, fixed by each face found), so continuity, fallback
+    # and the mirror check use this frame's front instead of the last face's. Off: the front
+    # is the mean over face-found sensors only and goes stale between faces.
+    front_tracking: bool = True
+    front_max_turn_deg: float = 60.0     # a front this far from the previous one is not believed
     # Ours, beyond the paper: a candidate whose torso front opposes the actor's front that
     # frame is a mirrored (left/right swapped) fit, e.g. a side-on sensor that found a profile
     # face while the SDK flipped the skeleton; it is dropped unless it is the only candidate.
     mirror_check: bool = True
+    # Ours: where every candidate of a frame is mirrored against a front measured in that
+    # frame, use them with left/right swapped back instead of mirrored (needs mirror_check).
+    unmirror_last_resort: bool = True
     registration: str = "take"           # 'take': one transform per sensor; 'frame': per frame
     registration_iterations: int = 3     # robust Kabsch: fit, drop outliers, refit
     registration_near_face_frames: int = 15  # 1st registration pass: frames this near a face

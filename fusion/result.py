@@ -33,6 +33,8 @@ class FusionResult:
     # params.registration == 'frame' (None: world_from_camera holds for every frame).
     world_from_camera_t: Optional[np.ndarray] = field(default=None, repr=False)
     front: Optional[np.ndarray] = field(default=None, repr=False)   # (T, 3) actor's front
+    # (C, T) bool: the sensor's skeleton was used with left/right swapped back in that frame
+    unmirrored: Optional[np.ndarray] = field(default=None, repr=False)
 
     @property
     def n_frames(self) -> int:

@@ -47,6 +47,9 @@ def _check(params: FusionParams) -> FusionParams:
             raise TakeError(f"parameter {name} must be >= 0, got {getattr(params, name)!r}")
     if not params.face_size_factor >= 1:
         raise TakeError(f"face_size_factor must be >= 1, got {params.face_size_factor!r}")
+    if not 0 < params.front_max_turn_deg <= 180:
+        raise TakeError("front_max_turn_deg must be in (0, 180], got "
+                        f"{params.front_max_turn_deg!r}")
     if params.registration_min_joints < 3:
         raise TakeError("registration_min_joints must be at least 3 (a rigid fit needs 3 "
                         f"non-collinear joints), got {params.registration_min_joints}")
@@ -172,9 +175,21 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
                          faced0)
         reg = _register(first & available, *regargs)
         geo = _geometry(reg, P, valid, has_d, ev, params, js)
+        # tracking needs a face to fix the sign; without one (no colour stream, or no face
+        # found anywhere) the front is the mean over the candidates' own skeletons
+        if params.front_tracking and (found & geo["avail"]).any():
+            front, fresh = F_.track_front(geo["torso"], geo["avail"], found & geo["avail"],
+                                          geo["view"], params.front_max_turn_deg)
+        else:
+            front, fresh = F_.voted_front(faced0, geo["avail"], geo["sensor_front"])
+        prefer = None
+        if params.mirror_check:
+            # the fallback passes over sensors whose skeleton looks mirrored against the front
+            prefer = ~F_.mirrored_candidates(geo["avail"], geo["torso"], front, keep_all=False)
         faced, front = F_.continuity_and_fallback(
-            faced0 & geo["avail"], reasons, geo["sensor_front"], geo["view"], geo["avail"],
-            params.continuity_min_dot, params.fallback_margin, params.continuity_max_frames)
+            faced0 & geo["avail"], reasons, front, fresh, geo["view"], geo["avail"],
+            params.continuity_min_dot, params.fallback_margin, params.continuity_max_frames,
+            prefer=prefer)
         faced &= geo["avail"]
         if ev.extrinsics is None:
             second = faced & (reasons != F_.FALLBACK)
@@ -205,15 +220,25 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
         warnings.append(f"{names[c]}: cannot be registered (never faced together with a "
                         "registered sensor on enough joints): its data is unused")
 
+    unmirrored = np.zeros((C, T), bool)
     if gate and params.method == "paper" and params.mirror_check and ev.has_color.any():
         # only where faces were searched: without colour the front is no better than the
         # skeletons it would judge, and every sensor stays a candidate (spec 1)
-        flip = F_.mirrored_candidates(faced, N_.torso_front(Pw, js), front)
-        flip &= ev.has_color[:, None]
+        torso = N_.torso_front(Pw, js)
+        flip = F_.mirrored_candidates(faced, torso, front) & ev.has_color[:, None]
         faced = faced & ~flip
         if flip.any():
             warnings.append(f"mirror check: {int(flip.sum())} sensor-frames dropped whose "
                             "skeleton was left/right swapped against the actor's front")
+        if params.unmirror_last_resort:
+            # A frame whose every candidate looks mirrored keeps them (above). Where the
+            # front was measured in that very frame it is the reliable part, so those
+            # skeletons are used with left and right swapped back (ours): better than a hole
+            # and far better than a mirrored pose (the end of a take, when the sensors the
+            # actor faces have already stopped, is the usual case).
+            every = F_.mirrored_candidates(faced, torso, front, keep_all=False)
+            unmirrored = every & fresh[None, :] & ev.has_color[:, None]
+        del torso
 
     # F: point-cloud normals where there is depth, else the actor's front. Per camera, so
     # the (T, J, 3) temporaries of one camera are alive at a time.
@@ -225,6 +250,17 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
     # the terms are kept in the result: float32 halves their memory on long takes
     f32 = lambda a: np.where(valid, a, np.nan).astype(np.float32)
     terms = S_.combine(f32(R), f32(O), f32(D), Fs)
+    if unmirrored.any():
+        # the labels move with their data: positions and every term, joint by joint
+        mi = np.asarray(js.mirror)
+        cs, ts = np.nonzero(unmirrored)
+        Pw[cs, ts] = Pw[cs, ts][:, mi]
+        valid[cs, ts] = valid[cs, ts][:, mi]
+        for k in terms:
+            terms[k][cs, ts] = terms[k][cs, ts][:, mi]
+        warnings.append(f"{int(unmirrored.sum())} sensor-frames used with left and right "
+                        "swapped back: every candidate of the frame was mirrored against the "
+                        "actor's front")
     del R, O, D, S1, regargs
 
     # 6. selection
@@ -250,7 +286,7 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
         timestamps_us=np.asarray(ev.timestamps_us), source=source, terms=terms,
         faced=faced, face_reason=reasons, world_from_camera=W, residuals_mm=residuals,
         params=params, warnings=warnings, evidence=full_ev, fps=ev.fps,
-        world_from_camera_t=Wt, front=front)
+        world_from_camera_t=Wt, front=front, unmirrored=unmirrored)
     out.world = world
     return out
 
@@ -336,7 +372,7 @@ def _geometry(reg, P, valid, has_d, ev, params, js):
         view = view / np.linalg.norm(view, axis=-1, keepdims=True)
     avail = valid.any(axis=2)
     return dict(Pw=Pw, centres=centres, normals=normals, sensor_front=sensor_front,
-                view=view, valid=valid, avail=avail)
+                torso=torso, view=view, valid=valid, avail=avail)
 
 
 def _average(Pw, states, valid, force):

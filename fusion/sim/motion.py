@@ -253,13 +253,15 @@ def _assemble(pelvis, f, l, yaw_torso, lean, arm_l, arm_r, legs, head_yaw, name,
     return Motion(name, float(fps), P, hf, hu, source)
 
 
-def _arm(shoulder, wrist_target, f, l, s, bend_pole):
+def _arm(shoulder, wrist_target, f, l, s, bend_pole, fist=False):
     B = BODY
     elbow, wrist = two_bone_ik(shoulder, wrist_target, B["upper_arm"], B["forearm"], bend_pole)
     fore = _unit(wrist - elbow)
     k = "l" if s > 0 else "r"
     return {f"shoulder_{k}": shoulder, f"elbow_{k}": elbow, f"wrist_{k}": wrist,
-            f"hand_{k}": wrist + fore * B["hand"], f"handtip_{k}": wrist + fore * B["handtip"],
+            f"hand_{k}": wrist + fore * B["hand"],
+            # a clenched fist ends just beyond the palm centre; an open hand's fingers reach on
+            f"handtip_{k}": wrist + fore * (B["hand"] + 0.03 if fist else B["handtip"]),
             f"thumb_{k}": wrist + fore * 0.04 + _unit(f - s * 0.3 * l) * 0.04}
 
 
@@ -367,15 +369,18 @@ def boxing(n: int, fps: float = 120.0, seed: int = 0, sway_deg: float = 35.0) ->
     arms = []
     for s, k in ((1, "l"), (-1, "r")):
         sh = neck - up_t * 0.02 + s * l * B["shoulder_half"]
-        guard = head - UP * 0.08 + f * 0.22 + s * l * 0.10
+        # a boxer's guard: wrists at chin height in front of the cheeks, elbows tucked down
+        # in front of the ribs, so the forearms stand nearly upright and the gloves frame the
+        # face rather than cover it (the face stays visible to the front sensor)
+        guard = head - UP * 0.17 + f * 0.24 + s * l * 0.11
         target = sh + f * 0.56 + s * l * (-0.10) - UP * 0.02    # straight punch
         e = ext[k][:, None]
         hk = hook[k][:, None]
         w = guard * (1 - e) + target * e
         hook_t = sh + f * 0.35 - s * l * 0.25                   # hook crosses the midline
         w = w * (1 - hk) + hook_t * hk
-        pole = -UP + s * l * 0.8 + hk * UP * 1.2
-        arms.append(_arm(sh, w, f, l, s, pole))
+        pole = -UP + s * l * 0.3 + hk * (UP * 1.2 + s * l * 0.5)
+        arms.append(_arm(sh, w, f, l, s, pole, fist=True))
     head_yaw = 0.05 * np.sin(2 * np.pi * t / 2.9)
     return _assemble(pelvis, f, l, yaw, lean, arms[0], arms[1], legs, head_yaw, "boxing",
                      fps, "builtin:boxing", head_pitch=np.full(n, -0.1))

@@ -32,6 +32,13 @@ def test_flags_to_params():
                                                    ("a", "b"), 0.2, 0.01)
 
 
+def test_switch_flags_to_params():
+    p = params_from_args(_parse(["take", "-o", "f.csv", "--no-front-tracking", "--no-unmirror",
+                                 "--no-mirror-check", "--front-max-turn-deg", "45"]))
+    assert (p.front_tracking, p.unmirror_last_resort, p.mirror_check,
+            p.front_max_turn_deg) == (False, False, False, 45.0)
+
+
 def test_bad_flag_value():
     with pytest.raises(SystemExit):
         _parse(["take", "-o", "f.csv", "--sigma", "abc"])

@@ -38,7 +38,10 @@ def walk(tmp_path_factory):
 @pytest.fixture(scope="module")
 def boxing(tmp_path_factory):
     d = tmp_path_factory.mktemp("boxing")
-    take = _simulate(d, "boxing", 75)
+    # 120 frames: long enough for the trunk's sway to bring a side sensor a face, so that a
+    # second sensor is registered (in shorter takes only the front sensor is ever faced, and
+    # the paper method is exactly that sensor)
+    take = _simulate(d, "boxing", 120)
     return d, take, fuse(take)
 
 
@@ -120,13 +123,40 @@ def test_boxing_paper_vs_best_single_sensor(boxing):
     d, take, res = boxing
     tab = _table(d, take, res)
     print("boxing", tab)
-    # Measured, not hoped for: the actor faces one sensor throughout, the side sensors' views
-    # are poor, and where the front sensor's D drops in fast punches the paper's selection
-    # sometimes takes a side sensor. On the frames the best sensor covers, the paper stays
-    # within 10 % of it; it covers more frames, and is far better than averaging.
-    assert tab["paper_on_best"] <= 1.10 * tab["best_mm"]
+    # the take exercises fusion: a side sensor is registered and used for some joints
+    assert len(res.residuals_mm) >= 1 and (res.source > 0).any()
+    # The actor faces the front sensor throughout, the side sensors see them side-on. On the
+    # joint-frames the best sensor covers the paper method is better (measured 21.6 against
+    # 22.8 mm); over all frames it also covers frames that sensor lost, which it fills from a
+    # side sensor, and stays within a few per cent (22.8 mm).
+    assert tab["paper_on_best"] < tab["best_mm"]
+    assert tab["paper"] <= 1.03 * tab["best_mm"]
     assert tab["paper_cov"] >= tab["best_cov"]
     assert tab["paper"] < tab["average"]
+
+
+def test_walk360_front_is_tracked_through_the_turn(walk):
+    # The actor's front, tracked frame by frame from the sensors' torso lines, against the
+    # true torso front (after the sequence's rigid alignment): within a few degrees on
+    # nearly every frame although faces are found on only part of them.
+    from fusion.engine.normals import torso_front
+    d, take, res = walk
+    js = take.joint_set
+    gt_t, gt_p = _truth(d, js)
+    k = np.clip(np.searchsorted(gt_t, res.timestamps_us), 0, len(gt_t) - 1)
+    truth = gt_p[k]
+    ok = np.isfinite(res.positions).all(-1) & np.isfinite(truth).all(-1)
+    R, _ = kabsch(res.positions[ok], truth[ok])
+    f = res.front @ R.T
+    tf = torso_front(truth, js)
+    ang = np.degrees(np.arccos(np.clip((f * tf).sum(-1), -1, 1)))
+    known = np.isfinite(ang)
+    print("front error: median %.1f deg, p95 %.1f, known %.2f"
+          % (np.median(ang[known]), np.percentile(ang[known], 95), known.mean()))
+    assert known.mean() > 0.95
+    assert np.median(ang[known]) < 10 and np.percentile(ang[known], 95) < 30
+    faces = (res.face_reason == REASONS.index("face")).any(axis=0).mean()
+    assert faces < 0.9                     # the front is known far beyond the face frames
 
 
 def test_sources_are_faced_and_provenance_complete(walk):

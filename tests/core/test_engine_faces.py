@@ -137,17 +137,15 @@ def test_continuity():
     faced[0, :2] = True                   # face of sensor 0 lost after frame 1
     faced[1, 4] = True                    # the actor has turned to sensor 1 by frame 4
     reasons = np.where(faced, F.FACE, F.NONE).astype(np.int8)
-    front = np.zeros((C, T, 3))
-    front[:] = [0, 0, -1.0]
-    front[1] = [1.0, 0, 0]                # sensor 1's skeleton: the actor faces +x
-    front[2] = [0, 0, 1.0]                # sensor 2 is behind: mirrored, but never trusted
-    out, fr = F.continuity_and_fallback(faced, reasons, front, _views(),
+    front = np.zeros((T, 3))
+    front[:] = [0, 0, -1.0]               # the actor faces sensor 0 ...
+    front[4:] = [1.0, 0, 0]               # ... and sensor 1 from frame 4
+    out, fr = F.continuity_and_fallback(faced, reasons, front, np.ones(T, bool), _views(),
                                         np.ones((C, T), bool), 0.0, 0.05)
     assert out[0].tolist() == [True, True, True, True, False, False]
     assert reasons[0, 2] == F.CONTINUITY and reasons[0, 3] == F.CONTINUITY
     assert reasons[1, 4] == F.FACE and reasons[1, 5] == F.CONTINUITY and not out[2].any()
-    assert np.allclose(fr[0], [0, 0, -1]) and np.allclose(fr[4], [1, 0, 0])
-    assert np.isnan(fr[2]).all()          # no face-found sensor voted in frame 2
+    assert np.allclose(fr, front)
 
 
 def test_continuity_limit_then_fallback():
@@ -155,9 +153,11 @@ def test_continuity_limit_then_fallback():
     faced = np.zeros((C, T), bool)
     faced[1, 0] = True
     reasons = np.where(faced, F.FACE, F.NONE).astype(np.int8)
-    front = np.zeros((C, T, 3))
-    front[:] = [0.6, 0, -0.8]             # the actor faces between sensors 0 and 1 (nearer 0)
-    out, _ = F.continuity_and_fallback(faced, reasons, front, _views(),
+    front = np.full((T, 3), np.nan)
+    front[0] = [0.6, 0, -0.8]             # the actor faces between sensors 0 and 1 (nearer 0)
+    fresh = np.zeros(T, bool)
+    fresh[0] = True                       # ... measured in frame 0 only: later it is stale
+    out, _ = F.continuity_and_fallback(faced, reasons, front, fresh, _views(),
                                        np.ones((C, T), bool), 0.0, 0.05, max_frames=2)
     assert reasons[1, 1:3].tolist() == [F.CONTINUITY] * 2
     # continuity ends after 2 frames; then the sensor best facing the front is the fallback
@@ -166,12 +166,93 @@ def test_continuity_limit_then_fallback():
     assert out[0, 3:].all() and reasons[0, 4] == F.CONTINUITY
 
 
+def test_fallback_prefers_sensors_that_agree_with_the_front():
+    C, T = 3, 2
+    faced = np.zeros((C, T), bool)
+    reasons = np.zeros((C, T), np.int8)
+    front = np.tile([0.6, 0, -0.8], (T, 1))   # sensor 0 matches best
+    prefer = np.ones((C, T), bool)
+    prefer[0, 1] = False                      # ... but its skeleton is mirrored in frame 1
+    out, _ = F.continuity_and_fallback(faced, reasons, front, np.zeros(T, bool),
+                                       _views()[:, :T], np.ones((C, T), bool), 0.0, 0.05,
+                                       max_frames=0, prefer=prefer)
+    assert out[:, 0].tolist() == [True, False, False]
+    assert out[:, 1].tolist() == [False, True, False] and reasons[1, 1] == F.FALLBACK
+    # when no preferred sensor is available, any available one is still taken (no hole)
+    prefer[:, 1] = False
+    reasons[:] = 0
+    out, _ = F.continuity_and_fallback(faced, reasons, front, np.zeros(T, bool),
+                                       _views()[:, :T], np.ones((C, T), bool), 0.0, 0.05,
+                                       max_frames=0, prefer=prefer)
+    assert out[:, 1].tolist() == [True, False, False]
+
+
 def test_fallback_without_any_front():
     faced = np.zeros((2, 3), bool)
     reasons = np.zeros((2, 3), np.int8)
-    out, _ = F.continuity_and_fallback(faced, reasons, np.full((2, 3, 3), np.nan),
-                                       np.zeros((2, 3, 3)), np.ones((2, 3), bool), 0.0, 0.05)
+    out, _ = F.continuity_and_fallback(faced, reasons, np.full((3, 3), np.nan),
+                                       np.zeros(3, bool), np.zeros((2, 3, 3)),
+                                       np.ones((2, 3), bool), 0.0, 0.05)
     assert out.all() and (reasons == F.FALLBACK).all()
+
+
+def _turn(T, deg_per_frame, start_deg=0.0):
+    """Unit fronts in the x-z plane turning by deg_per_frame (0 deg: -z, towards sensor 0)."""
+    a = np.radians(start_deg + deg_per_frame * np.arange(T))
+    return np.stack([np.sin(a), np.zeros(T), -np.cos(a)], -1)
+
+
+def test_track_front_follows_a_turn_through_mirrored_skeletons():
+    # The actor turns 360 degrees in 72 frames; sensor 0 at -z sees the face in frames 0-9
+    # only. Each sensor's torso line is right but its sign is flipped (mirrored fit) on the
+    # frames the actor shows it their back: the tracked front ignores the sign and follows.
+    C, T = 3, 72
+    truth = _turn(T, 5.0)
+    views = np.zeros((C, T, 3))
+    views[0], views[1], views[2] = [0, 0, -1.0], [1.0, 0, 0], [0, 0, 1.0]
+    axes = np.repeat(truth[None], C, axis=0)
+    back = np.einsum("ctk,tk->ct", views, truth) < 0
+    axes[back] *= -1                                     # mirrored: torso normal flipped
+    found = np.zeros((C, T), bool)
+    found[0, :10] = True
+    front, fresh = F.track_front(axes, np.ones((C, T), bool), found, views)
+    assert fresh.all()
+    assert np.allclose(front, truth)
+    # the old voted front knows the front only where a face is found
+    voted, vfresh = F.voted_front(found, np.ones((C, T), bool), axes)
+    assert vfresh.sum() == 10 and np.isnan(voted[10:]).all()
+
+
+def test_track_front_sign_from_faces_and_backwards_before_the_first():
+    C, T = 2, 8
+    truth = _turn(T, 4.0, start_deg=100.0)   # facing away from sensor 0, towards sensor 1
+    views = np.zeros((C, T, 3))
+    views[0], views[1] = [0, 0, -1.0], [1.0, 0, 0]
+    axes = -np.repeat(truth[None], C, axis=0)           # every sign wrong: only the line counts
+    found = np.zeros((C, T), bool)
+    found[1, 5] = True                                  # one face, late in the take
+    front, fresh = F.track_front(axes, np.ones((C, T), bool), found, views)
+    assert np.allclose(front, truth) and fresh.all()    # frames 0-4 tracked backwards
+    # no face at all: the sign is unknown, nothing is claimed
+    front, fresh = F.track_front(axes, np.ones((C, T), bool), np.zeros((C, T), bool), views)
+    assert np.isnan(front).all() and not fresh.any()
+
+
+def test_track_front_holds_through_glitches_and_gaps():
+    C, T = 1, 6
+    truth = _turn(T, 2.0)
+    views = np.zeros((C, T, 3))
+    views[0] = [0, 0, -1.0]
+    axes = truth[None].copy()
+    axes[0, 2] = [1.0, 0, 0]                 # a glitched torso: 86 degrees off, not believed
+    avail = np.ones((C, T), bool)
+    avail[0, 4] = False                      # a dropped frame: nothing measured
+    found = np.zeros((C, T), bool)
+    found[0, 0] = True
+    front, fresh = F.track_front(axes, avail, found, views, max_turn_deg=60.0)
+    assert fresh.tolist() == [True, True, False, True, False, True]
+    assert np.allclose(front[2], front[1]) and np.allclose(front[4], front[3])
+    assert np.allclose(front[[0, 1, 3, 5]], truth[[0, 1, 3, 5]])
 
 
 def test_drop_isolated():
@@ -186,24 +267,23 @@ def test_drop_isolated():
 
 
 def test_continuity_cap_counts_only_stale_frames():
-    # Sensor 0 loses its face for 4 frames while sensor 1 keeps seeing a (profile) face: the
-    # front stays fresh, so the cap of 2 stale frames does not cut sensor 0's continuity.
+    # Sensor 0 loses its face for 4 frames while the front is still measured every frame:
+    # the cap of 2 stale frames does not cut its continuity.
     C, T = 2, 6
     faced = np.zeros((C, T), bool)
     faced[0, 0] = True
-    faced[1, :] = True
     reasons = np.where(faced, F.FACE, F.NONE).astype(np.int8)
-    front = np.zeros((C, T, 3))
-    front[:] = [0.3, 0, -0.95]            # the actor faces sensor 0 (at -z), a bit towards 1
+    front = np.tile([0.3, 0, -0.95], (T, 1))   # the actor faces sensor 0 (at -z), a bit towards 1
     view = _views()[:2]
-    out, _ = F.continuity_and_fallback(faced, reasons, front, view, np.ones((C, T), bool),
-                                       0.0, 0.05, max_frames=2)
+    out, _ = F.continuity_and_fallback(faced, reasons, front, np.ones(T, bool), view,
+                                       np.ones((C, T), bool), 0.0, 0.05, max_frames=2)
     assert out[0].all() and (reasons[0, 1:] == F.CONTINUITY).all()
-    # with no face anywhere after frame 0 the same cap ends continuity after 2 frames
-    faced[1, 1:] = False
+    # with the front held (stale) after frame 0 the same cap ends continuity after 2 frames
     reasons = np.where(faced, F.FACE, F.NONE).astype(np.int8)
-    out, _ = F.continuity_and_fallback(faced, reasons, front, view, np.ones((C, T), bool),
-                                       0.0, 0.05, max_frames=2)
+    fresh = np.zeros(T, bool)
+    fresh[0] = True
+    out, _ = F.continuity_and_fallback(faced, reasons, front, fresh, view,
+                                       np.ones((C, T), bool), 0.0, 0.05, max_frames=2)
     assert reasons[0, 1:3].tolist() == [F.CONTINUITY] * 2 and reasons[0, 3] != F.CONTINUITY
 
 
@@ -223,5 +303,8 @@ def test_mirror_check():
     # a frame whose every candidate looks mirrored keeps them (the front is the doubtful part)
     torso[0, 3] = torso[1, 3] = [0, 0, 1.0]
     assert not F.mirrored_candidates(faced, torso, front)[:, 3].any()
+    # ... unless asked for every mirrored one (the fallback's and the un-mirroring's view)
+    assert F.mirrored_candidates(faced, torso, front, keep_all=False)[:, 3].tolist() == \
+        [True, True, False]
     # no front ever known: nothing is flagged
     assert not F.mirrored_candidates(faced, torso, np.full((T, 3), np.nan)).any()
