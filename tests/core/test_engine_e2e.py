@@ -332,3 +332,35 @@ def test_sensor_subset(walk):
     assert set(np.unique(r.source)) <= {-1, 0, 1}
     with pytest.raises(TakeError, match="unknown sensor 'cam7'"):
         refuse(res, res.params.with_(sensors=("cam7",)))
+
+
+def test_last_resort_unmirroring_only_where_the_sensor_was_mirrored(boxing):
+    # At the end of the boxing take the front sensor has stopped and only a side sensor,
+    # mirrored (the simulator says so), is left: those frames are used swapped back.
+    from fusion.evaluate import load_ground_truth
+    d, take, res = boxing
+    um = res.unmirrored
+    assert um.any() and any("swapped back" in w for w in res.warnings)
+    gt = load_ground_truth(str(d))
+    tl = take.timeline
+    for c, t in np.argwhere(um):
+        cam = take.cameras[c]
+        rec = gt.frames(cam.name)
+        f = int(cam.skeleton.frames[tl.rows[c, t]])
+        assert rec["mirrored"][list(rec["frame"].astype(int)).index(f)] == 1
+    off = refuse(res, res.params.with_(unmirror_last_resort=False))
+    assert not off.unmirrored.any()
+    frames = np.flatnonzero(um.any(axis=0))
+    js = take.joint_set
+    on_mm = _mpjpe(d, js, res.timestamps_us, res.positions,
+                   np.isin(np.arange(res.n_frames), frames)[:, None])
+    # the same frames, mirrored: graded with the alignment of the whole sequence
+    gt_t, gt_p = _truth(d, js)
+    k = np.clip(np.searchsorted(gt_t, res.timestamps_us), 0, len(gt_t) - 1)
+    ok = np.isfinite(res.positions).all(-1) & np.isfinite(gt_p[k]).all(-1)
+    R, tr = kabsch(res.positions[ok], gt_p[k][ok])
+    err = lambda P: np.nanmean(np.linalg.norm(P[frames] @ R.T + tr - gt_p[k][frames], axis=-1))
+    print("un-mirrored frames %s: %.0f mm swapped back vs %.0f mm mirrored"
+          % (frames.tolist(), 1000 * err(res.positions), 1000 * err(off.positions)))
+    assert err(res.positions) < 0.5 * err(off.positions)
+    assert on_mm < 100
