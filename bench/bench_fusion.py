@@ -210,14 +210,24 @@ def memory(tmp, short: int, long: int) -> dict:
 def mpjpe_table(tmp, frames: int) -> dict:
     from fusion.evaluate import evaluate_take
     table = {}
-    for motion in ("walk360", "boxing"):
-        d = tmp / f"acc_{motion}"
+    motions = [("walk360", "walk360"), ("boxing", "boxing")]
+    real = ROOT.parent / "shared" / "data" / "bvh" / "assimp_Boxing_Toes.bvh"
+    if real.is_file():      # real mocap boxing, a motion nobody on the project designed
+        motions.append(("boxing_mocap", str(real)))
+    else:
+        log(f"MPJPE: {real} not found, the real-mocap boxing row is skipped")
+    for label, motion in motions:
+        d = tmp / f"acc_{label}"
         simulate(str(d), motion, sensors=4, frames=frames, seed=11)
         take = load_take(str(d))
         res = fuse(take)
         rep = evaluate_take(res, str(d))
         avg = refuse(res, FusionParams(method="average"))
         rep_avg = evaluate_take(avg, str(d), sensors=False)
+        # the same method with the session-1 gating (front from face-found sensors only,
+        # stale between faces; no un-mirroring), for the record of what tracking changed
+        s1 = refuse(res, res.params.with_(front_tracking=False, unmirror_last_resort=False))
+        rep_s1 = evaluate_take(s1, str(d), sensors=False)
         best = rep["best_sensor"]
         row = dict(
             best_single_sensor=best,
@@ -228,18 +238,22 @@ def mpjpe_table(tmp, frames: int) -> dict:
             paper_mm=rep["fused"]["mpjpe_mm"],
             paper_coverage=rep["fused"]["coverage"],
             paper_on_best_frames_mm=rep["fused_on_best_frames"]["mpjpe_mm"],
+            paper_session1_gating_mm=rep_s1["fused"]["mpjpe_mm"],
+            face_found_fraction=float((res.face_reason == F.FACE).any(axis=0).mean()),
             paper_p95_mm=rep["fused"]["p95_mm"],
             paper_lr_swap=rep["fused"]["lr_swap_fraction"],
             best_single_lr_swap=rep["sensors"][best]["lr_swap_fraction"],
             singles_mm={k: v["mpjpe_mm"] for k, v in rep["sensors"].items()},
             residuals_mm=res.residuals_mm, warnings=res.warnings)
-        table[motion] = row
-        log(f"MPJPE {motion} ({frames} frames, 4 sensors, 640x480): best single sensor {best} "
+        table[label] = row
+        log(f"MPJPE {label} ({frames} frames, 4 sensors, 640x480): best single sensor {best} "
             f"{row['best_single_mm']:.1f} mm (coverage {row['best_single_coverage']:.2f}); "
             f"naive average {row['average_mm']:.1f} mm (true rig: {row['average_true_rig_mm']:.1f});"
             f" paper {row['paper_mm']:.1f} mm (coverage {row['paper_coverage']:.2f}, "
             f"L/R swaps {row['paper_lr_swap']:.2f} vs {row['best_single_lr_swap']:.2f}); "
-            f"paper on {best}'s own joint-frames {row['paper_on_best_frames_mm']:.1f} mm")
+            f"paper on {best}'s own joint-frames {row['paper_on_best_frames_mm']:.1f} mm; "
+            f"with session-1 gating {row['paper_session1_gating_mm']:.1f} mm; faces found in "
+            f"{100 * row['face_found_fraction']:.0f} % of frames")
     return table
 
 
