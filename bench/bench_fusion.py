@@ -37,9 +37,10 @@ def log(*a):
     print(*a, flush=True)
 
 
-def decode_floor(take) -> float:
+def decode_floor(take, gray=False) -> float:
     """Seconds to only decode the depth and colour files the fusion reads (each camera frame
-    on the timeline once), in the same order."""
+    on the timeline once), in the same order, on one thread. ``gray``: the colour files
+    decoded straight to grey, as the fusion does (the face search needs only luminance)."""
     tl = take.timeline
     t0 = time.perf_counter()
     for t in range(tl.n_frames):
@@ -51,27 +52,35 @@ def decode_floor(take) -> float:
             if cam.depth_reader is not None:
                 cam.read_depth(f)
             if cam.color_reader is not None:
-                cam.read_color(f)
+                cam.read_gray(f) if gray else cam.read_color(f)
     return time.perf_counter() - t0
 
 
 def speed(take_dir) -> dict:
     take = load_take(take_dir)
     floor = min(decode_floor(take) for _ in range(2))     # warm file cache, best of two
-    t0 = time.perf_counter()
-    res = fuse(take)
-    t_fuse = time.perf_counter() - t0
+    floor_gray = min(decode_floor(take, gray=True) for _ in range(2))
+    runs = []
+    for _ in range(2):                                    # best of two, like the floor
+        t0 = time.perf_counter()
+        res = fuse(take)
+        runs.append(time.perf_counter() - t0)
+    t_fuse = min(runs)
     t0 = time.perf_counter()
     refuse(res, res.params.with_(sigma=1.5))
     t_refuse = time.perf_counter() - t0
     T = res.n_frames
     out = dict(frames=T, sensors=len(take.cameras), fuse_s=t_fuse, fused_fps=T / t_fuse,
                decode_floor_s=floor, ratio_to_floor=t_fuse / floor, refuse_s=t_refuse,
+               fuse_runs_s=runs, decode_floor_gray_s=floor_gray,
+               ratio_to_gray_floor=t_fuse / floor_gray,
                stage_s={k: round(v, 3) for k, v in res.evidence.timing_s.items()},
                evidence_mb=res.evidence.nbytes / 2 ** 20)
     log(f"speed: {T} frames x {len(take.cameras)} sensors: fuse {t_fuse:.1f} s "
         f"({T / t_fuse:.1f} fused frames/s); decode only {floor:.1f} s; ratio {t_fuse / floor:.2f}"
-        f" (target <= 1.5); refuse {1000 * t_refuse:.0f} ms; stages {out['stage_s']}")
+        f" (target <= 1.5); against decoding the colour to grey as the fusion does "
+        f"{floor_gray:.1f} s, ratio {t_fuse / floor_gray:.2f}; refuse {1000 * t_refuse:.0f} ms; "
+        f"stages {out['stage_s']}")
     return out, res
 
 

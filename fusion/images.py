@@ -114,8 +114,10 @@ def decode_depth(path: str, K: Intrinsics) -> np.ndarray:
     return img
 
 
-def decode_color(path: str, K: Intrinsics) -> np.ndarray:
-    """An 8-bit JPEG or PNG of size K -> (H, W, 3) uint8 BGR."""
+def decode_color(path: str, K: Intrinsics, gray: bool = False) -> np.ndarray:
+    """An 8-bit JPEG or PNG of size K -> (H, W, 3) uint8 BGR, or (H, W) uint8 luminance
+    with ``gray`` (the face search needs nothing else; libjpeg then skips the chroma
+    upsampling and colour conversion, less than half the decode time)."""
     data = _read_file(path, _limit(K, 4, 2))
     if data[:8] == PNG_SIGNATURE:
         w, h, bit_depth, _ = png_header(data, path)
@@ -126,8 +128,9 @@ def decode_color(path: str, K: Intrinsics) -> np.ndarray:
     _check_size(w, h, K, path, kind)
     import cv2
 
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if img is None or img.shape != (K.height, K.width, 3):
+    img = cv2.imdecode(np.frombuffer(data, np.uint8),
+                       cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR)
+    if img is None or img.shape != ((K.height, K.width) if gray else (K.height, K.width, 3)):
         raise TakeError(f"{kind} is corrupt (could not be decoded)", path)
     if img.dtype != np.uint8:
         img = (img >> 8).astype(np.uint8)   # a 16-bit PNG: keep the high byte
@@ -152,8 +155,9 @@ def color_reader(folder_real: str, pattern: str, K: Intrinsics, source=""):
     if pattern.lower().endswith(VIDEO_EXTS) and "{" not in pattern:
         return VideoReader(resolve_inside(folder_real, pattern, source), K)
 
-    def read(frame: int) -> np.ndarray:
-        return decode_color(frame_path(folder_real, pattern, int(frame), source), K)
+    def read(frame: int, gray: bool = False) -> np.ndarray:
+        return decode_color(frame_path(folder_real, pattern, int(frame), source), K, gray)
+    read.supports_gray = True
     return read
 
 
@@ -185,7 +189,9 @@ class VideoReader:
         self._count = n if n > 0 else None
         self._cap, self._next = cap, 0
 
-    def __call__(self, frame: int) -> np.ndarray:
+    supports_gray = True
+
+    def __call__(self, frame: int, gray: bool = False) -> np.ndarray:
         import cv2
 
         frame = int(frame)
@@ -215,7 +221,7 @@ class VideoReader:
         if img.shape != (self.K.height, self.K.width, 3):
             raise TakeError(f"video frame {frame} is {img.shape}, expected "
                             f"({self.K.height}, {self.K.width}, 3)", self.path)
-        return img
+        return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if gray else img
 
     def close(self):
         if self._cap is not None:

@@ -140,6 +140,17 @@ class Camera:
             raise TakeError("this camera has no colour stream", self.source or self.name)
         return self.color_reader(int(frame))
 
+    def read_gray(self, frame: int) -> np.ndarray:
+        """(H, W) uint8 luminance of camera frame ``frame`` (the colour stream decoded
+        straight to grey where the reader can, else converted)."""
+        if self.color_reader is None:
+            raise TakeError("this camera has no colour stream", self.source or self.name)
+        if getattr(self.color_reader, "supports_gray", False):
+            return self.color_reader(int(frame), gray=True)
+        import cv2
+        img = self.color_reader(int(frame))
+        return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+
     def depth_to_color_points(self, xyz: np.ndarray) -> np.ndarray:
         """Depth-camera-space points (..., 3) -> colour camera space."""
         T = self.depth_to_color

@@ -17,6 +17,8 @@ import os
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+
+BLOCK = 8   # frames of one camera per task (see collect)
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -103,29 +105,30 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
     window = int(params.occlusion_window_px)
     scale = float(params.face_region_scale)
     neighbours = int(params.face_min_neighbors)
-    # the last decoded result per camera: a camera frame used twice is decoded once
-    last_depth = [(-1, None, None)] * C
     timing = np.zeros((C, 3))                       # depth decode, colour decode, faces
     local = threading.local()                       # one set of cascades per thread
 
-    def work(c, t):
+    def work(c, t, last, tm):
+        """One camera frame; ``last`` is the camera's last decoded depth (frame, samples):
+        a camera frame used twice on the timeline is decoded once; ``tm`` (3,) the block's
+        own timing (two blocks of one camera may run at once)."""
         cam = cams[c]
         f = int(fr[c, t])
         if f < 0:
-            return
+            return last
         if has_depth[c]:
-            if last_depth[c][0] == f:
-                surface[c, t], mom[c, t] = last_depth[c][1], last_depth[c][2]
+            if last[0] == f:
+                surface[c, t], mom[c, t] = last[1], last[2]
             else:
                 t0 = time.perf_counter()
                 depth = cam.read_depth(f)
-                timing[c, 0] += time.perf_counter() - t0
+                tm[0] += time.perf_counter() - t0
                 if depth.ndim != 2:
                     raise TakeError(f"depth frame {f} is not a single-channel image",
                                     cam.source or cam.name, f"frame {f}")
                 surface[c, t], mom[c, t] = _normals.depth_samples(
                     depth, cam.depth_intrinsics, pos[c, t], radius, window)
-                last_depth[c] = (f, surface[c, t].copy(), mom[c, t].copy())
+                last = (f, surface[c, t].copy(), mom[c, t].copy())
             ddone[c, t] = True
         if search[c] and np.isfinite(pos[c, t, head]).all():
             uv, hp = _faces.head_in_color(cam, pos[c, t, head])
@@ -134,33 +137,67 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
                 if det is None:
                     det = local.det = _faces.FaceDetector()
                 t0 = time.perf_counter()
-                img = cam.read_color(f)
+                img = cam.read_gray(f)      # the cascades only look at luminance
                 t1 = time.perf_counter()
                 fc[c, t] = det.detect(img, uv, hp, scale, neighbours)
-                timing[c, 2] += time.perf_counter() - t1
-                timing[c, 1] += t1 - t0
+                tm[2] += time.perf_counter() - t1
+                tm[1] += t1 - t0
                 cdone[c, t] = True
+        return last
 
-    # The cameras of one frame are processed in parallel threads (OpenCV's decoders and
-    # cascades release the GIL); at most C frames are decoded at a time, so memory stays
-    # bounded. Each camera only writes its own slices of the arrays.
+    lock = threading.Lock()
+
+    def run_block(c, a, b):
+        last = (-1, None, None)
+        tm = np.zeros(3)
+        try:
+            for t in range(a, b):
+                if cancel is not None and cancel():
+                    raise Cancelled()
+                last = work(c, t, last, tm)
+        finally:
+            with lock:
+                timing[c] += tm
+
+    # Work is cut into blocks of BLOCK frames of one camera, run by a pool of threads
+    # (OpenCV's decoders and cascades release the GIL). Within a block frames are decoded
+    # one at a time, so at most one frame per thread is in memory. Blocks, not single
+    # frames with a wait after every frame: the cameras of one frame cost very different
+    # times (a frontal face ends the search after one cascade, a back view runs three), and
+    # waiting for the slowest camera of every frame left a core idle (measured). Each block
+    # writes only its own camera's slices of the arrays. At most 2 blocks per thread are
+    # queued, so a cancel or an error stops the pass quickly.
     n_workers = max(1, min(C, int(workers if workers is not None else (os.cpu_count() or 1))))
-    pool = ThreadPoolExecutor(n_workers) if n_workers > 1 and C > 1 else None
-    step = max(1, T // 100)
-    try:
-        for t in range(T):
-            if cancel is not None and cancel():
-                raise Cancelled()
-            if pool is None:
-                for c in range(C):
-                    work(c, t)
-            else:
-                for fut in [pool.submit(work, c, t) for c in range(C)]:
-                    fut.result()                  # re-raises a TakeError of any camera
-            if progress is not None and (t % step == 0 or t == T - 1):
-                progress(0.95 * (t + 1) / max(T, 1), f"frame {t + 1}/{T}")
-    finally:
-        if pool is not None:
+    blocks = [(c, a, min(T, a + BLOCK)) for a in range(0, T, BLOCK) for c in range(C)]
+    done = 0
+    total = max(len(blocks), 1)
+
+    def report():
+        if progress is not None:
+            progress(0.95 * done / total, f"frame {min(T, (done // max(C, 1)) * BLOCK)}/{T}")
+
+    if n_workers == 1 or C == 1:
+        for blk in blocks:
+            run_block(*blk)
+            done += 1
+            report()
+    else:
+        pool = ThreadPoolExecutor(n_workers)
+        pending = []
+        try:
+            for blk in blocks:
+                pending.append(pool.submit(run_block, *blk))
+                while len(pending) >= 2 * n_workers:
+                    pending.pop(0).result()       # re-raises a TakeError / Cancelled
+                    done += 1
+                    report()
+            for fut in pending:
+                fut.result()
+                done += 1
+                report()
+        finally:
+            for fut in pending:
+                fut.cancel()
             pool.shutdown(wait=True)
     t_depth, t_color, t_faces = timing.sum(axis=0)
     ext = None

@@ -28,6 +28,13 @@ SCALE_FACTOR = 1.1      # Haar pyramid step, frontal cascade
 # lost hits on simulated takes. Those takes' turned heads are squeezed frontal photos, which the
 # profile cascade rarely finds at any step, so this is not a measurement on real profiles.
 PROFILE_SCALE_FACTOR = 1.2
+# Face rectangles searched: 0.4 to 1.0 head sizes. Haar's frontal rectangles come out at
+# about half the head size (measured 0.45-0.54 on simulated takes, 0.7-0.8 for profiles),
+# and the sequence check keeps sizes within face_size_factor (2) of the median, so a
+# rectangle over one head size would be thrown away anyway; the larger pyramid levels cost
+# 20 % of the search (1.3 head sizes until session 2).
+MAX_SIZE = 1.0
+PROFILE_RESAMPLE = 20.0 / 24.0   # profile window / frontal window (see FaceDetector._run)
 
 
 class FaceDetector:
@@ -51,13 +58,24 @@ class FaceDetector:
         out += [(x, y, w, h, KIND_FRONTAL) for x, y, w, h in np.reshape(r, (-1, 4))]
         if out:
             return out  # a frontal face decides the frame; the profiles only add cost
-        kw["scaleFactor"] = PROFILE_SCALE_FACTOR
-        r = self.profile.detectMultiScale(gray, **kw)
-        out += [(x, y, w, h, KIND_PROFILE) for x, y, w, h in np.reshape(r, (-1, 4))]
-        flipped = cv2.flip(gray, 1)
-        r = self.profile.detectMultiScale(flipped, **kw)
-        W = gray.shape[1]
-        out += [(W - x - w, y, w, h, KIND_PROFILE_FLIPPED) for x, y, w, h in np.reshape(r, (-1, 4))]
+        # The profile cascade's window is 20 px against the frontal one's 24: shown the crop
+        # shrunk by 20/24, it sees a face at the same size relative to its own window as the
+        # frontal cascade does, at 0.69 of the pixel work (two profile passes run on most
+        # frames: with 4 sensors at 90 degrees most views show no frontal face)
+        k = PROFILE_RESAMPLE
+        small = cv2.resize(gray, None, fx=k, fy=k, interpolation=cv2.INTER_AREA)
+        kp = small.shape[1] / gray.shape[1]
+        kw.update(scaleFactor=PROFILE_SCALE_FACTOR,
+                  minSize=(max(int(round(min_px * kp)), 20),) * 2,
+                  maxSize=(max(int(round(max_px * kp)), 21),) * 2)
+        back = lambda v: v / kp
+        r = self.profile.detectMultiScale(small, **kw)
+        out += [(back(x), back(y), back(w), back(h), KIND_PROFILE)
+                for x, y, w, h in np.reshape(r, (-1, 4))]
+        r = self.profile.detectMultiScale(cv2.flip(small, 1), **kw)
+        W = small.shape[1]
+        out += [(back(W - x - w), back(y), back(w), back(h), KIND_PROFILE_FLIPPED)
+                for x, y, w, h in np.reshape(r, (-1, 4))]
         return out
 
     def detect(self, image_bgr: np.ndarray, head_uv, head_px: float, region_scale: float,
@@ -87,7 +105,7 @@ class FaceDetector:
             scale = 1.0
         gray = self._gray(crop)
         # a face rectangle is about half to one head size; search only those sizes
-        rects = self._run(gray, max(int(0.4 * HEAD_PX), 20), int(1.3 * HEAD_PX), neighbours)
+        rects = self._run(gray, max(int(0.4 * HEAD_PX), 20), int(MAX_SIZE * HEAD_PX), neighbours)
         return self._pack(rects, scale, x0, y0, head_uv, head_px)
 
     def detect_full(self, image_bgr: np.ndarray, neighbours: int = 3, min_px: int = 20):

@@ -76,14 +76,22 @@ def depth_samples(depth_mm: np.ndarray, K, joints_cam: np.ndarray, radius_m: flo
     vv = v0[:, None, None] + dv
     uu = u0[:, None, None] + du
     inb = (vv >= 0) & (vv < H) & (uu >= 0) & (uu < W)
-    d = depth_mm[np.clip(vv, 0, H - 1), np.clip(uu, 0, W - 1)].astype(np.float64) / 1000.0
+    # float32 throughout: the moments are stored as float32 anyway, and the products of a
+    # few hundred offsets of at most radius_m are far inside its precision; half the time
+    f32 = np.float32
+    d = depth_mm[np.clip(vv, 0, H - 1), np.clip(uu, 0, W - 1)].astype(f32) * f32(0.001)
     inb &= d > 0
-    pts = K.unproject(uu, vv, d) - jc[:, None, None, :]
-    m = inb & ((pts * pts).sum(axis=-1) <= radius_m * radius_m)
-    pts = np.where(m[..., None], pts, 0.0).reshape(len(jc), -1, 3)
-    n = m.reshape(len(jc), -1).sum(axis=1)
-    s = pts.sum(axis=1)
-    outer = np.matmul(pts.transpose(0, 2, 1), pts)
+    jc32 = jc.astype(f32)
+    px = (uu.astype(f32) - f32(K.cx)) * (d / f32(K.fx)) - jc32[:, 0, None, None]
+    py = -(vv.astype(f32) - f32(K.cy)) * (d / f32(K.fy)) - jc32[:, 1, None, None]
+    pz = d - jc32[:, 2, None, None]
+    m = inb & (px * px + py * py + pz * pz <= f32(radius_m * radius_m))
+    mf = m.astype(f32).reshape(len(jc), -1)
+    P = np.stack([px.reshape(len(jc), -1), py.reshape(len(jc), -1),
+                  pz.reshape(len(jc), -1)], axis=-1) * mf[..., None]      # (J, N, 3)
+    n = mf.sum(axis=1)
+    s = P.sum(axis=1)
+    outer = np.matmul(P.transpose(0, 2, 1), P)
     mm = np.empty((len(jc), MOMENTS))
     mm[:, 0] = n
     mm[:, 1:4] = s

@@ -364,3 +364,16 @@ def test_last_resort_unmirroring_only_where_the_sensor_was_mirrored(boxing):
           % (frames.tolist(), 1000 * err(res.positions), 1000 * err(off.positions)))
     assert err(res.positions) < 0.5 * err(off.positions)
     assert on_mm < 100
+
+
+def test_threaded_pass_equals_the_sequential_one(walk):
+    # The evidence pass runs blocks of frames per camera on a thread pool; the result must
+    # not depend on the scheduling (and a camera frame used twice is decoded once per block).
+    from fusion.engine.evidence import collect, BLOCK
+    _, take, res = walk
+    one = collect(take, res.params, workers=1)
+    two = collect(take, res.params, workers=2)
+    assert take.timeline.n_frames > 2 * BLOCK
+    for name in ("surface_z", "moments", "faces", "depth_done", "color_done"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(two, name), err_msg=name)
+    np.testing.assert_array_equal(one.faces, res.evidence.faces)

@@ -308,3 +308,45 @@ def test_mirror_check():
         [True, True, False]
     # no front ever known: nothing is flagged
     assert not F.mirrored_candidates(faced, torso, np.full((T, 3), np.nan)).any()
+
+
+class _FakeCascade:
+    """detectMultiScale answering a fixed rectangle in the coordinates of the image it is
+    given (its centre, side ``frac`` of the width), once per image orientation asked."""
+
+    def __init__(self, frac, answer=True):
+        self.frac, self.answer, self.calls = frac, answer, []
+
+    def detectMultiScale(self, img, **kw):
+        self.calls.append((img.shape, kw["minSize"], kw["maxSize"]))
+        if not self.answer or len(self.calls) > 1:
+            return ()
+        H, W = img.shape[:2]
+        w = int(round(self.frac * W))
+        return np.array([[(W - w) // 2, (H - w) // 2, w, w]])
+
+
+def test_profile_search_on_the_shrunk_crop_maps_back(detector, monkeypatch):
+    # The profile cascades see the crop shrunk by 20/24; a rectangle they find must come
+    # back in full-crop terms: centred on the head, the same fraction of the crop.
+    import copy
+    det = copy.copy(detector)
+    det.frontal = _FakeCascade(0.0, answer=False)
+    det.profile = _FakeCascade(0.2)
+    img = np.full((480, 640, 3), 128, np.uint8)
+    uv, hp = np.array([320.0, 200.0]), 56.0            # no resampling: head = HEAD_PX
+    cand = det.detect(img, uv, hp, 2.5)
+    assert cand[0, 3] == F.KIND_PROFILE and np.isnan(cand[1]).all()
+    crop_side = 2 * int(0.5 * 2.5 * hp) + 1            # the crop the detector cut
+    assert abs(cand[0, 0]) < 0.05 and abs(cand[0, 1]) < 0.05
+    assert cand[0, 2] == pytest.approx(0.2 * crop_side / hp, rel=0.06)
+    (shape1, mn1, mx1), (shape2, mn2, mx2) = det.profile.calls
+    assert shape1 == shape2 and shape1[1] == round(crop_side * F.PROFILE_RESAMPLE)
+    assert mn1[0] >= 20 and mx1[0] == round(F.MAX_SIZE * F.HEAD_PX * shape1[1] / crop_side)
+    # the flipped pass maps x back mirrored: a rectangle left of centre comes back right
+    det.profile = _FakeCascade(0.2)
+    det.profile.detectMultiScale = lambda im, **kw: (
+        () if not hasattr(det, "_n") and not setattr(det, "_n", 1) else
+        np.array([[2, (im.shape[0] - 20) // 2, 20, 20]]))
+    cand = det.detect(img, uv, hp, 2.5)
+    assert cand[0, 3] == F.KIND_PROFILE_FLIPPED and cand[0, 0] > 0.5

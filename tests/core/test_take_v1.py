@@ -445,6 +445,12 @@ def test_real_rgbd_frames(shared_data, tmp_path):
     cw, ch, _ = jpeg_header(color[0].read_bytes())
     c = decode_color(str(color[0]), Intrinsics(cw, ch, 525.0, 525.0, 319.5, 239.5))
     np.testing.assert_array_equal(c, cv2.imread(str(color[0])))
+    # straight to grey (what the face search reads): libjpeg's luminance, within a couple of
+    # levels of converting the colour image
+    g = decode_color(str(color[0]), Intrinsics(cw, ch, 525.0, 525.0, 319.5, 239.5), gray=True)
+    assert g.shape == (ch, cw) and g.dtype == np.uint8
+    diff = np.abs(g.astype(int) - cv2.cvtColor(c, cv2.COLOR_BGR2GRAY).astype(int))
+    assert diff.mean() < 1.0 and diff.max() <= 8
 
 
 def test_colour_video_sequential_and_backwards(tmp_path):
@@ -471,6 +477,8 @@ def test_colour_video_sequential_and_backwards(tmp_path):
         assert img.shape == (24, 32, 3) and abs(float(img.mean()) - 40 * f) < 6, f
     with pytest.raises(TakeError, match="6 frames|ends"):
         cam.read_color(6)
+    g = cam.read_gray(3)
+    assert g.shape == (24, 32) and abs(float(g.mean()) - 120) < 6
     m["cameras"][0]["color_intrinsics"] = {"width": 64, "height": 48, "fx": 30, "fy": 30,
                                            "cx": 32, "cy": 24}
     _rewrite(folder, m)
@@ -515,3 +523,17 @@ def test_dispatch_errors(take_dir, tmp_path):
         load_take(tmp_path / "c.json")        # neither a manifest nor Azure output
     # a list holding one take.json, as the Blender file browser passes it
     assert len(load_take([str(take_dir / "take.json")]).cameras) == 2
+
+
+def test_read_gray_from_any_colour_reader(take_dir):
+    import cv2
+    cam = load_take(take_dir).cameras[0]
+    g, c = cam.read_gray(1), cam.read_color(1)
+    assert g.ndim == 2 and g.shape == c.shape[:2]
+    assert np.abs(g.astype(int) - cv2.cvtColor(c, cv2.COLOR_BGR2GRAY).astype(int)).mean() < 1.5
+    # a reader that only knows colour (a plug-in format) is converted
+    cam.color_reader = lambda f: np.full((4, 5, 3), (10, 20, 30), np.uint8)
+    assert cam.read_gray(0).shape == (4, 5) and int(cam.read_gray(0)[0, 0]) == 22
+    cam.color_reader = None
+    with pytest.raises(TakeError, match="no colour stream"):
+        cam.read_gray(0)
