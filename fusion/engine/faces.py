@@ -234,6 +234,9 @@ def voted_front(faced: np.ndarray, available: np.ndarray, sensor_front: np.ndarr
     return front, np.isfinite(front).all(axis=1)
 
 
+ANCHOR_MIN_DOT = 0.3   # |front . view| a face must show to fix or override the front's sign
+
+
 def track_front(axes: np.ndarray, available: np.ndarray, found: np.ndarray, view: np.ndarray,
                 max_turn_deg: float = 60.0):
     """The actor's front in every frame, tracked through the take (ours, the paper's "normal
@@ -278,9 +281,16 @@ def track_front(axes: np.ndarray, available: np.ndarray, found: np.ndarray, view
             a = view[anchors[:, t], t].sum(axis=0)
             a /= max(np.linalg.norm(a), 1e-9)
             m = measure(t, prev if prev is not None else a)
-            if m is not None and m @ a < 0:
-                m = -m                  # the face says the actor looks towards that sensor
+            # The face says the actor looks towards that sensor: front . view > 0. A face in
+            # profile, seen by a sensor at right angles to the front, says nothing about the
+            # sign (front . view near 0, either way by noise), so only a clear disagreement
+            # overrides the previous frame, and only a clear answer starts the tracking.
             if m is not None:
+                d = float(m @ a)
+                if prev is None and abs(d) < ANCHOR_MIN_DOT:
+                    return None, False
+                if d < -ANCHOR_MIN_DOT or (prev is None and d < 0):
+                    m = -m
                 return m, True
         if prev is None:
             return None, False
@@ -295,7 +305,11 @@ def track_front(axes: np.ndarray, available: np.ndarray, found: np.ndarray, view
         prev, fresh[t] = step(t, prev)
         if prev is not None:
             front[t] = prev
-    prev = front[first] if np.isfinite(front[first]).all() else None
+    known = np.flatnonzero(np.isfinite(front).all(axis=1))
+    if known.size == 0:
+        return front, fresh
+    first = int(known[0])
+    prev = front[first]
     for t in range(first - 1, -1, -1):
         prev, fresh[t] = step(t, prev)
         if prev is not None:

@@ -350,3 +350,37 @@ def test_profile_search_on_the_shrunk_crop_maps_back(detector, monkeypatch):
         np.array([[2, (im.shape[0] - 20) // 2, 20, 20]]))
     cand = det.detect(img, uv, hp, 2.5)
     assert cand[0, 3] == F.KIND_PROFILE_FLIPPED and cand[0, 0] > 0.5
+
+
+def test_track_front_profile_face_does_not_flip_the_sign():
+    # The actor faces sensor 0 (-z) throughout; sensor 1 (+x) finds a profile face in frame 3.
+    # Its view is at right angles to the front, and with a little noise on the torso line
+    # front . view is slightly negative: that must not turn the front around.
+    C, T = 2, 6
+    truth = np.tile([0.0, 0, -1.0], (T, 1))
+    views = np.zeros((C, T, 3))
+    views[0], views[1] = [0, 0, -1.0], [1.0, 0, 0]
+    axes = np.repeat(truth[None], C, axis=0)
+    axes[:, 3] = [-0.05, 0, -0.9987]                   # noise: tilted away from sensor 1
+    found = np.zeros((C, T), bool)
+    found[0, 0] = True
+    found[1, 3] = True
+    front, fresh = F.track_front(axes, np.ones((C, T), bool), found, views)
+    assert (front[:, 2] < -0.99).all() and fresh.all()
+    # a profile face alone cannot start the tracking; the later frontal face does, and the
+    # frames before it are tracked backwards
+    found[0, 0] = False
+    found[0, 4] = True
+    front, _ = F.track_front(axes, np.ones((C, T), bool), found, views)
+    assert (front[:, 2] < -0.99).all()
+    # a clear contradiction (a face on the sensor behind the tracked front) does override
+    found[:] = False
+    found[0, 0] = True
+    views3 = np.concatenate([views, np.zeros((1, T, 3))])
+    views3[2] = [0, 0, 1.0]                             # sensor 2 behind the actor
+    axes3 = np.repeat(truth[None], 3, axis=0)
+    f3 = np.zeros((3, T), bool)
+    f3[0, 0] = True
+    f3[2, 4] = True                                     # the actor has turned to sensor 2
+    front, _ = F.track_front(axes3, np.ones((3, T), bool), f3, views3)
+    assert front[3, 2] < -0.99 and front[4, 2] > 0.99
