@@ -114,9 +114,14 @@ def _subset(ev: Evidence, params) -> Evidence:
 
 def _apply(W, P):
     """W (C,4,4) or (C,T,4,4); P (C,T,J,3) -> world points."""
+    # the translation is added in place: one take-long temporary fewer
     if W.ndim == 3:
-        return np.einsum("cab,ctjb->ctja", W[:, :3, :3], P) + W[:, None, None, :3, 3]
-    return np.einsum("ctab,ctjb->ctja", W[..., :3, :3], P) + W[:, :, None, :3, 3]
+        out = np.einsum("cab,ctjb->ctja", W[:, :3, :3], P)
+        out += W[:, None, None, :3, 3]
+    else:
+        out = np.einsum("ctab,ctjb->ctja", W[..., :3, :3], P)
+        out += W[:, :, None, :3, 3]
+    return out
 
 
 def compute(ev: Evidence, params: FusionParams) -> FusionResult:
@@ -136,6 +141,9 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
     O = np.where(has_d, S_.score_o(P[..., 2], ev.surface_z.astype(np.float64),
                                    params.occlusion_tol_m, valid), np.where(valid, 1.0, np.nan))
     D = S_.score_d(P, params.sigma, params.rho, params.min_motion_m, ev.fps, valid)
+    # R, O and D take the values 0, 0.5 and 1 only: float32 holds them (and their sums)
+    # exactly, at half the memory of the take-long (C, T, J) arrays
+    R, O, D = (a.astype(np.float32) for a in (R, O, D))
     S1 = R + O + D
     if (~ev.has_depth).any():
         warnings.append(f"no depth stream for {', '.join(names[c] for c in np.flatnonzero(~ev.has_depth))}"
@@ -292,16 +300,20 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
 
 
 def _disagreement(P, usable, reg) -> float:
-    """Median distance (m) between registered sensors' usable joints of the same frames."""
-    W = np.where(reg["reach"][:, None, None], reg["W"], np.nan)
-    Pw = _apply(W, P)
+    """Median distance (m) between registered sensors' usable joints of the same frames.
+    Only those joints are transformed, not the whole take."""
     d = []
     C = P.shape[0]
+    reach, W = reg["reach"], reg["W"]
     for a in range(C):
         for b in range(a + 1, C):
-            both = usable[a] & usable[b] & reg["reach"][a] & reg["reach"][b]
+            if not (reach[a] and reach[b]):
+                continue
+            both = usable[a] & usable[b]
             if both.any():
-                d.append(np.linalg.norm(Pw[a][both] - Pw[b][both], axis=-1))
+                pa = P[a][both] @ W[a, :3, :3].T + W[a, :3, 3]
+                pb = P[b][both] @ W[b, :3, :3].T + W[b, :3, 3]
+                d.append(np.linalg.norm(pa - pb, axis=-1))
     return float(np.median(np.concatenate(d))) if d else np.inf
 
 
@@ -346,7 +358,7 @@ def _geometry(reg, P, valid, has_d, ev, params, js):
     centres = (Wuse[:, :3, 3][:, None, :].repeat(T, axis=1) if Wt is None
                else Wuse[:, :, :3, 3])                                # (C, T, 3)
     root, top = js.axis[0], js.axis[-1]
-    normals = np.full((C, T, J, 3), np.nan)
+    normals = np.full((C, T, J, 3), np.nan, np.float32)   # unit vectors: float32 is plenty
     if ev.has_depth.any():
         contrib = valid & has_d
         for a in range(0, T, _BLOCK):
