@@ -29,6 +29,9 @@ def build_report(result) -> dict:
             faced_fraction=_num(result.faced[c].mean()) if T else 0.0,
             face_reasons=reasons,
             joints_used=int((result.source == c).sum()),
+            # frames whose skeleton was used with left/right swapped back (mirrored fit)
+            unmirrored_frames=(int(result.unmirrored[c].sum())
+                               if getattr(result, "unmirrored", None) is not None else 0),
             registered=bool(np.isfinite(W).all()),
             world_from_camera=[[_num(v) for v in row] for row in W],
         )
@@ -43,6 +46,9 @@ def build_report(result) -> dict:
         registration=dict(mode=result.params.registration,
                           residuals_mm={k: _num(v) for k, v in result.residuals_mm.items()}),
         switches_per_joint={js.names[j]: int(sw[j]) for j in range(len(js))},
+        # frames where the actor's front (gating, mirror check, fallback) was known
+        front_known_fraction=(_num(np.isfinite(result.front).all(axis=1).mean())
+                              if getattr(result, "front", None) is not None and T else 0.0),
         warnings=list(result.warnings),
         params=result.params.as_dict(),
     )

@@ -264,6 +264,9 @@ def test_fused_csv_round_trip_via_cli(walk, tmp_path):
     assert set(j["sensors"]) == {"cam1", "cam2", "cam3", "cam4"}
     for s in j["sensors"].values():
         assert {"coverage", "faced_fraction", "face_reasons", "world_from_camera"} <= set(s)
+    assert sum(s["unmirrored_frames"] for s in j["sensors"].values()) == res.unmirrored.sum()
+    assert j["front_known_fraction"] == pytest.approx(
+        np.isfinite(res.front).all(axis=1).mean(), abs=1e-6) and j["front_known_fraction"] > 0.9
     assert j["registration"]["residuals_mm"] and j["params"]["sigma"] == 1.2
     assert set(j["switches_per_joint"]) == set(take.joint_set.names)
 
