@@ -162,6 +162,21 @@ class SKELETON_FUSION_PT_frame(_TakeChildPanel, Panel):
                 for k in TERMS:
                     v = float(result.terms[k][c, t, j])
                     grid.label(text="-" if v != v else f"{v:.2f}")
+        if result is not None and 0 <= t < result.n_frames:
+            # why each sensor was (or was not) a candidate here: the gating's reason, and
+            # whether its skeleton was used with left and right swapped back
+            from ..fusion.engine.faces import REASONS
+            col = layout.column(align=True)
+            col.label(text="Sensors at this frame:")
+            unm = getattr(result, "unmirrored", None)
+            for c, cname in enumerate(sensors):
+                reason = REASONS[int(result.face_reason[c, t])]
+                reason = "no colour" if reason == "no_color" else reason.replace("_", " ")
+                used = bool(result.faced[c, t])
+                extra = ", swapped back" if unm is not None and unm[c, t] else ""
+                col.label(text=f"{cname}: {'candidate' if used else 'not used'} "
+                               f"({reason}{extra})",
+                          icon='CHECKMARK' if used else 'X')
         if not s.show_all_terms:
             col = layout.column(align=True)
             col.label(text="Sources at this frame:")

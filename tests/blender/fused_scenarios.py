@@ -444,6 +444,8 @@ class _Layout:
                 data, attr = args[0], args[1]
                 assert attr in data.bl_rna.properties, f"panel draws unknown property {attr}"
                 self.log.append(attr)
+            if name == "label":
+                self.log.append("label:" + str(kw.get("text", args[0] if args else "")))
             if name in ("operator",):
                 idname = args[0]
                 mod, op = idname.split(".")
@@ -485,6 +487,12 @@ def fused_panel_draws(ctx):
             cls.draw(types.SimpleNamespace(layout=_Layout(log)), bpy.context)
             if cls.bl_idname == "SKELETON_FUSION_PT_params":
                 assert {"sigma", "rho", "preset", "occlusion_tol_m"} <= set(log), log
+            if cls.bl_idname == "SKELETON_FUSION_PT_frame":
+                # each sensor's gating state at the current frame, with the reason
+                rows = [x for x in log if x.startswith("label:cam") and ": " in x]
+                assert "label:Sensors at this frame:" in log, log
+                assert len(rows) == len(ob["sf_sensors"]), rows
+                assert all("(" in r and ("candidate" in r or "not used" in r) for r in rows)
     props = ctx.mod("ui.props")
     for cls in props.classes:
         for pr in cls.bl_rna.properties:
