@@ -17,8 +17,6 @@ import os
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-
-BLOCK = 8   # frames of one camera per task (see collect)
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -27,6 +25,8 @@ import numpy as np
 from ..errors import TakeError, Cancelled
 from . import faces as _faces
 from . import normals as _normals
+
+BLOCK = 8   # frames of one camera per task (see collect)
 
 
 @dataclass
@@ -79,8 +79,9 @@ def used_cameras(take, params) -> list:
 
 
 def collect(take, params, progress=None, cancel=None, faces=True, workers=None) -> Evidence:
-    """Decode every needed depth and colour frame once, in timeline order. ``workers``:
-    threads for the cameras of a frame (default: the CPU count, at most the cameras)."""
+    """Decode every needed depth and colour frame once. ``workers``: threads of the pool
+    that runs the blocks of BLOCK frames of one camera (default: the CPU count, at most the
+    cameras); 1 runs the blocks one after another on the calling thread."""
     cams_idx = used_cameras(take, params)
     cams = [take.cameras[i] for i in cams_idx]
     js = take.joint_set
