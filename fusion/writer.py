@@ -24,7 +24,7 @@ import numpy as np
 
 from .errors import TakeError
 from .joints import get_joint_set
-from .readers._common import (MAX_CAMERAS, check_fps, check_name, parse_intrinsics,
+from .readers.checks import (MAX_CAMERAS, check_fps, check_name, parse_intrinsics,
                               parse_rigid)
 from .take import Intrinsics
 

@@ -2,14 +2,18 @@
 
 Accepted: a take.json (format v1), a folder holding one, one or more NTU RGB+D ``.skeleton``
 files of the same take, or one or more Azure Kinect body-tracking JSON files (one per
-device). Submodules are imported on use so that ``fusion.images`` and the writer can share
-``_common`` without import cycles.
+device). ``checks`` holds the bounds and validators every reader shares (the writer uses them
+too); ``images`` decodes depth and colour frames on demand.
 """
 from __future__ import annotations
 
 import os
 
 from ..errors import TakeError
+from . import azure
+from .azure import load_azure
+from .ntu import load_ntu
+from .take_v1 import MAX_MANIFEST_BYTES, load_take_v1, read_json
 
 
 def _as_list(paths) -> list:
@@ -35,7 +39,6 @@ def load_take(paths, *, fps=None):
         if not os.path.exists(p):
             raise TakeError("no such file or folder", p)
     if len(paths) == 1 and os.path.isdir(paths[0]):
-        from .take_v1 import load_take_v1
         return load_take_v1(paths[0])
     kinds = set()
     for p in paths:
@@ -54,13 +57,10 @@ def load_take(paths, *, fps=None):
         raise TakeError("cannot mix NTU .skeleton files and JSON files in one take",
                         paths[0])
     if kinds == {"ntu"}:
-        from .ntu import load_ntu
         return load_ntu(paths, fps=fps)
     # JSON: a take.json manifest or Azure Kinect body tracking output, told apart by content
     # (a manifest has "format"). Azure files are parsed and converted one at a time, so
     # only one device's parsed JSON is in memory at once.
-    from .take_v1 import MAX_MANIFEST_BYTES, load_take_v1
-    from .azure import load_azure
     doc = _read_any_json(paths[0])   # refuses unreadable or oversized files
     size = os.path.getsize(paths[0])
     if _is_manifest(doc):
@@ -86,8 +86,7 @@ def _is_manifest(doc) -> bool:
 
 
 def _read_any_json(path):
-    from .take_v1 import read_json
-    from . import azure   # looked up at call time, so tests can lower the limit
+    # azure.MAX_JSON_BYTES is looked up at call time, so tests can lower the limit
     return read_json(path, azure.MAX_JSON_BYTES, "JSON file")
 
 

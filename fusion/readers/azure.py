@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import TakeError
 from ..joints import AZURE_KINECT
 from ..take import Camera, SkeletonStream, Take
-from . import _common as C
+from . import checks as C
 
 MAX_JSON_BYTES = 1 << 30      # 1 GiB per device file (about 8 hours of one body)
 MAX_FRAMES = 3_000_000

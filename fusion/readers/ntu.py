@@ -21,7 +21,7 @@ import numpy as np
 from ..errors import TakeError
 from ..joints import KINECT_V2
 from ..take import Camera, SkeletonStream, Take
-from . import _common as C
+from . import checks as C
 
 NTU_NAME = re.compile(r"^S(\d{3})C(\d{3})P(\d{3})R(\d{3})A(\d{3})$")
 MAX_NTU_BYTES = 64 << 20     # the largest NTU files are a few MB

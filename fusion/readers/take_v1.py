@@ -12,10 +12,10 @@ import os
 import numpy as np
 
 from ..errors import TakeError
-from ..images import color_reader, depth_reader, VIDEO_EXTS, IMAGE_EXTS
+from .images import color_reader, depth_reader, VIDEO_EXTS, IMAGE_EXTS
 from ..joints import JOINT_SETS, JointSet
 from ..take import Camera, SkeletonStream, Take
-from . import _common as C
+from . import checks as C
 
 MAX_MANIFEST_BYTES = 1 << 20
 MAX_CSV_BYTES = 1 << 30            # 1 GiB per camera: hours of skeletons

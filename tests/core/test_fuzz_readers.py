@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from fusion.cli_inspect import summary
 from fusion.errors import TakeError
-from fusion.images import decode_color, decode_depth
+from fusion.readers.images import decode_color, decode_depth
 from fusion.readers import load_take
 from fusion.take import Intrinsics
 from fusion.writer import TakeWriter

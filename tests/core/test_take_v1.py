@@ -435,7 +435,7 @@ def test_real_rgbd_frames(shared_data, tmp_path):
     color = sorted((rgbd / "color").glob("*.jpg"))
     if not depth or not color:
         pytest.skip("no RGB-D sample frames")
-    from fusion.images import decode_color, decode_depth, jpeg_header, png_header
+    from fusion.readers.images import decode_color, decode_depth, jpeg_header, png_header
     w, h, bd, ct = png_header(depth[0].read_bytes())
     assert (bd, ct) == (16, 0)
     K = Intrinsics(w, h, 525.0, 525.0, 319.5, 239.5)
@@ -490,7 +490,7 @@ def test_colour_video_sequential_and_backwards(tmp_path):
 # load_take dispatch and laziness
 
 def test_nothing_is_decoded_at_load_time(take_dir, monkeypatch):
-    import fusion.images as im
+    import fusion.readers.images as im
     calls = []
     monkeypatch.setattr(im, "decode_depth", lambda *a: calls.append(a) or None)
     monkeypatch.setattr(im, "decode_color", lambda *a: calls.append(a) or None)

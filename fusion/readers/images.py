@@ -12,9 +12,9 @@ import struct
 
 import numpy as np
 
-from .errors import TakeError
-from .readers._common import MAX_IMAGE_PIXELS, resolve_inside
-from .take import Intrinsics
+from ..errors import TakeError
+from .checks import MAX_IMAGE_PIXELS, resolve_inside
+from ..take import Intrinsics
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 VIDEO_EXTS = (".mp4", ".avi")
