@@ -79,6 +79,30 @@ class FusionParams:
     registration_iterations: int = 3     # robust Kabsch: fit, drop outliers, refit
     registration_near_face_frames: int = 15  # 1st registration pass: frames this near a face
     registration_frame_max_rms_m: float = 0.03  # 'frame' mode: worse per-frame fits unused
+    # The robust method (docs/method.md, "The robust method"); every stage switchable.
+    robust_resample: bool = True         # each sensor interpolated to the output frame's time
+    robust_relabel: bool = True          # mirrored (back-facing) views swapped back and used
+    robust_mirrored_weight: float = 0.5  # ... with this factor on their weight
+    robust_inferred_weight: float = 0.2  # weight of an INFERRED joint (TRACKED: 1)
+    robust_crossfade_frames: int = 5     # weights ramp in/out over this many frames
+    robust_scale_m: float = 0.05         # Cauchy scale of the robust average
+    robust_reject_m: float = 0.15        # a sensor this far from the consensus is rejected
+    gap_fill: bool = True                # every joint in every frame
+    gap_interp_frames: int = 10          # gaps up to this long interpolated; longer: bones
+    filter: str = "butterworth"          # 'butterworth' (zero phase), 'one_euro' or 'none'
+    filter_order: int = 2
+    filter_torso_hz: float = 4.0
+    filter_head_hz: float = 4.0
+    filter_arms_hz: float = 6.0
+    filter_legs_hz: float = 6.0
+    one_euro_min_cutoff: float = 1.0
+    one_euro_beta: float = 0.5
+    bone_lengths: bool = True            # constant bone lengths, bone directions kept
+    foot_lock: bool = True               # foot contacts held still on the floor
+    foot_speed_mps: float = 0.25         # a foot slower than this near the floor: contact
+    foot_height_m: float = 0.08          # ... within this of the floor
+    foot_blend_frames: int = 3           # the lock fades in/out over this many frames
+    foot_lock_radius_m: float = 0.03     # a held foot drifting farther gets a new anchor
 
     def with_(self, **kw) -> "FusionParams":
         return replace(self, **kw)

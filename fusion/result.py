@@ -11,6 +11,10 @@ from .params import FusionParams
 
 SOURCE_NONE = -1    # no sensor saw the joint usably
 SOURCE_BLEND = -2   # several sensors combined
+# filled where no sensor gave the joint (interpolated, or rebuilt from its parent at the
+# bone's length); fused.csv has no such value, so it is written as "blend" (a value
+# combined from the neighbouring evidence) and counted in the report's provenance
+SOURCE_FILLED = -3
 
 
 @dataclass
@@ -19,7 +23,7 @@ class FusionResult:
     sensor_names: list             # C camera names, index = sensor id used below
     positions: np.ndarray          # (T, J, 3) world frame, metres, Kinect axes (y up); NaN: none
     timestamps_us: np.ndarray      # (T,) on the cameras' shared clock
-    source: np.ndarray             # (T, J) int: sensor index, SOURCE_NONE or SOURCE_BLEND
+    source: np.ndarray             # (T, J) int: sensor index, SOURCE_NONE, _BLEND or _FILLED
     terms: dict                    # "R","O","D","F","S1","S" -> (C, T, J) float (NaN: no data)
     faced: np.ndarray              # (C, T) bool: sensor is a candidate (faced) in frame t
     face_reason: np.ndarray        # (C, T) int8 code, see fusion.engine.faces.REASONS
@@ -35,15 +39,27 @@ class FusionResult:
     front: Optional[np.ndarray] = field(default=None, repr=False)   # (T, 3) actor's front
     # (C, T) bool: the sensor's skeleton was used with left/right swapped back in that frame
     unmirrored: Optional[np.ndarray] = field(default=None, repr=False)
+    # The robust method: per joint-and-frame quality figures (fusion.cleanup.quality), their
+    # take-level summary, and the detected foot contacts (T, 2)
+    quality: Optional[dict] = field(default=None, repr=False)
+    quality_summary: Optional[dict] = field(default=None, repr=False)
+    contact: Optional[np.ndarray] = field(default=None, repr=False)
 
     @property
     def n_frames(self) -> int:
         return int(self.positions.shape[0])
 
     def source_names(self) -> np.ndarray:
-        """(T, J) object array of the fused.csv ``source`` column."""
+        """(T, J) object array of the fused.csv ``source`` column: a camera name, ``blend``
+        (several combined; also a filled value, see SOURCE_FILLED) or ``none``."""
         names = np.array(list(self.sensor_names) + ["blend", "none"], dtype=object)
         idx = np.where(self.source >= 0, self.source,
-                       np.where(self.source == SOURCE_BLEND, len(self.sensor_names),
-                                len(self.sensor_names) + 1))
+                       np.where((self.source == SOURCE_BLEND) | (self.source == SOURCE_FILLED),
+                                len(self.sensor_names), len(self.sensor_names) + 1))
         return names[idx]
+
+    def provenance(self) -> np.ndarray:
+        """(T, J) object array: like ``source_names`` but ``filled`` for filled values."""
+        out = self.source_names()
+        out[self.source == SOURCE_FILLED] = "filled"
+        return out

@@ -22,8 +22,9 @@ from . import registration as G_
 from . import scores as S_
 from . import select as L_
 from .evidence import Evidence, collect
+from .robust import pipeline as RB_
 
-METHODS = ("paper", "average")
+METHODS = ("robust", "paper", "average")
 REGISTRATION_MODES = ("take", "frame")
 # Parameters whose change needs the images again (refuse raises; call fuse instead).
 IMAGE_PARAMS = ("normal_radius_m", "occlusion_window_px", "face_region_scale",
@@ -50,6 +51,17 @@ def _check(params: FusionParams) -> FusionParams:
     if not 0 < params.front_max_turn_deg <= 180:
         raise TakeError("front_max_turn_deg must be in (0, 180], got "
                         f"{params.front_max_turn_deg!r}")
+    if params.filter not in RB_.FILTERS:
+        raise TakeError(f"filter must be one of {RB_.FILTERS}, got {params.filter!r}")
+    for name in ("filter_torso_hz", "filter_head_hz", "filter_arms_hz", "filter_legs_hz",
+                 "robust_scale_m", "robust_reject_m", "one_euro_min_cutoff"):
+        if not getattr(params, name) > 0:
+            raise TakeError(f"parameter {name} must be > 0, got {getattr(params, name)!r}")
+    for name in ("robust_crossfade_frames", "gap_interp_frames", "foot_blend_frames"):
+        if getattr(params, name) < 0:
+            raise TakeError(f"parameter {name} must be >= 0, got {getattr(params, name)!r}")
+    if not 1 <= params.filter_order <= 8:
+        raise TakeError(f"filter_order must be 1..8, got {params.filter_order!r}")
     if params.registration_min_joints < 3:
         raise TakeError("registration_min_joints must be at least 3 (a rigid fit needs 3 "
                         f"non-collinear joints), got {params.registration_min_joints}")
@@ -107,6 +119,8 @@ def _subset(ev: Evidence, params) -> Evidence:
     for k in ("positions", "states", "frames", "has_depth", "has_color", "depth_done",
               "color_done", "surface_z", "moments", "faces"):
         setattr(sub, k, getattr(ev, k)[idx])
+    if getattr(ev, "sample_us", None) is not None:
+        sub.sample_us = ev.sample_us[idx]
     if ev.extrinsics is not None:
         sub.extrinsics = ev.extrinsics[idx]
     return sub
@@ -273,7 +287,25 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
 
     # 6. selection
     force, exclude = L_.override_masks(params.overrides, names, js, T)
-    if params.method == "paper":
+    rob = None
+    if params.method == "robust":
+        use = valid & ~exclude
+        use = np.where(force.any(axis=0)[None], force & valid, use)
+        if params.robust_resample and getattr(ev, "sample_us", None) is not None:
+            from .robust.resample import resample
+            Pw = resample(Pw, ev.sample_us, ev.timestamps_us, ev.fps)
+        rob = RB_.run(Pw, use, ev.states, terms, js, ev.fps, params, view=geo["view"],
+                      found=(found & geo["avail"]) if gate else None,
+                      registration_mm=_sensor_residuals(residuals, names))
+        positions, source = rob["positions"], rob["source"]
+        warnings += rob["warnings"]
+        unmirrored = rob["mirrored"]
+        if rob["mirrored"].any():
+            warnings.append(f"{int(rob['mirrored'].sum())} sensor-frames used with left and "
+                            "right swapped back (back-facing, mirrored skeletons)")
+        if np.isfinite(rob["front"]).all(axis=1).any():
+            front = rob["front"]
+    elif params.method == "paper":
         cand = faced[:, :, None] & valid
         source = L_.select(terms["S"], cand, params.tie_eps, force, exclude, usable=valid)
         pick = np.where(source >= 0, source, 0)
@@ -296,6 +328,22 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
         params=params, warnings=warnings, evidence=full_ev, fps=ev.fps,
         world_from_camera_t=Wt, front=front, unmirrored=unmirrored)
     out.world = world
+    if rob is not None:
+        from ..cleanup.quality import summarise
+        out.quality = rob["quality"]
+        out.contact = rob["contact"]
+        out.quality_summary = summarise(rob["quality"], js, names, rob["contact"])
+    return out
+
+
+def _sensor_residuals(residuals: dict, names) -> np.ndarray:
+    """(C,) per sensor the median registration residual (mm) of the pairs it is in (NaN:
+    none, e.g. given extrinsics)."""
+    out = np.full(len(names), np.nan)
+    for c, n in enumerate(names):
+        v = [r for k, r in residuals.items() if n in k.split("->") and np.isfinite(r)]
+        if v:
+            out[c] = float(np.median(v))
     return out
 
 

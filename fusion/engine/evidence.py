@@ -54,6 +54,9 @@ class Evidence:
     faces_searched: bool = True      # False: collect(faces=False) skipped the face search
     timing_s: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
+    # (C, T) int64 the timestamp of the camera frame in each output slot, -1: none (the
+    # robust method interpolates each sensor to the output frame's exact time)
+    sample_us: Optional[np.ndarray] = None
 
     @property
     def nbytes(self) -> int:
@@ -90,8 +93,11 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
     pos = np.full((C, T, J, 3), np.nan)
     st = np.zeros((C, T, J), np.int8)
     fr = np.full((C, T), -1, np.int64)
+    sample = np.full((C, T), -1, np.int64)
     for k, i in enumerate(cams_idx):
         pos[k], st[k], fr[k] = take.aligned(i)
+        r = tl.rows[i]
+        sample[k, r >= 0] = np.asarray(cams[k].skeleton.timestamps_us)[r[r >= 0]]
     pos[~np.isfinite(pos).all(axis=-1)] = np.nan
     has_depth = np.array([c.depth_reader is not None for c in cams])
     has_color = np.array([c.color_reader is not None for c in cams])
@@ -212,4 +218,4 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
         normal_radius_m=radius, occlusion_window_px=window, face_region_scale=scale,
         face_min_neighbors=neighbours, faces_searched=bool(faces),
         timing_s=dict(depth_decode=t_depth, color_decode=t_color, faces=t_faces),
-        warnings=list(getattr(take, "warnings", []) or []))
+        warnings=list(getattr(take, "warnings", []) or []), sample_us=sample)

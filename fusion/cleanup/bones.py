@@ -1,0 +1,103 @@
+"""Constant bone lengths over the take.
+
+``bone_lengths`` measures each bone (parent -> joint) as a robust, optionally weighted,
+median over the take. ``enforce_lengths`` refits the skeleton frame by frame from the root
+outwards: every bone keeps its direction in that frame and gets the take's length, so the
+pose is kept and the sizes are constant (not a per-frame rescale of the whole body).
+``fit_lengths`` is the least-squares version used by the robust method: a few rounds of
+constraint projection spread each bone's length error over both its ends (a root-outward
+refit alone hands the root's error and every bone's length error down the chain to the
+hands and feet), then the exact root-outward refit along the resulting bone directions and
+the translation that best matches the input.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .gaps import topological_order
+
+
+def _wmedian(x, w):
+    o = np.argsort(x)
+    x, w = x[o], w[o]
+    c = np.cumsum(w)
+    return float(x[np.searchsorted(c, 0.5 * c[-1])])
+
+
+def bone_lengths(pos, parents, weights=None) -> np.ndarray:
+    """(J,) median length (m) of the bone ending at each joint (NaN for the root or where
+    never measured). pos (T, J, 3); weights (T, J) optional (e.g. not counting filled
+    frames: weight 0)."""
+    pos = np.asarray(pos, np.float64)
+    T, J = pos.shape[:2]
+    out = np.full(J, np.nan)
+    for j in range(J):
+        p = parents[j]
+        if p < 0:
+            continue
+        L = np.linalg.norm(pos[:, j] - pos[:, p], axis=-1)
+        w = np.ones(T) if weights is None else np.asarray(weights[:, j], np.float64)
+        ok = np.isfinite(L) & (w > 0)
+        if ok.any():
+            out[j] = _wmedian(L[ok], w[ok])
+    return out
+
+
+def enforce_lengths(pos, parents, lengths) -> np.ndarray:
+    """pos (T, J, 3) -> a copy whose every bone (parent -> j) has length lengths[j] and the
+    direction it had in pos. A zero-length (or missing) bone keeps the direction of the
+    previous frame (or +y)."""
+    pos = np.asarray(pos, np.float64)
+    out = pos.copy()
+    T = pos.shape[0]
+    for j in topological_order(parents):
+        p = parents[j]
+        if p < 0 or not np.isfinite(lengths[j]):
+            continue
+        d = pos[:, j] - pos[:, p]
+        n = np.linalg.norm(d, axis=-1)
+        bad = ~(n > 1e-9)
+        u = d / np.where(bad, 1.0, n)[:, None]
+        if bad.any():
+            last = np.array([0.0, 1.0, 0.0])
+            for t in range(T):
+                if bad[t]:
+                    u[t] = last
+                else:
+                    last = u[t]
+        out[:, j] = out[:, p] + lengths[j] * u
+    return out
+
+
+def length_std_mm(pos, parents) -> np.ndarray:
+    """(J,) standard deviation over the take of each bone's length, mm (NaN: root)."""
+    pos = np.asarray(pos, np.float64)
+    out = np.full(pos.shape[1], np.nan)
+    for j, p in enumerate(parents):
+        if p >= 0:
+            L = np.linalg.norm(pos[:, j] - pos[:, p], axis=-1)
+            L = L[np.isfinite(L)]
+            if L.size:
+                out[j] = float(L.std() * 1000)
+    return out
+
+
+def fit_lengths(pos, parents, lengths, iterations: int = 8) -> np.ndarray:
+    """pos (T, J, 3) -> positions with every bone exactly lengths[j] long, close to pos in
+    the least-squares sense (see the module docstring)."""
+    pos = np.asarray(pos, np.float64)
+    x = pos.copy()
+    order = [j for j in topological_order(parents) if parents[j] >= 0
+             and np.isfinite(lengths[j])]
+    for _ in range(max(0, iterations)):
+        for j in order:
+            p = parents[j]
+            d = x[:, j] - x[:, p]
+            n = np.linalg.norm(d, axis=-1, keepdims=True)
+            corr = np.where(n > 1e-9, (n - lengths[j]) / np.maximum(n, 1e-9), 0.0) * d
+            x[:, j] -= 0.5 * corr
+            x[:, p] += 0.5 * corr
+    x = enforce_lengths(x, parents, lengths)
+    # the translation that best matches the input (mean offset over the joints)
+    off = np.nanmean(pos - x, axis=1, keepdims=True)
+    return x + np.nan_to_num(off)

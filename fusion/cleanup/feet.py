@@ -1,0 +1,183 @@
+"""Foot contacts: detected, held still on the floor, no floor penetration.
+
+``detect_contacts``: a foot is in contact where its Foot joint is near the floor (the floor
+height is a low percentile of the feet's heights over the take, along the body's up axis)
+and slow; short flickers are closed and very short contacts dropped.
+
+``lock_feet``: during each contact the Foot joint is held at the contact's mean position
+(its height not below the floor); the ankle moves with it by the same offset (the foot
+bone keeps its length and direction) and the knee is re-solved by two-bone IK from the
+fixed hip with the thigh and shin lengths, bending the way it bent. The offset fades in and
+out over a few frames around each contact so nothing pops. Outside contacts a foot or ankle
+below the floor is lifted onto it.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def _legs(js):
+    out = []
+    for side in ("l", "r"):
+        a, f = js.named("ankle_" + side), js.named("foot_" + side)
+        k = js.parents[a]
+        h = js.parents[k]
+        out.append((h, k, a, f))
+    return out
+
+
+def _runs(mask):
+    m = np.concatenate([[False], mask, [False]])
+    d = np.diff(m.astype(np.int8))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+def floor_height(pos, js, up, percentile: float = 5.0) -> float:
+    """Height (along up) of the floor: a low percentile of both Foot joints' heights."""
+    f = [js.named("foot_l"), js.named("foot_r")]
+    h = (np.asarray(pos)[:, f] @ up).ravel()
+    h = h[np.isfinite(h)]
+    return float(np.percentile(h, percentile)) if h.size else 0.0
+
+
+def detect_contacts(pos, js, fps: float, up, *, speed_mps: float = 0.35,
+                    height_m: float = 0.08, min_frames: int = 4, close_frames: int = 2,
+                    floor=None):
+    """(contact (T, 2) bool for the left and right foot, floor height). pos (T, J, 3)
+    without NaN, world metres."""
+    pos = np.asarray(pos, np.float64)
+    up = np.asarray(up, np.float64)
+    T = pos.shape[0]
+    fl = floor_height(pos, js, up) if floor is None else float(floor)
+    contact = np.zeros((T, 2), bool)
+    if T < 3:
+        return contact, fl
+    for s, (_, _, a, f) in enumerate(_legs(js)):
+        p = 0.5 * (pos[:, f] + pos[:, a])
+        v = np.zeros(T)
+        v[1:-1] = np.linalg.norm(p[2:] - p[:-2], axis=-1) * fps / 2
+        v[0], v[-1] = v[1], v[-2]
+        h = pos[:, f] @ up - fl
+        c = (h < height_m) & (v < speed_mps)
+        # close short breaks, then drop short contacts
+        for a0, b0 in _runs(~c):
+            if a0 > 0 and b0 < T and b0 - a0 <= close_frames:
+                c[a0:b0] = True
+        for a0, b0 in _runs(c):
+            if b0 - a0 < min_frames:
+                c[a0:b0] = False
+        contact[:, s] = c
+    return contact, fl
+
+
+def two_bone_ik(root, target, l1, l2, pole):
+    """Middle joint of a chain root -> mid -> end reaching for target (clamped to reach),
+    bending towards pole (a direction, (N, 3)). Returns (mid, end)."""
+    d = target - root
+    dist = np.linalg.norm(d, axis=-1, keepdims=True)
+    dist_c = np.clip(dist, abs(l1 - l2) + 1e-4, l1 + l2 - 1e-4)
+    dn = d / np.maximum(dist, 1e-9)
+    end = root + dn * dist_c
+    a = (l1 ** 2 - l2 ** 2 + dist_c ** 2) / (2 * dist_c)
+    h = np.sqrt(np.maximum(l1 ** 2 - a ** 2, 0.0))
+    side = pole - (pole * dn).sum(-1, keepdims=True) * dn
+    n = np.linalg.norm(side, axis=-1, keepdims=True)
+    side = side / np.maximum(n, 1e-9)
+    return root + dn * a + side * h, end
+
+
+def _anchored(free, runs, radius):
+    """Lock targets (T, 3) for the contact runs: each run is split where the free foot
+    drifts more than ``radius`` from the mean of its current piece (a foot that shuffles
+    or pivots gets a new anchor instead of being dragged back); NaN outside contacts."""
+    T = free.shape[0]
+    tgt = np.full((T, 3), np.nan)
+    for a0, b0 in runs:
+        start = a0
+        acc = free[a0].copy()
+        n = 1
+        for t in range(a0 + 1, b0 + 1):
+            if t < b0 and np.linalg.norm(free[t] - acc / n) <= radius:
+                acc += free[t]
+                n += 1
+                continue
+            tgt[start:t] = acc / n
+            if t < b0:
+                start, acc, n = t, free[t].copy(), 1
+    return tgt
+
+
+def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: int = 3,
+              radius_m: float = 0.03):
+    """pos (T, J, 3) without NaN; contact (T, 2) from detect_contacts; lengths (J,) bone
+    lengths (default: the median over the take); radius_m: a contact piece's anchor is
+    renewed when the free foot drifts farther than this. Returns the new positions."""
+    pos = np.array(pos, np.float64)
+    up = np.asarray(up, np.float64)
+    T = pos.shape[0]
+    if T == 0:
+        return pos
+    for s, (h, k, a, f) in enumerate(_legs(js)):
+        runs = _runs(contact[:, s])
+        tgt = _anchored(pos[:, f], runs, radius_m)
+        inside = np.isfinite(tgt).all(axis=1)
+        hgt = tgt @ up
+        low = inside & (hgt < floor)
+        tgt[low] += (floor - hgt[low])[:, None] * up
+        delta = np.where(inside[:, None], tgt - pos[:, f], 0.0)
+        if blend_frames > 0 and inside.any():
+            # fade in and out (and across a renewed anchor): a centred ramp of the offset
+            # outside the contacts, the offset held exactly inside them
+            k2 = 2 * blend_frames + 1
+            ker = 1.0 - np.abs(np.arange(-blend_frames, blend_frames + 1)) / (blend_frames + 1.0)
+            num = np.stack([np.convolve(delta[:, i], ker, mode="same") for i in range(3)], 1)
+            den = np.convolve(inside.astype(float), ker, mode="same")
+            with np.errstate(invalid="ignore", divide="ignore"):
+                soft = np.where((den > 0)[:, None], num / np.maximum(den, 1e-9)[:, None], 0.0)
+            # the weight of the fade outside a contact falls with the distance to it
+            near = np.convolve(inside.astype(float), np.ones(k2), mode="same") > 0
+            dist_w = np.clip(np.convolve(inside.astype(float), ker, mode="same") / ker.sum()
+                             * 2, 0, 1)
+            delta = np.where(inside[:, None], delta,
+                             np.where(near[:, None], soft * dist_w[:, None], 0.0))
+        foot = pos[:, f] + delta
+        ankle = pos[:, a] + delta
+        # no penetration: feet and ankles not below the floor (the foot is moved rigidly:
+        # lifting one end lifts the other)
+        for p in (foot, ankle):
+            lift = np.maximum(floor - p @ up, 0.0)[:, None] * up
+            foot += lift
+            ankle += lift
+        changed = np.linalg.norm(ankle - pos[:, a], axis=-1) > 1e-9
+        if not changed.any():
+            continue
+        if lengths is None:
+            l1 = float(np.median(np.linalg.norm(pos[:, k] - pos[:, h], axis=-1)))
+            l2 = float(np.median(np.linalg.norm(pos[:, a] - pos[:, k], axis=-1)))
+        else:
+            l1, l2 = float(lengths[k]), float(lengths[a])
+        pole = pos[:, k] - 0.5 * (pos[:, h] + pos[:, a])
+        knee, end = two_bone_ik(pos[:, h], ankle, l1, l2, pole)
+        off = foot - ankle
+        sel = changed
+        pos[sel, k] = knee[sel]
+        pos[sel, a] = end[sel]
+        pos[sel, f] = end[sel] + off[sel]
+    return pos
+
+
+def foot_slide_mm(pos, js, contact, up) -> np.ndarray:
+    """(T, 2) horizontal displacement (mm) of each Foot joint from the previous frame while
+    in contact (both frames), 0 elsewhere."""
+    pos = np.asarray(pos, np.float64)
+    up = np.asarray(up, np.float64)
+    T = pos.shape[0]
+    out = np.zeros((T, 2))
+    if T < 2:
+        return out
+    for s, (_, _, _, f) in enumerate(_legs(js)):
+        d = pos[1:, f] - pos[:-1, f]
+        d = d - (d @ up)[:, None] * up
+        both = contact[1:, s] & contact[:-1, s]
+        out[1:, s] = np.where(both, np.linalg.norm(d, axis=-1) * 1000, 0.0)
+    return out

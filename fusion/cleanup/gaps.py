@@ -1,0 +1,121 @@
+"""Every joint in every frame: fill what no sensor gave.
+
+Short interior gaps (at most ``max_interp_frames``) are interpolated linearly in world
+space. Everything else (long gaps, the take's ends, a joint never seen) is rebuilt from its
+parent with a bone-length-constrained offset: the joint's offset from its parent is taken
+from the frames on either side of the gap, interpolated between them (normalised to the
+bone's length, so the bone neither shrinks nor grows), or held from the nearest side at the
+ends. The root is interpolated (held at the ends). Each filled value is reported in the
+returned mask, for the provenance.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def topological_order(parents) -> list:
+    """Joint indices with every parent before its children."""
+    J = len(parents)
+    order, seen = [], set()
+
+    def visit(j):
+        if j in seen:
+            return
+        p = parents[j]
+        if p >= 0:
+            visit(p)
+        seen.add(j)
+        order.append(j)
+    for j in range(J):
+        visit(j)
+    return order
+
+
+def _runs(missing):
+    """(start, end_exclusive) of the True runs of a 1-D bool array."""
+    m = np.concatenate([[False], missing, [False]])
+    d = np.diff(m.astype(np.int8))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+def interpolate_short(pos, max_frames: int):
+    """Linear interpolation of interior NaN runs of at most max_frames frames, per joint.
+    pos (T, J, 3). Returns (new pos, filled (T, J) bool)."""
+    pos = np.array(pos, np.float64)
+    T, J = pos.shape[:2]
+    filled = np.zeros((T, J), bool)
+    if max_frames <= 0:
+        return pos, filled
+    have = np.isfinite(pos).all(axis=-1)
+    for j in range(J):
+        for a, b in _runs(~have[:, j]):
+            if a == 0 or b == T or b - a > max_frames:
+                continue
+            w = (np.arange(a, b) - (a - 1)) / (b - (a - 1))
+            pos[a:b, j] = pos[a - 1, j] * (1 - w[:, None]) + pos[b, j] * w[:, None]
+            filled[a:b, j] = True
+    return pos, filled
+
+
+def fill_long(pos, parents, lengths=None):
+    """Fill every remaining NaN of pos (T, J, 3) from the parent chain (see the module
+    docstring). lengths (J,) bone lengths (parent -> joint), NaN/None: measured here as the
+    median. Returns (new pos, filled (T, J) bool, never_seen (J,) bool)."""
+    pos = np.array(pos, np.float64)
+    T, J = pos.shape[:2]
+    filled = np.zeros((T, J), bool)
+    never = np.zeros(J, bool)
+    if T == 0:
+        return pos, filled, never
+    have0 = np.isfinite(pos).all(axis=-1)
+    if lengths is None:
+        lengths = np.full(J, np.nan)
+    lengths = np.asarray(lengths, np.float64).copy()
+    for j in topological_order(parents):
+        p = parents[j]
+        miss = ~np.isfinite(pos[:, j]).all(axis=-1)
+        if not miss.any():
+            continue
+        if p < 0:
+            ok = ~miss
+            if not ok.any():
+                pos[:, j] = 0.0
+                never[j] = True
+            else:
+                t = np.arange(T)
+                for k in range(3):
+                    pos[miss, j, k] = np.interp(t[miss], t[ok], pos[ok, j, k])
+            filled[miss, j] = True
+            continue
+        # offsets from the parent where both were known (the parent may itself be filled)
+        off = pos[:, j] - pos[:, p]
+        ok = have0[:, j] & np.isfinite(off).all(axis=-1)
+        L = lengths[j]
+        if not np.isfinite(L):
+            L = float(np.median(np.linalg.norm(off[ok], axis=-1))) if ok.any() else np.nan
+        if not ok.any():
+            # never seen: hang it below the parent at a token length (stated in the
+            # result's warnings by the caller)
+            never[j] = True
+            d = np.array([0.0, -1.0, 0.0])
+            pos[:, j] = pos[:, p] + d * (0.05 if not np.isfinite(L) else L)
+            filled[:, j] = True
+            continue
+        t = np.arange(T)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u = off / np.linalg.norm(off, axis=-1, keepdims=True)
+        ui = np.empty((T, 3))
+        for k in range(3):
+            ui[:, k] = np.interp(t, t[ok], u[ok, k])
+        n = np.linalg.norm(ui, axis=-1, keepdims=True)
+        ui = ui / np.maximum(n, 1e-9)
+        pos[miss, j] = pos[miss, p] + L * ui[miss]
+        filled[miss, j] = True
+    return pos, filled, never
+
+
+def fill_gaps(pos, parents, max_interp_frames: int = 10, lengths=None):
+    """Both steps. Returns (pos with no NaN, filled (T, J) bool, never_seen (J,) bool)."""
+    pos, f1 = interpolate_short(pos, max_interp_frames)
+    pos, f2, never = fill_long(pos, parents, lengths)
+    return pos, f1 | f2, never

@@ -1,0 +1,138 @@
+"""Quality of a fused take without ground truth, per joint and frame and for the take.
+
+- ``disagreement_mm`` (T, J): weighted RMS distance of the contributing sensors from the
+  fused joint (before the temporal cleanup): how much the views disagree;
+- ``jitter_mps2`` (T, J): |acceleration| of the output in excess of a 2 Hz zero-phase
+  low-pass of itself (high-frequency shake, m/s^2);
+- ``bone_dev_mm`` (T, J): |length of the bone ending at the joint - its median|;
+- ``skate_mm`` (T, J): horizontal travel of a Foot joint since the previous frame while in
+  contact (0 elsewhere);
+- ``registration_mm`` (C,): each sensor's registration residual, and ``sensor_offset_mm``
+  (C, T): the median distance of its joints from the fused ones in each frame;
+- ``filled`` (T, J): the value was filled, not measured.
+
+``summarise`` turns them into JSON-ready take-level figures; ``worst_joints`` lists the
+frame's worst joints for the panel.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .filters import filtfilt
+from .feet import foot_slide_mm
+
+QUALITY_KEYS = ("disagreement_mm", "jitter_mps2", "bone_dev_mm", "skate_mm")
+
+
+def jitter_mps2(pos, fps: float, smooth_hz: float = 2.0) -> np.ndarray:
+    pos = np.asarray(pos, np.float64)
+    T = pos.shape[0]
+    out = np.zeros(pos.shape[:2])
+    if T < 3:
+        return out
+    filled = np.where(np.isfinite(pos), pos, 0.0)
+    ref = filtfilt(filled, min(smooth_hz, 0.45 * fps), fps, order=2)
+    r = filled - ref
+    acc = np.zeros_like(r)
+    acc[1:-1] = r[2:] - 2 * r[1:-1] + r[:-2]
+    out = np.linalg.norm(acc, axis=-1) * fps * fps
+    return np.where(np.isfinite(pos).all(-1), out, np.nan)
+
+
+def bone_dev_mm(pos, parents) -> np.ndarray:
+    pos = np.asarray(pos, np.float64)
+    out = np.zeros(pos.shape[:2])
+    for j, p in enumerate(parents):
+        if p >= 0:
+            L = np.linalg.norm(pos[:, j] - pos[:, p], axis=-1)
+            med = np.nanmedian(L) if np.isfinite(L).any() else np.nan
+            out[:, j] = np.abs(L - med) * 1000
+    return out
+
+
+def quality(pos, js, fps: float, *, disagreement_m=None, contact=None, up=None,
+            sensor_positions=None, registration_mm=None, filled=None) -> dict:
+    """The per-joint-and-frame figures (see the module docstring). pos (T, J, 3) final;
+    disagreement_m (T, J) from the weighted fusion; contact (T, 2); up (3,);
+    sensor_positions (C, T, J, 3) the relabelled world positions each sensor gave."""
+    pos = np.asarray(pos, np.float64)
+    T, J = pos.shape[:2]
+    q = {}
+    q["disagreement_mm"] = (np.zeros((T, J)) if disagreement_m is None
+                            else np.asarray(disagreement_m, np.float64) * 1000)
+    q["jitter_mps2"] = jitter_mps2(pos, fps)
+    q["bone_dev_mm"] = bone_dev_mm(pos, js.parents)
+    sk = np.zeros((T, J))
+    if contact is not None and up is not None:
+        s = foot_slide_mm(pos, js, contact, up)
+        sk[:, js.named("foot_l")] = s[:, 0]
+        sk[:, js.named("foot_r")] = s[:, 1]
+    q["skate_mm"] = sk
+    q["filled"] = (np.zeros((T, J), bool) if filled is None else np.asarray(filled, bool))
+    if sensor_positions is not None:
+        d = np.linalg.norm(np.asarray(sensor_positions) - pos[None], axis=-1) * 1000
+        q["sensor_offset_mm"] = _nanmedian(d, -1)
+    if registration_mm is not None:
+        q["registration_mm"] = np.asarray(registration_mm, np.float64)
+    return q
+
+
+def _nanmedian(a, axis):
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # all-NaN slices give NaN
+        return np.nanmedian(a, axis=axis)
+
+
+def _f(x):
+    x = float(x)
+    return round(x, 3) if np.isfinite(x) else None
+
+
+def summarise(q: dict, js, sensor_names=None, contact=None) -> dict:
+    """Take-level figures of ``quality``'s output, JSON-ready."""
+    out = {}
+    for k in QUALITY_KEYS:
+        a = np.asarray(q[k], np.float64)
+        fin = a[np.isfinite(a)]
+        out[k] = dict(mean=_f(fin.mean()) if fin.size else None,
+                      p95=_f(np.percentile(fin, 95)) if fin.size else None,
+                      max=_f(fin.max()) if fin.size else None)
+    bd = np.asarray(q["bone_dev_mm"])
+    # per bone standard deviation of the length (mm), the figure the targets quote
+    # RMS deviation from the median length: the bone's length spread
+    out["bone_std_mm"] = {js.names[j]: _f(np.sqrt(np.nanmean(bd[:, j] ** 2)))
+                          if np.isfinite(bd[:, j]).any() else None
+                          for j in range(len(js)) if js.parents[j] >= 0}
+    if contact is not None:
+        c = np.asarray(contact, bool)
+        sk = np.asarray(q["skate_mm"])
+        feet = [js.named("foot_l"), js.named("foot_r")]
+        inside = np.concatenate([sk[c[:, s], f] for s, f in enumerate(feet)])
+        out["contact_fraction"] = _f(c.mean()) if c.size else None
+        out["skate_in_contact_mm_per_frame"] = _f(inside.mean()) if inside.size else 0.0
+    out["filled_fraction"] = _f(np.asarray(q["filled"]).mean()) if np.size(q["filled"]) else 0.0
+    dis = np.asarray(q["disagreement_mm"], np.float64)
+    pj = _nanmedian(dis, 0) if dis.size else []
+    out["disagreement_per_joint_mm"] = {js.names[j]: _f(pj[j]) for j in range(len(pj))}
+    if "registration_mm" in q and sensor_names is not None:
+        out["registration_mm"] = {n: _f(v) for n, v in zip(sensor_names, q["registration_mm"])}
+    if "sensor_offset_mm" in q and sensor_names is not None:
+        so = np.asarray(q["sensor_offset_mm"], np.float64)
+        out["sensor_offset_mm"] = {n: _f(_nanmedian(so[c], None))
+                                   for c, n in enumerate(sensor_names)}
+    return out
+
+
+def worst_joints(q: dict, js, frame: int, n: int = 3) -> list:
+    """[(joint name, disagreement mm, jitter m/s^2, bone deviation mm, filled)] of the frame's
+    n joints with the largest disagreement (then jitter), for the panel."""
+    T = np.asarray(q["disagreement_mm"]).shape[0]
+    if not 0 <= frame < T:
+        return []
+    d = np.nan_to_num(np.asarray(q["disagreement_mm"])[frame], nan=0.0)
+    jt = np.nan_to_num(np.asarray(q["jitter_mps2"])[frame], nan=0.0)
+    bd = np.nan_to_num(np.asarray(q["bone_dev_mm"])[frame], nan=0.0)
+    fl = np.asarray(q["filled"])[frame]
+    order = np.lexsort((-jt, -d))[:n]
+    return [(js.names[j], float(d[j]), float(jt[j]), float(bd[j]), bool(fl[j])) for j in order]

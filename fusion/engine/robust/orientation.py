@@ -1,0 +1,252 @@
+"""Orientation: per sensor and frame, is the skeleton mirrored in the world frame?
+
+A Kinect fits the body as if the actor faced it, so a sensor behind the actor returns a
+*mirrored* skeleton: the joint positions are roughly right, the left/right labels swapped.
+Its labelled torso front (shoulders and hips, left minus right, crossed with up) then points
+backwards. Swapping the labels back makes it a usable, if noisier, view.
+
+Deciding which way the actor faces cannot use the labels (they are what is in question), so
+the stage works from label-independent cues:
+
+1. the torso *line* (the labelled front without its sign) from every registered sensor,
+   combined with doubled angles so mirrored and unmirrored sensors agree, smoothed and
+   tracked through the take (the actor does not turn 90 degrees in a frame); the tracked
+   front is known up to one sign per continuous segment;
+2. that sign from evidence summed over the segment: the feet point forward from the ankles,
+   the knees bend forward, the actor mostly walks forward, and a face found by a sensor
+   means the actor faces it;
+3. each sensor-frame is mirrored where its labelled front opposes the actor's front; where
+   that is ambiguous (the sensor sees the actor side-on), the labelling closer to the other
+   sensors' consensus skeleton decides.
+
+Plain arrays in and out; world positions in any frame whose up axis the body defines.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..normals import torso_front
+
+
+def estimate_up(Pw, valid, js) -> np.ndarray:
+    """Unit up vector from the body: mean direction root -> neck over every valid
+    sensor-frame (label-independent). Falls back to +y."""
+    root, neck = js.named("root"), js.named("neck")
+    ok = valid[..., root] & valid[..., neck]
+    if not ok.any():
+        return np.array([0.0, 1.0, 0.0])
+    v = (Pw[..., neck, :] - Pw[..., root, :])[ok]
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    m = (v / np.maximum(n, 1e-9)).mean(axis=0)
+    nm = np.linalg.norm(m)
+    return m / nm if nm > 1e-6 else np.array([0.0, 1.0, 0.0])
+
+
+def _basis(up):
+    a = np.array([1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
+    e1 = a - up * (a @ up)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(up, e1)
+    return e1, e2
+
+
+def _box(x, k, axis=0):
+    """Centred moving sum over k frames (k odd) along axis 0, NaN treated as 0."""
+    if k <= 1:
+        return np.nan_to_num(x)
+    x = np.nan_to_num(x)
+    pad = [(k // 2, k // 2)] + [(0, 0)] * (x.ndim - 1)
+    cs = np.cumsum(np.pad(x, pad), axis=0)
+    cs = np.concatenate([np.zeros((1,) + cs.shape[1:]), cs], axis=0)
+    return cs[k:] - cs[:-k]
+
+
+def relabel(P, mask, mirror, *arrays):
+    """Swap left and right labels of P (C, T, J, ...) where mask (C, T); returns new arrays
+    (P and each extra (C, T, J, ...) array swapped the same way)."""
+    mi = np.asarray(mirror)
+    out = []
+    for a in (P,) + arrays:
+        b = a.copy()
+        if mask.any():
+            b[mask] = a[mask][:, mi]
+        out.append(b)
+    return out[0] if not arrays else tuple(out)
+
+
+def _track_line(phi, strength, min_strength, max_turn, gap_frames):
+    """Unwrap a line angle phi (T,) (mod pi) into a front angle psi (T,), continuous up to
+    one sign per segment. Returns psi (NaN before the first measurement), seg (T,) int
+    segment id (-1: no front), measured (T,) bool."""
+    T = phi.shape[0]
+    psi = np.full(T, np.nan)
+    seg = np.full(T, -1, np.int64)
+    measured = np.isfinite(phi) & (strength >= min_strength)
+    prev = np.nan
+    sid = -1
+    stale = 0
+    for t in range(T):
+        if measured[t]:
+            if not np.isfinite(prev) or stale > gap_frames:
+                sid += 1
+                prev = phi[t]
+                stale = 0
+            else:
+                d = (phi[t] - prev + np.pi / 2) % np.pi - np.pi / 2   # in [-pi/2, pi/2)
+                if abs(d) <= max_turn:
+                    prev = prev + d
+                    stale = 0
+                else:
+                    stale += 1
+                    measured[t] = False
+        else:
+            stale += 1
+        if np.isfinite(prev):
+            psi[t] = prev
+            seg[t] = sid
+    # frames before the first measurement take the first front of segment 0
+    first = np.flatnonzero(seg >= 0)
+    if first.size:
+        psi[:first[0]] = psi[first[0]]
+        seg[:first[0]] = seg[first[0]]
+    return psi, seg, measured
+
+
+def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=None,
+                smooth_frames: int = 5, min_strength: float = 0.3,
+                max_turn_deg: float = 45.0, gap_frames: int = 15,
+                ambiguous_dot: float = 0.5, use_consensus: bool = True) -> dict:
+    """The orientation stage.
+
+    Pw (C, T, J, 3) registered world positions as labelled (NaN: none); valid (C, T, J);
+    view (C, T, 3) unit vectors root -> sensor (optional; only the face cue needs it);
+    found (C, T) bool faces found (optional). Returns a dict:
+
+    - ``mirrored`` (C, T) bool: the sensor's skeleton is left/right swapped in that frame;
+    - ``front`` (T, 3) the actor's (horizontal) front, NaN where never measured;
+    - ``up`` (3,);
+    - ``segments`` list of dicts (first, last, sign evidence per cue, confidence in [0, 1]);
+    - ``confidence`` (T,) the confidence of the frame's segment (0: no cue at all).
+    """
+    Pw = np.asarray(Pw, np.float64)
+    C, T, J = Pw.shape[:3]
+    up = estimate_up(Pw, valid, js) if up is None else np.asarray(up, np.float64)
+    e1, e2 = _basis(up)
+    out = dict(mirrored=np.zeros((C, T), bool), front=np.full((T, 3), np.nan), up=up,
+               segments=[], confidence=np.zeros(T))
+    if T == 0 or C == 0:
+        return out
+    tf = torso_front(Pw, js)                                      # (C, T, 3) labelled
+    x, y = tf @ e1, tf @ e2
+    q = np.hypot(x, y)
+    ok = np.isfinite(q) & (q > 0.2)
+    th = np.arctan2(y, x)
+    z = np.where(ok, q * np.exp(2j * np.nan_to_num(th)), 0).sum(axis=0)   # (T,) complex
+    w = np.where(ok, q, 0).sum(axis=0)
+    zr = _box(np.stack([z.real, z.imag, w], axis=1), smooth_frames)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        strength = np.hypot(zr[:, 0], zr[:, 1]) / zr[:, 2]
+    phi = np.where(zr[:, 2] > 0, 0.5 * np.arctan2(zr[:, 1], zr[:, 0]), np.nan)
+    psi, seg, _ = _track_line(phi, np.nan_to_num(strength), min_strength,
+                              np.radians(max_turn_deg), gap_frames)
+    g = np.cos(psi)[:, None] * e1 + np.sin(psi)[:, None] * e2    # (T, 3), NaN where unknown
+
+    # sign cues, each per frame in [-1, 1] (positive: g is the front)
+    cues = {}
+    hz = lambda v: v - (v @ up)[..., None] * up                  # noqa: E731
+    feet = []
+    knees = []
+    for side in ("l", "r"):
+        a, f = js.named("ankle_" + side), js.named("foot_" + side)
+        feet.append(hz(Pw[:, :, f] - Pw[:, :, a]))
+        k = js.parents[a]
+        h = js.parents[k]
+        knees.append(hz(Pw[:, :, k] - 0.5 * (Pw[:, :, h] + Pw[:, :, a])))
+    # both legs together: label-independent
+    with np.errstate(invalid="ignore"):
+        fv = np.nanmean(np.stack(feet), axis=0) if J else None        # (C, T, 3)
+        kv = np.nanmean(np.stack(knees), axis=0)
+        cues["feet"] = np.clip(np.nanmedian(np.einsum("ctk,tk->ct", fv, g), axis=0) / 0.04,
+                               -1, 1)
+        cues["knees"] = np.clip(np.nanmedian(np.einsum("ctk,tk->ct", kv, g), axis=0) / 0.04,
+                                -1, 1)
+    root = js.named("root")
+    rp = Pw[:, :, root]
+    rv = valid[:, :, root]
+    with np.errstate(invalid="ignore"):
+        r = np.where(rv[..., None], rp, 0).sum(0) / rv.sum(0)[:, None]   # (T, 3)
+    k = max(3, int(round(0.5 * fps)) | 1)
+    have = np.isfinite(r).all(axis=1)
+    rs = _box(np.where(have[:, None], r, 0), k) / np.maximum(_box(have.astype(float), k), 1)[:, None]
+    vel = np.full((T, 3), np.nan)
+    if T > 2:
+        vel[1:-1] = (rs[2:] - rs[:-2]) * fps / 2
+    v = hz(vel)
+    with np.errstate(invalid="ignore"):
+        sp = np.linalg.norm(v, axis=-1)
+        cues["walk"] = np.where(sp > 0.15, np.clip(np.einsum("tk,tk->t", v, g) / 0.3, -1, 1),
+                                0.0)
+    if found is not None and view is not None:
+        with np.errstate(invalid="ignore"):
+            d = np.einsum("ctk,tk->ct", view, g)
+            cues["faces"] = np.clip(np.where(found & (np.abs(d) > 0.3), np.sign(d), 0).sum(0),
+                                    -1, 1)
+    weights = dict(feet=1.0, knees=0.5, walk=1.0, faces=3.0)
+    sign = np.ones(T)
+    conf = np.zeros(T)
+    for s in range(int(seg.max()) + 1 if (seg >= 0).any() else 0):
+        m = seg == s
+        ev = {n: float(np.nansum(cues[n][m]) * weights[n]) for n in cues}
+        tot = sum(ev.values())
+        mag = sum(float(np.nansum(np.abs(cues[n][m])) * weights[n]) for n in cues)
+        sg = 1.0 if tot >= 0 else -1.0
+        sign[m] = sg
+        c = abs(tot) / mag if mag > 0 else 0.0
+        conf[m] = c
+        idx = np.flatnonzero(m)
+        out["segments"].append(dict(first=int(idx[0]), last=int(idx[-1]), sign=sg,
+                                    confidence=c, evidence=ev))
+    front = g * sign[:, None]
+    out["front"] = front
+    out["confidence"] = conf
+
+    # 3. per sensor-frame: labelled front against the actor's front
+    with np.errstate(invalid="ignore"):
+        d = np.einsum("ctk,tk->ct", hz(tf), front)
+    mirrored = np.nan_to_num(d) < 0
+    if use_consensus and C > 1:
+        mirrored = _consensus(Pw, valid, js, mirrored, np.abs(np.nan_to_num(d)) >= ambiguous_dot)
+    avail = valid.any(axis=2)
+    out["mirrored"] = mirrored & avail
+    out["dot"] = d
+    return out
+
+
+def _consensus(Pw, valid, js, mirrored, confident):
+    """Side-on sensor-frames (not confident) take the labelling closer to the other
+    sensors' confident skeletons; a confident one is overruled only when the swapped
+    labelling is closer by a factor of two to at least two other sensors' consensus."""
+    C = Pw.shape[0]
+    mi = np.asarray(js.mirror)
+    lat = np.flatnonzero(mi != np.arange(len(mi)))
+    fixed = relabel(Pw, mirrored, mi)
+    vfix = relabel(valid, mirrored, mi)
+    out = mirrored.copy()
+    for c in range(C):
+        others = [o for o in range(C) if o != c]
+        if not others:
+            continue
+        use = confident[others][..., None] & vfix[others]            # (C-1, T, J)
+        n = use.sum(axis=0)
+        with np.errstate(invalid="ignore"):
+            ref = np.where(use[..., None], fixed[others], 0).sum(0) / n[..., None]   # (T, J, 3)
+        p = fixed[c]
+        vc = vfix[c]
+        ok = vc[:, lat] & vc[:, mi[lat]] & (n[:, lat] > 0) & (n[:, mi[lat]] > 0)
+        d_as = np.where(ok, np.linalg.norm(p[:, lat] - ref[:, lat], axis=-1), 0).sum(1)
+        d_sw = np.where(ok, np.linalg.norm(p[:, mi[lat]] - ref[:, lat], axis=-1), 0).sum(1)
+        judged = ok.sum(1) >= 4
+        flip_amb = judged & ~confident[c] & (d_sw < d_as)
+        strong = judged & confident[c] & (d_sw < 0.5 * d_as) & (n[:, lat].min(1) >= 2)
+        out[c] ^= flip_amb | strong
+    return out

@@ -1,0 +1,144 @@
+"""The robust method end to end, from registered sensor skeletons to the cleaned motion.
+
+    run(Pw, valid, states, terms, js, fps, params, view=None, found=None,
+        registration_mm=None) -> dict
+
+Stages, each switchable by a parameter (see fusion/params.py) and each a module with plain
+arrays in and out:
+
+1. orientation + relabel (``robust_relabel``): mirrored skeletons swapped back;
+2. weights + cross-fade + robust average (``robust_crossfade_frames``, ...);
+3. gaps (``gap_interp_frames``): every joint in every frame, filled values marked;
+4. filter (``filter``: butterworth / one_euro / none; per-group cutoffs);
+5. bone lengths (``bone_lengths``);
+6. foot contacts (``foot_lock``);
+7. quality figures (always).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ...result import SOURCE_FILLED
+from ...cleanup import bones as B_
+from ...cleanup import feet as FT_
+from ...cleanup import filters as FL_
+from ...cleanup import gaps as G_
+from ...cleanup import quality as Q_
+from .orientation import orientation, relabel
+from .weighted import crossfade, robust_average, sensor_weights
+
+FILTERS = ("butterworth", "one_euro", "none")
+
+
+def group_cutoffs(js, params) -> np.ndarray:
+    """(J,) cutoff in Hz per joint from the per-group parameters."""
+    fc = np.full(len(js), float(params.filter_torso_hz))
+    for g, idx in js.groups.items():
+        if g.endswith("_arm"):
+            fc[list(idx)] = params.filter_arms_hz
+        elif g.endswith("_leg"):
+            fc[list(idx)] = params.filter_legs_hz
+        elif g == "head":
+            fc[list(idx)] = params.filter_head_hz
+    return fc
+
+
+def smooth(pos, js, fps, params):
+    """The temporal filter of the parameters on NaN-free positions (T, J, 3)."""
+    kind = params.filter
+    if kind == "none" or pos.shape[0] < 3:
+        return pos.copy()
+    if kind == "one_euro":
+        return FL_.one_euro(pos, fps, params.one_euro_min_cutoff, params.one_euro_beta)
+    fc = group_cutoffs(js, params)
+    fc = np.where(fc < 0.5 * fps, fc, 0.0)           # at or above Nyquist: unfiltered
+    return FL_.filtfilt(pos, fc[:, None], fps, order=params.filter_order)
+
+
+def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
+        registration_mm=None) -> dict:
+    """Pw (C, T, J, 3) registered world positions as labelled; valid (C, T, J); states
+    (C, T, J); terms dict of (C, T, J) "R", "O", "D", "F" (NaN: no data); view (C, T, 3);
+    found (C, T) faces found; registration_mm (C,) per-sensor registration residual.
+
+    Returns dict: positions (T, J, 3) (no NaN unless no sensor ever saw anything), source
+    (T, J) int (SOURCE_FILLED where filled), filled (T, J), mirrored (C, T), front (T, 3),
+    up (3,), contact (T, 2), floor, lengths (J,), quality (dict of arrays), summary, warnings,
+    stages (dict of intermediate positions when params.robust_keep_stages)."""
+    C, T, J = valid.shape
+    warnings = []
+    stages = {}
+    keep = bool(getattr(params, "robust_keep_stages", False))
+    mirrored = np.zeros((C, T), bool)
+    ori = None
+    if params.robust_relabel and C and T:
+        ori = orientation(Pw, valid, js, view=view, found=found, fps=fps)
+        mirrored = ori["mirrored"]
+        weak = [s for s in ori["segments"] if s["confidence"] < 0.2]
+        if weak:
+            warnings.append(f"orientation: the actor's facing is uncertain in {len(weak)} of "
+                            f"{len(ori['segments'])} stretches of the take (few cues: "
+                            "feet, knees, walking direction, faces); mirrored views there may "
+                            "be mislabelled")
+    if mirrored.any():
+        mi = js.mirror
+        Pw, valid, states = relabel(Pw, mirrored, mi, valid, states)
+        terms = {k: relabel(np.asarray(terms[k]), mirrored, mi) for k in ("R", "O", "D", "F")}
+    w = sensor_weights(terms["R"], terms["O"], terms["D"], terms["F"], mirrored=mirrored,
+                       registration_mm=registration_mm,
+                       inferred_weight=params.robust_inferred_weight,
+                       mirrored_weight=params.robust_mirrored_weight)
+    w = np.where(valid, w, 0.0)
+    w = crossfade(w, params.robust_crossfade_frames)
+    # a cross-faded weight can reach 0 at a lone frame; keep the data there
+    w = np.where(valid & (w <= 0), 1e-6, w)
+    pos, source, dis, share = robust_average(Pw, w, scale_m=params.robust_scale_m,
+                                             reject_m=params.robust_reject_m)
+    if keep:
+        stages["weighted"] = pos.copy()
+    measured = np.isfinite(pos).all(axis=-1)
+    if params.gap_fill:
+        pos, filled, never = G_.fill_gaps(pos, js.parents, params.gap_interp_frames)
+        if never.any():
+            warnings.append("no sensor ever saw " + ", ".join(js.names[j] for j in
+                            np.flatnonzero(never)) + ": placed at a token offset from the "
+                            "parent joint (marked filled)")
+    else:
+        filled = np.zeros((T, J), bool)
+    source = np.where(filled, SOURCE_FILLED, source)
+    if keep:
+        stages["filled"] = pos.copy()
+    complete = np.isfinite(pos).all()
+    up = ori["up"] if ori is not None else np.array([0.0, 1.0, 0.0])
+    if not complete:
+        # without gap filling the cleanup cannot run on the holes; it is skipped
+        if params.filter != "none" or params.bone_lengths or params.foot_lock:
+            warnings.append("temporal cleanup skipped: the fused motion has holes "
+                            "(gap_fill is off)")
+        contact = np.zeros((T, 2), bool)
+        floor = 0.0
+        lengths = B_.bone_lengths(pos, js.parents)
+    else:
+        pos = smooth(pos, js, fps, params)
+        if keep:
+            stages["filtered"] = pos.copy()
+        lengths = B_.bone_lengths(pos, js.parents, weights=measured.astype(float))
+        if params.bone_lengths:
+            pos = B_.fit_lengths(pos, js.parents, lengths)
+            if keep:
+                stages["bones"] = pos.copy()
+        contact = np.zeros((T, 2), bool)
+        floor = FT_.floor_height(pos, js, up)
+        if params.foot_lock:
+            contact, floor = FT_.detect_contacts(pos, js, fps, up,
+                                                 speed_mps=params.foot_speed_mps,
+                                                 height_m=params.foot_height_m)
+            pos = FT_.lock_feet(pos, js, contact, up, floor,
+                                lengths if params.bone_lengths else None,
+                                params.foot_blend_frames, params.foot_lock_radius_m)
+    q = Q_.quality(pos, js, fps, disagreement_m=dis, contact=contact, up=up,
+                   sensor_positions=Pw, registration_mm=registration_mm, filled=filled)
+    return dict(positions=pos, source=source, filled=filled, mirrored=mirrored,
+                front=(ori["front"] if ori is not None else np.full((T, 3), np.nan)),
+                up=up, contact=contact, floor=floor, lengths=lengths, quality=q,
+                orientation=ori, warnings=warnings, stages=stages, share=share)

@@ -1,0 +1,51 @@
+"""Sub-frame resampling: each sensor's joints at the output frame's exact time.
+
+The timeline pairs every output frame with each camera's *nearest* frame, up to half a
+period away (cameras are not synchronised: each starts at its own moment and its frames
+jitter). A joint moving at 1-2 m/s is then up to 15-30 mm from where it was at the output
+time, a different amount for every sensor, which no averaging removes. Here every sensor's
+joint is linearly interpolated at the output time between the two of its frames around it
+(where both exist and are at most ``max_gap`` periods apart); elsewhere the nearest frame's
+value stays.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def resample(P, sample_us, out_us, fps: float, max_gap: float = 1.6):
+    """P (C, T, J, 3) positions of the nearest camera frame per output slot (NaN: none);
+    sample_us (C, T) that frame's timestamp (-1 or NaN: none); out_us (T,) output times.
+    Returns new (C, T, J, 3) positions."""
+    P = np.asarray(P, np.float64)
+    out = P.copy()
+    C, T, J = P.shape[:3]
+    period = 1e6 / fps
+    tq = np.asarray(out_us, np.float64)
+    for c in range(C):
+        s = np.asarray(sample_us[c], np.float64)
+        ok = np.isfinite(s) & (s >= 0)
+        if ok.sum() < 2:
+            continue
+        # each camera frame once, in time order
+        ts, first = np.unique(s[ok], return_index=True)
+        slots = np.flatnonzero(ok)[first]
+        Pc = P[c, slots]                                           # (N, J, 3)
+        fin = np.isfinite(Pc).all(axis=-1)                         # (N, J)
+        for j in range(J):
+            m = fin[:, j]
+            if m.sum() < 2:
+                continue
+            t = ts[m]
+            p = Pc[m, j]
+            k = np.searchsorted(t, tq, side="right")               # t[k-1] <= tq < t[k]
+            inside = (k > 0) & (k < t.size)
+            kk = np.clip(k, 1, t.size - 1)
+            t0, t1 = t[kk - 1], t[kk]
+            use = inside & (t1 - t0 <= max_gap * period) & np.isfinite(P[c, :, j]).all(-1)
+            if not use.any():
+                continue
+            w = ((tq - t0) / np.maximum(t1 - t0, 1.0))[:, None]
+            v = p[kk - 1] * (1 - w) + p[kk] * w
+            out[c, use, j] = v[use]
+    return out

@@ -1,0 +1,124 @@
+"""Weighted fusion: per joint and frame a confidence-weighted robust average of the sensors.
+
+Three steps, each with arrays in and out:
+
+- ``sensor_weights``: a confidence in [0, 1] per sensor, frame and joint from the paper's
+  terms R (tracked / inferred), O (occluded), D (temporal smoothness), F (normal facing the
+  sensor), whether the skeleton was relabelled (mirrored fits are noisier) and the sensor's
+  registration quality. Products of soft factors, so no single term zeroes a sensor that is
+  the only one left.
+- ``crossfade``: each sensor's weight ramps in and out over a few frames where its data
+  starts or stops, so the fused joint does not jump when the set of sensors changes.
+- ``robust_average``: start from the weighted medoid (the sensor closest to the others),
+  then iteratively reweighted least squares with a Cauchy kernel; a sensor farther than
+  ``reject_m`` from the consensus of the others gets weight 0 for that joint.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ...result import SOURCE_BLEND, SOURCE_NONE
+
+
+def sensor_weights(R, O, D, F, *, mirrored=None, registration_mm=None,
+                   inferred_weight: float = 0.2, not_tracked_weight: float = 0.02,
+                   occluded_weight: float = 0.3, mirrored_weight: float = 0.5,
+                   registration_scale_mm: float = 50.0) -> np.ndarray:
+    """(C, T, J) weights >= 0 (0 where there is no data).
+
+    R, O, D, F (C, T, J) float with NaN where the sensor has no data (the paper's terms);
+    mirrored (C, T) bool: the skeleton was relabelled; registration_mm (C,) the sensor's
+    registration residual (NaN: unknown, no penalty)."""
+    R = np.asarray(R, np.float64)
+    valid = np.isfinite(R)
+    wr = np.where(R >= 0.75, 1.0, np.where(R >= 0.25, inferred_weight, not_tracked_weight))
+    wo = np.where(np.nan_to_num(np.asarray(O, np.float64), nan=1.0) >= 0.5, 1.0,
+                  occluded_weight)
+    d = np.nan_to_num(np.asarray(D, np.float64), nan=1.0)
+    wd = 0.25 + 0.75 * d
+    f = np.nan_to_num(np.asarray(F, np.float64), nan=0.5)
+    wf = 0.3 + 0.7 * np.clip(f, 0, 1)
+    w = wr * wo * wd * wf
+    if mirrored is not None:
+        w = w * np.where(np.asarray(mirrored)[..., None], mirrored_weight, 1.0)
+    if registration_mm is not None:
+        r = np.nan_to_num(np.asarray(registration_mm, np.float64), nan=0.0)
+        w = w * (1.0 / (1.0 + (r / registration_scale_mm) ** 2))[:, None, None]
+    return np.where(valid, w, 0.0)
+
+
+def crossfade(w: np.ndarray, frames: int) -> np.ndarray:
+    """Scale each (sensor, joint) weight series by a ramp that rises over ``frames`` frames
+    after a frame without data and falls over ``frames`` frames before one. w (C, T, J).
+
+    The ramp is the distance (in frames) to the nearest frame where the weight is 0, divided
+    by frames + 1, capped at 1: symmetric in time, so it adds no lag. The take's ends are not
+    treated as missing data."""
+    w = np.asarray(w, np.float64)
+    if frames <= 0 or w.shape[1] == 0:
+        return w.copy()
+    C, T, J = w.shape
+    absent = w <= 0
+    idx = np.arange(T)[None, :, None]
+    big = 10 * (T + frames + 1)
+    last = np.maximum.accumulate(np.where(absent, idx, -big), axis=1)
+    nxt = np.minimum.accumulate(np.where(absent, idx, big)[:, ::-1], axis=1)[:, ::-1]
+    dist = np.minimum(idx - last, nxt - idx)
+    ramp = np.clip(dist / (frames + 1.0), 0.0, 1.0)
+    return w * ramp
+
+
+def robust_average(P, w, *, scale_m: float = 0.05, reject_m: float = 0.15,
+                   iterations: int = 3, single_share: float = 0.999):
+    """Robust weighted average of C sensors' positions.
+
+    P (C, T, J, 3) world positions (NaN: none); w (C, T, J) weights (0: unused). Returns
+    (positions (T, J, 3) NaN where no sensor, source (T, J) int: the sensor index where one
+    sensor carries more than ``single_share`` of the weight, SOURCE_BLEND where several,
+    SOURCE_NONE where none; disagreement (T, J) weighted RMS distance (m) of the contributing
+    sensors from the result, NaN where none; share (C, T, J) each sensor's final share of
+    the weight)."""
+    P = np.asarray(P, np.float64)
+    w = np.where(np.isfinite(P).all(axis=-1), np.asarray(w, np.float64), 0.0)
+    C, T, J = w.shape
+    P0 = np.nan_to_num(P)
+    have = w > 0
+    n = have.sum(axis=0)
+    # weighted medoid: the sensor with the smallest weighted distance to the others
+    if C > 1:
+        cost = np.zeros((C, T, J))
+        for a in range(C):
+            for b in range(C):
+                if a != b:
+                    d = np.linalg.norm(P0[a] - P0[b], axis=-1)
+                    cost[a] += w[b] * np.minimum(d, 2 * reject_m)
+        cost = np.where(have, cost, np.inf)
+        med = np.argmin(cost, axis=0)
+        centre = np.take_along_axis(P0, med[None, :, :, None], axis=0)[0]
+    else:
+        centre = P0[0]
+    eff = w.copy()
+    for _ in range(max(1, iterations)):
+        r = np.linalg.norm(P0 - centre[None], axis=-1)
+        k = 1.0 / (1.0 + (r / scale_m) ** 2)
+        eff = w * k
+        # a sensor far from the consensus is rejected for that joint when some other sensor
+        # is within reach of it (a lone sensor is kept: better than a hole)
+        far = r > reject_m
+        near_other = (have & ~far).any(axis=0)
+        eff = np.where(far & near_other[None], 0.0, eff)
+        s = eff.sum(axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            new = (eff[..., None] * P0).sum(axis=0) / s[..., None]
+        centre = np.where((s > 0)[..., None], new, centre)
+    s = eff.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = np.where(s > 0, eff / s, 0.0)
+        r = np.linalg.norm(P0 - centre[None], axis=-1)
+        dis = np.sqrt((share * r ** 2).sum(axis=0))
+    pos = np.where((n > 0)[..., None], centre, np.nan)
+    dis = np.where(n > 0, dis, np.nan)
+    top = np.argmax(share, axis=0)
+    top_share = np.take_along_axis(share, top[None], axis=0)[0]
+    source = np.where(n == 0, SOURCE_NONE, np.where(top_share >= single_share, top, SOURCE_BLEND))
+    return pos, source.astype(np.int64), dis, share
