@@ -1,0 +1,318 @@
+"""Unit tests of the robust method's stages, each on synthetic arrays."""
+import numpy as np
+import pytest
+
+from fusion.joints import get_joint_set
+from fusion.result import SOURCE_BLEND, SOURCE_NONE
+from fusion.engine.robust import orientation, relabel, crossfade, robust_average, sensor_weights
+from fusion.engine.robust.resample import resample
+from fusion.cleanup import filters as FL
+from fusion.cleanup import gaps as G
+from fusion.cleanup import bones as B
+from fusion.cleanup import feet as FT
+from fusion.cleanup import quality as Q
+
+JS = get_joint_set("kinect_v1")
+
+# A standing skeleton facing +z (Kinect axes: x is the actor's left when facing the camera
+# at -z... here simply: the actor's left is +x, front +z, up +y), metres.
+POSE = {
+    "HipCenter": (0, 1.0, 0), "Spine": (0, 1.2, 0), "ShoulderCenter": (0, 1.45, 0),
+    "Head": (0, 1.65, 0.02), "ShoulderLeft": (0.18, 1.42, 0), "ElbowLeft": (0.22, 1.15, 0.02),
+    "WristLeft": (0.24, 0.9, 0.05), "HandLeft": (0.25, 0.82, 0.07),
+    "ShoulderRight": (-0.18, 1.42, 0), "ElbowRight": (-0.22, 1.15, 0.02),
+    "WristRight": (-0.24, 0.9, 0.05), "HandRight": (-0.25, 0.82, 0.07),
+    "HipLeft": (0.09, 0.95, 0), "KneeLeft": (0.1, 0.52, 0.04), "AnkleLeft": (0.1, 0.1, -0.02),
+    "FootLeft": (0.1, 0.03, 0.12),
+    "HipRight": (-0.09, 0.95, 0), "KneeRight": (-0.1, 0.52, 0.04),
+    "AnkleRight": (-0.1, 0.1, -0.02), "FootRight": (-0.1, 0.03, 0.12),
+}
+BASE = np.array([POSE[n] for n in JS.names], float)
+
+
+def _yaw(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def walking_turn(T=120, turn=2 * np.pi, speed=0.8):
+    """(T, J, 3): the pose turning by `turn` over the take while walking forward."""
+    out = np.empty((T, len(JS), 3))
+    pos = np.zeros(3)
+    for t in range(T):
+        R = _yaw(turn * t / T)
+        fwd = R @ np.array([0, 0, 1.0])
+        pos = pos + fwd * speed / 30
+        out[t] = BASE @ R.T + pos
+    return out
+
+
+# ------------------------------------------------------------------ orientation / relabel
+
+def test_relabel_on_a_mirrored_stream_recovers_the_labels():
+    truth = walking_turn()
+    T = truth.shape[0]
+    mi = np.array(JS.mirror)
+    # sensor 0 at +z far away, sensor 1 at -z: whoever the actor turns away from mirrors
+    centres = np.array([[0, 1, 5.0], [0, 1, -5.0]])
+    P = np.repeat(truth[None], 2, axis=0).copy()
+    true_mirror = np.zeros((2, T), bool)
+    rng = np.random.default_rng(0)
+    for c in range(2):
+        for t in range(T):
+            front = _yaw(2 * np.pi * t / T) @ np.array([0, 0, 1.0])
+            view = centres[c] - truth[t, 0]
+            if front @ view < 0:
+                true_mirror[c, t] = True
+                P[c, t] = truth[t][mi]
+    P += rng.normal(0, 0.01, P.shape)
+    valid = np.ones(P.shape[:3], bool)
+    o = orientation(P, valid, JS, fps=30)
+    assert true_mirror.any() and (~true_mirror).any()
+    assert (o["mirrored"] == true_mirror).mean() > 0.97
+    fixed = relabel(P, o["mirrored"], mi)
+    err = np.linalg.norm(fixed - truth[None], axis=-1).mean()
+    assert err < 0.03                     # every view now labelled right
+    assert np.linalg.norm(P - truth[None], axis=-1).mean() > 0.05
+
+
+def test_orientation_needs_no_labels_single_sensor_facing_away():
+    # one sensor the actor walks away from the whole take: every frame is mirrored
+    truth = walking_turn(turn=0.0)
+    P = truth[None][:, :, np.array(JS.mirror)]
+    o = orientation(P, np.ones(P.shape[:3], bool), JS, fps=30)
+    assert o["mirrored"].all()
+    assert o["front"][:, 2].mean() > 0.9          # the actor faces +z (walks forward)
+
+
+# ------------------------------------------------------------------ weighted fusion
+
+def test_weighted_fusion_rejects_an_outlier_sensor():
+    rng = np.random.default_rng(1)
+    T = 50
+    truth = np.repeat(BASE[None], T, axis=0)
+    P = np.repeat(truth[None], 4, axis=0) + rng.normal(0, 0.005, (4, T, len(JS), 3))
+    P[3, :, 6] += np.array([0.4, 0, 0])           # sensor 3's left wrist is 40 cm off
+    w = np.ones(P.shape[:3])
+    pos, src, dis, share = robust_average(P, w)
+    assert np.linalg.norm(pos[:, 6] - truth[:, 6], axis=-1).max() < 0.015
+    assert share[3, :, 6].max() == 0.0            # rejected
+    assert (src == SOURCE_BLEND).all()
+    plain = P.mean(axis=0)
+    assert np.linalg.norm(plain[:, 6] - truth[:, 6], axis=-1).mean() > 0.08
+
+
+def test_weighted_fusion_lone_sensor_and_none():
+    P = np.full((2, 3, len(JS), 3), np.nan)
+    P[0, 0] = BASE
+    w = np.ones(P.shape[:3])
+    pos, src, dis, share = robust_average(P, w)
+    assert np.allclose(pos[0], BASE)
+    assert (src[0] == 0).all() and (src[1:] == SOURCE_NONE).all()
+    assert np.isnan(pos[1:]).all()
+
+
+def test_sensor_weights_order():
+    one = np.ones((1, 1, 1))
+    w_tracked = sensor_weights(one, one, one, one)
+    w_inferred = sensor_weights(0.5 * one, one, one, one)
+    w_occl = sensor_weights(one, 0 * one, one, one)
+    w_mirr = sensor_weights(one, one, one, one, mirrored=np.ones((1, 1), bool))
+    w_reg = sensor_weights(one, one, one, one, registration_mm=np.array([100.0]))
+    assert w_tracked > w_inferred and w_tracked > w_occl and w_tracked > w_mirr > 0
+    assert w_tracked > w_reg > 0
+    assert sensor_weights(np.full((1, 1, 1), np.nan), one, one, one) == 0
+
+
+def test_crossfade_keeps_the_fused_joint_continuous():
+    # sensor 1 is 10 cm from sensor 0 and drops out at frame 50: without the fade the fused
+    # joint jumps by 5 cm there, with it the largest step is a fraction of that
+    T = 100
+    P = np.zeros((2, T, 1, 3))
+    P[1, :, 0, 0] = 0.1
+    P[1, 50:] = np.nan
+    w = np.where(np.isfinite(P).all(-1), 1.0, 0.0)
+    raw, *_ = robust_average(P, w, scale_m=1.0, reject_m=1.0)
+    faded, *_ = robust_average(P, crossfade(w, 5), scale_m=1.0, reject_m=1.0)
+    step = lambda p: np.abs(np.diff(p[:, 0, 0])).max()      # noqa: E731
+    assert step(raw) == pytest.approx(0.05, abs=1e-6)
+    assert step(faded) < 0.3 * step(raw)
+    assert np.allclose(faded[:40, 0, 0], 0.05) and np.allclose(faded[50:, 0, 0], 0.0)
+    # the ramp is symmetric (no lag): it rises after a gap as it falls before one
+    r = crossfade(np.ones((1, 21, 1)) * (np.arange(21) != 10)[None, :, None], 3)[0, :, 0]
+    assert np.allclose(r[:10], r[20:10:-1])
+
+
+def test_resample_interpolates_to_the_output_time():
+    fps = 30.0
+    out_us = np.arange(10) * 1e6 / fps
+    # a joint moving 1 m/s along x, sampled 10 ms late
+    s_us = out_us + 10_000
+    P = np.zeros((1, 10, 1, 3))
+    P[0, :, 0, 0] = s_us / 1e6
+    R = resample(P, s_us[None], out_us, fps)
+    assert np.allclose(R[0, 1:, 0, 0], out_us[1:] / 1e6, atol=1e-9)
+    assert R[0, 0, 0, 0] == P[0, 0, 0, 0]          # no frame before: nearest kept
+
+
+# ------------------------------------------------------------------ gaps
+
+def test_gap_filling_short_and_long():
+    T = 60
+    truth = walking_turn(T, turn=0.0)
+    pos = truth.copy()
+    pos[10:15, 6] = np.nan                         # short: interpolated
+    pos[20:50, 13] = np.nan                        # long: from the parent, bone length kept
+    pos[:5, 19] = np.nan                           # the start: held relative to the parent
+    out, filled, never = G.fill_gaps(pos, JS.parents, max_interp_frames=10)
+    assert np.isfinite(out).all() and not never.any()
+    assert filled[10:15, 6].all() and filled[20:50, 13].all() and filled[:5, 19].all()
+    assert filled.sum() == 5 + 30 + 5
+    assert np.abs(out[10:15, 6] - truth[10:15, 6]).max() < 1e-9      # linear motion
+    L = np.linalg.norm(truth[0, 13] - truth[0, 12])
+    Lf = np.linalg.norm(out[20:50, 13] - out[20:50, 12], axis=-1)
+    assert np.allclose(Lf, L, atol=1e-9)
+    assert np.abs(out[20:50, 13] - truth[20:50, 13]).max() < 1e-6
+
+
+# ------------------------------------------------------------------ filters
+
+def test_butterworth_zero_phase_and_cutoff():
+    fs = 30.0
+    t = np.arange(600) / fs
+
+    def gain(f):
+        x = np.sin(2 * np.pi * f * t)
+        y = FL.filtfilt(x, 4.0, fs, order=2)
+        mid = slice(100, 500)
+        a = np.sqrt(2 * np.mean(y[mid] ** 2))
+        # phase: the cross-correlation peaks at lag 0
+        lags = range(-5, 6)
+        cc = [np.dot(x[mid], np.roll(y, k)[mid]) for k in lags]
+        return a, list(lags)[int(np.argmax(cc))]
+    g1, lag1 = gain(1.0)
+    gc, lagc = gain(4.0)
+    g10, _ = gain(10.0)
+    assert g1 == pytest.approx(1.0, abs=0.01) and lag1 == 0
+    # forward-backward: the Butterworth's -3 dB twice, -6 dB (0.5) at the cutoff
+    assert gc == pytest.approx(0.5, abs=0.02) and lagc == 0
+    assert g10 < 0.05
+
+
+def test_filtfilt_edges_and_per_channel_cutoffs():
+    fs = 30.0
+    t = np.arange(90) / fs
+    ramp = np.stack([2 * t + 1, 2 * t + 1], axis=1)   # a straight line passes unchanged
+    y = FL.filtfilt(ramp, [3.0, 8.0], fs)
+    assert np.abs(y - ramp).max() < 1e-4         # 0.1 mm on a 2 m/s ramp
+    sos = FL.butterworth_sos(4.0, fs, 4)
+    assert sos.shape == (2, 6)
+    # DC gain 1 for every section
+    assert np.allclose(sos[:, :3].sum(1), sos[:, 3:].sum(1))
+    with pytest.raises(ValueError):
+        FL.butterworth_sos(20.0, fs)
+
+
+def test_one_euro_smooths_noise_and_follows_a_step():
+    rng = np.random.default_rng(3)
+    x = np.concatenate([np.zeros(60), np.ones(60)]) + rng.normal(0, 0.01, 120)
+    y = FL.one_euro(x, 30.0, min_cutoff=1.0, beta=5.0)
+    assert np.std(np.diff(y[10:55])) < 0.5 * np.std(np.diff(x[10:55]))
+    assert abs(y[-1] - 1.0) < 0.02
+
+
+# ------------------------------------------------------------------ bones
+
+def test_bone_length_projection_keeps_directions():
+    rng = np.random.default_rng(4)
+    T = 80
+    truth = walking_turn(T)
+    noisy = truth + rng.normal(0, 0.01, truth.shape)
+    L = B.bone_lengths(truth, JS.parents)
+    for fit in (B.enforce_lengths, B.fit_lengths):
+        out = fit(noisy, JS.parents, L)
+        std = B.length_std_mm(out, JS.parents)
+        assert np.nanmax(std) < 1e-6
+        # the fit stays close to its input
+        assert np.linalg.norm(out - noisy, axis=-1).mean() < 0.02
+    out = B.enforce_lengths(noisy, JS.parents, L)
+    for j, p in enumerate(JS.parents):
+        if p < 0:
+            continue
+        a = noisy[:, j] - noisy[:, p]
+        b = out[:, j] - out[:, p]
+        cos = (a * b).sum(-1) / np.linalg.norm(a, axis=-1) / np.linalg.norm(b, axis=-1)
+        assert cos.min() > 1 - 1e-9                # same direction
+    # the least-squares fit is closer to the truth than the root-outward one
+    e_ls = np.linalg.norm(B.fit_lengths(noisy, JS.parents, L) - truth, axis=-1).mean()
+    e_ro = np.linalg.norm(out - truth, axis=-1).mean()
+    assert e_ls < e_ro
+
+
+# ------------------------------------------------------------------ feet
+
+def _step(T=90):
+    """A foot that stands, steps 30 cm forward (frames 30-45) and stands again while the
+    body (a little crouched, so the leg reaches) moves half as far; noisy."""
+    rng = np.random.default_rng(5)
+    pos = np.repeat(BASE[None], T, axis=0).copy()
+    fl, al = JS.index["FootLeft"], JS.index["AnkleLeft"]
+    x = np.clip((np.arange(T) - 30) / 15, 0, 1)
+    lift = np.sin(np.pi * x) * 0.1
+    body = [j for j in range(len(JS)) if j not in (fl, al, JS.index["FootRight"],
+                                                   JS.index["AnkleRight"])]
+    pos[:, body, 1] -= 0.06
+    pos[:, body, 2] += 0.15 * x[:, None]
+    for j in (fl, al):
+        pos[:, j, 2] += 0.3 * x
+        pos[:, j, 1] += lift
+    truth = pos.copy()
+    pos[:, [fl, al]] += rng.normal(0, 0.004, (T, 2, 3))
+    return truth, pos
+
+
+def test_foot_lock_on_a_synthetic_step():
+    truth, pos = _step()
+    up = np.array([0, 1.0, 0])
+    contact, floor = FT.detect_contacts(pos, JS, 30.0, up)
+    assert contact[:25, 0].all() and contact[52:, 0].all()
+    assert not contact[34:42, 0].any()
+    L = B.bone_lengths(BASE[None], JS.parents)      # the uncrouched leg's lengths
+    out = FT.lock_feet(pos, JS, contact, up, floor, L)
+    before = FT.foot_slide_mm(pos, JS, contact, up)[:, 0]
+    after = FT.foot_slide_mm(out, JS, contact, up)[:, 0]
+    assert before[contact[:, 0]].mean() > 2.0
+    assert after[contact[:, 0]].max() < 1e-6      # held still
+    fl = JS.index["FootLeft"]
+    assert (out[:, fl, 1] >= floor - 1e-9).all()  # not below the floor
+    # thigh and shin get the given lengths where the IK moved the leg
+    k, a, h = JS.index["KneeLeft"], JS.index["AnkleLeft"], JS.index["HipLeft"]
+    c = contact[:, 0]
+    assert np.allclose(np.linalg.norm(out[c, k] - out[c, h], axis=-1), L[k], atol=1e-6)
+    assert np.allclose(np.linalg.norm(out[c, a] - out[c, k], axis=-1), L[a], atol=1e-6)
+    # the held foot stays near where it really was
+    assert np.abs(out[:20, fl] - truth[:20, fl]).max() < 0.02
+
+
+def test_floor_penetration_is_lifted():
+    pos = np.repeat(BASE[None], 10, axis=0).copy()
+    pos[5, JS.index["FootRight"], 1] = -0.05
+    out = FT.lock_feet(pos, JS, np.zeros((10, 2), bool), np.array([0, 1.0, 0]), 0.03)
+    assert out[:, JS.index["FootRight"], 1].min() >= 0.03 - 1e-9
+
+
+# ------------------------------------------------------------------ quality
+
+def test_quality_figures():
+    rng = np.random.default_rng(6)
+    T = 60
+    truth = walking_turn(T)
+    shaky = truth + rng.normal(0, 0.01, truth.shape)
+    q0 = Q.quality(truth, JS, 30.0)
+    q1 = Q.quality(shaky, JS, 30.0, disagreement_m=np.full((T, len(JS)), 0.02))
+    assert np.nanmean(q1["jitter_mps2"]) > 5 * np.nanmean(q0["jitter_mps2"])
+    assert np.nanmax(q0["bone_dev_mm"]) < 1e-6 < np.nanmean(q1["bone_dev_mm"])
+    s = Q.summarise(q1, JS)
+    assert s["disagreement_mm"]["mean"] == pytest.approx(20.0)
+    w = Q.worst_joints(q1, JS, 10, n=3)
+    assert len(w) == 3 and all(isinstance(x[0], str) for x in w)
