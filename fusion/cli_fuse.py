@@ -6,6 +6,8 @@ import os
 import sys
 import time
 
+import numpy as np
+
 from .errors import TakeError
 from .params import FusionParams, PRESETS
 
@@ -19,13 +21,34 @@ _NUMERIC = [(f, t) for f, t in (
     ("continuity_min_dot", float), ("continuity_max_frames", int), ("fallback_margin", float),
     ("front_max_turn_deg", float),
     ("registration_min_s1", float), ("registration_min_joints", int),
-    ("registration_iterations", int), ("registration_near_face_frames", int), ("registration_frame_max_rms_m", float), ("tie_eps", float))]
+    ("registration_iterations", int), ("registration_near_face_frames", int), ("registration_frame_max_rms_m", float), ("tie_eps", float),
+    # the robust method
+    ("robust_mirrored_weight", float), ("robust_inferred_weight", float),
+    ("robust_crossfade_frames", int), ("robust_scale_m", float), ("robust_reject_m", float),
+    ("gap_interp_frames", int), ("filter_order", int), ("filter_torso_hz", float),
+    ("filter_head_hz", float), ("filter_arms_hz", float), ("filter_legs_hz", float),
+    ("one_euro_min_cutoff", float), ("one_euro_beta", float), ("foot_speed_mps", float),
+    ("foot_height_m", float), ("foot_blend_frames", int), ("foot_lock_radius_m", float))]
+# the robust method's stages, each switchable: --no-<name>
+_ROBUST_SWITCHES = (
+    ("robust_resample", "interpolate each sensor to the output frame's time"),
+    ("robust_relabel", "swap mirrored (back-facing) skeletons' left and right back and use them"),
+    ("gap_fill", "fill every joint in every frame (interpolated / from the parent bone)"),
+    ("bone_lengths", "constant bone lengths over the take"),
+    ("foot_lock", "foot contacts held still on the floor"))
 
 
 def add_arguments(p):
     p.add_argument("path", help="take folder or take.json (or another format the readers know)")
     p.add_argument("-o", "--output", required=True, help="fused.csv to write")
-    p.add_argument("--method", choices=("paper", "average"), default="paper")
+    p.add_argument("--method", choices=("robust", "paper", "average"), default="robust",
+                   help="robust (default): weighted fusion of every view with temporal "
+                   "cleanup; paper: the paper's per-joint choice; average: naive mean")
+    p.add_argument("--filter", choices=("butterworth", "one_euro", "none"), default=None,
+                   help="robust method's temporal filter (default butterworth, zero phase)")
+    for name, what in _ROBUST_SWITCHES:
+        p.add_argument("--no-" + name.replace("robust_", "").replace("_", "-"), dest=name,
+                       action="store_false", default=None, help=f"robust: do not {what}")
     p.add_argument("--preset", choices=sorted(PRESETS), default=None,
                    help="start from a named parameter preset")
     d = FusionParams()
@@ -57,7 +80,10 @@ def params_from_args(args) -> FusionParams:
             kw[name] = v
     if args.registration:
         kw["registration"] = args.registration
-    for flag in ("mirror_check", "front_tracking", "unmirror_last_resort"):
+    if args.filter:
+        kw["filter"] = args.filter
+    for flag in ("mirror_check", "front_tracking", "unmirror_last_resort") + tuple(
+            n for n, _ in _ROBUST_SWITCHES):
         if getattr(args, flag) is not None:
             kw[flag] = getattr(args, flag)
     if args.sensors:
@@ -107,7 +133,7 @@ def run(args) -> int:
             json.dump(rep, f, indent=1)
         os.replace(tmp, args.report)
     n = result.n_frames
-    cov = float((result.source >= 0).mean()) if n else 0.0
+    cov = float(np.isfinite(result.positions).all(axis=-1).mean()) if n else 0.0
     print(f"fused {n} frames x {len(result.joint_set)} joints from "
           f"{len(result.sensor_names)} sensors ({params.method}); coverage {100 * cov:.1f} % "
           f"-> {args.output}", file=sys.stderr)

@@ -30,7 +30,7 @@ class Override:
 
 @dataclass(frozen=True)
 class FusionParams:
-    method: str = "paper"
+    method: str = "robust"               # "robust", "paper" or "average"
     # D, temporal smoothness (spec 2)
     sigma: float = 1.2
     rho: float = 2.0

@@ -138,9 +138,36 @@ def _apply(W, P):
     return out
 
 
+def _relabel_cameras(ev: Evidence):
+    """The robust method's first stage: per camera, in its own space (no registration
+    needed), the frames whose skeleton is mirrored (a back-facing fit) found from
+    label-independent cues (robust.orientation) and swapped back, with every per-joint
+    array. Registration then pairs correctly labelled skeletons. Returns (evidence, (C, T)
+    bool)."""
+    import copy
+    from .robust.orientation import orientation, relabel
+    C, T, J = ev.positions.shape[:3]
+    flags = np.zeros((C, T), bool)
+    valid = np.isfinite(ev.positions).all(axis=-1)
+    for c in range(C):
+        if valid[c].any():
+            o = orientation(ev.positions[c:c + 1], valid[c:c + 1], ev.joint_set, fps=ev.fps)
+            flags[c] = o["mirrored"][0]
+    if not flags.any():
+        return ev, flags
+    out = copy.copy(ev)
+    mi = ev.joint_set.mirror
+    out.positions, out.states, out.surface_z, out.moments = relabel(
+        ev.positions, flags, mi, ev.states, ev.surface_z, ev.moments)
+    return out, flags
+
+
 def compute(ev: Evidence, params: FusionParams) -> FusionResult:
     full_ev = ev
     ev = _subset(ev, params)
+    pre_mirrored = None
+    if params.method == "robust" and params.robust_relabel:
+        ev, pre_mirrored = _relabel_cameras(ev)
     js = ev.joint_set
     C, T, J = ev.positions.shape[:3]
     P = ev.positions
@@ -296,7 +323,8 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
             Pw = resample(Pw, ev.sample_us, ev.timestamps_us, ev.fps)
         rob = RB_.run(Pw, use, ev.states, terms, js, ev.fps, params, view=geo["view"],
                       found=(found & geo["avail"]) if gate else None,
-                      registration_mm=_sensor_residuals(residuals, names))
+                      registration_mm=_sensor_residuals(residuals, names),
+                      pre_mirrored=pre_mirrored)
         positions, source = rob["positions"], rob["source"]
         warnings += rob["warnings"]
         unmirrored = rob["mirrored"]

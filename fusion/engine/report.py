@@ -52,6 +52,14 @@ def build_report(result) -> dict:
         warnings=list(result.warnings),
         params=result.params.as_dict(),
     )
+    from ..result import SOURCE_BLEND, SOURCE_FILLED, SOURCE_NONE
+    src = result.source
+    rep["provenance"] = dict(
+        single_sensor=int((src >= 0).sum()), blend=int((src == SOURCE_BLEND).sum()),
+        filled=int((src == SOURCE_FILLED).sum()), none=int((src == SOURCE_NONE).sum()))
+    if getattr(result, "quality_summary", None) is not None:
+        # the robust method's figures without ground truth (fusion.cleanup.quality)
+        rep["quality"] = result.quality_summary
     if result.world_from_camera_t is not None and T:
         from .registration import rotation_angle_deg
         Wt, W = result.world_from_camera_t, result.world_from_camera

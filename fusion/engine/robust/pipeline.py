@@ -56,10 +56,13 @@ def smooth(pos, js, fps, params):
 
 
 def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
-        registration_mm=None) -> dict:
+        registration_mm=None, pre_mirrored=None) -> dict:
     """Pw (C, T, J, 3) registered world positions as labelled; valid (C, T, J); states
     (C, T, J); terms dict of (C, T, J) "R", "O", "D", "F" (NaN: no data); view (C, T, 3);
-    found (C, T) faces found; registration_mm (C,) per-sensor registration residual.
+    found (C, T) faces found; registration_mm (C,) per-sensor registration residual;
+    pre_mirrored (C, T) the sensor-frames already swapped back in camera space (before
+    registration, see core._relabel_cameras): this stage then only catches what that missed,
+    with the registered sensors' consensus, and the weights treat both alike.
 
     Returns dict: positions (T, J, 3) (no NaN unless no sensor ever saw anything), source
     (T, J) int (SOURCE_FILLED where filled), filled (T, J), mirrored (C, T), front (T, 3),
@@ -84,6 +87,9 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
         mi = js.mirror
         Pw, valid, states = relabel(Pw, mirrored, mi, valid, states)
         terms = {k: relabel(np.asarray(terms[k]), mirrored, mi) for k in ("R", "O", "D", "F")}
+    if pre_mirrored is not None:
+        # swapped in camera space and again here: back to as recorded, i.e. not mirrored
+        mirrored = mirrored ^ pre_mirrored
     w = sensor_weights(terms["R"], terms["O"], terms["D"], terms["F"], mirrored=mirrored,
                        registration_mm=registration_mm,
                        inferred_weight=params.robust_inferred_weight,
