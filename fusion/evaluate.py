@@ -312,6 +312,32 @@ def _fused_arrays(fused, js):
     return np.asarray(ts), np.asarray(pos, np.float64), None
 
 
+def fused_quality(fused, pos, js, fps) -> dict:
+    """The quality figures that need no ground truth (fusion.cleanup.quality): the fusion's
+    own summary where ``fused`` is a robust FusionResult; otherwise what the positions alone
+    tell (jitter, bone-length variation, foot skate over detected contacts; no inter-sensor
+    disagreement without the sensors)."""
+    summ = getattr(fused, "quality_summary", None)
+    if summ is not None:
+        return summ
+    from .cleanup import feet as FT
+    from .cleanup.quality import quality, summarise
+    from .engine.robust.orientation import estimate_up
+    pos = np.asarray(pos, np.float64)
+    ok = np.isfinite(pos).all(axis=(1, 2))
+    if ok.sum() < 3:
+        return {}
+    p = pos[ok]
+    up = estimate_up(p[None], np.isfinite(p).all(-1)[None], js)
+    contact, _ = FT.detect_contacts(p, js, fps, up)
+    q = quality(p, js, fps, disagreement_m=np.full(p.shape[:2], np.nan), contact=contact,
+                up=up)
+    out = summarise(q, js, contact=contact)
+    out.pop("disagreement_per_joint_mm", None)
+    out["disagreement_mm"] = None
+    return out
+
+
 def evaluate_take(fused, take_dir, *, sensors: bool = True) -> dict:
     """Report for a fused result (fused.csv path, FusionResult or (timestamps_us,
     positions (T, J, 3))) against the ground truth of the simulated take ``take_dir``."""
@@ -324,7 +350,8 @@ def evaluate_take(fused, take_dir, *, sensors: bool = True) -> dict:
     if fps is None:
         fps = float(np.median(1e6 / np.diff(ts))) if len(ts) > 1 else 30.0
     report = dict(joint_set=js.name, ground_truth=gt.folder,
-                  fused=evaluate_positions(pos, gt.at(ts), js, fps))
+                  fused=evaluate_positions(pos, gt.at(ts), js, fps),
+                  quality=fused_quality(fused, pos, js, fps))
     take_dir = os.path.dirname(gt.folder)
     if sensors and not os.path.isfile(os.path.join(take_dir, "take.json")):
         report["sensors_skipped"] = f"no take.json beside {gt.folder}"
@@ -413,6 +440,15 @@ def format_report(rep: dict) -> str:
         if np.isfinite(fb) and np.isfinite(b) and b > 0:
             out.append(f"  on {best}'s own joint-frames only: fused {fb:.1f} vs {b:.1f} mm "
                        f"({(fb - b) / b * 100:+.0f} %)")
+    q = rep.get("quality") or {}
+    if q:
+        g = lambda k, s="mean": (q.get(k) or {}).get(s)       # noqa: E731
+        bs = [v for v in (q.get("bone_std_mm") or {}).values() if v is not None]
+        out.append("quality without ground truth: disagreement "
+                   f"{_fmt(g('disagreement_mm'))} mm, jitter {_fmt(g('jitter_mps2'))} m/s^2, "
+                   f"bone length std max {_fmt(max(bs) if bs else None)} mm, foot skate in "
+                   f"contact {_fmt(q.get('skate_in_contact_mm_per_frame'))} mm/frame, "
+                   f"filled {_fmt(q.get('filled_fraction'), True)}")
     if rep.get("sensors_skipped"):
         out.append(f"single sensors skipped: {rep['sensors_skipped']}")
     g = rep["fused"].get("groups_mm", {})

@@ -162,9 +162,11 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
         k = js.parents[a]
         h = js.parents[k]
         knees.append(hz(Pw[:, :, k] - 0.5 * (Pw[:, :, h] + Pw[:, :, a])))
-    # both legs together: label-independent
-    with np.errstate(invalid="ignore"):
-        fv = np.nanmean(np.stack(feet), axis=0) if J else None        # (C, T, 3)
+    # both legs together: label-independent (all-NaN slices, frames without legs, give NaN)
+    import warnings
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        fv = np.nanmean(np.stack(feet), axis=0)                   # (C, T, 3)
         kv = np.nanmean(np.stack(knees), axis=0)
         cues["feet"] = np.clip(np.nanmedian(np.einsum("ctk,tk->ct", fv, g), axis=0) / 0.04,
                                -1, 1)
