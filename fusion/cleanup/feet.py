@@ -86,13 +86,15 @@ def two_bone_ik(root, target, l1, l2, pole):
     return root + dn * a + side * h, end
 
 
-def _anchored(free, runs, radius):
+def _anchored(free, runs, radius, blend):
     """Lock targets (T, 3) for the contact runs: each run is split where the free foot
     drifts more than ``radius`` from the mean of its current piece (a foot that shuffles
-    or pivots gets a new anchor instead of being dragged back); NaN outside contacts."""
+    or pivots gets a new anchor instead of being dragged back), the move to a new anchor
+    spread over ``blend`` frames; NaN outside contacts."""
     T = free.shape[0]
     tgt = np.full((T, 3), np.nan)
     for a0, b0 in runs:
+        pieces = []
         start = a0
         acc = free[a0].copy()
         n = 1
@@ -101,10 +103,33 @@ def _anchored(free, runs, radius):
                 acc += free[t]
                 n += 1
                 continue
-            tgt[start:t] = acc / n
+            pieces.append((start, t, acc / n))
             if t < b0:
                 start, acc, n = t, free[t].copy(), 1
+        for k, (s0, s1, m) in enumerate(pieces):
+            tgt[s0:s1] = m
+            if k > 0:
+                prev = pieces[k - 1][2]
+                for i in range(min(blend, s1 - s0)):
+                    w = (i + 1.0) / (blend + 1.0)
+                    tgt[s0 + i] = prev * (1 - w) + m * w
     return tgt
+
+
+def _fade(delta, inside, frames):
+    """The offset outside the contacts: the nearest contact frame's, fading linearly to 0
+    over ``frames`` frames (so the foot eases into and out of its hold)."""
+    T = inside.shape[0]
+    if frames <= 0 or not inside.any():
+        return np.where(inside[:, None], delta, 0.0)
+    idx = np.arange(T)
+    big = 10 * (T + frames + 1)
+    last = np.maximum.accumulate(np.where(inside, idx, -big))
+    nxt = np.minimum.accumulate(np.where(inside, idx, big)[::-1])[::-1]
+    dl, dn = idx - last, nxt - idx
+    near = np.clip(np.where(dl <= dn, last, nxt), 0, T - 1)
+    w = np.clip(1.0 - np.minimum(dl, dn) / (frames + 1.0), 0.0, 1.0)
+    return np.where(inside[:, None], delta, w[:, None] * delta[near])
 
 
 def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: int = 3,
@@ -119,27 +144,13 @@ def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: in
         return pos
     for s, (h, k, a, f) in enumerate(_legs(js)):
         runs = _runs(contact[:, s])
-        tgt = _anchored(pos[:, f], runs, radius_m)
+        tgt = _anchored(pos[:, f], runs, radius_m, blend_frames)
         inside = np.isfinite(tgt).all(axis=1)
         hgt = tgt @ up
         low = inside & (hgt < floor)
         tgt[low] += (floor - hgt[low])[:, None] * up
         delta = np.where(inside[:, None], tgt - pos[:, f], 0.0)
-        if blend_frames > 0 and inside.any():
-            # fade in and out (and across a renewed anchor): a centred ramp of the offset
-            # outside the contacts, the offset held exactly inside them
-            k2 = 2 * blend_frames + 1
-            ker = 1.0 - np.abs(np.arange(-blend_frames, blend_frames + 1)) / (blend_frames + 1.0)
-            num = np.stack([np.convolve(delta[:, i], ker, mode="same") for i in range(3)], 1)
-            den = np.convolve(inside.astype(float), ker, mode="same")
-            with np.errstate(invalid="ignore", divide="ignore"):
-                soft = np.where((den > 0)[:, None], num / np.maximum(den, 1e-9)[:, None], 0.0)
-            # the weight of the fade outside a contact falls with the distance to it
-            near = np.convolve(inside.astype(float), np.ones(k2), mode="same") > 0
-            dist_w = np.clip(np.convolve(inside.astype(float), ker, mode="same") / ker.sum()
-                             * 2, 0, 1)
-            delta = np.where(inside[:, None], delta,
-                             np.where(near[:, None], soft * dist_w[:, None], 0.0))
+        delta = _fade(delta, inside, blend_frames)
         foot = pos[:, f] + delta
         ankle = pos[:, a] + delta
         # no penetration: feet and ankles not below the floor (the foot is moved rigidly:

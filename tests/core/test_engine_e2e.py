@@ -32,7 +32,8 @@ def _simulate(path, motion, frames, **kw):
 def walk(tmp_path_factory):
     d = tmp_path_factory.mktemp("walk360")
     take = _simulate(d, "walk360", 90)
-    return d, take, fuse(take)
+    # this file tests the paper's method (the robust default has its own tests)
+    return d, take, fuse(take, FusionParams(method="paper"))
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +43,7 @@ def boxing(tmp_path_factory):
     # second sensor is registered (in shorter takes only the front sensor is ever faced, and
     # the paper method is exactly that sensor)
     take = _simulate(d, "boxing", 120)
-    return d, take, fuse(take)
+    return d, take, fuse(take, FusionParams(method="paper"))
 
 
 def _truth(d, js):
@@ -252,7 +253,8 @@ def test_fused_csv_round_trip_via_cli(walk, tmp_path):
     out = tmp_path / "fused.csv"
     rep = tmp_path / "report.json"
     p = subprocess.run([sys.executable, "-m", "fusion", "fuse", str(d), "-o", str(out),
-                        "--report", str(rep), "--sigma", "1.2", "--rho", "2.0"],
+                        "--report", str(rep), "--sigma", "1.2", "--rho", "2.0",
+                        "--method", "paper"],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert "%" in p.stderr                              # the progress bar
@@ -302,7 +304,7 @@ def plain(tmp_path_factory):
 
 
 def test_take_without_colour(plain):
-    res = fuse(plain[0])
+    res = fuse(plain[0], FusionParams(method="paper"))
     assert any("no colour" in w for w in res.warnings)
     have = np.isfinite(res.terms["R"]).any(axis=2)
     assert (res.face_reason[have] == REASONS.index("no_color")).all()
@@ -310,7 +312,7 @@ def test_take_without_colour(plain):
 
 
 def test_take_without_depth(plain):
-    res = fuse(plain[1])
+    res = fuse(plain[1], FusionParams(method="paper"))
     assert any("no depth" in w for w in res.warnings)
     O = res.terms["O"]
     assert np.nanmin(O) == 1.0                         # nothing can be occluded

@@ -25,9 +25,13 @@ def _stream(F, seed=0, nan=False, shift=0.0):
 def test_tiny_takes(F, nan):
     take = Take("x", js, 30.0, [Camera("a", _stream(F, 1, nan), K),
                                 Camera("b", _stream(F, 1, nan, 0.01), K)])
-    res = fuse(take)
+    res = fuse(take, FusionParams(method="paper"))
     assert res.positions.shape == (take.timeline.n_frames, 20, 3)
     assert any("no colour" in w for w in res.warnings) or F == 0
+    rob = fuse(take)                                    # the robust default copes too
+    assert rob.positions.shape == res.positions.shape
+    if not nan and F:
+        assert np.isfinite(rob.positions).all()
     rep = build_report(res)
     assert rep["frames"] == take.timeline.n_frames
     if nan:
