@@ -21,9 +21,9 @@ Figures (all in mm except jitter in m/s^2):
 - jitter: mean |acceleration| in excess of the truth's over the same joint-frames (as
   score_fused.py); "jit/paper" its ratio to paper's;
 - bone: the largest per-bone standard deviation of the length over the take;
-- slide: mean over the truth's foot contacts (Foot joint within 3 cm of its lowest height
-  and slower than 0.15 m/s for >= 5 frames) of the fused Foot joint's largest horizontal
-  distance from where it was when the contact started;
+- slide: mean over the truth's planted feet (Foot joint within 3 cm of its lowest height
+  and slower than 0.05 m/s for >= 5 frames) of the fused Foot joint's largest horizontal
+  distance from where it was when the truth's foot was planted;
 - coverage: share of the truth's joint-frames with a fused value.
 """
 from __future__ import annotations
@@ -121,6 +121,11 @@ def excess_jitter(pred, truth, fps):
                  * fps * fps)
 
 
+# a truly planted foot: the truth's Foot joint slower than this (a shuffling boxer's feet,
+# 0.1-0.2 m/s on the floor, are not planted, and the truth itself drifts there)
+PLANTED_MPS = 0.05
+
+
 def foot_slide_mm(pred, truth, js, fps, up=np.array([0.0, 1.0, 0.0])):
     """See the module docstring; NaN where the truth has no contact."""
     out = []
@@ -131,7 +136,7 @@ def foot_slide_mm(pred, truth, js, fps, up=np.array([0.0, 1.0, 0.0])):
             continue
         v = np.full(len(h), np.inf)
         v[1:-1] = np.linalg.norm(truth[2:, f] - truth[:-2, f], axis=-1) * fps / 2
-        c = (h < np.nanmin(h) + 0.03) & (v < 0.15) & np.isfinite(pred[:, f]).all(-1)
+        c = (h < np.nanmin(h) + 0.03) & (v < PLANTED_MPS) & np.isfinite(pred[:, f]).all(-1)
         m = np.concatenate([[False], c, [False]]).astype(np.int8)
         d = np.diff(m)
         for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
