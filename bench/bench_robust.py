@@ -292,11 +292,7 @@ def run_speed(tmp, quick):
     out = {}
     d = tmp / "speed"
     n = 60 if quick else 150
-    simulate(builtin="walk360", out_dir=str(d), sensors=4, seed=5, frames=n, force=True) \
-        if "out_dir" in simulate.__code__.co_varnames else subprocess.run(
-            [sys.executable, "-m", "fusion", "simulate", "--builtin", "walk360", "-o", str(d),
-             "--sensors", "4", "--seed", "5", "--frames", str(n), "--quiet", "--force"],
-            check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+    simulate(str(d), "walk360", sensors=4, seed=5, frames=n, force=True)
     floor = decode_floor(load_take(d))
     out["decode_only_s"] = floor
     for m in ("robust", "paper"):
@@ -356,6 +352,7 @@ def summary(rows, sm):
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
+    ap.add_argument("--only-speed", action="store_true")
     ap.add_argument("--split", default="all", choices=("tuning", "heldout", "all"))
     ap.add_argument("--quick", action="store_true", help="fewer takes, a shorter long take")
     ap.add_argument("--no-speed", action="store_true")
@@ -364,8 +361,8 @@ def main(argv=None):
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="bench_robust_"))
     try:
         log(HEAD)
-        rows = run_sim(args.split, tmp)
-        sm = run_second_model(tmp) if args.split != "tuning" else []
+        rows = [] if args.only_speed else run_sim(args.split, tmp)
+        sm = run_second_model(tmp) if args.split != "tuning" and not args.only_speed else []
         speed = {} if args.no_speed else run_speed(tmp, args.quick)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -82,7 +82,7 @@ def length_std_mm(pos, parents) -> np.ndarray:
     return out
 
 
-def fit_lengths(pos, parents, lengths, iterations: int = 8) -> np.ndarray:
+def fit_lengths(pos, parents, lengths, iterations: int = 4) -> np.ndarray:
     """pos (T, J, 3) -> positions with every bone exactly lengths[j] long, close to pos in
     the least-squares sense (see the module docstring)."""
     pos = np.asarray(pos, np.float64)

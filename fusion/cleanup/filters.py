@@ -55,7 +55,18 @@ def _sosfilt(sos, x):
     return y
 
 
-def filtfilt(x, cutoff_hz, fs_hz: float, order: int = 2, pad: "int | None" = None):
+def sos_gain2(sos, freqs_hz, fs_hz) -> np.ndarray:
+    """|H(e^jw)|^2 of the sections at the given frequencies: the forward-backward filter's
+    (real, non-negative, zero-phase) frequency response."""
+    z1 = np.exp(-2j * np.pi * np.asarray(freqs_hz, np.float64) / fs_hz)
+    h = np.ones_like(z1)
+    for b0, b1, b2, _, a1, a2 in sos:
+        h = h * (b0 + b1 * z1 + b2 * z1 * z1) / (1 + a1 * z1 + a2 * z1 * z1)
+    return np.abs(h) ** 2
+
+
+def filtfilt(x, cutoff_hz, fs_hz: float, order: int = 2, pad: "int | None" = None,
+             method: str = "fft"):
     """Zero-phase low-pass of x (T, ...) along axis 0.
 
     cutoff_hz: a number, or an array broadcastable to x.shape[1:] (per-channel cutoffs; a
@@ -95,8 +106,28 @@ def filtfilt(x, cutoff_hz, fs_hz: float, order: int = 2, pad: "int | None" = Non
         head = 2 * Y[0] - Y[pad:0:-1]
         tail = 2 * Y[-1] - Y[-2:-pad - 2:-1]
         Y = np.concatenate([head, Y, tail])
-    Y = _sosfilt(sos, Y)
-    Y = _sosfilt(sos, Y[::-1])[::-1]
+    if method == "iir":
+        # the reference: the recursion run forwards, then backwards (a Python loop over the
+        # frames; the FFT path below gives the same response at a fraction of the time)
+        Y = _sosfilt(sos, Y)
+        Y = _sosfilt(sos, Y[::-1])[::-1]
+    else:
+        # The forward-backward filter's response is |H|^2, real: applied in the frequency
+        # domain it is exactly zero phase. The padded signal is made periodic by its own
+        # odd reflection plus a linear detrend, so the wrap-around of the circular
+        # convolution lands in the padding, which is cut off.
+        n = Y.shape[0]
+        ramp = np.linspace(0.0, 1.0, n)[:, None]
+        trend = Y[0] + (Y[-1] - Y[0]) * ramp
+        R = Y - trend
+        nfft = 1 << int(np.ceil(np.log2(2 * n)))
+        F = np.fft.rfft(R, nfft, axis=0)
+        f = np.fft.rfftfreq(nfft, 1.0 / fs_hz)
+        for fc_, cs in uniq.items():
+            g = sos_gain2(butterworth_sos(fc_, fs_hz, order), f, fs_hz)
+            sel = [pos[c] for c in cs]
+            F[:, sel] *= g[:, None]
+        Y = np.fft.irfft(F, nfft, axis=0)[:n] + trend
     if pad > 0:
         Y = Y[pad:-pad]
     out[:, cols] = Y

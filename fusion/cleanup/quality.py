@@ -8,7 +8,7 @@
 - ``skate_mm`` (T, J): horizontal travel of a Foot joint since the previous frame while in
   contact (0 elsewhere);
 - ``registration_mm`` (C,): each sensor's registration residual, and ``sensor_offset_mm``
-  (C, T): the median distance of its joints from the fused ones in each frame;
+  (C, T): the mean distance of its joints from the fused ones in each frame;
 - ``filled`` (T, J): the value was filled, not measured.
 
 ``summarise`` turns them into JSON-ready take-level figures; ``worst_joints`` lists the
@@ -71,7 +71,11 @@ def quality(pos, js, fps: float, *, disagreement_m=None, contact=None, up=None,
     q["filled"] = (np.zeros((T, J), bool) if filled is None else np.asarray(filled, bool))
     if sensor_positions is not None:
         d = np.linalg.norm(np.asarray(sensor_positions) - pos[None], axis=-1) * 1000
-        q["sensor_offset_mm"] = _nanmedian(d, -1)
+        # the mean over the joints (nanmedian is slow on take-long arrays)
+        ok = np.isfinite(d)
+        n = ok.sum(-1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            q["sensor_offset_mm"] = np.where(n > 0, np.where(ok, d, 0).sum(-1) / n, np.nan)
     if registration_mm is not None:
         q["registration_mm"] = np.asarray(registration_mm, np.float64)
     return q

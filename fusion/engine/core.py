@@ -138,6 +138,18 @@ def _apply(W, P):
     return out
 
 
+def _robust_cache(ev) -> dict:
+    """A dict kept on the evidence for the robust method's position-only results."""
+    c = getattr(ev, "_robust_cache", None)
+    if c is None:
+        c = {}
+        try:
+            ev._robust_cache = c
+        except AttributeError:
+            return {}
+    return c
+
+
 def _relabel_cameras(ev: Evidence):
     """The robust method's first stage: per camera, in its own space (no registration
     needed), the frames whose skeleton is mirrored (a back-facing fit) found from
@@ -147,12 +159,19 @@ def _relabel_cameras(ev: Evidence):
     import copy
     from .robust.orientation import orientation, relabel
     C, T, J = ev.positions.shape[:3]
-    flags = np.zeros((C, T), bool)
-    valid = np.isfinite(ev.positions).all(axis=-1)
-    for c in range(C):
-        if valid[c].any():
-            o = orientation(ev.positions[c:c + 1], valid[c:c + 1], ev.joint_set, fps=ev.fps)
-            flags[c] = o["mirrored"][0]
+    # depends on the positions alone: cached on the evidence, so a re-fuse skips it
+    cache = getattr(ev, "_camera_mirrored", None)
+    if cache is not None and cache.shape == (C, T):
+        flags = cache
+    else:
+        flags = np.zeros((C, T), bool)
+        valid = np.isfinite(ev.positions).all(axis=-1)
+        for c in range(C):
+            if valid[c].any():
+                o = orientation(ev.positions[c:c + 1], valid[c:c + 1], ev.joint_set,
+                                fps=ev.fps)
+                flags[c] = o["mirrored"][0]
+        ev._camera_mirrored = flags
     if not flags.any():
         return ev, flags
     out = copy.copy(ev)
@@ -324,7 +343,7 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
         rob = RB_.run(Pw, use, ev.states, terms, js, ev.fps, params, view=geo["view"],
                       found=(found & geo["avail"]) if gate else None,
                       registration_mm=_sensor_residuals(residuals, names),
-                      pre_mirrored=pre_mirrored)
+                      pre_mirrored=pre_mirrored, cache=_robust_cache(full_ev))
         positions, source = rob["positions"], rob["source"]
         warnings += rob["warnings"]
         unmirrored = rob["mirrored"]

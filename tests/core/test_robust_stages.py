@@ -316,3 +316,12 @@ def test_quality_figures():
     assert s["disagreement_mm"]["mean"] == pytest.approx(20.0)
     w = Q.worst_joints(q1, JS, 10, n=3)
     assert len(w) == 3 and all(isinstance(x[0], str) for x in w)
+
+
+def test_filtfilt_fft_equals_the_forward_backward_recursion():
+    rng = np.random.default_rng(8)
+    x = np.cumsum(rng.normal(0, 0.01, (300, 4)), axis=0) + np.linspace(0, 2, 300)[:, None]
+    a = FL.filtfilt(x, [3.0, 4.0, 6.0, 10.0], 30.0, method="fft")
+    b = FL.filtfilt(x, [3.0, 4.0, 6.0, 10.0], 30.0, method="iir")
+    assert np.abs(a - b)[20:-20].max() < 1e-4
+    assert np.abs(a - b).max() < 2e-3

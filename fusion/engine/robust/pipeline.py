@@ -56,13 +56,15 @@ def smooth(pos, js, fps, params):
 
 
 def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
-        registration_mm=None, pre_mirrored=None) -> dict:
+        registration_mm=None, pre_mirrored=None, cache=None) -> dict:
     """Pw (C, T, J, 3) registered world positions as labelled; valid (C, T, J); states
     (C, T, J); terms dict of (C, T, J) "R", "O", "D", "F" (NaN: no data); view (C, T, 3);
     found (C, T) faces found; registration_mm (C,) per-sensor registration residual;
     pre_mirrored (C, T) the sensor-frames already swapped back in camera space (before
     registration, see core._relabel_cameras): this stage then only catches what that missed,
-    with the registered sensors' consensus, and the weights treat both alike.
+    with the registered sensors' consensus, and the weights treat both alike; cache: a dict
+    kept with the evidence, where the orientation of the same world positions is reused (a
+    re-fuse that changes only the weights or the cleanup does not redo it).
 
     Returns dict: positions (T, J, 3) (no NaN unless no sensor ever saw anything), source
     (T, J) int (SOURCE_FILLED where filled), filled (T, J), mirrored (C, T), front (T, 3),
@@ -75,7 +77,19 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
     mirrored = np.zeros((C, T), bool)
     ori = None
     if params.robust_relabel and C and T:
-        ori = orientation(Pw, valid, js, view=view, found=found, fps=fps)
+        key = None
+        if cache is not None:
+            import hashlib
+            h = hashlib.blake2b(digest_size=16)
+            for a in (Pw, valid, found):
+                h.update(b"-" if a is None else np.ascontiguousarray(a).tobytes())
+            key = h.hexdigest()
+        if key is not None and cache.get("orientation_key") == key:
+            ori = cache["orientation"]
+        else:
+            ori = orientation(Pw, valid, js, view=view, found=found, fps=fps)
+            if key is not None:
+                cache["orientation_key"], cache["orientation"] = key, ori
         mirrored = ori["mirrored"]
         weak = [s for s in ori["segments"] if s["confidence"] < 0.2]
         if weak:

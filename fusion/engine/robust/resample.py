@@ -27,25 +27,19 @@ def resample(P, sample_us, out_us, fps: float, max_gap: float = 1.6):
         ok = np.isfinite(s) & (s >= 0)
         if ok.sum() < 2:
             continue
-        # each camera frame once, in time order
+        # each camera frame once, in time order; all joints share the frame times, so the
+        # interpolation runs on the whole skeleton at once, and a joint missing in either
+        # neighbouring frame (NaN) keeps its nearest frame's value
         ts, first = np.unique(s[ok], return_index=True)
-        slots = np.flatnonzero(ok)[first]
-        Pc = P[c, slots]                                           # (N, J, 3)
-        fin = np.isfinite(Pc).all(axis=-1)                         # (N, J)
-        for j in range(J):
-            m = fin[:, j]
-            if m.sum() < 2:
-                continue
-            t = ts[m]
-            p = Pc[m, j]
-            k = np.searchsorted(t, tq, side="right")               # t[k-1] <= tq < t[k]
-            inside = (k > 0) & (k < t.size)
-            kk = np.clip(k, 1, t.size - 1)
-            t0, t1 = t[kk - 1], t[kk]
-            use = inside & (t1 - t0 <= max_gap * period) & np.isfinite(P[c, :, j]).all(-1)
-            if not use.any():
-                continue
-            w = ((tq - t0) / np.maximum(t1 - t0, 1.0))[:, None]
-            v = p[kk - 1] * (1 - w) + p[kk] * w
-            out[c, use, j] = v[use]
+        if ts.size < 2:
+            continue
+        Pc = P[c, np.flatnonzero(ok)[first]]                        # (N, J, 3)
+        k = np.searchsorted(ts, tq, side="right")                   # ts[k-1] <= tq < ts[k]
+        kk = np.clip(k, 1, ts.size - 1)
+        t0, t1 = ts[kk - 1], ts[kk]
+        use = (k > 0) & (k < ts.size) & (t1 - t0 <= max_gap * period)
+        w = ((tq - t0) / np.maximum(t1 - t0, 1.0))[:, None, None]
+        v = Pc[kk - 1] * (1 - w) + Pc[kk] * w                       # (T, J, 3)
+        good = use[:, None] & np.isfinite(v).all(-1) & np.isfinite(P[c]).all(-1)
+        out[c][good] = v[good]
     return out

@@ -20,6 +20,11 @@ import numpy as np
 from ...result import SOURCE_BLEND, SOURCE_NONE
 
 
+def _norm(v):
+    # |v| over the last axis; einsum avoids linalg.norm's temporaries on take-long arrays
+    return np.sqrt(np.einsum("...k,...k->...", v, v))
+
+
 def sensor_weights(R, O, D, F, *, mirrored=None, registration_mm=None,
                    inferred_weight: float = 0.2, not_tracked_weight: float = 0.02,
                    occluded_weight: float = 0.3, mirrored_weight: float = 0.5,
@@ -69,7 +74,7 @@ def crossfade(w: np.ndarray, frames: int) -> np.ndarray:
 
 
 def robust_average(P, w, *, scale_m: float = 0.05, reject_m: float = 0.15,
-                   iterations: int = 3, single_share: float = 0.999):
+                   iterations: int = 2, single_share: float = 0.999):
     """Robust weighted average of C sensors' positions.
 
     P (C, T, J, 3) world positions (NaN: none); w (C, T, J) weights (0: unused). Returns
@@ -88,10 +93,10 @@ def robust_average(P, w, *, scale_m: float = 0.05, reject_m: float = 0.15,
     if C > 1:
         cost = np.zeros((C, T, J))
         for a in range(C):
-            for b in range(C):
-                if a != b:
-                    d = np.linalg.norm(P0[a] - P0[b], axis=-1)
-                    cost[a] += w[b] * np.minimum(d, 2 * reject_m)
+            for b in range(a + 1, C):
+                d = np.minimum(_norm(P0[a] - P0[b]), 2 * reject_m)
+                cost[a] += w[b] * d
+                cost[b] += w[a] * d
         cost = np.where(have, cost, np.inf)
         med = np.argmin(cost, axis=0)
         centre = np.take_along_axis(P0, med[None, :, :, None], axis=0)[0]
@@ -99,7 +104,7 @@ def robust_average(P, w, *, scale_m: float = 0.05, reject_m: float = 0.15,
         centre = P0[0]
     eff = w.copy()
     for _ in range(max(1, iterations)):
-        r = np.linalg.norm(P0 - centre[None], axis=-1)
+        r = _norm(P0 - centre[None])
         k = 1.0 / (1.0 + (r / scale_m) ** 2)
         eff = w * k
         # a sensor far from the consensus is rejected for that joint when some other sensor
