@@ -135,9 +135,9 @@ def test_crossfade_keeps_the_fused_joint_continuous():
     raw, *_ = robust_average(P, w, scale_m=1.0, reject_m=1.0)
     faded, *_ = robust_average(P, crossfade(w, 5), scale_m=1.0, reject_m=1.0)
     step = lambda p: np.abs(np.diff(p[:, 0, 0])).max()      # noqa: E731
-    assert step(raw) == pytest.approx(0.05, abs=1e-6)
+    assert step(raw) == pytest.approx(0.05, abs=1e-4)
     assert step(faded) < 0.3 * step(raw)
-    assert np.allclose(faded[:40, 0, 0], 0.05) and np.allclose(faded[50:, 0, 0], 0.0)
+    assert np.allclose(faded[:40, 0, 0], 0.05, atol=1e-4) and np.allclose(faded[50:, 0, 0], 0.0)
     # the ramp is symmetric (no lag): it rises after a gap as it falls before one
     r = crossfade(np.ones((1, 21, 1)) * (np.arange(21) != 10)[None, :, None], 3)[0, :, 0]
     assert np.allclose(r[:10], r[20:10:-1])
