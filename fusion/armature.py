@@ -575,22 +575,5 @@ def bone_heads(b: ArmatureBake) -> np.ndarray:
     return forward_kinematics(b.rig, b.quaternions, b.locations)[..., :3, 3]
 
 
-# ----------------------------------------------------------------------------------------
-# provenance helpers for the panel / timeline
-
-def source_switches(source: np.ndarray) -> list:
-    """Frames where the per-frame majority source sensor changes: [(frame, sensor index)].
-
-    ``source`` (T, J) int with negative codes for blend/none; frame 0 is always listed.
-    """
-    src = np.asarray(source)
-    if src.size == 0:
-        return []
-    T = src.shape[0]
-    K = int(max(src.max(), -2)) + 3           # codes -2.. max shifted to 0..
-    counts = np.zeros((T, K), np.int64)
-    rows = np.repeat(np.arange(T), src.shape[1])
-    np.add.at(counts, (rows, src.reshape(-1) + 2), 1)
-    major = np.argmax(counts, axis=1) - 2
-    change = np.nonzero(np.diff(major) != 0)[0] + 1
-    return [(0, int(major[0]))] + [(int(t), int(major[t])) for t in change]
+# the timeline markers' source switches live with the selection; the operators read them here
+from .engine.select import source_switches  # noqa: E402,F401

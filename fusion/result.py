@@ -13,6 +13,14 @@ SOURCE_NONE = -1    # no sensor saw the joint usably
 SOURCE_BLEND = -2   # several sensors combined
 
 
+def source_label(code: int, sensor_names) -> str:
+    """The name of a source code: the sensor's name, "blend" or "none"."""
+    code = int(code)
+    if code >= 0:
+        return str(sensor_names[code])
+    return "blend" if code == SOURCE_BLEND else "none"
+
+
 @dataclass
 class FusionResult:
     joint_set: JointSet
@@ -29,12 +37,13 @@ class FusionResult:
     warnings: list = field(default_factory=list)
     evidence: Optional[Any] = field(default=None, repr=False)  # cache for refuse()
     fps: float = 30.0
-    # Added by the fusion engine: (C, T, 4, 4) per-frame camera-to-world when
-    # params.registration == 'frame' (None: world_from_camera holds for every frame).
+    # (C, T, 4, 4) per-frame camera-to-world when params.registration == 'frame'
+    # (None: world_from_camera holds for every frame)
     world_from_camera_t: Optional[np.ndarray] = field(default=None, repr=False)
     front: Optional[np.ndarray] = field(default=None, repr=False)   # (T, 3) actor's front
     # (C, T) bool: the sensor's skeleton was used with left/right swapped back in that frame
     unmirrored: Optional[np.ndarray] = field(default=None, repr=False)
+    world: str = ""                # what the world frame is ("cam1's camera space", ...)
 
     @property
     def n_frames(self) -> int:
@@ -42,7 +51,9 @@ class FusionResult:
 
     def source_names(self) -> np.ndarray:
         """(T, J) object array of the fused.csv ``source`` column."""
-        names = np.array(list(self.sensor_names) + ["blend", "none"], dtype=object)
+        names = np.array(list(self.sensor_names)
+                         + [source_label(SOURCE_BLEND, []), source_label(SOURCE_NONE, [])],
+                         dtype=object)
         idx = np.where(self.source >= 0, self.source,
                        np.where(self.source == SOURCE_BLEND, len(self.sensor_names),
                                 len(self.sensor_names) + 1))

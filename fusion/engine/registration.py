@@ -8,37 +8,24 @@ one world frame that never jumps when the set of faced sensors changes.
 from __future__ import annotations
 
 import heapq
+from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 
+from .. import rigid
+
 
 def kabsch(src: np.ndarray, dst: np.ndarray, weights=None):
-    """Rigid (R, t) minimising sum w |R src + t - dst|^2, with det R = +1.
+    """Rigid (R, t) minimising sum w |R src + t - dst|^2, with det R = +1 (``fusion.rigid``).
 
     src, dst: (N, 3). Returns (R (3,3), t (3,)) or None when the points are degenerate
     (fewer than 3, or collinear).
     """
     src = np.asarray(src, np.float64)
-    dst = np.asarray(dst, np.float64)
-    n = src.shape[0]
-    if n < 3:
+    if rigid.degenerate(src, weights):
         return None
-    w = np.ones(n) if weights is None else np.asarray(weights, np.float64)
-    w = w / w.sum()
-    ms = w @ src
-    md = w @ dst
-    a = src - ms
-    b = dst - md
-    h = (a * w[:, None]).T @ b
-    # Degenerate (collinear or coincident) point sets give a rank < 2 covariance.
-    sv = np.linalg.svd(a * np.sqrt(w)[:, None], compute_uv=False)
-    if sv.shape[0] < 2 or sv[1] < 1e-6 * max(sv[0], 1e-12) or sv[0] < 1e-9:
-        return None
-    u, _, vt = np.linalg.svd(h)
-    dfix = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
-    D = np.diag([1.0, 1.0, dfix])   # the reflection fix: det R = +1 always
-    R = vt.T @ D @ u.T
-    t = md - R @ ms
+    R, t, _ = rigid.kabsch(src, dst, weights)
     return R, t
 
 
@@ -302,3 +289,80 @@ def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
     """Angle of rotation matrices (..., 3, 3) in degrees."""
     tr = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
     return np.degrees(np.arccos(tr))
+
+
+# ----------------------------------------------------------------------------------------
+# the registration stage
+
+# per-sensor registration states; "refused" (a fit found and rejected) is for registrations
+# that can tell it apart from "unreachable" (no fit at all)
+STATES = ("reference", "registered", "refused", "unreachable")
+
+
+@dataclass
+class Registration:
+    """Where each sensor is in the world frame, and how well that is known."""
+    world_from_camera: np.ndarray            # (C, 4, 4), NaN rows: not registered
+    world_from_camera_t: Optional[np.ndarray]  # (C, T, 4, 4) per-frame poses, or None
+    reach: np.ndarray                        # (C,) bool: registered
+    residuals_mm: dict                       # "a->b" sensor names -> RMS residual, mm
+    world: str                               # what the world frame is, for the report
+    reference: int                           # the sensor whose camera space is the world
+    state: list                              # (C,) one of STATES per sensor
+    time_offset_us: np.ndarray               # (C,) int64 clock offsets (0: the take's clock)
+    warnings: list = field(default_factory=list)
+
+
+def register(faced, positions, S1, valid, extrinsics, params, sensor_names) -> Registration:
+    """Registration from the joints with S1 > registration_min_s1 in the given faced (C, T)
+    frames (spec 3); the take's extrinsics when it has them."""
+    P = positions
+    C = P.shape[0]
+    usable = usable_joints(S1, faced, params.registration_min_s1) & valid
+    ref = 0
+    warnings = []
+    if extrinsics is not None:
+        W = extrinsics.copy()
+        world = "the take's extrinsics"
+    else:
+        counts = usable.sum(axis=(1, 2))
+        ref = 0 if counts[0] > 0 or not counts.any() else int(np.argmax(counts > 0))
+        if ref != 0:
+            warnings.append(f"{sensor_names[0]} has no joints usable for registration; the "
+                            f"world frame is {sensor_names[ref]}'s camera space")
+        W, _parent = chain(pairwise(P, usable, params.registration_min_joints,
+                                    params.registration_iterations), C, ref)
+        world = f"{sensor_names[ref]}'s camera space"
+    reach = np.isfinite(W).all(axis=(1, 2))
+    Wt = None
+    if params.registration == "frame" and extrinsics is None:
+        Wt = per_frame(P, usable, W, params.registration_min_joints, ref,
+                       params.registration_frame_max_rms_m)
+    res_mm = residuals_mm(P, usable, np.where(reach[:, None, None], W, np.eye(4)),
+                          params.registration_min_joints)
+    residuals = {f"{sensor_names[a]}->{sensor_names[b]}": v for (a, b), v in res_mm.items()
+                 if reach[a] and reach[b]}
+    state = ["reference" if c == ref and extrinsics is None else
+             "registered" if reach[c] else "unreachable" for c in range(C)]
+    return Registration(world_from_camera=W, world_from_camera_t=Wt, reach=reach,
+                        residuals_mm=residuals, world=world, reference=ref, state=state,
+                        time_offset_us=np.zeros(C, np.int64), warnings=warnings)
+
+
+def disagreement(positions, usable, reg: Registration) -> float:
+    """Median distance (m) between registered sensors' usable joints of the same frames.
+    Only those joints are transformed, not the whole take."""
+    d = []
+    P = positions
+    C = P.shape[0]
+    reach, W = reg.reach, reg.world_from_camera
+    for a in range(C):
+        for b in range(a + 1, C):
+            if not (reach[a] and reach[b]):
+                continue
+            both = usable[a] & usable[b]
+            if both.any():
+                pa = P[a][both] @ W[a, :3, :3].T + W[a, :3, 3]
+                pb = P[b][both] @ W[b, :3, :3].T + W[b, :3, 3]
+                d.append(np.linalg.norm(pa - pb, axis=-1))
+    return float(np.median(np.concatenate(d))) if d else np.inf

@@ -31,7 +31,7 @@ def build_report(result) -> dict:
             joints_used=int((result.source == c).sum()),
             # frames whose skeleton was used with left/right swapped back (mirrored fit)
             unmirrored_frames=(int(result.unmirrored[c].sum())
-                               if getattr(result, "unmirrored", None) is not None else 0),
+                               if result.unmirrored is not None else 0),
             registered=bool(np.isfinite(W).all()),
             world_from_camera=[[_num(v) for v in row] for row in W],
         )
@@ -40,7 +40,7 @@ def build_report(result) -> dict:
     rep = dict(
         method=result.params.method,
         frames=T, fps=result.fps, joint_set=js.name,
-        world_frame=getattr(result, "world", ""),
+        world_frame=result.world,
         coverage=_num(used.mean()) if T else 0.0,
         sensors=sensors,
         registration=dict(mode=result.params.registration,

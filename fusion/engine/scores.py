@@ -5,6 +5,8 @@ NaN in, NaN out where a sensor had no data at all for a joint in a frame.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
 from ..take import INFERRED, TRACKED
@@ -79,3 +81,60 @@ def score_f(normals: np.ndarray, joints_world: np.ndarray, cam_centres: np.ndarr
 def combine(r, o, d, f) -> dict:
     s1 = r + o + d
     return {"R": r, "O": o, "D": d, "F": f, "S1": s1, "S": s1 + f}
+
+
+# ----------------------------------------------------------------------------------------
+# the scores stage: the terms that need no geometry (R, O, D, S1), and later F and S
+
+
+@dataclass
+class Scores:
+    """The per-sensor terms in each sensor's own camera space (all (C, T, J) unless said)."""
+    valid: np.ndarray        # bool: the sensor has a finite position for the joint
+    available: np.ndarray    # (C, T) bool: the sensor has a skeleton in the frame
+    has_depth: np.ndarray    # (C, T, 1) bool: a depth frame was decoded (O and F measured)
+    R: np.ndarray            # float32, 0 / 0.5 / 1, NaN: no data
+    O: np.ndarray            # float32, 1 where valid but no depth
+    D: np.ndarray            # float32
+    S1: np.ndarray           # float32, R + O + D: what registration trusts
+    warnings: list = field(default_factory=list)
+
+
+def measure(positions, states, surface_z, has_depth, depth_done, fps, params,
+            sensor_names) -> Scores:
+    """R, O, D and S1 from the evidence arrays (no registration needed)."""
+    P = positions
+    valid = np.isfinite(P).all(axis=-1)
+    available = valid.any(axis=2)
+    R = score_r(states, valid)
+    has_d = has_depth[:, None, None] & depth_done[:, :, None]
+    O = np.where(has_d, score_o(P[..., 2], surface_z.astype(np.float64),
+                                params.occlusion_tol_m, valid), np.where(valid, 1.0, np.nan))
+    D = score_d(P, params.sigma, params.rho, params.min_motion_m, fps, valid)
+    # R, O and D take the values 0, 0.5 and 1 only: float32 holds them (and their sums)
+    # exactly, at half the memory of the take-long (C, T, J) arrays
+    R, O, D = (a.astype(np.float32) for a in (R, O, D))
+    warnings = []
+    if (~has_depth).any():
+        missing = ", ".join(sensor_names[c] for c in np.flatnonzero(~has_depth))
+        warnings.append(f"no depth stream for {missing}: O = 1 and F from the trusted "
+                        "skeletons' torso normal (the actor's front) instead of the point cloud")
+    return Scores(valid=valid, available=available, has_depth=has_d, R=R, O=O, D=D,
+                  S1=R + O + D, warnings=warnings)
+
+
+def final_terms(scores: Scores, normals, world_positions, centres, valid, sensor_has_depth,
+                front) -> dict:
+    """The result's terms dict (R, O, D, F, S1, S as (C, T, J) float32, NaN: no data) once
+    the sensors are registered. F comes from the point-cloud normals (C, T, J, 3) where the
+    sensor has depth, else from the actor's front (T, 3); valid is the registered validity."""
+    C, T, J = valid.shape
+    # per camera, so the (T, J, 3) temporaries of one camera are alive at a time
+    Fs = np.full((C, T, J), np.nan, np.float32)
+    for c in range(C):
+        n_c = (normals[c] if sensor_has_depth[c]
+               else np.broadcast_to(front[:, None, :], (T, J, 3)))
+        Fs[c] = score_f(n_c, world_positions[c], centres[c][:, None, :], valid[c])
+    # the terms are kept in the result: float32 halves their memory on long takes
+    f32 = lambda a: np.where(valid, a, np.nan).astype(np.float32)   # noqa: E731
+    return combine(f32(scores.R), f32(scores.O), f32(scores.D), Fs)

@@ -1,10 +1,18 @@
-"""Per-joint selection (spec section 4) and the user's per-frame overrides."""
+"""The fusion methods: per-joint selection (spec section 4), the averaging baseline, the
+user's per-frame overrides, and the provenance of the result (source switches).
+
+A fusion method is a function ``method(terms, geometry, candidates, states, force,
+exclude, params) -> Fused`` registered in ``METHODS``; core calls the one params.method names.
+"""
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import TakeError
-from ..result import SOURCE_NONE
+from ..result import SOURCE_BLEND, SOURCE_NONE
+from ..take import INFERRED, TRACKED
 
 
 def override_masks(overrides, sensor_names, joint_set, n_frames: int):
@@ -80,3 +88,66 @@ def switches(source: np.ndarray) -> np.ndarray:
     """(J,) number of frames where a joint's source changes between two used sensors."""
     a, b = source[1:], source[:-1]
     return ((a != b) & (a >= 0) & (b >= 0)).sum(axis=0)
+
+
+def source_switches(source: np.ndarray) -> list:
+    """Frames where the per-frame majority source sensor changes: [(frame, sensor index)].
+
+    ``source`` (T, J) int with negative codes for blend/none; frame 0 is always listed.
+    """
+    src = np.asarray(source)
+    if src.size == 0:
+        return []
+    T = src.shape[0]
+    K = int(max(src.max(), -2)) + 3           # codes -2.. max shifted to 0..
+    counts = np.zeros((T, K), np.int64)
+    rows = np.repeat(np.arange(T), src.shape[1])
+    np.add.at(counts, (rows, src.reshape(-1) + 2), 1)
+    major = np.argmax(counts, axis=1) - 2
+    change = np.nonzero(np.diff(major) != 0)[0] + 1
+    return [(0, int(major[0]))] + [(int(t), int(major[t])) for t in change]
+
+
+# ----------------------------------------------------------------------------------------
+# the fusion methods
+
+
+@dataclass
+class Fused:
+    positions: np.ndarray    # (T, J, 3) world positions, NaN: none
+    source: np.ndarray       # (T, J) int: sensor index, SOURCE_NONE or SOURCE_BLEND
+
+
+def paper(terms, geometry, candidates, states, force, exclude, params) -> Fused:
+    """The paper's selection: per joint the candidate sensor with the highest S, with tie
+    hysteresis. candidates (C, T) bool: the gated sensors."""
+    valid = geometry.valid
+    cand = candidates[:, :, None] & valid
+    source = select(terms["S"], cand, params.tie_eps, force, exclude, usable=valid)
+    pick = np.where(source >= 0, source, 0)
+    positions = np.take_along_axis(geometry.positions, pick[None, :, :, None], axis=0)[0]
+    positions[source < 0] = np.nan
+    return Fused(positions, source)
+
+
+def average(terms, geometry, candidates, states, force, exclude, params) -> Fused:
+    """Baseline: per joint the mean of every registered sensor's position where TRACKED
+    (INFERRED ones only where no sensor tracks it). A force override uses that sensor only.
+    The gating is not used."""
+    valid = geometry.valid & ~exclude
+    force = force & geometry.valid
+    Pw = geometry.positions
+    tracked = valid & (states == TRACKED)
+    inferred = valid & (states == INFERRED)
+    use = np.where(tracked.any(axis=0)[None], tracked, inferred)
+    use = np.where(force.any(axis=0)[None], force, use)
+    n = use.sum(axis=0)
+    with np.errstate(invalid="ignore"):
+        pos = np.where(use[..., None], Pw, 0.0).sum(axis=0) / n[..., None]
+    pos[n == 0] = np.nan
+    source = np.where(n == 0, SOURCE_NONE,
+                      np.where(n == 1, np.argmax(use, axis=0), SOURCE_BLEND))
+    return Fused(pos, source)
+
+
+METHODS = {"paper": paper, "average": average}

@@ -9,6 +9,7 @@ skdata = pytest.importorskip("skimage.data")
 
 from fusion.take import Camera, Intrinsics, SkeletonStream
 from fusion.engine import faces as F
+from fusion.engine import front as Fr
 
 KC = Intrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
 # the Haar frontal rectangle of skimage's astronaut photo, (x, y, w, h)
@@ -140,7 +141,7 @@ def test_continuity():
     front = np.zeros((T, 3))
     front[:] = [0, 0, -1.0]               # the actor faces sensor 0 ...
     front[4:] = [1.0, 0, 0]               # ... and sensor 1 from frame 4
-    out, fr = F.continuity_and_fallback(faced, reasons, front, np.ones(T, bool), _views(),
+    out, fr = Fr.continuity_and_fallback(faced, reasons, front, np.ones(T, bool), _views(),
                                         np.ones((C, T), bool), 0.0, 0.05)
     assert out[0].tolist() == [True, True, True, True, False, False]
     assert reasons[0, 2] == F.CONTINUITY and reasons[0, 3] == F.CONTINUITY
@@ -157,7 +158,7 @@ def test_continuity_limit_then_fallback():
     front[0] = [0.6, 0, -0.8]             # the actor faces between sensors 0 and 1 (nearer 0)
     fresh = np.zeros(T, bool)
     fresh[0] = True                       # ... measured in frame 0 only: later it is stale
-    out, _ = F.continuity_and_fallback(faced, reasons, front, fresh, _views(),
+    out, _ = Fr.continuity_and_fallback(faced, reasons, front, fresh, _views(),
                                        np.ones((C, T), bool), 0.0, 0.05, max_frames=2)
     assert reasons[1, 1:3].tolist() == [F.CONTINUITY] * 2
     # continuity ends after 2 frames; then the sensor best facing the front is the fallback
@@ -173,7 +174,7 @@ def test_fallback_prefers_sensors_that_agree_with_the_front():
     front = np.tile([0.6, 0, -0.8], (T, 1))   # sensor 0 matches best
     prefer = np.ones((C, T), bool)
     prefer[0, 1] = False                      # ... but its skeleton is mirrored in frame 1
-    out, _ = F.continuity_and_fallback(faced, reasons, front, np.zeros(T, bool),
+    out, _ = Fr.continuity_and_fallback(faced, reasons, front, np.zeros(T, bool),
                                        _views()[:, :T], np.ones((C, T), bool), 0.0, 0.05,
                                        max_frames=0, prefer=prefer)
     assert out[:, 0].tolist() == [True, False, False]
@@ -181,7 +182,7 @@ def test_fallback_prefers_sensors_that_agree_with_the_front():
     # when no preferred sensor is available, any available one is still taken (no hole)
     prefer[:, 1] = False
     reasons[:] = 0
-    out, _ = F.continuity_and_fallback(faced, reasons, front, np.zeros(T, bool),
+    out, _ = Fr.continuity_and_fallback(faced, reasons, front, np.zeros(T, bool),
                                        _views()[:, :T], np.ones((C, T), bool), 0.0, 0.05,
                                        max_frames=0, prefer=prefer)
     assert out[:, 1].tolist() == [True, False, False]
@@ -190,7 +191,7 @@ def test_fallback_prefers_sensors_that_agree_with_the_front():
 def test_fallback_without_any_front():
     faced = np.zeros((2, 3), bool)
     reasons = np.zeros((2, 3), np.int8)
-    out, _ = F.continuity_and_fallback(faced, reasons, np.full((3, 3), np.nan),
+    out, _ = Fr.continuity_and_fallback(faced, reasons, np.full((3, 3), np.nan),
                                        np.zeros(3, bool), np.zeros((2, 3, 3)),
                                        np.ones((2, 3), bool), 0.0, 0.05)
     assert out.all() and (reasons == F.FALLBACK).all()
@@ -215,11 +216,11 @@ def test_track_front_follows_a_turn_through_mirrored_skeletons():
     axes[back] *= -1                                     # mirrored: torso normal flipped
     found = np.zeros((C, T), bool)
     found[0, :10] = True
-    front, fresh = F.track_front(axes, np.ones((C, T), bool), found, views)
+    front, fresh = Fr.track_front(axes, np.ones((C, T), bool), found, views)
     assert fresh.all()
     assert np.allclose(front, truth)
     # the old voted front knows the front only where a face is found
-    voted, vfresh = F.voted_front(found, np.ones((C, T), bool), axes)
+    voted, vfresh = Fr.voted_front(found, np.ones((C, T), bool), axes)
     assert vfresh.sum() == 10 and np.isnan(voted[10:]).all()
 
 
@@ -231,10 +232,10 @@ def test_track_front_sign_from_faces_and_backwards_before_the_first():
     axes = -np.repeat(truth[None], C, axis=0)           # every sign wrong: only the line counts
     found = np.zeros((C, T), bool)
     found[1, 5] = True                                  # one face, late in the take
-    front, fresh = F.track_front(axes, np.ones((C, T), bool), found, views)
+    front, fresh = Fr.track_front(axes, np.ones((C, T), bool), found, views)
     assert np.allclose(front, truth) and fresh.all()    # frames 0-4 tracked backwards
     # no face at all: the sign is unknown, nothing is claimed
-    front, fresh = F.track_front(axes, np.ones((C, T), bool), np.zeros((C, T), bool), views)
+    front, fresh = Fr.track_front(axes, np.ones((C, T), bool), np.zeros((C, T), bool), views)
     assert np.isnan(front).all() and not fresh.any()
 
 
@@ -249,7 +250,7 @@ def test_track_front_holds_through_glitches_and_gaps():
     avail[0, 4] = False                      # a dropped frame: nothing measured
     found = np.zeros((C, T), bool)
     found[0, 0] = True
-    front, fresh = F.track_front(axes, avail, found, views, max_turn_deg=60.0)
+    front, fresh = Fr.track_front(axes, avail, found, views, max_turn_deg=60.0)
     assert fresh.tolist() == [True, True, False, True, False, True]
     assert np.allclose(front[2], front[1]) and np.allclose(front[4], front[3])
     assert np.allclose(front[[0, 1, 3, 5]], truth[[0, 1, 3, 5]])
@@ -275,14 +276,14 @@ def test_continuity_cap_counts_only_stale_frames():
     reasons = np.where(faced, F.FACE, F.NONE).astype(np.int8)
     front = np.tile([0.3, 0, -0.95], (T, 1))   # the actor faces sensor 0 (at -z), a bit towards 1
     view = _views()[:2]
-    out, _ = F.continuity_and_fallback(faced, reasons, front, np.ones(T, bool), view,
+    out, _ = Fr.continuity_and_fallback(faced, reasons, front, np.ones(T, bool), view,
                                        np.ones((C, T), bool), 0.0, 0.05, max_frames=2)
     assert out[0].all() and (reasons[0, 1:] == F.CONTINUITY).all()
     # with the front held (stale) after frame 0 the same cap ends continuity after 2 frames
     reasons = np.where(faced, F.FACE, F.NONE).astype(np.int8)
     fresh = np.zeros(T, bool)
     fresh[0] = True
-    out, _ = F.continuity_and_fallback(faced, reasons, front, fresh, view,
+    out, _ = Fr.continuity_and_fallback(faced, reasons, front, fresh, view,
                                        np.ones((C, T), bool), 0.0, 0.05, max_frames=2)
     assert reasons[0, 1:3].tolist() == [F.CONTINUITY] * 2 and reasons[0, 3] != F.CONTINUITY
 
@@ -298,16 +299,16 @@ def test_mirror_check():
     torso[2] = [0, 0, 1.0]
     front = np.full((T, 3), np.nan)
     front[0] = [0, 0, -1.0]                        # later frames: the last known front stands in
-    flip = F.mirrored_candidates(faced, torso, front)
+    flip = Fr.mirrored_candidates(faced, torso, front)
     assert np.argwhere(flip).tolist() == [[1, 2]]
     # a frame whose every candidate looks mirrored keeps them (the front is the doubtful part)
     torso[0, 3] = torso[1, 3] = [0, 0, 1.0]
-    assert not F.mirrored_candidates(faced, torso, front)[:, 3].any()
+    assert not Fr.mirrored_candidates(faced, torso, front)[:, 3].any()
     # ... unless asked for every mirrored one (the fallback's and the un-mirroring's view)
-    assert F.mirrored_candidates(faced, torso, front, keep_all=False)[:, 3].tolist() == \
+    assert Fr.mirrored_candidates(faced, torso, front, keep_all=False)[:, 3].tolist() == \
         [True, True, False]
     # no front ever known: nothing is flagged
-    assert not F.mirrored_candidates(faced, torso, np.full((T, 3), np.nan)).any()
+    assert not Fr.mirrored_candidates(faced, torso, np.full((T, 3), np.nan)).any()
 
 
 class _FakeCascade:
@@ -365,13 +366,13 @@ def test_track_front_profile_face_does_not_flip_the_sign():
     found = np.zeros((C, T), bool)
     found[0, 0] = True
     found[1, 3] = True
-    front, fresh = F.track_front(axes, np.ones((C, T), bool), found, views)
+    front, fresh = Fr.track_front(axes, np.ones((C, T), bool), found, views)
     assert (front[:, 2] < -0.99).all() and fresh.all()
     # a profile face alone cannot start the tracking; the later frontal face does, and the
     # frames before it are tracked backwards
     found[0, 0] = False
     found[0, 4] = True
-    front, _ = F.track_front(axes, np.ones((C, T), bool), found, views)
+    front, _ = Fr.track_front(axes, np.ones((C, T), bool), found, views)
     assert (front[:, 2] < -0.99).all()
     # a clear contradiction (a face on the sensor behind the tracked front) does override
     found[:] = False
@@ -382,5 +383,5 @@ def test_track_front_profile_face_does_not_flip_the_sign():
     f3 = np.zeros((3, T), bool)
     f3[0, 0] = True
     f3[2, 4] = True                                     # the actor has turned to sensor 2
-    front, _ = F.track_front(axes3, np.ones((3, T), bool), f3, views3)
+    front, _ = Fr.track_front(axes3, np.ones((3, T), bool), f3, views3)
     assert front[3, 2] < -0.99 and front[4, 2] > 0.99
