@@ -37,6 +37,7 @@ import numpy as np
 
 from .errors import TakeError
 from .joints import GROUPS, JointSet, get_joint_set
+from .rigid import kabsch
 
 MAX_GT_BYTES = 2_000_000_000
 GT_HEADER = ["frame", "timestamp_us", "joint", "x", "y", "z"]
@@ -185,39 +186,6 @@ def load_ground_truth(path) -> GroundTruth:
 
 # ----------------------------------------------------------------------------------------
 # Alignment
-
-def kabsch(P: np.ndarray, Q: np.ndarray, w: "np.ndarray | None" = None, scale=False):
-    """Weighted rigid (optionally similarity) fit of point sets P -> Q, batched.
-
-    P, Q: (..., N, 3); w: (..., N) weights (0 = ignore). Returns R (..., 3, 3), t (..., 3),
-    s (...,) with Q ~ s R P + t; det R = +1.
-    """
-    P = np.asarray(P, np.float64)
-    Q = np.asarray(Q, np.float64)
-    if w is None:
-        w = np.ones(P.shape[:-1])
-    w = np.where(np.isfinite(P).all(-1) & np.isfinite(Q).all(-1), w, 0.0)
-    P0 = np.nan_to_num(P)
-    Q0 = np.nan_to_num(Q)
-    ws = np.maximum(w.sum(-1, keepdims=True), 1e-12)
-    mp = (w[..., None] * P0).sum(-2) / ws
-    mq = (w[..., None] * Q0).sum(-2) / ws
-    Pc, Qc = P0 - mp[..., None, :], Q0 - mq[..., None, :]
-    H = np.einsum("...n,...ni,...nj->...ij", w, Pc, Qc)
-    U, S, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.einsum("...ij,...jk->...ik", U, Vt)))
-    d = np.where(d == 0, 1.0, d)
-    D = np.ones(S.shape)
-    D[..., 2] = d
-    R = np.einsum("...ji,...j,...kj->...ik", Vt, D, U)
-    if scale:
-        var = (w * (Pc ** 2).sum(-1)).sum(-1)
-        s = (S * D).sum(-1) / np.maximum(var, 1e-12)
-    else:
-        s = np.ones(S.shape[:-1])
-    t = mq - s[..., None] * np.einsum("...ij,...j->...i", R, mp)
-    return R, t, s
-
 
 def _apply(R, t, s, P):
     return s[..., None, None] * np.einsum("...ij,...nj->...ni", R, P) + t[..., None, :]

@@ -28,8 +28,12 @@ import time
 import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-sys.path[:0] = [str(ROOT), str(ROOT / "tools"), str(ROOT / "tests" / "blender")]
-import scenarios  # noqa: E402  (isolate + install: the same code path the tests use)
+sys.path[:0] = [str(ROOT), str(ROOT / "tools")]
+import blender_env  # noqa: E402  (isolate + install: the same code path the tests use)
+from fusion.errors import TakeError  # noqa: E402
+from fusion.evaluate import load_ground_truth  # noqa: E402
+from fusion.result import SOURCE_BLEND  # noqa: E402
+from fusion.rigid import kabsch  # noqa: E402
 
 # BGR colours per sensor (report) — the order of operators/bake.PALETTES' theme colours
 SENSOR_BGR = [(60, 60, 230), (60, 200, 60), (230, 140, 40), (40, 200, 230), (200, 60, 200),
@@ -39,45 +43,6 @@ BLEND_BGR, NONE_BGR = (200, 200, 200), (40, 40, 40)
 
 # ------------------------------------------------------------------------------------------
 # ground truth and errors
-
-def load_ground_truth(take_dir: pathlib.Path, joint_set):
-    """(timestamps_us (N,), positions (N, J, 3)) of ground_truth/joints.csv, or None."""
-    p = take_dir / "ground_truth" / "joints.csv"
-    if not p.is_file():
-        return None
-    raw = np.genfromtxt(p, delimiter=",", skip_header=1, dtype=None, encoding="utf-8")
-    J = len(joint_set)
-    frames = np.array([r[0] for r in raw])
-    n = int(frames.max()) + 1
-    ts = np.zeros(n, np.int64)
-    pos = np.full((n, J, 3), np.nan)
-    for r in raw:
-        j = joint_set.index[r[2]]
-        ts[r[0]] = r[1]
-        pos[r[0], j] = (r[3], r[4], r[5])
-    return ts, pos
-
-
-def gt_on_timeline(gt, timestamps_us):
-    """Ground truth interpolated to the fused timeline's timestamps (T, J, 3)."""
-    ts, pos = gt
-    out = np.empty((len(timestamps_us),) + pos.shape[1:])
-    for j in range(pos.shape[1]):
-        for k in range(3):
-            out[:, j, k] = np.interp(timestamps_us, ts, pos[:, j, k])
-    return out
-
-
-def rigid_fit(src, dst):
-    """Least-squares rotation + translation (no scale) mapping src (N,3) onto dst (N,3)."""
-    ok = np.isfinite(src).all(1) & np.isfinite(dst).all(1)
-    a, b = src[ok], dst[ok]
-    ca, cb = a.mean(0), b.mean(0)
-    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return R, cb - R @ ca
-
 
 def errors_mm(world_pos, gt_t, R, t):
     """Per-frame mean joint error (T,) in mm after the alignment (NaN where none)."""
@@ -100,7 +65,7 @@ def _text(img, s, org, scale=0.5, color=(235, 235, 235), thick=1):
 def sensor_colour(code):
     if code >= 0:
         return SENSOR_BGR[code % len(SENSOR_BGR)]
-    return BLEND_BGR if code == -2 else NONE_BGR
+    return BLEND_BGR if code == SOURCE_BLEND else NONE_BGR
 
 
 def frames_panel(take, result, moments, width):
@@ -216,10 +181,15 @@ def draw_report(take, result, take_dir, out_png, frame_start=1):
         parts.append(frames_panel(take, result, moments, width))
     parts.append(timeline_panel(result, width, frame_start))
     summary = None
-    gt = load_ground_truth(pathlib.Path(take_dir), result.joint_set) if take_dir else None
+    gt = None
+    if take_dir:
+        try:
+            gt = load_ground_truth(take_dir)
+        except TakeError:
+            gt = None                     # a real take: no error curves
     if gt is not None:
-        g = gt_on_timeline(gt, result.timestamps_us)
-        R, t = rigid_fit(result.positions.reshape(-1, 3), g.reshape(-1, 3))
+        g = gt.at(result.timestamps_us)
+        R, t, _ = kabsch(result.positions.reshape(-1, 3), g.reshape(-1, 3))
         curves = {}
         ev = result.evidence
         summary = {}
@@ -502,10 +472,10 @@ def main(argv=None) -> int:
     print(f"demo: {what} ({time.perf_counter() - t0:.1f} s)")
 
     with tempfile.TemporaryDirectory(prefix="skeleton_fusion_demo_") as tmp:
-        scenarios.isolate(tmp)
+        blender_env.isolate(tmp)
         import bpy
         print(f"demo: Blender {bpy.app.version_string} (bpy module), installing {zip_path.name}")
-        scenarios.install(zip_path)
+        blender_env.install(zip_path)
         for name in ("Cube",):       # the factory scene's cube is in the way
             if bpy.data.objects.get(name) is not None:
                 bpy.data.objects.remove(bpy.data.objects[name])
@@ -522,7 +492,7 @@ def main(argv=None) -> int:
             return 1
         ob = bpy.context.view_layer.objects.active
         s = ob.skeleton_fusion
-        IF = sys.modules[f"{scenarios.PKG}.operators.import_fused"]
+        IF = sys.modules[f"{blender_env.PKG}.operators.import_fused"]
         entry = IF.CACHE[IF.cache_key(json.loads(s.source))]
         blend, bvh, png = out / "demo.blend", out / "demo.bvh", out / "report.png"
         for o in bpy.context.view_layer.objects:
@@ -552,10 +522,10 @@ def main(argv=None) -> int:
         if a.pictures:
             pics = pathlib.Path(a.pictures)
             pics.mkdir(parents=True, exist_ok=True)
-            B = sys.modules[f"{scenarios.PKG}.operators.bake"]
-            panel = sys.modules[f"{scenarios.PKG}.ui.panel"]
+            B = sys.modules[f"{blender_env.PKG}.operators.bake"]
+            panel = sys.modules[f"{blender_env.PKG}.ui.panel"]
             # an override rule and an active bone, so the panel shows them
-            O = sys.modules[f"{scenarios.PKG}.operators.overrides"]
+            O = sys.modules[f"{blender_env.PKG}.operators.overrides"]
             f0 = s.frame_start + s.n_frames // 2
             O.add_rule(ob, f0, f0 + 9, s.sensors[0].name, "force", ["ElbowLeft", "WristLeft"])
             ob.data.bones.active = ob.data.bones["ElbowLeft"]

@@ -29,9 +29,10 @@ import traceback
 
 HERE = pathlib.Path(__file__).resolve().parent
 ROOT = HERE.parent.parent
-PKG = "bl_ext.user_default.skeleton_fusion"
+if str(ROOT / "tools") not in sys.path:
+    sys.path.insert(0, str(ROOT / "tools"))
+from blender_env import PKG, USER_DIRS, install, isolate  # noqa: E402,F401
 NTU_DATA = pathlib.Path(os.environ.get("SKELETON_FUSION_DATA", ROOT.parent / "shared" / "data")) / "ntu"
-USER_DIRS = ("RESOURCES", "CONFIG", "SCRIPTS", "EXTENSIONS", "DATAFILES")
 
 
 # The documented axis conversion, written out independently of the add-on: Kinect (x left,
@@ -56,18 +57,6 @@ def scenario(fn):
     return fn
 
 
-def isolate(user_dir) -> dict:
-    """Point every Blender user folder into ``user_dir``. Must run before ``import bpy``."""
-    if "bpy" in sys.modules and not os.environ.get("SKELETON_FUSION_ISOLATED"):
-        raise RuntimeError("isolate() must run before bpy is imported")
-    env = {}
-    for k in USER_DIRS:
-        env[f"BLENDER_USER_{k}"] = os.path.join(os.fspath(user_dir), k.lower())
-    env["SKELETON_FUSION_ISOLATED"] = "1"
-    os.environ.update(env)
-    return env
-
-
 class Ctx:
     """What scenarios share: bpy, the installed add-on's modules, a scratch folder."""
 
@@ -83,19 +72,6 @@ class Ctx:
 
     def mod(self, name):
         return importlib.import_module(f"{PKG}.{name}")
-
-
-def install(zip_path) -> None:
-    """Install and enable the zip with Blender's extension installer (user repository)."""
-    import bpy
-    user_ext = os.environ["BLENDER_USER_EXTENSIONS"]
-    assert bpy.utils.user_resource('EXTENSIONS').startswith(user_ext), \
-        "Blender's extension folder is not the isolated one"
-    res = bpy.ops.extensions.package_install_files(
-        repo='user_default', filepath=os.fspath(zip_path), enable_on_install=True)
-    assert res == {'FINISHED'}, f"package_install_files returned {res}"
-    assert PKG in bpy.context.preferences.addons, \
-        f"{PKG} not enabled after install: {list(bpy.context.preferences.addons.keys())}"
 
 
 # --- helpers ------------------------------------------------------------------------------
