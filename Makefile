@@ -27,6 +27,8 @@ venv: $(foreach v,$(sort $(BLENDER) $(MAIN)),.venv/$(v)/.ready)
 test: test-core test-blender
 
 test-core: .venv/$(MAIN)/.ready
+	$(VPY) -m tools.check_layers
+	$(VPY) -m tools.check_functions
 	$(VPY) -m pytest tests/core -q
 
 test-blender: $(foreach v,$(BLENDER),.venv/$(v)/.ready) extension

@@ -291,7 +291,14 @@ def read_bvh(path) -> Bvh:
         dup = sorted({n for n in names if names.count(n) > 1})
         raise TakeError(f"joint names used twice: {', '.join(dup[:5])}", path)
     n_ch = sum(len(c) for c in channels)
-    base = len(hlines)
+    dt, motion, warnings = _read_motion(motion_text, len(hlines), n_ch, path)
+    return Bvh(path, names, parents, np.array(offsets, np.float64), channels, is_end, dt,
+               motion, warnings)
+
+
+def _read_motion(motion_text: str, base: int, n_ch: int, path):
+    """(frame time, motion (N, n_ch), warnings) of the text after "MOTION"; ``base`` the
+    line number of "MOTION" in the file (for the messages)."""
     mlines = motion_text.splitlines()
     # "MOTION" / "Frames: N" / "Frame Time: dt", then one line per frame
     li = 0
@@ -349,6 +356,4 @@ def read_bvh(path) -> Bvh:
                             f"line {base + k + 1}") from None
     if not np.isfinite(vals).all():
         raise TakeError("motion values must be finite", path)
-    motion = vals.reshape(n_frames, n_ch)
-    return Bvh(path, names, parents, np.array(offsets, np.float64), channels, is_end, dt,
-               motion, warnings)
+    return dt, vals.reshape(n_frames, n_ch), warnings

@@ -81,7 +81,11 @@ def used_cameras(take, params) -> list:
 def collect(take, params, progress=None, cancel=None, faces=True, workers=None) -> Evidence:
     """Decode every needed depth and colour frame once. ``workers``: threads of the pool
     that runs the blocks of BLOCK frames of one camera (default: the CPU count, at most the
-    cameras); 1 runs the blocks one after another on the calling thread."""
+    cameras); 1 runs the blocks one after another on the calling thread.
+
+    Why long: ``work`` and ``run_block`` are closures over the preallocated take-long arrays
+    they fill slice by slice from the worker threads; split out, they would pass a dozen
+    arrays around per frame."""
     cams_idx = used_cameras(take, params)
     cams = [take.cameras[i] for i in cams_idx]
     js = take.joint_set
@@ -170,36 +174,13 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
     # queued, so a cancel or an error stops the pass quickly.
     n_workers = max(1, min(C, int(workers if workers is not None else (os.cpu_count() or 1))))
     blocks = [(c, a, min(T, a + BLOCK)) for a in range(0, T, BLOCK) for c in range(C)]
-    done = 0
     total = max(len(blocks), 1)
 
-    def report():
+    def report(done):
         if progress is not None:
             progress(0.95 * done / total, f"frame {min(T, (done // max(C, 1)) * BLOCK)}/{T}")
 
-    if n_workers == 1 or C == 1:
-        for blk in blocks:
-            run_block(*blk)
-            done += 1
-            report()
-    else:
-        pool = ThreadPoolExecutor(n_workers)
-        pending = []
-        try:
-            for blk in blocks:
-                pending.append(pool.submit(run_block, *blk))
-                while len(pending) >= 2 * n_workers:
-                    pending.pop(0).result()       # re-raises a TakeError / Cancelled
-                    done += 1
-                    report()
-            for fut in pending:
-                fut.result()
-                done += 1
-                report()
-        finally:
-            for fut in pending:
-                fut.cancel()
-            pool.shutdown(wait=True)
+    _run_blocks(run_block, blocks, 1 if C == 1 else n_workers, report)
     t_depth, t_color, t_faces = timing.sum(axis=0)
     ext = None
     if all(c.extrinsics is not None for c in cams):
@@ -213,3 +194,34 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
         face_min_neighbors=neighbours, faces_searched=bool(faces),
         timing_s=dict(depth_decode=t_depth, color_decode=t_color, faces=t_faces),
         warnings=list(getattr(take, "warnings", []) or []))
+
+
+def _run_blocks(run_block, blocks, n_workers: int, report) -> None:
+    """Run ``run_block(c, a, b)`` for every block, on a pool of n_workers threads (1: one
+    after another on the calling thread); ``report(done)`` after each finished block. At
+    most 2 blocks per thread are queued, so a cancel or an error stops the pass quickly;
+    the first error (TakeError, Cancelled) is re-raised."""
+    done = 0
+    if n_workers == 1:
+        for blk in blocks:
+            run_block(*blk)
+            done += 1
+            report(done)
+        return
+    pool = ThreadPoolExecutor(n_workers)
+    pending = []
+    try:
+        for blk in blocks:
+            pending.append(pool.submit(run_block, *blk))
+            while len(pending) >= 2 * n_workers:
+                pending.pop(0).result()       # re-raises a TakeError / Cancelled
+                done += 1
+                report(done)
+        for fut in pending:
+            fut.result()
+            done += 1
+            report(done)
+    finally:
+        for fut in pending:
+            fut.cancel()
+        pool.shutdown(wait=True)

@@ -98,38 +98,7 @@ def read_azure_doc(doc, path, fps) -> tuple:
         seen = set()
         for k, b in enumerate(bodies):
             bw = f"{where}.bodies[{k}]"
-            if not isinstance(b, dict) or "joint_positions" not in b or "body_id" not in b:
-                raise TakeError("body must be an object with body_id and joint_positions",
-                                path, bw)
-            bid = _int(b["body_id"], "body_id", path, bw, -(2 ** 63), 2 ** 63 - 1)
-            if bid in seen:
-                raise TakeError(f"body_id {bid} appears twice in one frame", path, bw)
-            seen.add(bid)
-            jp = b["joint_positions"]
-            if not isinstance(jp, list) or len(jp) != J:
-                raise TakeError(f"joint_positions has "
-                                f"{len(jp) if isinstance(jp, list) else type(jp).__name__} "
-                                f"entries, expected {J} (azure_kinect joints)", path, bw)
-            try:
-                P = np.array(jp, dtype=np.float64)
-            except (ValueError, TypeError, OverflowError):
-                P = None
-            if P is None or P.shape != (J, 3) or not np.isfinite(P).all():
-                raise TakeError(f"joint_positions must be {J} [x, y, z] finite numbers in mm",
-                                path, bw)
-            if np.abs(P).max() > 1e6:
-                raise TakeError("joint position beyond 1 km; expected millimetres", path, bw)
-            if any(isinstance(v, bool) for row in jp for v in row):
-                raise TakeError("joint_positions hold booleans, expected numbers", path, bw)
-            conf = b.get("joint_confidences")
-            if conf is None:
-                S = np.full(J, 2, np.int8)
-            else:
-                if not isinstance(conf, list) or len(conf) != J or not all(
-                        type(c) is int and 0 <= c <= 3 for c in conf):
-                    raise TakeError(f"joint_confidences must be {J} integers 0..3 "
-                                    f"(NONE, LOW, MEDIUM, HIGH)", path, bw)
-                S = CONF_TO_STATE[np.array(conf, np.int64)]
+            bid, P, S = _body(b, J, path, bw, seen)
             rec_f.append(i)
             rec_id.append(bid)
             rec_pos.append(P)
@@ -167,6 +136,43 @@ def read_azure_doc(doc, path, fps) -> tuple:
     s.pick_actor()
     return s, K, calibrated
 
+
+def _body(b, J, path, bw, seen: set) -> tuple:
+    """(body_id, positions (J, 3) mm, states (J,)) of one body object of a frame; ``seen``
+    the frame's body ids so far (updated)."""
+    if not isinstance(b, dict) or "joint_positions" not in b or "body_id" not in b:
+        raise TakeError("body must be an object with body_id and joint_positions",
+                        path, bw)
+    bid = _int(b["body_id"], "body_id", path, bw, -(2 ** 63), 2 ** 63 - 1)
+    if bid in seen:
+        raise TakeError(f"body_id {bid} appears twice in one frame", path, bw)
+    seen.add(bid)
+    jp = b["joint_positions"]
+    if not isinstance(jp, list) or len(jp) != J:
+        raise TakeError(f"joint_positions has "
+                        f"{len(jp) if isinstance(jp, list) else type(jp).__name__} "
+                        f"entries, expected {J} (azure_kinect joints)", path, bw)
+    try:
+        P = np.array(jp, dtype=np.float64)
+    except (ValueError, TypeError, OverflowError):
+        P = None
+    if P is None or P.shape != (J, 3) or not np.isfinite(P).all():
+        raise TakeError(f"joint_positions must be {J} [x, y, z] finite numbers in mm",
+                        path, bw)
+    if np.abs(P).max() > 1e6:
+        raise TakeError("joint position beyond 1 km; expected millimetres", path, bw)
+    if any(isinstance(v, bool) for row in jp for v in row):
+        raise TakeError("joint_positions hold booleans, expected numbers", path, bw)
+    conf = b.get("joint_confidences")
+    if conf is None:
+        S = np.full(J, 2, np.int8)
+    else:
+        if not isinstance(conf, list) or len(conf) != J or not all(
+                type(c) is int and 0 <= c <= 3 for c in conf):
+            raise TakeError(f"joint_confidences must be {J} integers 0..3 "
+                            f"(NONE, LOW, MEDIUM, HIGH)", path, bw)
+        S = CONF_TO_STATE[np.array(conf, np.int64)]
+    return bid, P, S
 
 
 def load_azure(paths, docs, fps=None) -> Take:
