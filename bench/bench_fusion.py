@@ -1,4 +1,4 @@
-"""Fusion engine benchmark (issue 4): speed against the decode floor, face search in the head
+"""Fusion engine benchmark: speed against the decode floor, face search in the head
 region against the whole frame, peak memory against take length, and the MPJPE table.
 
     python bench/bench_fusion.py [--frames 200] [--long 3000] [--quick]
@@ -233,8 +233,8 @@ def mpjpe_table(tmp, frames: int) -> dict:
         rep = evaluate_take(res, str(d))
         avg = refuse(res, FusionParams(method="average"))
         rep_avg = evaluate_take(avg, str(d), sensors=False)
-        # the same method with the session-1 gating (front from face-found sensors only,
-        # stale between faces; no un-mirroring), for the record of what tracking changed
+        # the same method with the untracked gating (front from face-found sensors only,
+        # stale between faces; no un-mirroring): what tracking the front adds
         s1 = refuse(res, res.params.with_(front_tracking=False, unmirror_last_resort=False))
         rep_s1 = evaluate_take(s1, str(d), sensors=False)
         best = rep["best_sensor"]
@@ -261,7 +261,7 @@ def mpjpe_table(tmp, frames: int) -> dict:
             f" paper {row['paper_mm']:.1f} mm (coverage {row['paper_coverage']:.2f}, "
             f"L/R swaps {row['paper_lr_swap']:.2f} vs {row['best_single_lr_swap']:.2f}); "
             f"paper on {best}'s own joint-frames {row['paper_on_best_frames_mm']:.1f} mm; "
-            f"with session-1 gating {row['paper_session1_gating_mm']:.1f} mm; faces found in "
+            f"with untracked gating {row['paper_session1_gating_mm']:.1f} mm; faces found in "
             f"{100 * row['face_found_fraction']:.0f} % of frames")
     return table
 

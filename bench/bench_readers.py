@@ -1,4 +1,4 @@
-"""Benchmark: opening a 10-minute take (issue 2: "a 10-minute take opens in about the time it
+"""Benchmark: opening a 10-minute take (the target: "a 10-minute take opens in about the time it
 takes to read its skeleton files"). 4 cameras x 18,000 frames x 20 joints = 1.44 M CSV rows.
 
 Figures: write time, load time (skeletons parsed + timeline built), the time to merely read

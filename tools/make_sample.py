@@ -6,8 +6,8 @@ A procedural actor (kinect_v1 joints) walks on the spot, swinging arms and legs 
 sideways, seen by cameras on a circle of radius 2.5 m at 1 m height, all looking at the
 actor. Each camera starts a few milliseconds after the previous one with a little timestamp
 jitter, camera 1 drops two frames, and a hand goes untracked for a few frames, so the
-importer's timeline handling has something to do. Deterministic (seeded). The issue-3
-simulator supersedes this for real tests of the fusion; this is the importer's fixture.
+importer's timeline handling has something to do. Deterministic (seeded). The simulator
+(``fusion.sim``) is for real tests of the fusion; this is the importer's fixture.
 """
 from __future__ import annotations
 

@@ -5,8 +5,9 @@ Haar frontal, then (only when no frontal face is found) profile and flipped-prof
 searched in a box around the projection of the sensor's own Head joint. It returns the
 candidate rectangles *relative to the projected head* in units of the expected head size,
 which is all that is kept. Everything else (distance from the head, the sequence's size and
-position statistics, gap filling, continuity, fallback) works on those small arrays, so
-``refuse`` can change its tolerances without decoding an image.
+position statistics, gap filling; the actor's front, continuity and fallback in
+``engine/front.py``) works on those small arrays, so ``refuse`` can change its tolerances
+without decoding an image.
 """
 from __future__ import annotations
 
@@ -32,7 +33,7 @@ PROFILE_SCALE_FACTOR = 1.2
 # about half the head size (measured 0.45-0.54 on simulated takes, 0.7-0.8 for profiles),
 # and the sequence check keeps sizes within face_size_factor (2) of the median, so a
 # rectangle over one head size would be thrown away anyway; the larger pyramid levels cost
-# 20 % of the search (1.3 head sizes until session 2).
+# 20 % of the search (measured with 1.3 head sizes).
 MAX_SIZE = 1.0
 PROFILE_RESAMPLE = 20.0 / 24.0   # profile window / frontal window (see FaceDetector._run)
 

@@ -1,4 +1,4 @@
-"""Blender scenarios of the fused import, Re-fuse, overrides and the Mocap panel (issue 5).
+"""Blender scenarios of the fused import, Re-fuse, overrides and the Mocap panel.
 
 Not a module of its own: ``scenarios.py`` executes this file in its namespace (so the
 ``scenario`` decorator, ``Ctx``, ``_counts``, ``_close``, ``_sample`` and ``Skip`` are the
@@ -140,7 +140,7 @@ def fused_import_sim(ctx):
 
 @scenario
 def fused_import_sample_take(ctx):
-    """The foundation's calibrated sample take (kinect_v1, 3 sensors) fuses and bakes."""
+    """The calibrated sample take (tools/make_sample.py) (kinect_v1, 3 sensors) fuses and bakes."""
     take_json, _ = _sample(ctx, "fused_sample", frames=30, cameras=3)
     top, ob = _fused_import(ctx, [take_json])
     _check_fused(ctx, top, ob, "fused_sample", 3)

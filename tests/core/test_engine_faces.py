@@ -219,7 +219,7 @@ def test_track_front_follows_a_turn_through_mirrored_skeletons():
     front, fresh = Fr.track_front(axes, np.ones((C, T), bool), found, views)
     assert fresh.all()
     assert np.allclose(front, truth)
-    # the old voted front knows the front only where a face is found
+    # the voted front (front_tracking off) knows the front only where a face is found
     voted, vfresh = Fr.voted_front(found, np.ones((C, T), bool), axes)
     assert vfresh.sum() == 10 and np.isnan(voted[10:]).all()
 
