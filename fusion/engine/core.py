@@ -137,7 +137,7 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
     fused = sel.METHODS[params.method](terms, geo, mirror.faced, ev.states, force, exclude,
                                        params)
     warnings = (list(ev.warnings) + score_warnings + gating.warnings
-                + reg.warnings[:1] + _unreachable_warnings(reg, names) + mirror.warnings
+                + reg.warnings + _unreachable_warnings(reg, names) + mirror.warnings
                 + swap_warnings + gt.face_coverage_warnings(gating, geo, ev.has_color, params))
     return FusionResult(
         joint_set=js, sensor_names=names, positions=fused.positions,
@@ -180,7 +180,8 @@ def _register(ev: Evidence, params, scores: sc.Scores, gating: gt.Gating):
         # fit (a back-facing skeleton matches its front-facing twin turned by 180 degrees)
         # leaves large disagreements there
         usable2 = usable_joints(scores.S1, second, params.registration_min_s1) & scores.valid
-        warnings = reg.warnings + reg2.warnings
+        # the world-frame note once, from whichever pass gave one first
+        warnings = (reg.warnings + reg2.warnings)[:1]
         if reg2.reach.sum() > reg.reach.sum() or (
                 reg2.reach.sum() == reg.reach.sum()
                 and disagreement(P, usable2, reg2) <= disagreement(P, usable2, reg)):
