@@ -6,36 +6,44 @@ import numpy as np
 
 
 def kabsch(P: np.ndarray, Q: np.ndarray, w: "np.ndarray | None" = None, scale=False):
-    """Weighted rigid (optionally similarity) fit of point sets P -> Q, batched.
+    """Weighted rigid (optionally similarity) fit of point sets P -> Q.
 
     P, Q: (..., N, 3); w: (..., N) weights (0 = ignore; points with a NaN are ignored too).
-    Returns R (..., 3, 3), t (..., 3), s (...,) with Q ~ s R P + t; det R = +1.
+    Returns R (..., 3, 3), t (..., 3), s (...,) with Q ~ s R P + t; det R = +1. Leading
+    dimensions are fitted one by one: every fit runs the same floating-point operations,
+    whichever caller asks.
     """
     P = np.asarray(P, np.float64)
     Q = np.asarray(Q, np.float64)
-    if w is None:
-        w = np.ones(P.shape[:-1])
-    w = np.where(np.isfinite(P).all(-1) & np.isfinite(Q).all(-1), w, 0.0)
-    P0 = np.nan_to_num(P)
-    Q0 = np.nan_to_num(Q)
-    ws = np.maximum(w.sum(-1, keepdims=True), 1e-12)
-    mp = (w[..., None] * P0).sum(-2) / ws
-    mq = (w[..., None] * Q0).sum(-2) / ws
-    Pc, Qc = P0 - mp[..., None, :], Q0 - mq[..., None, :]
-    H = np.einsum("...n,...ni,...nj->...ij", w, Pc, Qc)
+    if P.ndim > 2:
+        batch = P.shape[:-2]
+        R, t, s = np.empty(batch + (3, 3)), np.empty(batch + (3,)), np.empty(batch)
+        for i in np.ndindex(*batch):
+            R[i], t[i], s[i] = kabsch(P[i], Q[i], None if w is None else w[i], scale)
+        return R, t, s
+    n = P.shape[0]
+    w = np.ones(n) if w is None else np.asarray(w, np.float64)
+    finite = np.isfinite(P).all(-1) & np.isfinite(Q).all(-1)
+    if not finite.all():
+        w = np.where(finite, w, 0.0)
+        P, Q = np.nan_to_num(P), np.nan_to_num(Q)
+    w = w / max(w.sum(), 1e-12)
+    mp = w @ P
+    mq = w @ Q
+    a = P - mp
+    b = Q - mq
+    H = (a * w[:, None]).T @ b
     U, S, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.einsum("...ij,...jk->...ik", U, Vt)))
-    d = np.where(d == 0, 1.0, d)
-    D = np.ones(S.shape)
-    D[..., 2] = d
-    R = np.einsum("...ji,...j,...kj->...ik", Vt, D, U)
+    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+    D = np.diag([1.0, 1.0, d])   # the reflection fix: det R = +1 always
+    R = Vt.T @ D @ U.T
     if scale:
-        var = (w * (Pc ** 2).sum(-1)).sum(-1)
-        s = (S * D).sum(-1) / np.maximum(var, 1e-12)
+        var = w @ (a ** 2).sum(-1)
+        s = float((S[0] + S[1] + d * S[2]) / max(var, 1e-12))
     else:
-        s = np.ones(S.shape[:-1])
-    t = mq - s[..., None] * np.einsum("...ij,...j->...i", R, mp)
-    return R, t, s
+        s = 1.0
+    t = mq - s * (R @ mp)
+    return R, t, np.asarray(s)
 
 
 def degenerate(P: np.ndarray, w: "np.ndarray | None" = None) -> bool:
