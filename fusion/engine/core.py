@@ -10,7 +10,7 @@ The spec leaves the circularity between faces, registration and normals open; th
    kept where it is at least as good: ``_register``)
 6. the mirror check                                     gating.check_mirrors -> Mirroring
 7. F and S = S1 + F                                                  scores.final_terms
-8. the fusion method (selection, or the average)           select.METHODS -> Fused
+8. the fusion method (selection, or the average)           select.FUSION_METHODS -> Fused
 See docs/architecture.md.
 """
 from __future__ import annotations
@@ -134,8 +134,8 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
     score_warnings, scores = scores.warnings, None
 
     force, exclude = sel.override_masks(params.overrides, names, js, P.shape[1])
-    fused = sel.METHODS[params.method](terms, geo, mirror.faced, ev.states, force, exclude,
-                                       params)
+    fused = sel.FUSION_METHODS[params.method](terms, geo, mirror.faced, ev.states, force,
+                                              exclude, params)
     warnings = (list(ev.warnings) + score_warnings + gating.warnings
                 + reg.warnings + _unreachable_warnings(reg, names) + mirror.warnings
                 + swap_warnings + gt.face_coverage_warnings(gating, geo, ev.has_color, params))

@@ -2,7 +2,8 @@
 user's per-frame overrides, and the provenance of the result (source switches).
 
 A fusion method is a function ``method(terms, geometry, candidates, states, force,
-exclude, params) -> Fused`` registered in ``METHODS``; core calls the one params.method names.
+exclude, params) -> Fused`` registered in ``FUSION_METHODS``; core calls the one
+params.method names.
 """
 from __future__ import annotations
 
@@ -150,4 +151,4 @@ def average(terms, geometry, candidates, states, force, exclude, params) -> Fuse
     return Fused(pos, source)
 
 
-METHODS = {"paper": paper, "average": average}
+FUSION_METHODS = {"paper": paper, "average": average}
