@@ -7,7 +7,7 @@
    (bpy.ops.import_anim.bvh, io_anim_bvh); figure: our time / the importer's (target <= 0.5).
 2. Re-fuse + re-bake of a 200-frame, 4-sensor simulated take with depth and colour: the
    fusion from the cached evidence (fusion.engine.refuse, no image decoded) and the re-bake
-   of the armature's action (operators.refuse.refuse_armature, the Re-fuse button's code).
+   of the armature's action (operators.session.refuse_armature, the Re-fuse button's code).
 
 Prints the figures and writes bench/results/bake.json. Set BENCH_BAKE_FRAMES to change 9000.
 """
@@ -62,7 +62,7 @@ def main():
     pkg = batch.addon(bpy)                     # the add-on from this source tree
     import importlib
     mod = lambda n: importlib.import_module(f"{pkg.__name__}.{n}")   # noqa: E731
-    B, IF, RF = mod("operators.bake"), mod("operators.import_fused"), mod("operators.refuse")
+    B, IF, RF = mod("operators.bake"), mod("operators.import_fused"), mod("operators.session")
     A = mod("fusion.armature")
     js = mod("fusion.joints").KINECT_V1
     addon_utils.enable("io_anim_bvh", default_set=False)
@@ -140,7 +140,7 @@ def main():
     res["sim_200_s"] = round(time.perf_counter() - t, 2)
     t = time.perf_counter()
     out = IF.import_take(bpy.context, [str(take_dir / "take.json")],
-                         params=IF.fusion_params())
+                         params=mod("fusion.params").FusionParams())
     res["import_fuse_bake_200_s"] = round(time.perf_counter() - t, 2)
     ob = bpy.data.objects[out["armature"]]
     s = ob.skeleton_fusion

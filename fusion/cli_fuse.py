@@ -7,59 +7,44 @@ import sys
 import time
 
 from .errors import TakeError
-from .params import FusionParams, PRESETS
+from .params import FusionParams, PRESETS, SPEC
 
-# every numeric parameter gets a --flag of the same name (underscores -> dashes)
-_NUMERIC = [(f, t) for f, t in (
-    ("sigma", float), ("rho", float), ("min_motion_m", float), ("occlusion_tol_m", float),
-    ("occlusion_window_px", int), ("normal_radius_m", float), ("normal_min_points", int),
-    ("face_gap_frames", int), ("face_region_scale", float), ("face_max_dist", float),
-    ("face_size_factor", float), ("face_pos_tol", float), ("face_min_neighbors", int),
-    ("face_min_support", int),
-    ("continuity_min_dot", float), ("continuity_max_frames", int), ("fallback_margin", float),
-    ("front_max_turn_deg", float),
-    ("registration_min_s1", float), ("registration_min_joints", int),
-    ("registration_iterations", int), ("registration_near_face_frames", int), ("registration_frame_max_rms_m", float), ("tie_eps", float))]
+
+def _add_param_flag(p, spec):
+    """One flag per parameter of the spec; every default None, so only given flags count."""
+    unit = f" {spec.unit}" if spec.unit and spec.unit != "frames" else ""
+    if spec.type is bool:
+        p.add_argument(spec.flag, dest=spec.name, default=None,
+                       action="store_false" if spec.default else "store_true",
+                       help=f"{spec.description} (default: {'on' if spec.default else 'off'})")
+    elif spec.choices:
+        p.add_argument(spec.flag, dest=spec.name, choices=spec.choice_ids, default=None,
+                       help=f"{spec.description} (default {spec.default})")
+    else:
+        p.add_argument(spec.flag, dest=spec.name, type=spec.type, default=None,
+                       help=f"{spec.description} (default {spec.default}{unit}; "
+                            "see docs/method.md)")
 
 
 def add_arguments(p):
     p.add_argument("path", help="take folder or take.json (or another format the readers know)")
     p.add_argument("-o", "--output", required=True, help="fused.csv to write")
-    p.add_argument("--method", choices=("paper", "average"), default="paper")
     p.add_argument("--preset", choices=sorted(PRESETS), default=None,
                    help="start from a named parameter preset")
-    d = FusionParams()
-    for name, typ in _NUMERIC:
-        p.add_argument("--" + name.replace("_", "-"), dest=name, type=typ, default=None,
-                       help=f"default {getattr(d, name)} (see docs/method.md)")
-    p.add_argument("--registration", choices=("take", "frame"), default=None,
-                   help="one transform per sensor for the take (default) or per frame")
-    p.add_argument("--no-mirror-check", dest="mirror_check", action="store_false", default=None,
-                   help="keep candidates whose skeleton is left/right swapped against the "
-                        "actor's front (the paper has no such check)")
-    p.add_argument("--no-front-tracking", dest="front_tracking", action="store_false",
-                   default=None, help="the actor's front only from face-found sensors (stale "
-                   "between faces) instead of tracked frame by frame")
-    p.add_argument("--no-unmirror", dest="unmirror_last_resort", action="store_false",
-                   default=None, help="keep a frame's candidates mirrored when all of them are "
-                   "(instead of swapping left and right back)")
+    for spec in SPEC:
+        _add_param_flag(p, spec)
     p.add_argument("--sensors", default=None, help="comma-separated camera names to use")
     p.add_argument("--report", default=None, help="write the provenance/registration JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def params_from_args(args) -> FusionParams:
+    """The preset (if any), then every parameter flag given."""
     kw = dict(PRESETS.get(args.preset or "default", {}))
-    kw["method"] = args.method
-    for name, _ in _NUMERIC:
-        v = getattr(args, name)
+    for spec in SPEC:
+        v = getattr(args, spec.name)
         if v is not None:
-            kw[name] = v
-    if args.registration:
-        kw["registration"] = args.registration
-    for flag in ("mirror_check", "front_tracking", "unmirror_last_resort"):
-        if getattr(args, flag) is not None:
-            kw[flag] = getattr(args, flag)
+            kw[spec.name] = v
     if args.sensors:
         kw["sensors"] = tuple(s.strip() for s in args.sensors.split(",") if s.strip())
     return FusionParams(**kw)

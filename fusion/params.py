@@ -1,7 +1,36 @@
-"""Parameters of the fusion and per-frame override rules (what the Blender panel edits)."""
+"""Every fusion parameter, defined once: the spec that the CLI, Blender and the engine share.
+
+:data:`SPEC` lists one :class:`Param` per fusion parameter: name, default (its type is the
+default's type), label, description, unit, hard and soft ranges, choices, whether a change
+needs the depth/colour images again, and where the Blender UI shows it. Everything else is
+generated from it:
+
+- :class:`FusionParams`, the frozen dataclass the engine takes (fields in SPEC order, then
+  ``sensors`` and ``overrides``), and its :meth:`~FusionParams.validate`;
+- the ``fuse`` command's flags (``fusion/cli_fuse.py``);
+- the Blender properties of the Mocap panel and of File > Import, and the settings round trip
+  (``operators/param_props.py``, ``operators/session.py``);
+- :data:`IMAGE_PARAMS`, :data:`METHODS`, :data:`REGISTRATION_MODES` (re-exported by the
+  engine) and the defaults of ``engine.evidence.Evidence``.
+
+How to add a parameter
+----------------------
+Add one ``Param(...)`` to SPEC, in the group it belongs to, then use ``params.<name>`` where
+the engine needs it. That is all: the CLI gets ``--<name-with-dashes>`` (a bool that defaults
+to True gets ``--no-<name>``, or ``cli=`` to choose the flag), the panel and the settings
+stored in the .blend get a property, and ``validate`` enforces ``min``/``max``/``gt`` and
+``choices``. Set ``needs_images=True`` if the evidence pass (``engine.evidence.collect``) reads
+it: Re-fuse then re-reads the take instead of using the cached evidence. ``panel=True`` puts
+it in the panel's main Parameters box (the rest are under "Advanced"); ``on_import=True``
+also offers it in the File > Import dialog. Constraints between parameters go in
+:data:`CROSS_CHECKS`. Tests (tests/core/test_params.py, the Blender scenarios) enumerate SPEC
+and fail if any of these surfaces misses one.
+"""
 from __future__ import annotations
 
-from dataclasses import dataclass, field, asdict, fields, replace
+import math
+import numbers
+from dataclasses import dataclass, field, asdict, make_dataclass, replace
 
 from .errors import TakeError
 
@@ -29,67 +58,198 @@ class Override:
 
 
 @dataclass(frozen=True)
-class FusionParams:
-    method: str = "paper"
-    # D, temporal smoothness (spec 2)
-    sigma: float = 1.2
-    rho: float = 2.0
-    min_motion_m: float = 0.005          # per frame at 30 fps; scaled by fps
-    # O, occlusion (spec 2)
-    occlusion_tol_m: float = 0.15
-    occlusion_window_px: int = 5
-    # F, normals (spec 2)
-    normal_radius_m: float = 0.08
-    normal_min_points: int = 10
-    # Face gating (spec 1)
-    face_gap_frames: int = 2
-    face_region_scale: float = 2.5       # search box = this x the expected head size
-    face_max_dist: float = 1.0           # face centre within this x head size of the Head
-    # Registration (spec 3)
-    registration_min_s1: float = 2.0
-    registration_min_joints: int = 3
-    # Selection (spec 4)
-    tie_eps: float = 1e-6
-    sensors: tuple = ()                  # camera names to use; empty: all
-    overrides: tuple = field(default_factory=tuple)
-    # Added by the fusion engine (issue 4); see docs/method.md for each.
-    face_size_factor: float = 2.0        # faces > this x smaller/larger than typical: rejected
-    face_pos_tol: float = 0.75           # face offset from the typical one, head sizes
-    face_min_neighbors: int = 2          # Haar detectMultiScale minNeighbors
-    face_min_support: int = 2            # detections within +-(face_gap_frames+1) frames
-    # continuity while front . view to the sensor > this. 0 is the paper's own rule ("the root
-    # normal still faces it"); measured better than 0.5 on simulated walk360 and boxing takes.
-    continuity_min_dot: float = 0.0
-    continuity_max_frames: int = 15      # ... for at most this many frames in a row
-    fallback_margin: float = 0.05        # fallback takes sensors within this of the best dot
-    # Ours: the actor's front is tracked frame to frame from every registered sensor's torso
-    # line (sign from the previous frame, fixed by each face found), so continuity, fallback
-    # and the mirror check use this frame's front instead of the last face's. Off: the front
-    # is the mean over face-found sensors only and goes stale between faces.
-    front_tracking: bool = True
-    front_max_turn_deg: float = 60.0     # a front this far from the previous one is not believed
-    # Ours, beyond the paper: a candidate whose torso front opposes the actor's front that
-    # frame is a mirrored (left/right swapped) fit, e.g. a side-on sensor that found a profile
-    # face while the SDK flipped the skeleton; it is dropped unless it is the only candidate.
-    mirror_check: bool = True
-    # Ours: where every candidate of a frame is mirrored against a front measured in that
-    # frame, use them with left/right swapped back instead of mirrored (needs mirror_check).
-    unmirror_last_resort: bool = True
-    registration: str = "take"           # 'take': one transform per sensor; 'frame': per frame
-    registration_iterations: int = 3     # robust Kabsch: fit, drop outliers, refit
-    registration_near_face_frames: int = 15  # 1st registration pass: frames this near a face
-    registration_frame_max_rms_m: float = 0.03  # 'frame' mode: worse per-frame fits unused
+class Param:
+    """One fusion parameter. ``min``/``max`` are inclusive hard limits and ``gt`` an exclusive
+    lower one (validated, and Blender's hard limits); ``soft_min``/``soft_max`` only set the
+    UI slider. ``choices``: ((id, label, description), ...) for a string parameter."""
+    name: str
+    default: object
+    label: str
+    description: str
+    group: str = "Scores"
+    unit: str = ""                 # "m" (Blender shows a length), "px", "frames", "deg"
+    min: float | None = None
+    max: float | None = None
+    gt: float | None = None
+    soft_min: float | None = None
+    soft_max: float | None = None
+    precision: int | None = None   # digits the UI shows (Blender's default is 3)
+    choices: tuple = ()
+    needs_images: bool = False
+    panel: bool = False
+    on_import: bool = False
+    cli: str = ""                  # the flag, when not --<name-with-dashes> / --no-<name>
+    why: str = ""                  # appended to a range error
 
+    @property
+    def type(self) -> type:
+        return type(self.default)
+
+    @property
+    def choice_ids(self) -> tuple:
+        return tuple(c[0] for c in self.choices)
+
+    @property
+    def flag(self) -> str:
+        if self.cli:
+            return self.cli
+        if self.type is bool and self.default:
+            return "--no-" + self.name.replace("_", "-")
+        return "--" + self.name.replace("_", "-")
+
+    def error(self, v) -> str | None:
+        """Why ``v`` is not a valid value, or None."""
+        n = self.name
+        if self.type is bool:
+            return None if v in (True, False) else f"parameter {n} must be true or false, got {v!r}"
+        if self.type is str:
+            if self.choices and v not in self.choice_ids:
+                return (f"parameter {n} must be one of: {', '.join(self.choice_ids)}; "
+                        f"got {v!r}")
+            return None
+        integral = self.type is int
+        if isinstance(v, bool) or not isinstance(v, numbers.Integral if integral else numbers.Real):
+            return f"parameter {n} must be {'an integer' if integral else 'a number'}, got {v!r}"
+        if not integral and math.isnan(float(v)):
+            return f"parameter {n} is NaN"
+        why = f" {self.why}" if self.why else ""
+        if self.gt is not None and not v > self.gt:
+            return f"parameter {n} must be > {self.gt}, got {v!r}{why}"
+        if self.min is not None and not v >= self.min:
+            return f"parameter {n} must be >= {self.min}, got {v!r}{why}"
+        if self.max is not None and not v <= self.max:
+            return f"parameter {n} must be <= {self.max}, got {v!r}{why}"
+        return None
+
+
+SPEC: tuple = (
+    Param("method", "paper", "Method", "Fusion method", group="Method", on_import=True,
+          choices=(("paper", "Paper", "The paper's method: face gating, scores R+O+D+F, "
+                                      "per-joint choice of the best faced sensor"),
+                   ("average", "Average", "Baseline: the average of every sensor that "
+                                          "tracked the joint"))),
+    # D, temporal smoothness (spec 2)
+    Param("sigma", 1.2, "Sigma", "Temporal smoothness D: a joint moving at most sigma times "
+          "its previous displacement scores 1", gt=0.0, soft_min=0.01, soft_max=5.0,
+          panel=True, on_import=True),
+    Param("rho", 2.0, "Rho", "Temporal smoothness D: up to rho times the previous "
+          "displacement scores 0.5, beyond it 0 (rho >= sigma)", gt=0.0, soft_min=0.01,
+          soft_max=10.0, panel=True, on_import=True),
+    Param("min_motion_m", 0.005, "Minimum Motion", "Displacement per frame (at 30 fps; scaled "
+          "by the take's fps) below which a joint counts as still (D = 1)", unit="m", min=0.0,
+          soft_max=0.05, precision=4, panel=True),
+    # O, occlusion (spec 2)
+    Param("occlusion_tol_m", 0.15, "Occlusion Tolerance", "Depth in front of a joint beyond "
+          "which it counts as occluded (O = 0)", unit="m", min=0.0, soft_max=0.5, panel=True),
+    Param("occlusion_window_px", 5, "Occlusion Window", "Side of the depth window read around "
+          "each joint's projection", unit="px", soft_min=1, soft_max=31, needs_images=True),
+    # F, normals (spec 2)
+    Param("normal_radius_m", 0.08, "Normal Radius", "Radius of the depth points around a "
+          "joint whose plane gives its surface normal (F)", unit="m", min=0.0, soft_max=0.3,
+          needs_images=True),
+    Param("normal_min_points", 10, "Normal Points", "Fewest depth points for a normal; fewer: "
+          "no F for that joint", soft_min=3, soft_max=100),
+    # Face gating (spec 1)
+    Param("face_gap_frames", 2, "Face Gap", "Frames of lost face detection filled as still "
+          "facing (short occlusions)", group="Faces", unit="frames", min=0, soft_max=30,
+          panel=True),
+    Param("face_region_scale", 2.5, "Face Region", "Face search box around the projected head, "
+          "in expected head sizes", group="Faces", min=0.0, soft_max=6.0, needs_images=True),
+    Param("face_max_dist", 1.0, "Face Distance", "A face counts only within this many head "
+          "sizes of the projected Head joint", group="Faces", min=0.0, soft_max=5.0,
+          panel=True),
+    # Registration (spec 3)
+    Param("registration_min_s1", 2.0, "Registration S1", "Joints with S1 = R+O+D above this "
+          "are used to register the sensors", group="Registration", min=0.0, max=3.0,
+          panel=True),
+    Param("registration_min_joints", 3, "Registration Joints", "Fewest joints of a frame for "
+          "its registration fit", group="Registration", min=3, soft_max=25,
+          why="(a rigid fit needs 3 non-collinear joints)"),
+    # Selection (spec 4)
+    Param("tie_eps", 1e-6, "Tie Tolerance", "Scores closer than this count as a tie (the "
+          "previous frame's sensor is kept)", group="Selection", min=0.0, soft_max=0.5,
+          precision=6, panel=True),
+    # Beyond the spec's numbers; docs/method.md explains each.
+    Param("face_size_factor", 2.0, "Face Size Factor", "Faces more than this many times "
+          "smaller or larger than the typical one are rejected", group="Faces", min=1.0,
+          soft_max=5.0),
+    Param("face_pos_tol", 0.75, "Face Offset", "Largest offset of a face from the typical "
+          "one, in head sizes", group="Faces", min=0.0, soft_max=3.0),
+    Param("face_min_neighbors", 2, "Face Neighbours", "Haar detector's minNeighbors: higher "
+          "finds fewer, surer faces", group="Faces", min=0, soft_max=10, needs_images=True),
+    Param("face_min_support", 2, "Face Support", "Detections needed within +-(Face Gap + 1) "
+          "frames for a face to count", group="Faces", min=0, soft_max=10),
+    # 0 is the paper's own rule ("the root normal still faces it"); measured better than 0.5
+    # on simulated walk360 and boxing takes.
+    Param("continuity_min_dot", 0.0, "Continuity Facing", "A sensor stays a candidate without "
+          "a face while the actor's front . the view to it is above this", group="Gating",
+          min=-1.0, max=1.0),
+    Param("continuity_max_frames", 15, "Continuity Frames", "... for at most this many frames "
+          "in a row", group="Gating", unit="frames", min=0, soft_max=120),
+    Param("fallback_margin", 0.05, "Fallback Margin", "With no candidate, fall back to the "
+          "sensors within this of the best facing", group="Gating", min=0.0, soft_max=1.0),
+    # Ours: the front is tracked from every registered sensor's torso line (sign from the
+    # previous frame, fixed by each face found), so continuity, fallback and the mirror check
+    # use this frame's front instead of the last face's.
+    Param("front_tracking", True, "Track the Front", "Track the actor's front frame by frame "
+          "from every registered sensor (off: only from face-found sensors, stale between "
+          "faces)", group="Gating"),
+    Param("front_max_turn_deg", 60.0, "Front Max Turn", "A front this far from the previous "
+          "frame's is not believed", group="Gating", unit="deg", gt=0.0, max=180.0),
+    # Ours: a side-on sensor that found a profile face while the SDK flipped the skeleton
+    # gives a candidate whose torso front opposes the actor's.
+    Param("mirror_check", True, "Mirror Check", "Drop candidates whose skeleton is left/right "
+          "swapped against the actor's front, unless the only one (the paper has no such "
+          "check)", group="Gating"),
+    Param("unmirror_last_resort", True, "Unmirror", "When every candidate of a frame is "
+          "mirrored, use them with left and right swapped back (needs Mirror Check)",
+          group="Gating", cli="--no-unmirror"),
+    Param("registration", "take", "Registration Mode", "One transform per sensor for the "
+          "take, or one per frame", group="Registration",
+          choices=(("take", "Take", "One rigid transform per sensor for the whole take"),
+                   ("frame", "Frame", "A transform per sensor and frame (moving sensors)"))),
+    Param("registration_iterations", 3, "Registration Iterations", "Robust fit: fit, drop "
+          "outliers, refit, this many times", group="Registration", min=1, soft_max=10),
+    Param("registration_near_face_frames", 15, "Registration Face Window", "The first "
+          "registration pass uses frames this near a face", group="Registration",
+          unit="frames", min=0, soft_max=120),
+    Param("registration_frame_max_rms_m", 0.03, "Frame Fit RMS", "'Frame' mode: per-frame "
+          "fits worse than this are not used", group="Registration", unit="m", min=0.0,
+          soft_max=0.2),
+)
+
+BY_NAME = {p.name: p for p in SPEC}
+DEFAULTS = {p.name: p.default for p in SPEC}
+METHODS = BY_NAME["method"].choice_ids
+REGISTRATION_MODES = BY_NAME["registration"].choice_ids
+# Parameters whose change needs the images again (refuse raises; fuse instead).
+IMAGE_PARAMS = tuple(p.name for p in SPEC if p.needs_images)
+
+
+def _sigma_rho(p) -> str | None:
+    if not p.rho >= p.sigma:
+        return f"need 0 < sigma <= rho, got sigma={p.sigma}, rho={p.rho}"
+    return None
+
+
+# Checks between parameters: each returns an error message or None.
+CROSS_CHECKS = (_sigma_rho,)
+
+
+class _Methods:
     def with_(self, **kw) -> "FusionParams":
         return replace(self, **kw)
 
     def validate(self) -> "FusionParams":
-        if not (self.sigma > 0 and self.rho >= self.sigma):
-            raise TakeError(f"need 0 < sigma <= rho, got sigma={self.sigma}, rho={self.rho}")
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, float) and not v == v:
-                raise TakeError(f"parameter {f.name} is NaN")
+        """Self, or TakeError naming the first bad parameter and why."""
+        for p in SPEC:
+            msg = p.error(getattr(self, p.name))
+            if msg:
+                raise TakeError(msg)
+        for check in CROSS_CHECKS:
+            msg = check(self)
+            if msg:
+                raise TakeError(msg)
         return self
 
     def as_dict(self) -> dict:
@@ -98,9 +258,43 @@ class FusionParams:
         return d
 
 
+FusionParams = make_dataclass(
+    "FusionParams",
+    [(p.name, p.type, field(default=p.default)) for p in SPEC]
+    + [("sensors", tuple, field(default=())),              # camera names to use; empty: all
+       ("overrides", tuple, field(default_factory=tuple))],
+    bases=(_Methods,), frozen=True)
+FusionParams.__module__ = __name__
+FusionParams.__doc__ = ("The fusion's parameters: one field per :data:`SPEC` entry, then "
+                        "``sensors`` (camera names to use; empty: all) and ``overrides`` "
+                        "(:class:`Override` rules).")
+
 # Named starting points offered in the panel. Motion-dependent, as the paper says of sigma/rho.
 PRESETS = {
     "default": {},
     "walking": dict(sigma=1.2, rho=2.0),
     "boxing": dict(sigma=1.6, rho=3.0, min_motion_m=0.01),
 }
+for _name, _values in PRESETS.items():
+    for _k in _values:
+        if _k not in BY_NAME:
+            raise AssertionError(f"preset {_name!r} sets unknown parameter {_k!r}")
+
+
+def preset_values(name: str) -> dict:
+    """Every SPEC parameter's value in preset ``name`` (the defaults plus its changes)."""
+    if name not in PRESETS:
+        raise TakeError(f"unknown preset {name!r} (presets: {', '.join(PRESETS)})")
+    return {**DEFAULTS, **PRESETS[name]}
+
+
+def preset_summary(name: str) -> str:
+    return ", ".join(f"{k}={v}" for k, v in PRESETS[name].items()) or "the spec defaults"
+
+
+def known_values(name: str, *extra) -> list:
+    """The exact values parameter ``name`` is known to take: ``extra``, its default and
+    every preset's. UIs that store float32 use it to recover the double they came from."""
+    out = list(extra) + [DEFAULTS[name]]
+    out += [v[name] for v in PRESETS.values() if name in v]
+    return out

@@ -37,19 +37,15 @@ def _m(mat4):
     return Matrix([list(map(float, r)) for r in np.asarray(mat4)])
 
 
-def build_armature(context, collection, name: str, rig, created=None):
+def build_armature(context, collection, name: str, rig):
     """New armature object ``name`` in ``collection`` with one bone per joint of ``rig``.
 
     Edit mode is entered on the new object only and left again; the previous active object
-    and mode are restored. ``created`` (import_raw._Created) records datablocks for rollback.
+    and mode are restored. A failed import removes it again (``session.Rollback``).
     """
     arm = bpy.data.armatures.new(name)
-    if created is not None:
-        created.add("armatures", arm)
     arm.display_type = 'OCTAHEDRAL'
     ob = bpy.data.objects.new(name, arm)
-    if created is not None:
-        created.add("objects", ob)
     collection.objects.link(ob)
     ob.show_in_front = True
     vl = context.view_layer
@@ -119,7 +115,7 @@ def is_own_unedited(action, ob) -> bool:
             and action.get("sf_hash") == action_hash(action, ob))
 
 
-def write_action(ob, b, take_name: str, frame_start: int, created=None):
+def write_action(ob, b, take_name: str, frame_start: int):
     """Bake ``b`` onto armature ``ob``: reuse its own unedited action, else a new one.
 
     Returns (action, reused: bool)."""
@@ -139,8 +135,6 @@ def write_action(ob, b, take_name: str, frame_start: int, created=None):
             fc.keyframe_points.clear()
     else:
         action = compat.ensure_action(ob, take_name)
-        if created is not None:
-            created.add("actions", action)
     frames = frame_start + np.arange(b.n_frames, dtype=np.float64)
     unselected = np.zeros(b.n_frames, dtype=bool)
     for path, idx, group, values in _channels(b):
@@ -207,16 +201,14 @@ def colour_bones(ob, scene_frame: int) -> bool:
     return True
 
 
-def set_markers(scene, switches, sensor_names, frame_start: int, created_markers=None):
+def set_markers(scene, switches, sensor_names, frame_start: int):
     """Replace the add-on's timeline markers by one per sensor switch."""
     for m in list(scene.timeline_markers):
         if m.name.startswith(MARKER_PREFIX):
             scene.timeline_markers.remove(m)
     for t, code in switches:
         label = sensor_names[code] if code >= 0 else ("blend" if code == -2 else "none")
-        m = scene.timeline_markers.new(f"{MARKER_PREFIX}{label}", frame=int(frame_start + t))
-        if created_markers is not None:
-            created_markers.append(m.name)
+        scene.timeline_markers.new(f"{MARKER_PREFIX}{label}", frame=int(frame_start + t))
 
 
 @bpy.app.handlers.persistent      # survive File > Open (handlers are cleared on load)

@@ -42,7 +42,7 @@ from bpy.types import Operator, OperatorFileListElement
 from bpy_extras.io_utils import ImportHelper
 from mathutils import Matrix
 
-from . import compat
+from . import compat, session
 
 KINECT_TO_BLENDER = np.array([[-1.0, 0.0, 0.0],
                               [0.0, 0.0, 1.0],
@@ -75,25 +75,6 @@ def sensor_matrices(take, spacing: float) -> list:
     return out
 
 
-class _Created:
-    """Names of the datablocks an import made, so a failure midway can remove them all."""
-
-    def __init__(self):
-        self.items = []  # (bpy.data collection attribute, name)
-
-    def add(self, kind: str, idblock):
-        self.items.append((kind, idblock.name))
-        return idblock
-
-    def remove_all(self):
-        for kind, name in reversed(self.items):
-            coll = getattr(bpy.data, kind)
-            block = coll.get(name)
-            if block is not None:
-                coll.remove(block)
-        self.items.clear()
-
-
 def _tag(ob, camera, role, joint=None):
     """Custom properties that identify what an object is, whatever Blender renamed it to."""
     ob["sf_camera"] = camera
@@ -102,8 +83,8 @@ def _tag(ob, camera, role, joint=None):
         ob["sf_joint"] = joint
 
 
-def _new_empty(created, name, collection, display, size, parent=None):
-    ob = created.add("objects", bpy.data.objects.new(name, None))
+def _new_empty(name, collection, display, size, parent=None):
+    ob = bpy.data.objects.new(name, None)
     ob.empty_display_type = display
     ob.empty_display_size = size
     collection.objects.link(ob)
@@ -116,7 +97,8 @@ def build_raw_take(context, take, *, spacing=3.0, frame_start=1, set_frame_range
                    progress=None) -> dict:
     """Write ``take``'s raw per-camera skeletons into the scene. Returns a summary dict
     (collection name, per camera object names and key counts). On any exception every
-    datablock made so far is removed again before the exception propagates."""
+    datablock made so far is removed and the scene's frame range and rate restored before the
+    exception propagates."""
     js = take.joint_set
     tl = take.timeline
     T = tl.n_frames
@@ -126,11 +108,11 @@ def build_raw_take(context, take, *, spacing=3.0, frame_start=1, set_frame_range
     frames = frame_start + np.arange(T, dtype=np.float64)
     edges = [(i, p) for i, p in enumerate(js.parents) if p >= 0]
 
-    created = _Created()
+    rollback = session.Rollback(context.scene)
     summary = {"collection": None, "cameras": [], "frames": T,
                "frame_start": frame_start}
     try:
-        top = created.add("collections", bpy.data.collections.new(take.name or "Take"))
+        top = bpy.data.collections.new(take.name or "Take")
         context.scene.collection.children.link(top)
         summary["collection"] = top.name
         top["sf_source"] = take.source
@@ -141,20 +123,19 @@ def build_raw_take(context, take, *, spacing=3.0, frame_start=1, set_frame_range
         for c, cam in enumerate(take.cameras):
             pos, states, _rows = aligned[c]
             pos_b = kinect_to_blender(pos)                  # (T, J, 3) in the sensor's space
-            sub = created.add("collections",
-                              bpy.data.collections.new(f"{top.name}.{cam.name}"))
+            sub = bpy.data.collections.new(f"{top.name}.{cam.name}")
             top.children.link(sub)
-            rig = _new_empty(created, cam.name, sub, 'PLAIN_AXES', 0.2)
+            rig = _new_empty(cam.name, sub, 'PLAIN_AXES', 0.2)
             # (a plain nested list would be silently ignored here; a Matrix is taken by rows)
             rig.matrix_world = Matrix(mats[c].tolist())
             _tag(rig, cam.name, "rig")
 
             K = cam.depth_intrinsics
-            cdata = created.add("cameras", bpy.data.cameras.new(f"{cam.name}.sensor"))
+            cdata = bpy.data.cameras.new(f"{cam.name}.sensor")
             cdata.sensor_fit = 'HORIZONTAL'
             cdata.angle = 2.0 * math.atan(K.width / (2.0 * K.fx))
             cdata.display_size = 0.2
-            cam_ob = created.add("objects", bpy.data.objects.new(f"{cam.name}.sensor", cdata))
+            cam_ob = bpy.data.objects.new(f"{cam.name}.sensor", cdata)
             sub.objects.link(cam_ob)
             cam_ob.parent = rig
             _tag(cam_ob, cam.name, "sensor")
@@ -164,10 +145,10 @@ def build_raw_take(context, take, *, spacing=3.0, frame_start=1, set_frame_range
             joints = []
             n_keys = 0
             for j, jname in enumerate(js.names):
-                ob = _new_empty(created, f"{cam.name}.{jname}", sub, 'SPHERE', 0.025, rig)
+                ob = _new_empty(f"{cam.name}.{jname}", sub, 'SPHERE', 0.025, rig)
                 _tag(ob, cam.name, "joint", jname)
                 ob["state"] = 0
-                act = created.add("actions", compat.ensure_action(ob, f"{cam.name}.{jname}"))
+                act = compat.ensure_action(ob, f"{cam.name}.{jname}")
                 for axis in range(3):
                     fc = compat.fcurve(act, ob, "location", axis, group="Location")
                     n_keys += compat.write_keys(fc, frames, pos_b[:, j, axis])
@@ -178,10 +159,10 @@ def build_raw_take(context, take, *, spacing=3.0, frame_start=1, set_frame_range
                 if progress is not None:
                     progress(step)
 
-            mesh = created.add("meshes", bpy.data.meshes.new(f"{cam.name}.bones"))
+            mesh = bpy.data.meshes.new(f"{cam.name}.bones")
             mesh.from_pydata([(0.0, 0.0, 0.0)] * len(js), edges, [])
             mesh.update()
-            sticks = created.add("objects", bpy.data.objects.new(f"{cam.name}.bones", mesh))
+            sticks = bpy.data.objects.new(f"{cam.name}.bones", mesh)
             sub.objects.link(sticks)
             sticks.parent = rig
             _tag(sticks, cam.name, "bones")
@@ -204,7 +185,7 @@ def build_raw_take(context, take, *, spacing=3.0, frame_start=1, set_frame_range
             scene.render.fps = max(1, int(round(fps)))
             scene.render.fps_base = scene.render.fps / fps
     except BaseException:
-        created.remove_all()
+        rollback.restore()
         raise
     return summary
 
@@ -239,6 +220,7 @@ class TakeImportHelper(ImportHelper):
             return False
         return True
 
+    @session.guarded
     def invoke(self, context, event):
         # Dropped on the viewport (FileHandler): the paths are set, confirm in a popup.
         if self.properties.is_property_set("filepath") or (
@@ -273,44 +255,34 @@ class IMPORT_SCENE_OT_multikinect_take(Operator, TakeImportHelper):
         layout.prop(self, "frame_start")
         layout.prop(self, "set_frame_range")
 
+    @session.guarded
     def execute(self, context):
         from ..fusion.errors import TakeError
         from ..fusion.readers import load_take
-
         paths = _source_paths(self)
         if not paths:
             self.report({'ERROR'}, "No take selected: pick a take.json, .skeleton or .json file")
             return {'CANCELLED'}
-        wm = context.window_manager
         status = _StatusText(context)
+        self.cleanup = status.clear
         status.set(f"Reading take {os.path.basename(paths[0])} ...")
+        take = load_take(paths)
+        n_frames = take.timeline.n_frames     # bad timing: TakeError before anything exists
+        if n_frames == 0:
+            raise TakeError("no camera of this take saw a body (every skeleton stream is "
+                            "empty); nothing to import", take.source)
+        wm = context.window_manager
+        wm.progress_begin(0, max(1, len(take.cameras) * len(take.joint_set)))
         try:
-            try:
-                take = load_take(paths)
-                take.timeline  # validate the timing before anything is created
-            except TakeError as err:
-                self.report({'ERROR'}, str(err))
-                return {'CANCELLED'}
-            if take.timeline.n_frames == 0:
-                self.report({'ERROR'}, f"{take.source}: no camera of this take saw a body "
-                                       f"(every skeleton stream is empty); nothing to import")
-                return {'CANCELLED'}
-            total = max(1, len(take.cameras) * len(take.joint_set))
-            wm.progress_begin(0, total)
-            try:
-                status.set(f"Importing take {take.name}: {len(take.cameras)} cameras, "
-                           f"{take.timeline.n_frames} frames")
-                summary = build_raw_take(context, take, spacing=self.spacing,
-                                         frame_start=self.frame_start,
-                                         set_frame_range=self.set_frame_range,
-                                         progress=wm.progress_update)
-            except TakeError as err:
-                self.report({'ERROR'}, str(err))
-                return {'CANCELLED'}
-            finally:
-                wm.progress_end()
+            status.set(f"Importing take {take.name}: {len(take.cameras)} cameras, "
+                       f"{n_frames} frames")
+            summary = build_raw_take(context, take, spacing=self.spacing,
+                                     frame_start=self.frame_start,
+                                     set_frame_range=self.set_frame_range,
+                                     progress=wm.progress_update)
         finally:
-            status.clear()
+            wm.progress_end()
+        status.clear()
         for w in take.warnings:
             self.report({'WARNING'}, str(w))
         self.report({'INFO'}, f"Imported take {summary['collection']}: "

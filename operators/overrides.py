@@ -8,8 +8,8 @@ import numpy as np
 from bpy.props import EnumProperty, IntProperty, StringProperty
 from bpy.types import Operator
 
-from . import compat
-from .refuse import fused_armature
+from . import compat, session
+from .session import fused_armature
 
 
 def selected_bones(ob) -> list:
@@ -105,9 +105,11 @@ class SKELETON_FUSION_OT_override_add(Operator):
             return False
         return True
 
+    @session.guarded
     def invoke(self, context, event):
         return context.window_manager.invoke_props_dialog(self)
 
+    @session.guarded
     def execute(self, context):
         ob = fused_armature(context)
         if self.range == 'KEYS':
@@ -143,6 +145,7 @@ class SKELETON_FUSION_OT_override_remove(Operator):
         ob = fused_armature(context)
         return ob is not None and len(ob.skeleton_fusion.overrides) > 0
 
+    @session.guarded
     def execute(self, context):
         s = fused_armature(context).skeleton_fusion
         i = self.index if self.index >= 0 else s.overrides_index
@@ -162,6 +165,7 @@ class SKELETON_FUSION_OT_select_take(Operator):
 
     name: StringProperty(name="Armature", description="Name of the fused armature object")
 
+    @session.guarded
     def execute(self, context):
         ob = bpy.data.objects.get(self.name)
         if ob is None or ob.name not in context.view_layer.objects:

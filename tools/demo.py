@@ -522,7 +522,7 @@ def main(argv=None) -> int:
             return 1
         ob = bpy.context.view_layer.objects.active
         s = ob.skeleton_fusion
-        IF = sys.modules[f"{scenarios.PKG}.operators.import_fused"]
+        IF = sys.modules[f"{scenarios.PKG}.operators.session"]
         entry = IF.CACHE[IF.cache_key(json.loads(s.source))]
         blend, bvh, png = out / "demo.blend", out / "demo.bvh", out / "report.png"
         for o in bpy.context.view_layer.objects:

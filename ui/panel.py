@@ -7,7 +7,7 @@ TERMS = ("R", "O", "D", "F", "S")
 
 
 def _take(context):
-    from ..operators.refuse import fused_armature
+    from ..operators.session import fused_armature
     return fused_armature(context)
 
 
@@ -62,6 +62,7 @@ class SKELETON_FUSION_PT_params(_TakeChildPanel, Panel):
     bl_label = "Parameters"
 
     def draw(self, context):
+        from ..fusion.params import SPEC
         layout = self.layout
         layout.use_property_split = True
         layout.use_property_decorate = False
@@ -69,16 +70,35 @@ class SKELETON_FUSION_PT_params(_TakeChildPanel, Panel):
         layout.prop(s, "preset")
         layout.prop(s, "method")
         col = layout.column(align=True)
-        col.prop(s, "sigma")
-        col.prop(s, "rho")
-        col = layout.column(align=True)
-        col.prop(s, "min_motion_m")
-        col.prop(s, "occlusion_tol_m")
-        col.prop(s, "face_gap_frames")
-        col.prop(s, "face_max_dist")
-        col.prop(s, "registration_min_s1")
-        col.prop(s, "tie_eps")
+        for p in SPEC:
+            if p.panel:
+                col.prop(s, p.name)
         layout.operator("skeleton_fusion.refuse", icon='FILE_REFRESH')
+
+
+class SKELETON_FUSION_PT_params_advanced(_MocapPanel, Panel):
+    """Every other fusion parameter of fusion.params.SPEC, by group."""
+    bl_idname = "SKELETON_FUSION_PT_params_advanced"
+    bl_label = "Advanced"
+    bl_parent_id = "SKELETON_FUSION_PT_params"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    @classmethod
+    def poll(cls, context):
+        return _take(context) is not None
+
+    def draw(self, context):
+        from ..fusion.params import SPEC
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        s = _take(context).skeleton_fusion
+        shown = [p for p in SPEC if not p.panel and p.name != "method"]
+        for group in dict.fromkeys(p.group for p in shown):
+            col = layout.column(align=True, heading=group)
+            for p in shown:
+                if p.group == group:
+                    col.prop(s, p.name)
 
 
 class SKELETON_FUSION_PT_overrides(_TakeChildPanel, Panel):
@@ -119,9 +139,7 @@ class SKELETON_FUSION_PT_frame(_TakeChildPanel, Panel):
     bl_label = "Current Frame"
 
     def draw(self, context):
-        import json
-
-        from ..operators import bake, import_fused
+        from ..operators import bake, session
         layout = self.layout
         ob = _take(context)
         s = ob.skeleton_fusion
@@ -133,7 +151,7 @@ class SKELETON_FUSION_PT_frame(_TakeChildPanel, Panel):
         t = frame - s.frame_start
         sensors = list(ob.get("sf_sensors", []))
         names = list(ob.get("sf_joint_names", []))
-        entry = import_fused.CACHE.get(import_fused.cache_key(json.loads(s.source or "[]")))
+        entry = session.cached(ob)
         result = entry["result"] if entry else None
         if result is not None and list(result.sensor_names) != sensors:
             result = None
@@ -187,5 +205,6 @@ class SKELETON_FUSION_PT_frame(_TakeChildPanel, Panel):
                                             ("blend" if code == -2 else "none")))
 
 
-classes = (SKELETON_FUSION_PT_take, SKELETON_FUSION_PT_params, SKELETON_FUSION_PT_overrides,
+classes = (SKELETON_FUSION_PT_take, SKELETON_FUSION_PT_params,
+           SKELETON_FUSION_PT_params_advanced, SKELETON_FUSION_PT_overrides,
            SKELETON_FUSION_PT_frame)

@@ -2,8 +2,9 @@
 
 ``Object.skeleton_fusion`` (:class:`SF_TakeSettings`) holds the take's identity and summary,
 the fusion parameters and the per-frame override rules, so they survive save/reload and the
-next Re-fuse applies them. No computation here: operators/refuse.py turns these into
-``fusion.params.FusionParams``.
+next Re-fuse applies them. No computation here: ``operators.session.params_from_settings``
+turns these into ``fusion.params.FusionParams``. The fusion parameters are generated from
+``fusion.params.SPEC`` (``operators.param_props.annotate``), one property each.
 """
 
 import bpy
@@ -12,23 +13,11 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 from bpy.types import PropertyGroup
 
 from ..fusion.joints import GROUPS, JOINT_SETS
-from ..fusion.params import FusionParams, PRESETS
+from ..fusion.params import SPEC, preset_values
+from ..operators import param_props
 
-_D = FusionParams()
-
-METHOD_ITEMS = [
-    ("paper", "Paper", "The paper's method: face gating, scores R+O+D+F, per-joint choice of "
-                       "the best faced sensor"),
-    ("average", "Average", "Baseline: the average of every sensor that tracked the joint"),
-]
-PRESET_ITEMS = [(k, k.title(), f"Start from the '{k}' parameter preset "
-                 f"({', '.join(f'{a}={b}' for a, b in v.items()) or 'the spec defaults'})")
-                for k, v in PRESETS.items()]
 GROUP_ITEMS = [(g, g.replace("_", " ").title(), f"The joints of the {g.replace('_', ' ')} group")
                for g in GROUPS]
-JOINT_SET_ITEMS = [("AUTO", "Auto", "Use the joint set the take declares")] + [
-    (k, k, f"Expect the {k} joint set ({len(v)} joints); another one is an error")
-    for k, v in JOINT_SETS.items()]
 
 
 def _owner_settings(context):
@@ -97,15 +86,10 @@ class SF_Sensor(PropertyGroup):
 
 
 def _apply_preset(self, context):
-    values = dict(vars(_D))
-    values.update(PRESETS.get(self.preset, {}))
-    for name in PRESET_FIELDS:
-        setattr(self, name, values[name])
-
-
-# Parameters the panel edits, with their FusionParams field names.
-PRESET_FIELDS = ("sigma", "rho", "min_motion_m", "occlusion_tol_m", "face_gap_frames",
-                 "face_max_dist", "registration_min_s1", "tie_eps")
+    # every parameter but the method: a preset is a whole starting point, not a patch
+    for name, value in preset_values(self.preset).items():
+        if name != "method":
+            setattr(self, name, value)
 
 
 class SF_TakeSettings(PropertyGroup):
@@ -132,42 +116,11 @@ class SF_TakeSettings(PropertyGroup):
     sensors_index: IntProperty(name="Active Sensor", default=0,
                                description="Sensor highlighted in the list")
     # parameters
-    preset: EnumProperty(name="Preset", items=PRESET_ITEMS, default="default",
+    preset: EnumProperty(name="Preset", items=param_props.preset_items(), default="default",
                          update=_apply_preset,
-                         description="Set sigma, rho and the tolerances to a named starting "
-                                     "point (motion-dependent, as the paper says)")
-    method: EnumProperty(name="Method", items=METHOD_ITEMS, default="paper",
-                         description="Fusion method")
-    sigma: FloatProperty(name="Sigma", default=_D.sigma, min=0.01, soft_max=5.0,
-                         description="Temporal smoothness D: a joint moving at most sigma times "
-                                     "its previous displacement scores 1")
-    rho: FloatProperty(name="Rho", default=_D.rho, min=0.01, soft_max=10.0,
-                       description="Temporal smoothness D: up to rho times the previous "
-                                   "displacement scores 0.5, beyond it 0 (rho >= sigma)")
-    min_motion_m: FloatProperty(name="Minimum Motion", default=_D.min_motion_m, min=0.0,
-                                soft_max=0.05, subtype='DISTANCE', unit='LENGTH', precision=4,
-                                description="Displacement per frame (at 30 fps) below which a "
-                                            "joint counts as still (D = 1)")
-    occlusion_tol_m: FloatProperty(name="Occlusion Tolerance", default=_D.occlusion_tol_m,
-                                   min=0.0, soft_max=0.5, subtype='DISTANCE', unit='LENGTH',
-                                   description="Depth in front of a joint beyond which it "
-                                               "counts as occluded (O = 0)")
-    face_gap_frames: IntProperty(name="Face Gap", default=_D.face_gap_frames, min=0,
-                                 soft_max=30,
-                                 description="Frames of lost face detection filled as "
-                                             "still facing (short occlusions)")
-    face_max_dist: FloatProperty(name="Face Distance", default=_D.face_max_dist, min=0.0,
-                                 soft_max=5.0,
-                                 description="A face counts only within this many head sizes "
-                                             "of the projected Head joint")
-    registration_min_s1: FloatProperty(name="Registration S1", default=_D.registration_min_s1,
-                                       min=0.0, max=3.0,
-                                       description="Joints with S1 = R+O+D above this are used "
-                                                   "to register the sensors")
-    tie_eps: FloatProperty(name="Tie Tolerance", default=_D.tie_eps, min=0.0, soft_max=0.5,
-                           precision=6,
-                           description="Scores closer than this count as a tie (the previous "
-                                       "frame's sensor is kept)")
+                         description="Set every parameter but the method to a named "
+                                     "starting point (motion-dependent, as the paper says)")
+    # + one property per fusion parameter (param_props.annotate, below the class)
     overrides: CollectionProperty(type=SF_OverrideRule, name="Overrides",
                                   description="Per-frame override rules, applied in order on "
                                               "the next Re-fuse (a later force wins)")
@@ -176,6 +129,9 @@ class SF_TakeSettings(PropertyGroup):
     show_all_terms: BoolProperty(name="All Joints", default=False,
                                  description="Show the score terms of every joint, not only "
                                              "the active bone's")
+
+
+param_props.annotate(SF_TakeSettings, SPEC)
 
 
 def settings_pointer():

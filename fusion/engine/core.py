@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import TakeError
-from ..params import FusionParams
+from ..params import FusionParams, IMAGE_PARAMS, METHODS, REGISTRATION_MODES  # noqa: F401
 from ..result import FusionResult, SOURCE_NONE, SOURCE_BLEND
 from ..take import TRACKED, INFERRED
 from . import faces as F_
@@ -23,11 +23,6 @@ from . import scores as S_
 from . import select as L_
 from .evidence import Evidence, collect
 
-METHODS = ("paper", "average")
-REGISTRATION_MODES = ("take", "frame")
-# Parameters whose change needs the images again (refuse raises; call fuse instead).
-IMAGE_PARAMS = ("normal_radius_m", "occlusion_window_px", "face_region_scale",
-                "face_min_neighbors")
 # The normals stage works on blocks of frames so its temporaries stay small on long takes.
 _BLOCK = 256
 
@@ -35,25 +30,7 @@ _BLOCK = 256
 def _check(params: FusionParams) -> FusionParams:
     if not isinstance(params, FusionParams):
         raise TakeError(f"params must be FusionParams, got {type(params).__name__}")
-    params.validate()
-    if params.method not in METHODS:
-        raise TakeError(f"unknown method {params.method!r} (expected one of: {', '.join(METHODS)})")
-    if params.registration not in REGISTRATION_MODES:
-        raise TakeError(f"registration must be one of {REGISTRATION_MODES}, "
-                        f"got {params.registration!r}")
-    for name in ("occlusion_tol_m", "normal_radius_m", "min_motion_m", "face_max_dist",
-                 "face_region_scale", "tie_eps"):
-        if not getattr(params, name) >= 0:
-            raise TakeError(f"parameter {name} must be >= 0, got {getattr(params, name)!r}")
-    if not params.face_size_factor >= 1:
-        raise TakeError(f"face_size_factor must be >= 1, got {params.face_size_factor!r}")
-    if not 0 < params.front_max_turn_deg <= 180:
-        raise TakeError("front_max_turn_deg must be in (0, 180], got "
-                        f"{params.front_max_turn_deg!r}")
-    if params.registration_min_joints < 3:
-        raise TakeError("registration_min_joints must be at least 3 (a rigid fit needs 3 "
-                        f"non-collinear joints), got {params.registration_min_joints}")
-    return params
+    return params.validate()
 
 
 def fuse(take, params: FusionParams = FusionParams(), progress=None, cancel=None) -> FusionResult:

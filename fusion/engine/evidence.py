@@ -23,6 +23,7 @@ from typing import Optional
 import numpy as np
 
 from ..errors import TakeError, Cancelled
+from ..params import DEFAULTS
 from . import faces as _faces
 from . import normals as _normals
 
@@ -47,10 +48,10 @@ class Evidence:
     faces: np.ndarray                # (C, T, K, 4) float32
     extrinsics: Optional[np.ndarray]  # (C, 4, 4) when every used camera has them
     # image-dependent parameters the evidence was gathered with
-    normal_radius_m: float = 0.08
-    occlusion_window_px: int = 5
-    face_region_scale: float = 2.5
-    face_min_neighbors: int = 3
+    normal_radius_m: float = DEFAULTS["normal_radius_m"]
+    occlusion_window_px: int = DEFAULTS["occlusion_window_px"]
+    face_region_scale: float = DEFAULTS["face_region_scale"]
+    face_min_neighbors: int = DEFAULTS["face_min_neighbors"]
     faces_searched: bool = True      # False: collect(faces=False) skipped the face search
     timing_s: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)

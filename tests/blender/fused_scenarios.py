@@ -25,8 +25,8 @@ def _fused_import(ctx, paths, **kw):
 
 def _entry(ctx, ob):
     import json
-    IF = ctx.mod("operators.import_fused")
-    return IF.CACHE[IF.cache_key(json.loads(ob.skeleton_fusion.source))]
+    S = ctx.mod("operators.session")
+    return S.CACHE[S.cache_key(json.loads(ob.skeleton_fusion.source))]
 
 
 def _expected_targets(ctx, ob, result):
@@ -306,8 +306,7 @@ def fused_overrides_survive_reload(ctx):
     assert (r.first, r.last, r.sensor, r.mode, r.scope) == (s.frame_start + 7, s.frame_start + 12,
                                                            sensor, "force", "LIST"), r
     # the evidence cache is Python state: drop it to act like a fresh Blender session
-    IF = ctx.mod("operators.import_fused")
-    IF.CACHE.clear()
+    ctx.mod("operators.session").CACHE.clear()
     bpy.context.view_layer.objects.active = ob
     assert bpy.ops.skeleton_fusion.refuse() == {'FINISHED'}
     assert "files" in s.last_fuse, s.last_fuse
@@ -349,7 +348,7 @@ def fused_failed_and_cancelled_untouched(ctx):
     def cancel():
         calls["n"] += 1
         return calls["n"] > 5
-    params = IF.fusion_params()
+    params = ctx.mod("fusion.params").FusionParams()
     try:
         IF.import_take(bpy.context, [str(take_json)], params=params, cancel=cancel)
     except errors.Cancelled:
@@ -629,21 +628,219 @@ def fused_worker_thread_and_cancel(ctx):
     IF = ctx.mod("operators.import_fused")
     take_json = _sim(ctx, "fused_worker", frames=60, seed=14)
     before = _counts(bpy)
-    w = IF._Worker([str(take_json)], IF.fusion_params(), "AUTO")
+    w = IF._Worker([str(take_json)], ctx.mod("fusion.params").FusionParams(), "AUTO")
     w.start()
     w.join(120)
     assert not w.is_alive() and w.error is None and not w.cancelled, w.error
     assert w.result is not None and w.result.n_frames > 50 and w.fraction == 1.0
     assert _counts(bpy) == before, "the worker wrote to bpy.data"
     # cancelled right away: the engine's cancel() is polled every frame
-    w = IF._Worker([str(take_json)], IF.fusion_params(), "AUTO")
+    w = IF._Worker([str(take_json)], ctx.mod("fusion.params").FusionParams(), "AUTO")
     w.cancel_flag = True
     w.start()
     w.join(120)
     assert w.cancelled and w.result is None, (w.cancelled, w.error)
     # a joint-set mismatch is an error message, not an exception in the thread
-    w = IF._Worker([str(take_json)], IF.fusion_params(), "azure_kinect")
+    w = IF._Worker([str(take_json)], ctx.mod("fusion.params").FusionParams(), "azure_kinect")
     w.start()
     w.join(120)
     assert w.error and "azure_kinect" in w.error, w.error
     assert _counts(bpy) == before
+
+
+@scenario
+def params_spec_in_blender(ctx):
+    """Every parameter of fusion.params.SPEC is a property of the take settings (default,
+    tooltip, range) and round-trips: settings -> FusionParams -> settings, exactly; the import
+    dialog has every ``on_import`` one; the panel draws every parameter."""
+    import dataclasses
+    import types
+    import numpy as np
+    bpy = ctx.bpy
+    P = ctx.mod("fusion.params")
+    S = ctx.mod("operators.session")
+    IF = ctx.mod("operators.import_fused")
+    take_json = _sim(ctx, "params_spec", frames=20, seed=21)
+    _top, ob = _fused_import(ctx, [take_json])
+    s = ob.skeleton_fusion
+    rna = s.bl_rna.properties
+    for p in P.SPEC:
+        assert p.name in rna, f"no Blender property for parameter {p.name}"
+        pr = rna[p.name]
+        assert pr.description == p.description and pr.name == p.label, p.name
+        if p.type is float:
+            assert np.float32(pr.default) == np.float32(p.default), p.name
+        elif p.type is str:
+            assert pr.default == p.default and {i.identifier for i in pr.enum_items} == set(
+                p.choice_ids), p.name
+        else:
+            assert pr.default == p.default, p.name
+        if p.min is not None:
+            assert pr.hard_min == p.min, p.name
+    op = bpy.ops.import_scene.multikinect_fused.get_rna_type()
+    for p in P.SPEC:
+        if p.on_import:
+            assert p.name in op.properties, f"import option {p.name} missing"
+    # the import stored exactly the parameters it fused with
+    assert S.params_from_settings(s) == S.cached(ob)["result"].params == P.FusionParams()
+    # settings -> params: every parameter changed in the panel arrives, exactly
+    other = {}
+    for p in P.SPEC:
+        if p.type is bool:
+            v = not p.default
+        elif p.choices:
+            v = next(c for c in p.choice_ids if c != p.default)
+        elif p.type is int:
+            v = p.default + 1
+        else:
+            v = p.default + 0.25 if p.max is None or p.default + 0.25 <= p.max else p.default - 0.25
+        other[p.name] = v
+        setattr(s, p.name, v)
+    got = S.params_from_settings(s)
+    for p in P.SPEC:
+        assert getattr(got, p.name) == (np.float32(other[p.name]) if p.type is float
+                                        else other[p.name]), p.name
+    # params -> settings -> params, exactly (floats come back as the doubles they were)
+    want = P.FusionParams(**other)
+    res = dataclasses.replace(S.cached(ob)["result"], params=want)
+    S.write_settings(ob, S.cached(ob)["take"], res, json.loads(s.source), s.frame_start)
+    assert S.params_from_settings(s) == want
+    # the panel draws every parameter (main box + Advanced)
+    panel = ctx.mod("ui.panel")
+    log = []
+    for cls in (panel.SKELETON_FUSION_PT_params, panel.SKELETON_FUSION_PT_params_advanced):
+        cls.draw(types.SimpleNamespace(layout=_Layout(log)), bpy.context)
+    missing = [p.name for p in P.SPEC if p.name not in log]
+    assert not missing, missing
+    assert IF.IMPORT_PARAMS
+
+
+@scenario
+def params_preset_applies(ctx):
+    """Choosing a preset in the panel sets every parameter (but the method) to the preset's
+    values, and Re-fuse then uses them exactly; a bad value is a clean error."""
+    bpy = ctx.bpy
+    P = ctx.mod("fusion.params")
+    S = ctx.mod("operators.session")
+    take_json = _sim(ctx, "params_preset", frames=20, seed=22)
+    _top, ob = _fused_import(ctx, [take_json])
+    s = ob.skeleton_fusion
+    s.method = "average"
+    s.face_gap_frames = 9
+    s.preset = "boxing"
+    got = S.params_from_settings(s)
+    want = P.FusionParams(**{**P.preset_values("boxing"), "method": "average"})
+    assert got == want, (got, want)
+    assert bpy.ops.skeleton_fusion.refuse() == {'FINISHED'}
+    assert S.cached(ob)["result"].params == want
+    s.preset = "default"
+    assert S.params_from_settings(s) == P.FusionParams(method="average")
+    # sigma > rho: the Re-fuse reports the validation error and changes nothing
+    s.sigma, s.rho = 3.0, 2.0
+    try:
+        res = bpy.ops.skeleton_fusion.refuse()
+    except RuntimeError as e:
+        assert "sigma <= rho" in str(e), e
+    else:
+        assert res == {'CANCELLED'}, res
+    assert S.cached(ob)["result"].params == want
+
+
+@scenario
+def operators_report_internal_errors(ctx):
+    """An unexpected exception inside an operator (a bug, forced here by patching the
+    installed module) is reported as "internal error, please report" with the traceback on
+    stderr, the operator returns CANCELLED, and the scene is unchanged."""
+    import contextlib
+    import io
+    import numpy as np
+    bpy = ctx.bpy
+    B = ctx.mod("operators.bake")
+    S = ctx.mod("operators.session")
+    IF = ctx.mod("operators.import_fused")
+    OV = ctx.mod("operators.overrides")
+    eng = ctx.mod("fusion.engine")
+    compat = ctx.mod("operators.compat")
+    take_json = _sim(ctx, "internal_error", frames=30, seed=23)
+    _top, ob = _fused_import(ctx, [take_json])
+    sc = bpy.context.scene
+
+    def state():
+        keys = []
+        for fc in compat.action_fcurves(ob.animation_data.action, ob):
+            co = np.empty(2 * len(fc.keyframe_points))
+            fc.keyframe_points.foreach_get("co", co)
+            keys.append(co.tobytes())
+        return (_counts(bpy), sc.frame_start, sc.frame_end, sc.render.fps,
+                [(m.name, m.frame) for m in sc.timeline_markers], len(ob.skeleton_fusion.overrides),
+                hash(tuple(keys)))
+
+    def boom(*a, **k):
+        raise ZeroDivisionError("forced for the test")
+
+    def run(op, **kw):
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err):
+            try:
+                res = op(**kw)
+            except RuntimeError as e:      # background Blender: the ERROR report
+                msg = str(e)
+            else:
+                raise AssertionError(f"no error report, returned {res}")
+        assert "Skeleton Fusion internal error, please report" in msg, msg
+        assert "ZeroDivisionError: forced for the test" in msg, msg
+        assert "Traceback" in err.getvalue() and "boom" in err.getvalue(), err.getvalue()[-2000:]
+
+    before = state()
+    # import: fails while writing the scene, after the raw skeletons and the armature exist
+    saved = B.store_provenance
+    B.store_provenance = boom
+    try:
+        run(bpy.ops.import_scene.multikinect_fused, filepath=str(take_json))
+    finally:
+        B.store_provenance = saved
+    assert state() == before, "a failed import changed the scene"
+    # the raw importer: fails in the middle of building
+    saved = compat.write_keys
+    calls = {"n": 0}
+
+    def late_boom(*a, **k):
+        calls["n"] += 1
+        if calls["n"] > 20:
+            boom()
+        return saved(*a, **k)
+    compat.write_keys = late_boom
+    try:
+        run(bpy.ops.import_scene.multikinect_take, filepath=str(take_json))
+    finally:
+        compat.write_keys = saved
+    assert state() == before, "a failed raw import changed the scene"
+    # Re-fuse: the engine fails
+    bpy.context.view_layer.objects.active = ob
+    saved = eng.refuse
+    eng.refuse = boom
+    try:
+        run(bpy.ops.skeleton_fusion.refuse)
+    finally:
+        eng.refuse = saved
+    assert state() == before, "a failed Re-fuse changed the take"
+    # override add / remove, select take
+    for name in ("add_rule", "selected_bones"):
+        saved = getattr(OV, name)
+        setattr(OV, name, boom)
+        try:
+            run(bpy.ops.skeleton_fusion.override_add, sensor=ob.skeleton_fusion.sensors[0].name)
+        finally:
+            setattr(OV, name, saved)
+    assert state() == before
+    # the modal import's worker keeps an unexpected exception for the operator to report
+    saved = S.read_and_fuse
+    S.read_and_fuse = boom
+    try:
+        w = IF._Worker([str(take_json)], ctx.mod("fusion.params").FusionParams(), "AUTO")
+        w.start()
+        w.join(60)
+    finally:
+        S.read_and_fuse = saved
+    assert isinstance(w.exc, ZeroDivisionError) and w.error is None and w.result is None
+    assert state() == before

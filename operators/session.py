@@ -1,0 +1,313 @@
+"""The take session: what every operator and the panel share, between bpy and the engine.
+
+- :data:`CACHE`: the engine's last result per take (with its evidence, for Re-fuse), keyed by
+  the take's source files, never by bpy datablocks; lost on reload (Re-fuse then re-reads);
+- parameters from the stored settings (:func:`params_from_settings`) and back
+  (:func:`write_settings`), both generated from ``fusion.params.SPEC``;
+- :func:`read_and_fuse`, the one read -> check -> fuse path (import, modal worker, Re-fuse
+  after a reload);
+- :func:`bake_result` and :func:`refuse_armature`;
+- :class:`Rollback` and :func:`guarded`: every operator's ``execute``/``invoke``/``modal``
+  runs under ``guarded``, so a TakeError is an error report, any other exception an
+  "internal error, please report" with the traceback on stderr, and either way the datablocks
+  and scene settings are restored and the operator returns ``{'CANCELLED'}``.
+"""
+from __future__ import annotations
+
+import functools
+import json
+import os
+import sys
+import time
+import traceback
+
+import bpy
+import numpy as np
+
+from . import bake as B
+from . import param_props
+
+# take key -> {"take": Take, "result": FusionResult}
+CACHE: dict = {}
+ID_KINDS = ("objects", "meshes", "actions", "collections", "cameras", "armatures")
+
+
+def cache_key(paths) -> str:
+    return json.dumps(sorted(os.path.abspath(os.fspath(p)) for p in paths))
+
+
+def cached(ob):
+    """The cache entry of fused armature ``ob``'s take, or None."""
+    return CACHE.get(cache_key(json.loads(ob.skeleton_fusion.source or "[]")))
+
+
+def fused_armature(context):
+    """The active fused armature, else the first one in the scene."""
+    ob = getattr(context, "active_object", None)
+    if ob is not None and ob.type == 'ARMATURE' and ob.skeleton_fusion.is_take:
+        return ob
+    for o in context.scene.objects:
+        if o.type == 'ARMATURE' and o.skeleton_fusion.is_take:
+            return o
+    return None
+
+
+# -- parameters -------------------------------------------------------------------------------
+def overrides_from_settings(s) -> tuple:
+    """The panel's enabled rules as ``fusion.params.Override`` (scene -> take frames)."""
+    from ..fusion.errors import TakeError
+    from ..fusion.params import Override
+    out = []
+    for k, r in enumerate(s.overrides):
+        if not r.enabled:
+            continue
+        if not r.sensor:
+            raise TakeError(f"override rule {k + 1} names no sensor")
+        if r.scope == 'ALL':
+            joints = "all"
+        elif r.scope == 'GROUP':
+            joints = r.group
+        elif r.scope == 'JOINT':
+            joints = r.joint
+        else:
+            joints = tuple(x.strip() for x in r.joint.split(",") if x.strip())
+            if not joints:
+                raise TakeError(f"override rule {k + 1} lists no joints")
+        first, last = sorted((int(r.first), int(r.last)))
+        out.append(Override(first=first - s.frame_start, last=last - s.frame_start,
+                            sensor=r.sensor, mode=r.mode, joints=joints))
+    return tuple(out)
+
+
+def params_from_settings(s):
+    """FusionParams from a take's settings (every SPEC parameter, the enabled sensors and
+    override rules). Bad values: TakeError, before anything changes."""
+    from ..fusion.errors import TakeError
+    from ..fusion.params import SPEC, FusionParams
+    used = [x.name for x in s.sensors if x.use]
+    if not used:
+        raise TakeError("no sensor is enabled: enable at least one in the Mocap panel")
+    sensors = () if len(used) == len(s.sensors) else tuple(used)
+    last = json.loads(s.id_data.get("sf_params", "{}"))
+    kw = {p.name: param_props.exact(p, getattr(s, p.name), *([last[p.name]] if p.name in last
+                                                              else []))
+          for p in SPEC}
+    return FusionParams(**kw, sensors=sensors,
+                        overrides=overrides_from_settings(s)).validate()
+
+
+def params_from_options(op, names, preset, **extra):
+    """FusionParams from an operator's options ``names`` on top of ``preset``: an option the
+    user set wins over the preset; an option left alone takes the preset's value."""
+    from ..fusion.params import BY_NAME, PRESETS, FusionParams, preset_values
+    values = preset_values(preset)
+    kw = dict(PRESETS[preset])
+    for name in names:
+        if op.properties.is_property_set(name) or name not in PRESETS[preset]:
+            kw[name] = param_props.exact(BY_NAME[name], getattr(op, name), values[name])
+    return FusionParams(**kw, **extra).validate()
+
+
+def summary_texts(result) -> dict:
+    res = "; ".join(f"{k}: {v:.1f} mm" for k, v in sorted(result.residuals_mm.items()))
+    return {"residuals": res or "single sensor / none",
+            "warnings": "\n".join(str(w) for w in result.warnings)}
+
+
+def coverage(result) -> list:
+    faced = np.asarray(result.faced, dtype=bool)
+    if faced.size == 0:
+        return [0.0] * len(result.sensor_names)
+    return [float(x) for x in faced.mean(axis=1)]
+
+
+def write_settings(ob, take, result, paths, frame_start, *, keep_params=False):
+    """Store the take's identity, summary and (unless ``keep_params``) the parameters the
+    result was computed with on ``ob.skeleton_fusion``."""
+    from ..fusion.params import SPEC
+    s = ob.skeleton_fusion
+    s.is_take = True
+    s.take_name = take.name
+    s.source = json.dumps([os.path.abspath(os.fspath(p)) for p in paths])
+    s.joint_set = take.joint_set.name
+    s.fps = float(take.fps)
+    s.n_frames = int(result.n_frames)
+    s.frame_start = int(frame_start)
+    txt = summary_texts(result)
+    s.residuals_text = txt["residuals"]
+    s.warnings_text = txt["warnings"]
+    cov = coverage(result)
+    used = {x.name: x.use for x in s.sensors}
+    s.sensors.clear()
+    for cam in take.cameras:
+        it = s.sensors.add()
+        it.name = cam.name
+        it.use = used.get(cam.name, cam.name in result.sensor_names)
+        if cam.name in result.sensor_names:
+            k = list(result.sensor_names).index(cam.name)
+            it.coverage = cov[k]
+            it.palette = B.palette_for(k)
+        else:
+            it.coverage = 0.0
+            it.palette = ""
+    p = result.params
+    # the exact values, so float32 fields map back to them (param_props.exact)
+    ob["sf_params"] = json.dumps({q.name: getattr(p, q.name) for q in SPEC})
+    if not keep_params:
+        for q in SPEC:
+            setattr(s, q.name, getattr(p, q.name))
+
+
+# -- read, fuse, bake ---------------------------------------------------------------------------
+def check_joint_set(take, expected: str):
+    from ..fusion.errors import TakeError
+    if expected != "AUTO" and take.joint_set.name != expected:
+        raise TakeError(f"the take's joint set is {take.joint_set.name}, expected {expected} "
+                        "(Import option 'Joint Set')", take.source)
+
+
+def read_and_fuse(paths, params, progress=None, cancel=None, joint_set="AUTO"):
+    """Read the take at ``paths``, check its joint set, fuse it. Returns (take, result).
+    Never touches bpy, so it also runs in the modal import's worker thread."""
+    from ..fusion.engine import fuse
+    from ..fusion.readers import load_take
+    take = load_take(paths)
+    check_joint_set(take, joint_set)
+    if progress is not None:
+        progress(0.0, f"fusing {take.name}")
+    return take, fuse(take, params, progress=progress, cancel=cancel)
+
+
+def bake_result(context, ob, result, take_name, frame_start):
+    """(Re-)bake ``result`` onto fused armature ``ob`` keeping its rest pose and floor."""
+    from ..fusion import armature as A
+    lengths = np.asarray(ob["sf_lengths"], dtype=np.float64)
+    world = np.asarray(ob["sf_world"], dtype=np.float64).reshape(4, 4)
+    b = A.bake(result.positions, result.joint_set, lengths=lengths, world=world,
+               residuals=bool(ob.get("sf_residuals", True)))
+    action, reused = B.write_action(ob, b, take_name, frame_start)
+    B.store_provenance(ob, result, frame_start)
+    B.set_markers(context.scene, A.source_switches(result.source), list(result.sensor_names),
+                  frame_start)
+    B.colour_bones(ob, context.scene.frame_current)
+    return b, action, reused
+
+
+def _needs_files(entry, params) -> str:
+    """Why the cached evidence cannot serve ``params`` ('' if it can)."""
+    from ..fusion.params import IMAGE_PARAMS
+    ev = entry["result"].evidence if entry else None
+    if ev is None:
+        return "the evidence cache was empty"
+    if params.sensors and not set(params.sensors) <= set(ev.sensor_names):
+        return "a sensor was enabled that the cached evidence lacks"
+    changed = [n for n in IMAGE_PARAMS if getattr(params, n) != getattr(ev, n)]
+    if changed:
+        return f"{', '.join(changed)} changed (needs the images)"
+    return ""
+
+
+def refuse_armature(context, ob):
+    """Re-fuse and re-bake ``ob``: from the cached evidence when it serves the parameters,
+    else from the take's files. Returns (result, how: 'cache' | 'files', seconds)."""
+    from ..fusion.engine import refuse
+    s = ob.skeleton_fusion
+    t0 = time.perf_counter()
+    params = params_from_settings(s)          # bad parameters: TakeError before any change
+    paths = json.loads(s.source or "[]")
+    key = cache_key(paths)
+    entry = CACHE.get(key)
+    why = _needs_files(entry, params)
+    if why:
+        take, result = read_and_fuse(paths, params)
+    else:
+        take, result = entry["take"], refuse(entry["result"], params)
+    CACHE[key] = {"take": take, "result": result}
+    bake_result(context, ob, result, s.take_name, s.frame_start)
+    write_settings(ob, take, result, paths, s.frame_start, keep_params=True)
+    dt = time.perf_counter() - t0
+    s.last_fuse = (f"re-fused from the cached evidence in {dt:.2f} s" if not why else
+                   f"{why}: re-read and fused the take files in {dt:.1f} s")
+    return result, ("files" if why else "cache"), dt
+
+
+# -- failures -----------------------------------------------------------------------------------
+class Rollback:
+    """Names of the datablocks that exist now, so everything made later can be removed,
+    plus the scene settings an import changes (frame range, fps, markers)."""
+
+    def __init__(self, scene):
+        self.names = {k: set(getattr(bpy.data, k).keys()) for k in ID_KINDS}
+        self.scene = scene
+        if scene is not None:
+            self.frame = (scene.frame_start, scene.frame_end, scene.frame_current,
+                          scene.render.fps, scene.render.fps_base)
+            self.markers = [(m.name, m.frame) for m in scene.timeline_markers]
+
+    def restore(self):
+        for kind in reversed(ID_KINDS):
+            coll = getattr(bpy.data, kind)
+            for name in [n for n in coll.keys() if n not in self.names[kind]]:
+                block = coll.get(name)
+                if block is not None:
+                    coll.remove(block)
+        sc = self.scene
+        if sc is None:
+            return
+        sc.frame_start, sc.frame_end = self.frame[0], self.frame[1]
+        sc.render.fps, sc.render.fps_base = self.frame[3], self.frame[4]
+        sc.frame_current = self.frame[2]
+        if [(m.name, m.frame) for m in sc.timeline_markers] != self.markers:
+            sc.timeline_markers.clear()
+            for name, frame in self.markers:
+                sc.timeline_markers.new(name, frame=frame)
+
+
+INTERNAL = "Skeleton Fusion internal error, please report"
+
+
+def fail(op, exc, rollback=None) -> set:
+    """Report ``exc`` on operator ``op`` and undo what the run changed. A TakeError is the
+    user's problem (its message); anything else is our bug (traceback on stderr)."""
+    from ..fusion.errors import Cancelled, TakeError
+    cleanup = getattr(op, "cleanup", None)
+    for step in (cleanup, rollback.restore if rollback is not None else None):
+        if step is None:
+            continue
+        try:
+            step()
+        except Exception:      # keep going: the report below matters more
+            traceback.print_exc(file=sys.stderr)
+    if isinstance(exc, Cancelled):
+        op.report({'WARNING'}, "Cancelled: the scene is unchanged")
+    elif isinstance(exc, TakeError):
+        op.report({'ERROR'}, str(exc))
+    else:
+        print(f"{INTERNAL}, with this traceback:", file=sys.stderr)
+        traceback.print_exception(type(exc), exc, exc.__traceback__, file=sys.stderr)
+        short = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
+        op.report({'ERROR'}, f"{INTERNAL}: {short} (traceback in the system console)")
+    return {'CANCELLED'}
+
+
+def guarded(method):
+    """Decorator for an operator's ``execute``/``invoke``/``modal``: see the module docstring.
+    An operator with a ``cleanup()`` method (a modal one's timer) has it called first."""
+    def call(self, context, *args):
+        rollback = Rollback(getattr(context, "scene", None))
+        try:
+            return method(self, context, *args)
+        except Exception as exc:
+            return fail(self, exc, rollback)
+        except BaseException:
+            rollback.restore()
+            raise
+
+    # Blender checks the argument count of these methods, so the wrapper keeps it
+    if method.__code__.co_argcount == 2:
+        def run(self, context):
+            return call(self, context)
+    else:
+        def run(self, context, event):
+            return call(self, context, event)
+    return functools.wraps(method)(run)
