@@ -307,7 +307,7 @@ class IMPORT_SCENE_OT_multikinect_fused(Operator, import_raw.TakeImportHelper):
             self._wm.progress_end()
             self._status(None)
 
-    @session.guarded
+    @session.guarded(rollback=False)      # build_fused_take rolls back its own writes
     def modal(self, context, event):
         w = self._worker
         if event.type == 'ESC':

@@ -290,17 +290,23 @@ def fail(op, exc, rollback=None) -> set:
     return {'CANCELLED'}
 
 
-def guarded(method):
+def guarded(method=None, *, rollback=True):
     """Decorator for an operator's ``execute``/``invoke``/``modal``: see the module docstring.
-    An operator with a ``cleanup()`` method (a modal one's timer) has it called first."""
+    An operator with a ``cleanup()`` method (a modal one's timer) has it called first.
+    ``rollback=False`` skips the snapshot, for a method called many times a second that
+    writes the scene only through a function with its own Rollback (the modal import)."""
+    if method is None:
+        return functools.partial(guarded, rollback=rollback)
+
     def call(self, context, *args):
-        rollback = Rollback(getattr(context, "scene", None))
+        snap = Rollback(getattr(context, "scene", None)) if rollback else None
         try:
             return method(self, context, *args)
         except Exception as exc:
-            return fail(self, exc, rollback)
+            return fail(self, exc, snap)
         except BaseException:
-            rollback.restore()
+            if snap is not None:
+                snap.restore()
             raise
 
     # Blender checks the argument count of these methods, so the wrapper keeps it

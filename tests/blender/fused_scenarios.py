@@ -844,3 +844,33 @@ def operators_report_internal_errors(ctx):
         S.read_and_fuse = saved
     assert isinstance(w.exc, ZeroDivisionError) and w.error is None and w.result is None
     assert state() == before
+    # ... and the modal step reports it as an internal error (called on a stand-in operator:
+    # headless Blender cannot run the modal loop)
+    import types
+
+    class _Op:
+        def __init__(self, worker):
+            self._worker, self.reports, self.cleaned = worker, [], 0
+
+        def report(self, kind, msg):
+            self.reports.append((set(kind), msg))
+
+        def cleanup(self):
+            self.cleaned += 1
+    op = _Op(w)
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        res = IF.IMPORT_SCENE_OT_multikinect_fused.modal(op, bpy.context,
+                                                        types.SimpleNamespace(type='TIMER'))
+    assert res == {'CANCELLED'} and op.cleaned >= 1, (res, op.cleaned)
+    assert op.reports and op.reports[-1][0] == {'ERROR'}, op.reports
+    assert "internal error, please report: ZeroDivisionError" in op.reports[-1][1], op.reports
+    assert "Traceback" in err.getvalue()
+    assert state() == before
+    # every operator method Blender calls runs under session.guarded
+    ops = ctx.mod("operators")
+    for cls in ops.classes:
+        for name in ("execute", "invoke", "modal"):
+            fn = getattr(cls, name, None)
+            if fn is not None and fn.__module__.startswith(ctx.mod("operators").__name__):
+                assert hasattr(fn, "__wrapped__"), f"{cls.__name__}.{name} is not guarded"
