@@ -253,13 +253,6 @@ class IMPORT_SCENE_OT_multikinect_fused(Operator, import_raw.TakeImportHelper):
                               f"{summary['armature']} ({summary['action']})")
         return {'FINISHED'}
 
-    def _raw(self, paths):
-        return bpy.ops.import_scene.multikinect_take(
-            'EXEC_DEFAULT', filepath=paths[0] if len(paths) == 1 else "",
-            directory=os.path.dirname(paths[0]) if len(paths) > 1 else "",
-            files=[{"name": os.path.basename(p)} for p in paths] if len(paths) > 1 else [],
-            spacing=self.spacing, frame_start=self.frame_start)
-
     # -- synchronous (background mode) ----------------------------------------------------
     @session.guarded
     def execute(self, context):
@@ -268,7 +261,9 @@ class IMPORT_SCENE_OT_multikinect_fused(Operator, import_raw.TakeImportHelper):
             self.report({'ERROR'}, "No take selected: pick a take.json, .skeleton or .json file")
             return {'CANCELLED'}
         if self.raw_only:
-            return self._raw(paths)
+            return import_raw.import_raw_take(context, paths, report=self.report,
+                                              spacing=self.spacing,
+                                              frame_start=self.frame_start)
         params = self._params()
         if not bpy.app.background and context.window is not None:
             return self._start_modal(context, paths, params)

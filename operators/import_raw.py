@@ -257,14 +257,24 @@ class IMPORT_SCENE_OT_multikinect_take(Operator, TakeImportHelper):
 
     @session.guarded
     def execute(self, context):
-        from ..fusion.errors import TakeError
-        from ..fusion.readers import load_take
         paths = _source_paths(self)
         if not paths:
             self.report({'ERROR'}, "No take selected: pick a take.json, .skeleton or .json file")
             return {'CANCELLED'}
-        status = _StatusText(context)
-        self.cleanup = status.clear
+        return import_raw_take(context, paths, report=self.report, spacing=self.spacing,
+                               frame_start=self.frame_start,
+                               set_frame_range=self.set_frame_range)
+
+
+def import_raw_take(context, paths, *, report, status=None, spacing=3.0, frame_start=1,
+                    set_frame_range=True) -> set:
+    """Read the take at ``paths`` and build its raw skeletons (the raw import operator, and the
+    fused one's "Raw Skeletons Only"). Errors raise (the operator's ``guarded`` reports them); ``report`` gets the
+    warnings and the summary. Returns ``{'FINISHED'}``."""
+    from ..fusion.errors import TakeError
+    from ..fusion.readers import load_take
+    status = status or _StatusText(context)
+    try:
         status.set(f"Reading take {os.path.basename(paths[0])} ...")
         take = load_take(paths)
         n_frames = take.timeline.n_frames     # bad timing: TakeError before anything exists
@@ -276,18 +286,18 @@ class IMPORT_SCENE_OT_multikinect_take(Operator, TakeImportHelper):
         try:
             status.set(f"Importing take {take.name}: {len(take.cameras)} cameras, "
                        f"{n_frames} frames")
-            summary = build_raw_take(context, take, spacing=self.spacing,
-                                     frame_start=self.frame_start,
-                                     set_frame_range=self.set_frame_range,
+            summary = build_raw_take(context, take, spacing=spacing, frame_start=frame_start,
+                                     set_frame_range=set_frame_range,
                                      progress=wm.progress_update)
         finally:
             wm.progress_end()
+    finally:
         status.clear()
-        for w in take.warnings:
-            self.report({'WARNING'}, str(w))
-        self.report({'INFO'}, f"Imported take {summary['collection']}: "
-                              f"{len(summary['cameras'])} cameras, {summary['frames']} frames")
-        return {'FINISHED'}
+    for w in take.warnings:
+        report({'WARNING'}, str(w))
+    report({'INFO'}, f"Imported take {summary['collection']}: "
+                     f"{len(summary['cameras'])} cameras, {summary['frames']} frames")
+    return {'FINISHED'}
 
 
 class _StatusText:
