@@ -17,6 +17,20 @@ SOURCE_BLEND = -2   # several sensors combined
 SOURCE_FILLED = -3
 
 
+def source_label(code: int, sensor_names) -> str:
+    """The fused.csv name of a source code: the sensor's name, "blend" (also for a filled
+    value, which the take format has no name for) or "none"."""
+    code = int(code)
+    if code >= 0:
+        return str(sensor_names[code])
+    return "blend" if code in (SOURCE_BLEND, SOURCE_FILLED) else "none"
+
+
+def provenance_label(code: int, sensor_names) -> str:
+    """Like source_label, but "filled" for a filled value (the report and the panel)."""
+    return "filled" if int(code) == SOURCE_FILLED else source_label(code, sensor_names)
+
+
 @dataclass
 class FusionResult:
     joint_set: JointSet
@@ -33,12 +47,13 @@ class FusionResult:
     warnings: list = field(default_factory=list)
     evidence: Optional[Any] = field(default=None, repr=False)  # cache for refuse()
     fps: float = 30.0
-    # Added by the fusion engine: (C, T, 4, 4) per-frame camera-to-world when
-    # params.registration == 'frame' (None: world_from_camera holds for every frame).
+    # (C, T, 4, 4) per-frame camera-to-world when params.registration == 'frame'
+    # (None: world_from_camera holds for every frame)
     world_from_camera_t: Optional[np.ndarray] = field(default=None, repr=False)
     front: Optional[np.ndarray] = field(default=None, repr=False)   # (T, 3) actor's front
     # (C, T) bool: the sensor's skeleton was used with left/right swapped back in that frame
     unmirrored: Optional[np.ndarray] = field(default=None, repr=False)
+    world: str = ""                # what the world frame is ("cam1's camera space", ...)
     # The robust method: per joint-and-frame quality figures (fusion.cleanup.quality), their
     # take-level summary, and the detected foot contacts (T, 2)
     quality: Optional[dict] = field(default=None, repr=False)
@@ -52,7 +67,9 @@ class FusionResult:
     def source_names(self) -> np.ndarray:
         """(T, J) object array of the fused.csv ``source`` column: a camera name, ``blend``
         (several combined; also a filled value, see SOURCE_FILLED) or ``none``."""
-        names = np.array(list(self.sensor_names) + ["blend", "none"], dtype=object)
+        names = np.array(list(self.sensor_names)
+                         + [source_label(SOURCE_BLEND, []), source_label(SOURCE_NONE, [])],
+                         dtype=object)
         idx = np.where(self.source >= 0, self.source,
                        np.where((self.source == SOURCE_BLEND) | (self.source == SOURCE_FILLED),
                                 len(self.sensor_names), len(self.sensor_names) + 1))

@@ -137,6 +137,45 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     if T == 0 or C == 0:
         return out
     tf = torso_front(Pw, js)                                      # (C, T, 3) labelled
+    g, seg = _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg, gap_frames)
+    hz = lambda v: v - (v @ up)[..., None] * up                  # noqa: E731
+    cues = _sign_cues(Pw, valid, js, g, up, fps, view, found)
+    weights = dict(feet=1.0, knees=0.5, walk=1.0, faces=3.0)
+    sign = np.ones(T)
+    conf = np.zeros(T)
+    for s in range(int(seg.max()) + 1 if (seg >= 0).any() else 0):
+        m = seg == s
+        ev = {n: float(np.nansum(cues[n][m]) * weights[n]) for n in cues}
+        tot = sum(ev.values())
+        mag = sum(float(np.nansum(np.abs(cues[n][m])) * weights[n]) for n in cues)
+        sg = 1.0 if tot >= 0 else -1.0
+        sign[m] = sg
+        c = abs(tot) / mag if mag > 0 else 0.0
+        conf[m] = c
+        idx = np.flatnonzero(m)
+        out["segments"].append(dict(first=int(idx[0]), last=int(idx[-1]), sign=sg,
+                                    confidence=c, evidence=ev))
+    front = g * sign[:, None]
+    out["front"] = front
+    out["confidence"] = conf
+
+    # 3. per sensor-frame: labelled front against the actor's front
+    with np.errstate(invalid="ignore"):
+        d = np.einsum("ctk,tk->ct", hz(tf), front)
+    mirrored = np.nan_to_num(d) < 0
+    if use_consensus and C > 1:
+        mirrored = _consensus(Pw, valid, js, mirrored, np.abs(np.nan_to_num(d)) >= ambiguous_dot)
+    avail = valid.any(axis=2)
+    out["mirrored"] = mirrored & avail
+    out["dot"] = d
+    return out
+
+
+
+def _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg, gap_frames):
+    """Steps 1: the torso line from every sensor's labelled front (doubled angles, so a
+    mirrored sensor agrees with an unmirrored one), smoothed and tracked. Returns (g (T, 3)
+    the front up to one sign per segment, NaN where unknown; seg (T,) segment ids)."""
     x, y = tf @ e1, tf @ e2
     q = np.hypot(x, y)
     ok = np.isfinite(q) & (q > 0.2)
@@ -149,9 +188,14 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     phi = np.where(zr[:, 2] > 0, 0.5 * np.arctan2(zr[:, 1], zr[:, 0]), np.nan)
     psi, seg, _ = _track_line(phi, np.nan_to_num(strength), min_strength,
                               np.radians(max_turn_deg), gap_frames)
-    g = np.cos(psi)[:, None] * e1 + np.sin(psi)[:, None] * e2    # (T, 3), NaN where unknown
+    return np.cos(psi)[:, None] * e1 + np.sin(psi)[:, None] * e2, seg
 
-    # sign cues, each per frame in [-1, 1] (positive: g is the front)
+
+def _sign_cues(Pw, valid, js, g, up, fps, view, found) -> dict:
+    """Step 2's evidence, each cue per frame in [-1, 1] (positive: g is the front): the
+    feet point forward from the ankles, the knees bend forward, the actor walks forward, a
+    face found means the actor faces that sensor. All label-independent."""
+    T = Pw.shape[1]
     cues = {}
     hz = lambda v: v - (v @ up)[..., None] * up                  # noqa: E731
     feet = []
@@ -193,36 +237,7 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
             d = np.einsum("ctk,tk->ct", view, g)
             cues["faces"] = np.clip(np.where(found & (np.abs(d) > 0.3), np.sign(d), 0).sum(0),
                                     -1, 1)
-    weights = dict(feet=1.0, knees=0.5, walk=1.0, faces=3.0)
-    sign = np.ones(T)
-    conf = np.zeros(T)
-    for s in range(int(seg.max()) + 1 if (seg >= 0).any() else 0):
-        m = seg == s
-        ev = {n: float(np.nansum(cues[n][m]) * weights[n]) for n in cues}
-        tot = sum(ev.values())
-        mag = sum(float(np.nansum(np.abs(cues[n][m])) * weights[n]) for n in cues)
-        sg = 1.0 if tot >= 0 else -1.0
-        sign[m] = sg
-        c = abs(tot) / mag if mag > 0 else 0.0
-        conf[m] = c
-        idx = np.flatnonzero(m)
-        out["segments"].append(dict(first=int(idx[0]), last=int(idx[-1]), sign=sg,
-                                    confidence=c, evidence=ev))
-    front = g * sign[:, None]
-    out["front"] = front
-    out["confidence"] = conf
-
-    # 3. per sensor-frame: labelled front against the actor's front
-    with np.errstate(invalid="ignore"):
-        d = np.einsum("ctk,tk->ct", hz(tf), front)
-    mirrored = np.nan_to_num(d) < 0
-    if use_consensus and C > 1:
-        mirrored = _consensus(Pw, valid, js, mirrored, np.abs(np.nan_to_num(d)) >= ambiguous_dot)
-    avail = valid.any(axis=2)
-    out["mirrored"] = mirrored & avail
-    out["dot"] = d
-    return out
-
+    return cues
 
 def _consensus(Pw, valid, js, mirrored, confident):
     """Side-on sensor-frames (not confident) take the labelling closer to the other

@@ -55,6 +55,56 @@ def smooth(pos, js, fps, params):
     return FL_.filtfilt(pos, fc[:, None], fps, order=params.filter_order)
 
 
+def _orient(Pw, valid, js, fps, view, found, cache, warnings):
+    """The world-frame orientation stage, reused from the cache for the same positions."""
+    key = None
+    if cache is not None:
+        import hashlib
+        h = hashlib.blake2b(digest_size=16)
+        for a in (Pw, valid, found):
+            h.update(b"-" if a is None else np.ascontiguousarray(a).tobytes())
+        key = h.hexdigest()
+    if key is not None and cache.get("orientation_key") == key:
+        ori = cache["orientation"]
+    else:
+        ori = orientation(Pw, valid, js, view=view, found=found, fps=fps)
+        if key is not None:
+            cache["orientation_key"], cache["orientation"] = key, ori
+    weak = [s for s in ori["segments"] if s["confidence"] < 0.2]
+    if weak:
+        warnings.append(f"orientation: the actor's facing is uncertain in {len(weak)} of "
+                        f"{len(ori['segments'])} stretches of the take (few cues: "
+                        "feet, knees, walking direction, faces); mirrored views there may "
+                        "be mislabelled")
+    return ori
+
+
+def _cleanup(pos, measured, js, fps, params, up, warnings):
+    """Filter, bone lengths, foot contacts on a NaN-free motion (skipped, with a warning,
+    where holes are left because gap filling is off). Returns (pos, contact, floor,
+    lengths)."""
+    T = pos.shape[0]
+    contact = np.zeros((T, 2), bool)
+    if not np.isfinite(pos).all():
+        if params.filter != "none" or params.bone_lengths or params.foot_lock:
+            warnings.append("temporal cleanup skipped: the fused motion has holes "
+                            "(gap_fill is off)")
+        return pos, contact, 0.0, B_.bone_lengths(pos, js.parents)
+    pos = smooth(pos, js, fps, params)
+    # lengths from the measured joint-frames only (a filled value carries no evidence)
+    lengths = B_.bone_lengths(pos, js.parents, weights=measured.astype(float))
+    if params.bone_lengths:
+        pos = B_.fit_lengths(pos, js.parents, lengths)
+    floor = FT_.floor_height(pos, js, up)
+    if params.foot_lock:
+        contact, floor = FT_.detect_contacts(pos, js, fps, up, speed_mps=params.foot_speed_mps,
+                                             height_m=params.foot_height_m)
+        pos = FT_.lock_feet(pos, js, contact, up, floor,
+                            lengths if params.bone_lengths else None,
+                            params.foot_blend_frames, params.foot_lock_radius_m)
+    return pos, contact, floor, lengths
+
+
 def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
         registration_mm=None, pre_mirrored=None, cache=None) -> dict:
     """Pw (C, T, J, 3) registered world positions as labelled; valid (C, T, J); states
@@ -68,35 +118,15 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
 
     Returns dict: positions (T, J, 3) (no NaN unless no sensor ever saw anything), source
     (T, J) int (SOURCE_FILLED where filled), filled (T, J), mirrored (C, T), front (T, 3),
-    up (3,), contact (T, 2), floor, lengths (J,), quality (dict of arrays), summary, warnings,
-    stages (dict of intermediate positions when params.robust_keep_stages)."""
+    up (3,), contact (T, 2), floor, lengths (J,), quality (dict of arrays), orientation,
+    warnings, share (C, T, J) each sensor's share of the weight."""
     C, T, J = valid.shape
     warnings = []
-    stages = {}
-    keep = bool(getattr(params, "robust_keep_stages", False))
     mirrored = np.zeros((C, T), bool)
     ori = None
     if params.robust_relabel and C and T:
-        key = None
-        if cache is not None:
-            import hashlib
-            h = hashlib.blake2b(digest_size=16)
-            for a in (Pw, valid, found):
-                h.update(b"-" if a is None else np.ascontiguousarray(a).tobytes())
-            key = h.hexdigest()
-        if key is not None and cache.get("orientation_key") == key:
-            ori = cache["orientation"]
-        else:
-            ori = orientation(Pw, valid, js, view=view, found=found, fps=fps)
-            if key is not None:
-                cache["orientation_key"], cache["orientation"] = key, ori
+        ori = _orient(Pw, valid, js, fps, view, found, cache, warnings)
         mirrored = ori["mirrored"]
-        weak = [s for s in ori["segments"] if s["confidence"] < 0.2]
-        if weak:
-            warnings.append(f"orientation: the actor's facing is uncertain in {len(weak)} of "
-                            f"{len(ori['segments'])} stretches of the take (few cues: "
-                            "feet, knees, walking direction, faces); mirrored views there may "
-                            "be mislabelled")
     if mirrored.any():
         mi = js.mirror
         Pw, valid, states = relabel(Pw, mirrored, mi, valid, states)
@@ -108,57 +138,25 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
                        registration_mm=registration_mm,
                        inferred_weight=params.robust_inferred_weight,
                        mirrored_weight=params.robust_mirrored_weight)
-    w = np.where(valid, w, 0.0)
-    w = crossfade(w, params.robust_crossfade_frames)
+    w = crossfade(np.where(valid, w, 0.0), params.robust_crossfade_frames)
     # a cross-faded weight can reach 0 at a lone frame; keep the data there
     w = np.where(valid & (w <= 0), 1e-6, w)
     pos, source, dis, share = robust_average(Pw, w, scale_m=params.robust_scale_m,
                                              reject_m=params.robust_reject_m)
-    if keep:
-        stages["weighted"] = pos.copy()
     measured = np.isfinite(pos).all(axis=-1)
+    filled = np.zeros((T, J), bool)
     if params.gap_fill:
         pos, filled, never = G_.fill_gaps(pos, js.parents, params.gap_interp_frames)
         if never.any():
             warnings.append("no sensor ever saw " + ", ".join(js.names[j] for j in
                             np.flatnonzero(never)) + ": placed at a token offset from the "
                             "parent joint (marked filled)")
-    else:
-        filled = np.zeros((T, J), bool)
     source = np.where(filled, SOURCE_FILLED, source)
-    if keep:
-        stages["filled"] = pos.copy()
-    complete = np.isfinite(pos).all()
     up = ori["up"] if ori is not None else np.array([0.0, 1.0, 0.0])
-    if not complete:
-        # without gap filling the cleanup cannot run on the holes; it is skipped
-        if params.filter != "none" or params.bone_lengths or params.foot_lock:
-            warnings.append("temporal cleanup skipped: the fused motion has holes "
-                            "(gap_fill is off)")
-        contact = np.zeros((T, 2), bool)
-        floor = 0.0
-        lengths = B_.bone_lengths(pos, js.parents)
-    else:
-        pos = smooth(pos, js, fps, params)
-        if keep:
-            stages["filtered"] = pos.copy()
-        lengths = B_.bone_lengths(pos, js.parents, weights=measured.astype(float))
-        if params.bone_lengths:
-            pos = B_.fit_lengths(pos, js.parents, lengths)
-            if keep:
-                stages["bones"] = pos.copy()
-        contact = np.zeros((T, 2), bool)
-        floor = FT_.floor_height(pos, js, up)
-        if params.foot_lock:
-            contact, floor = FT_.detect_contacts(pos, js, fps, up,
-                                                 speed_mps=params.foot_speed_mps,
-                                                 height_m=params.foot_height_m)
-            pos = FT_.lock_feet(pos, js, contact, up, floor,
-                                lengths if params.bone_lengths else None,
-                                params.foot_blend_frames, params.foot_lock_radius_m)
+    pos, contact, floor, lengths = _cleanup(pos, measured, js, fps, params, up, warnings)
     q = Q_.quality(pos, js, fps, disagreement_m=dis, contact=contact, up=up,
                    sensor_positions=Pw, registration_mm=registration_mm, filled=filled)
     return dict(positions=pos, source=source, filled=filled, mirrored=mirrored,
                 front=(ori["front"] if ori is not None else np.full((T, 3), np.nan)),
                 up=up, contact=contact, floor=floor, lengths=lengths, quality=q,
-                orientation=ori, warnings=warnings, stages=stages, share=share)
+                orientation=ori, warnings=warnings, share=share)
