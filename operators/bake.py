@@ -18,6 +18,7 @@ import hashlib
 import bpy
 import numpy as np
 
+from ..fusion.result import provenance_label
 from . import compat
 
 OWNER = "skeleton_fusion"
@@ -165,6 +166,58 @@ def store_provenance(ob, result, frame_start: int):
     ob["sf_sensors"] = list(result.sensor_names)
     ob["sf_frame_start"] = int(frame_start)
     ob["sf_joint_names"] = list(result.joint_set.names)
+    store_quality(ob, result)
+
+
+# the per joint-and-frame quality figures the panel shows (fusion.cleanup.quality)
+QUALITY_ARRAYS = ("disagreement_mm", "jitter_mps2", "bone_dev_mm")
+
+
+def store_quality(ob, result):
+    """The robust method's quality figures in the .blend: the take summary as JSON and, per
+    joint and frame, the inter-sensor disagreement, jitter and bone-length deviation (one
+    float each, rounded to 0.1), so the panel shows them after a reload too. Other methods
+    clear them."""
+    q = getattr(result, "quality", None)
+    for k in QUALITY_ARRAYS + ("filled",):
+        if f"sf_q_{k}" in ob:
+            del ob[f"sf_q_{k}"]
+    if q is None:
+        ob["sf_quality_summary"] = ""
+        return
+    import json
+    ob["sf_quality_summary"] = json.dumps(result.quality_summary or {})
+    for k in QUALITY_ARRAYS:
+        a = np.round(np.nan_to_num(np.asarray(q[k], np.float64), nan=-1.0), 1)
+        ob[f"sf_q_{k}"] = a.astype(np.float32).ravel().tolist()
+    ob["sf_q_filled"] = np.asarray(q["filled"], np.int32).ravel().tolist()
+
+
+def quality_at(ob, scene_frame: int, n: int = 3):
+    """The frame's n worst joints by inter-sensor disagreement (then jitter):
+    [(joint, disagreement mm, jitter m/s^2, bone deviation mm, filled)], or None."""
+    shape = ob.get("sf_source_shape")
+    if not shape or len(shape) != 2 or "sf_q_disagreement_mm" not in ob:
+        return None
+    T, J = int(shape[0]), int(shape[1])
+    t = int(scene_frame) - int(ob.get("sf_frame_start", 1))
+    if T == 0 or t < 0 or t >= T:
+        return None
+    row = {k: np.array(ob[f"sf_q_{k}"][t * J:(t + 1) * J], np.float64)
+           for k in QUALITY_ARRAYS + ("filled",)}
+    names = list(ob.get("sf_joint_names") or [])
+    order = np.lexsort((-row["jitter_mps2"], -row["disagreement_mm"]))[:n]
+    return [(names[j] if j < len(names) else str(j), float(row["disagreement_mm"][j]),
+             float(row["jitter_mps2"][j]), float(row["bone_dev_mm"][j]),
+             bool(row["filled"][j])) for j in order]
+
+
+def quality_summary(ob) -> dict:
+    import json
+    try:
+        return json.loads(ob.get("sf_quality_summary") or "{}")
+    except ValueError:
+        return {}
 
 
 def source_at(ob, scene_frame: int):
@@ -183,6 +236,7 @@ def source_at(ob, scene_frame: int):
 def palette_for(code: int) -> str:
     if code >= 0:
         return PALETTES[code % len(PALETTES)]
+    # a filled value (-3) was measured by no sensor: shown like "none"
     return PALETTE_BLEND if code == -2 else PALETTE_NONE
 
 
@@ -207,7 +261,7 @@ def set_markers(scene, switches, sensor_names, frame_start: int):
         if m.name.startswith(MARKER_PREFIX):
             scene.timeline_markers.remove(m)
     for t, code in switches:
-        label = sensor_names[code] if code >= 0 else ("blend" if code == -2 else "none")
+        label = provenance_label(code, sensor_names)
         scene.timeline_markers.new(f"{MARKER_PREFIX}{label}", frame=int(frame_start + t))
 
 

@@ -121,7 +121,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="tools/batch.py", description=__doc__.splitlines()[0])
     p.add_argument("takes", nargs="+", help="take.json / folder, or comma-joined NTU/Azure files")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--method", default="paper", choices=("paper", "average"))
+    p.add_argument("--method", default="robust", choices=("robust", "paper", "average"),
+                   help="fusion method (default robust)")
     p.add_argument("--sigma", type=float, default=None)
     p.add_argument("--rho", type=float, default=None)
     p.add_argument("--rigid", action="store_true",

@@ -3,6 +3,8 @@ and, at the current frame, each joint's chosen sensor and score terms. Drawing o
 import bpy
 from bpy.types import Panel
 
+from ..fusion.result import provenance_label
+
 TERMS = ("R", "O", "D", "F", "S")
 
 
@@ -166,7 +168,7 @@ class SKELETON_FUSION_PT_frame(_TakeChildPanel, Panel):
                 continue
             j = names.index(n)
             code = int(src[j])
-            label = sensors[code] if code >= 0 else ("blend" if code == -2 else "none")
+            label = provenance_label(code, sensors)
             box = layout.box()
             box.label(text=f"{n}: {label}", icon='BONE_DATA')
             if result is None:
@@ -201,10 +203,54 @@ class SKELETON_FUSION_PT_frame(_TakeChildPanel, Panel):
             flow = col.grid_flow(columns=2, align=True)
             for j, n in enumerate(names):
                 code = int(src[j])
-                flow.label(text=f"{n}: " + (sensors[code] if code >= 0 else
-                                            ("blend" if code == -2 else "none")))
+                flow.label(text=f"{n}: " + provenance_label(code, sensors))
+
+
+def _fmt(v, unit=""):
+    return "-" if v is None else f"{v:.1f}{unit}"
+
+
+class SKELETON_FUSION_PT_quality(_TakeChildPanel, Panel):
+    """The robust method's quality figures, measured without ground truth: the take's
+    summary and the current frame's worst joints (stored on the armature by the bake)."""
+    bl_idname = "SKELETON_FUSION_PT_quality"
+    bl_label = "Quality"
+
+    def draw(self, context):
+        from ..operators import bake
+        layout = self.layout
+        ob = _take(context)
+        q = bake.quality_summary(ob)
+        if not q:
+            layout.label(text="Quality figures come with the Robust method", icon='INFO')
+            return
+        g = lambda k, s="mean": (q.get(k) or {}).get(s)          # noqa: E731
+        bones = [v for v in (q.get("bone_std_mm") or {}).values() if v is not None]
+        col = layout.column(align=True)
+        col.label(text="Take (no ground truth):")
+        col.label(text=f"Sensor disagreement {_fmt(g('disagreement_mm'), ' mm')} "
+                       f"(p95 {_fmt(g('disagreement_mm', 'p95'), ' mm')})")
+        col.label(text=f"Jitter {_fmt(g('jitter_mps2'), ' m/s²')}, bone length spread max "
+                       f"{_fmt(max(bones) if bones else None, ' mm')}")
+        col.label(text=f"Foot skate in contact "
+                       f"{_fmt(q.get('skate_in_contact_mm_per_frame'), ' mm/frame')}, "
+                       f"contact {_fmt(100 * (q.get('contact_fraction') or 0), ' %')}")
+        col.label(text=f"Filled joint-frames {_fmt(100 * (q.get('filled_fraction') or 0), ' %')}")
+        reg = q.get("registration_mm") or {}
+        if any(v is not None for v in reg.values()):
+            col.label(text="Registration: " + ", ".join(
+                f"{k} {_fmt(v, ' mm')}" for k, v in reg.items() if v is not None))
+        rows = bake.quality_at(ob, context.scene.frame_current)
+        if rows is None:
+            return
+        col = layout.column(align=True)
+        col.label(text=f"Frame {context.scene.frame_current}, worst joints:")
+        for name, dis, jit, bone, filled in rows:
+            col.label(text=f"{name}: disagreement {_fmt(dis if dis >= 0 else None, ' mm')}, "
+                           f"jitter {_fmt(jit, ' m/s²')}" + (", filled" if filled else ""),
+                      icon='ERROR' if filled or dis > 50 else 'BONE_DATA')
 
 
 classes = (SKELETON_FUSION_PT_take, SKELETON_FUSION_PT_params,
            SKELETON_FUSION_PT_params_advanced, SKELETON_FUSION_PT_overrides,
-           SKELETON_FUSION_PT_frame)
+           SKELETON_FUSION_PT_frame, SKELETON_FUSION_PT_quality)

@@ -237,7 +237,9 @@ def fused_refuse_changes_exactly(ctx):
     import numpy as np
     bpy = ctx.bpy
     take_json = _sim(ctx, "fused_refuse", frames=90, seed=2)
-    top, ob = _fused_import(ctx, [take_json])
+    # the paper method: its changes stay on the frames they concern (the robust method's
+    # bone lengths and filter spread a change over the take by design)
+    top, ob = _fused_import(ctx, [take_json], method="paper")
     s = ob.skeleton_fusion
     eng = ctx.mod("fusion.engine")
     P = ctx.mod("fusion.params")
@@ -248,7 +250,7 @@ def fused_refuse_changes_exactly(ctx):
     s.sigma, s.rho = 1.05, 1.1
     assert bpy.ops.skeleton_fusion.refuse() == {'FINISHED'}
     res1 = _entry(ctx, ob)["result"]
-    direct = eng.refuse(res0, P.FusionParams(sigma=1.05, rho=1.1))
+    direct = eng.refuse(res0, P.FusionParams(method="paper", sigma=1.05, rho=1.1))
     _close(np.nan_to_num(res1.positions, nan=9.0), np.nan_to_num(direct.positions, nan=9.0),
            1e-12, "Re-fuse vs the engine's refuse (sigma/rho)")
     keys1 = _key_matrix(ctx, ob)
@@ -267,7 +269,7 @@ def fused_refuse_changes_exactly(ctx):
     seen = np.isfinite(res2.evidence.positions[k, 20:30]).all(axis=-1) if hasattr(
         res2.evidence, "positions") else np.ones((10, len(res2.joint_set)), bool)
     assert (res2.source[20:30][seen] == k).all(), "the override did not force the sensor"
-    direct = eng.refuse(res0, P.FusionParams(sigma=1.05, rho=1.1, overrides=(
+    direct = eng.refuse(res0, P.FusionParams(method="paper", sigma=1.05, rho=1.1, overrides=(
         P.Override(20, 29, forced, "force"),)))
     _close(np.nan_to_num(res2.positions, nan=9.0), np.nan_to_num(direct.positions, nan=9.0),
            1e-12, "Re-fuse vs the engine's refuse (override)")
@@ -874,3 +876,53 @@ def operators_report_internal_errors(ctx):
             fn = getattr(cls, name, None)
             if fn is not None and fn.__module__.startswith(ctx.mod("operators").__name__):
                 assert hasattr(fn, "__wrapped__"), f"{cls.__name__}.{name} is not guarded"
+
+
+@scenario
+def fused_robust_default_quality_and_refuse(ctx):
+    """The default import gives the robust method's result (every joint in every frame,
+    constant bones, far less jitter than the paper's), the Quality panel shows the take's
+    figures and the current frame's worst joints, and a Re-fuse keeps the cleanup (the
+    engine's own refuse with the same parameters, exactly); switching to Paper works too."""
+    import types
+    import numpy as np
+    bpy = ctx.bpy
+    take_json = _sim(ctx, "fused_robust", motion="walk360", frames=60, seed=5)
+    top, ob = _fused_import(ctx, [take_json])
+    s = ob.skeleton_fusion
+    assert s.method == "robust", s.method
+    res = _entry(ctx, ob)["result"]
+    assert res.params.method == "robust" and res.quality_summary
+    assert np.isfinite(res.positions).all()
+    bones = ctx.mod("fusion.cleanup.bones")
+    assert np.nanmax(bones.length_std_mm(res.positions, res.joint_set.parents)) < 2.0
+    # the panel's quality figures, stored on the armature (they survive a reload)
+    B = ctx.mod("operators.bake")
+    assert B.quality_summary(ob).get("jitter_mps2"), "no quality summary stored"
+    bpy.context.scene.frame_set(s.frame_start + 10)
+    rows = B.quality_at(ob, bpy.context.scene.frame_current)
+    assert rows and len(rows) == 3 and all(r[0] in ob["sf_joint_names"] for r in rows)
+    panel = ctx.mod("ui.panel")
+    log = []
+    panel.SKELETON_FUSION_PT_quality.draw(types.SimpleNamespace(layout=_Layout(log)),
+                                          bpy.context)
+    assert any("worst joints" in x for x in log) and any("Jitter" in x for x in log), log
+    # Re-fuse with other parameters: still the robust method, still cleaned
+    s.sigma, s.rho = 1.3, 2.4
+    assert bpy.ops.skeleton_fusion.refuse() == {'FINISHED'}
+    res1 = _entry(ctx, ob)["result"]
+    S = ctx.mod("operators.session")
+    eng = ctx.mod("fusion.engine")
+    direct = eng.refuse(res, S.params_from_settings(s))
+    _close(res1.positions, direct.positions, 1e-12, "Re-fuse vs the engine's refuse (robust)")
+    assert np.nanmax(bones.length_std_mm(res1.positions, res1.joint_set.parents)) < 2.0
+    _check_fused(ctx, top, ob, s.take_name, 4, first=False)
+    # the paper method for comparison: shakier, and the quality panel says why it is empty
+    P = ctx.mod("fusion.params")
+    paper = eng.refuse(res, P.FusionParams(method="paper"))
+    acc = lambda p: np.nanmean(np.abs(np.diff(p, 2, axis=0)))     # noqa: E731
+    assert acc(res1.positions) < 0.5 * acc(paper.positions)
+    s.method = "paper"
+    assert bpy.ops.skeleton_fusion.refuse() == {'FINISHED'}
+    assert _entry(ctx, ob)["result"].params.method == "paper"
+    assert not B.quality_summary(ob)
