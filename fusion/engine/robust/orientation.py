@@ -162,6 +162,10 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     # 3. per sensor-frame: labelled front against the actor's front
     with np.errstate(invalid="ignore"):
         d = np.einsum("ctk,tk->ct", hz(tf), front)
+    # where the torso front cannot be measured (a shoulder or hip missing), the other
+    # left/right pairs say it: labelled left minus right along the actor's left (up x front)
+    lat = _lateral_sign(Pw, js, np.cross(up, np.nan_to_num(front)))
+    d = np.where(np.isfinite(d), d, lat)
     mirrored = np.nan_to_num(d) < 0
     if use_consensus and C > 1:
         mirrored = _consensus(Pw, valid, js, mirrored, np.abs(np.nan_to_num(d)) >= ambiguous_dot)
@@ -239,6 +243,26 @@ def _sign_cues(Pw, valid, js, g, up, fps, view, found) -> dict:
                                     -1, 1)
     return cues
 
+def _lateral_sign(Pw, js, left):
+    """(C, T) in [-1, 1]: the mean over the available left/right joint pairs of the sign of
+    (labelled left - right) . the actor's left (NaN where no pair or no front); negative:
+    mirrored labels."""
+    mi = np.asarray(js.mirror)
+    pairs = [j for j in range(len(mi)) if mi[j] > j]
+    if not pairs:
+        return np.full(Pw.shape[:2], np.nan)
+    # which of each pair is the left one: the joint set names it (roles via the shoulders)
+    sl = js.named("shoulder_l")
+    lefts = np.array([j if (j == sl or "left" in js.names[j].lower()) else mi[j]
+                      for j in pairs])
+    rights = mi[lefts]
+    with np.errstate(invalid="ignore"):
+        v = np.einsum("ctpk,tk->ctp", Pw[:, :, lefts] - Pw[:, :, rights], left)
+        n = np.isfinite(v).sum(-1)
+        m = np.where(n > 0, np.nansum(np.sign(v), -1) / np.maximum(n, 1), np.nan)
+    return m
+
+
 def _consensus(Pw, valid, js, mirrored, confident):
     """Side-on sensor-frames (not confident) take the labelling closer to the other
     sensors' confident skeletons; a confident one is overruled only when the swapped
@@ -264,6 +288,6 @@ def _consensus(Pw, valid, js, mirrored, confident):
         d_sw = np.where(ok, np.linalg.norm(p[:, mi[lat]] - ref[:, lat], axis=-1), 0).sum(1)
         judged = ok.sum(1) >= 4
         flip_amb = judged & ~confident[c] & (d_sw < d_as)
-        strong = judged & confident[c] & (d_sw < 0.5 * d_as) & (n[:, lat].min(1) >= 2)
+        strong = judged & confident[c] & (d_sw < 0.5 * d_as) & (n[:, lat].min(1) >= 1)
         out[c] ^= flip_amb | strong
     return out
