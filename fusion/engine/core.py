@@ -203,7 +203,7 @@ def _register(ev: Evidence, params, scores: sc.Scores, gating: gt.Gating):
     P, names = ev.positions, list(ev.sensor_names)
 
     def reg_from(faced) -> Registration:
-        return register(faced, P, scores.S1, scores.valid, ev.extrinsics, params, names)
+        return _register_cached(ev, faced, P, scores, params, names)
 
     def geo_of(reg) -> Geometry:
         return geometry(reg, P, scores.valid, scores.has_depth, ev.moments, ev.has_depth,
@@ -238,6 +238,33 @@ def _register(ev: Evidence, params, scores: sc.Scores, gating: gt.Gating):
     if params.method != "paper":
         gating.faced = geo.available.copy()
     return reg, geo, gating
+
+
+def _register_cached(ev, faced, P, scores, params, names) -> Registration:
+    """registration.register, reused from the evidence's cache when its inputs are the same
+    (the usable joints, the positions, the extrinsics and every registration parameter):
+    a Re-fuse that changes only how the joints are fused (weights, filter, bones, feet)
+    does not register again. Registration is most of a re-fuse's time on long takes."""
+    import copy
+    import hashlib
+    usable = usable_joints(scores.S1, faced, params.registration_min_s1) & scores.valid
+    h = hashlib.blake2b(digest_size=16)
+    for a in (usable, P, ev.extrinsics):
+        h.update(b"-" if a is None else np.ascontiguousarray(a).tobytes())
+    h.update(repr(sorted((k, v) for k, v in params.as_dict().items()
+                         if k.startswith("registration"))).encode())
+    h.update(repr(list(names)).encode())
+    key = h.hexdigest()
+    cache = _robust_cache(ev).setdefault("registration", {})
+    hit = cache.get(key)
+    if hit is None:
+        hit = register(faced, P, scores.S1, scores.valid, ev.extrinsics, params, names)
+        if len(cache) >= 4:
+            cache.clear()
+        cache[key] = hit
+    out = copy.copy(hit)
+    out.warnings = list(hit.warnings)
+    return out
 
 
 def _unreachable_warnings(reg: Registration, names) -> list:
