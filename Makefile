@@ -13,7 +13,7 @@ BPY_4.2 := bpy==4.2.*
 venv_py = .venv/$(1)/bin/python
 VPY     := $(call venv_py,$(MAIN))
 
-.PHONY: test test-core test-blender venv extension wheels demo bench clean
+.PHONY: test test-core test-blender venv extension wheels demo bench bench-robust clean
 
 .venv/%/.ready: requirements/dev.txt Makefile
 	@echo "== setting up .venv/$* (bpy $(BPY_$*))"
@@ -50,6 +50,10 @@ demo: .venv/$(MAIN)/.ready extension
 
 bench: .venv/$(MAIN)/.ready
 	$(VPY) bench/run_all.py
+
+# the robust method's table alone (method x take, held-out split; docs/accuracy.md)
+bench-robust: .venv/$(MAIN)/.ready
+	$(VPY) bench/bench_robust.py
 
 clean:
 	rm -rf dist wheels demo/out bench/results .pytest_cache

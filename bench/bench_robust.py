@@ -350,13 +350,41 @@ def summary(rows, sm):
     return out
 
 
+def markdown(res) -> str:
+    """The table of a results file as markdown (docs/accuracy.md)."""
+    f = lambda v, p=1: _fmt(v, p)                                  # noqa: E731
+    out = ["| take | split | best single (oracle) | paper | robust | robust / best | p95 | "
+           "swaps % | jitter (paper) | bone std max | slide | coverage % | robust unfiltered |",
+           "|" + "---|" * 13]
+    for r in res["rows"]:
+        b, p, x, u = r["single"], r["paper"], r["robust"], r["robust_unfiltered"]
+        out.append(f"| {r['take']} | {r['split']} | {f(b['mpjpe'])} ({r['best_sensor']}) | "
+                   f"{f(p['mpjpe'])} | **{f(x['mpjpe'])}** | {f(x['mpjpe'] / b['mpjpe'], 2)} | "
+                   f"{f(x['p95'], 0)} | {f(100 * x['swaps'])} | {f(x['jitter'])} "
+                   f"({f(p['jitter'])}) | {f(x['bone'])} | {f(x['slide'])} | "
+                   f"{f(100 * x['coverage'])} | {f(u['mpjpe'])} |")
+    for r in res.get("second_model", []):
+        b, p, x = r["single"], r["paper"], r["robust"]
+        out.append(f"| second_model/{r['take']} | held-out | {f(b['mpjpe_mm'])} "
+                   f"({r['best_sensor']}) | {f(p['mpjpe_mm'])} | **{f(x['mpjpe_mm'])}** | "
+                   f"{f(x['mpjpe_mm'] / b['mpjpe_mm'], 2)} | {f(x['p95_mm'], 0)} | "
+                   f"{f(100 * x['lr_swap_frames'])} | {f(x['jitter'])} ({f(p['jitter'])}) | - | "
+                   f"- | {f(100 * x['coverage'])} | - |")
+    return "\n".join(out)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--only-speed", action="store_true")
+    ap.add_argument("--markdown", metavar="RESULTS_JSON",
+                    help="print the table of a results file as markdown and exit")
     ap.add_argument("--split", default="all", choices=("tuning", "heldout", "all"))
     ap.add_argument("--quick", action="store_true", help="fewer takes, a shorter long take")
     ap.add_argument("--no-speed", action="store_true")
     args = ap.parse_args(argv)
+    if args.markdown:
+        print(markdown(json.loads(pathlib.Path(args.markdown).read_text())))
+        return 0
     warnings.simplefilter("ignore", RuntimeWarning)
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="bench_robust_"))
     try:
@@ -371,7 +399,8 @@ def main(argv=None):
     res = dict(rows=rows, second_model=sm, speed=speed, summary=s)
     outd = ROOT / "bench" / "results"
     outd.mkdir(exist_ok=True)
-    (outd / "robust.json").write_text(json.dumps(res, indent=1, default=float))
+    name = "robust_speed.json" if args.only_speed else "robust.json"
+    (outd / name).write_text(json.dumps(res, indent=1, default=float))
     return 0
 
 

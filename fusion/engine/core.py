@@ -247,7 +247,13 @@ def _register_cached(ev, faced, P, scores, params, names) -> Registration:
     does not register again. Registration is most of a re-fuse's time on long takes."""
     import copy
     import hashlib
-    usable = usable_joints(scores.S1, faced, params.registration_min_s1) & scores.valid
+    S1 = scores.S1
+    if params.method == "robust":
+        # ours: the robust method registers from R and O only (D taken as 1). The fit is
+        # robust to a jumping joint anyway (fit, drop outliers, refit), and registration
+        # then does not depend on sigma / rho: re-fusing with other ones never re-registers
+        S1 = scores.R + scores.O + np.float32(1.0)
+    usable = usable_joints(S1, faced, params.registration_min_s1) & scores.valid
     h = hashlib.blake2b(digest_size=16)
     for a in (usable, P, ev.extrinsics):
         h.update(b"-" if a is None else np.ascontiguousarray(a).tobytes())
@@ -258,7 +264,7 @@ def _register_cached(ev, faced, P, scores, params, names) -> Registration:
     cache = _robust_cache(ev).setdefault("registration", {})
     hit = cache.get(key)
     if hit is None:
-        hit = register(faced, P, scores.S1, scores.valid, ev.extrinsics, params, names)
+        hit = register(faced, P, S1, scores.valid, ev.extrinsics, params, names)
         if len(cache) >= 4:
             cache.clear()
         cache[key] = hit
