@@ -312,12 +312,15 @@ def run_speed(tmp, quick):
                     "--no-depth", "--no-color", "--quiet", "--force"], check=True, cwd=ROOT,
                    stdout=subprocess.DEVNULL)
     res = fuse(load_take(d), FusionParams(method="robust"))
-    t = time.perf_counter()
-    refuse(res, FusionParams(method="robust", sigma=1.3, rho=2.2))
-    out["refuse_long_s"] = time.perf_counter() - t
+    for label, p in (("sigma/rho", FusionParams(method="robust", sigma=1.3, rho=2.2)),
+                     ("leg cutoff", FusionParams(method="robust", filter_legs_hz=5.0))):
+        t, c = time.perf_counter(), time.process_time()
+        refuse(res, p)
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        out[f"refuse_long_{label}_s"], out[f"refuse_long_{label}_cpu_s"] = wall, cpu
+        log(f"re-fuse from the cache ({label} changed), {frames} frames x 4 sensors (robust): "
+            f"{wall:.2f} s wall, {cpu:.2f} s CPU (load average {os.getloadavg()[0]:.1f})")
     out["refuse_long_frames"] = frames
-    log(f"re-fuse from the cache, {frames} frames x 4 sensors (robust): "
-        f"{out['refuse_long_s']:.2f} s")
     shutil.rmtree(d, ignore_errors=True)
     return out
 

@@ -93,19 +93,24 @@ def _anchored(free, runs, radius, blend):
     spread over ``blend`` frames; NaN outside contacts."""
     T = free.shape[0]
     tgt = np.full((T, 3), np.nan)
+    fl = free.tolist()          # plain floats: this loop runs once per contact frame
+    r2 = radius * radius
     for a0, b0 in runs:
         pieces = []
         start = a0
-        acc = free[a0].copy()
+        ax, ay, az = fl[a0]
         n = 1
         for t in range(a0 + 1, b0 + 1):
-            if t < b0 and np.linalg.norm(free[t] - acc / n) <= radius:
-                acc += free[t]
-                n += 1
-                continue
-            pieces.append((start, t, acc / n))
             if t < b0:
-                start, acc, n = t, free[t].copy(), 1
+                x, y, z = fl[t]
+                dx, dy, dz = x - ax / n, y - ay / n, z - az / n
+                if dx * dx + dy * dy + dz * dz <= r2:
+                    ax, ay, az, n = ax + x, ay + y, az + z, n + 1
+                    continue
+            pieces.append((start, t, np.array([ax, ay, az]) / n))
+            if t < b0:
+                start, n = t, 1
+                ax, ay, az = fl[t]
         for k, (s0, s1, m) in enumerate(pieces):
             tgt[s0:s1] = m
             if k > 0:

@@ -55,6 +55,22 @@ def _sosfilt(sos, x):
     return y
 
 
+def _fast_len(n: int) -> int:
+    """The smallest 2^a 3^b 5^c >= n (pocketfft is fastest on those)."""
+    best = 1 << int(np.ceil(np.log2(max(n, 1))))
+    p5 = 1
+    while p5 < best:
+        p35 = p5
+        while p35 < best:
+            m = p35
+            while m < n:
+                m *= 2
+            best = min(best, m)
+            p35 *= 3
+        p5 *= 5
+    return best
+
+
 def sos_gain2(sos, freqs_hz, fs_hz) -> np.ndarray:
     """|H(e^jw)|^2 of the sections at the given frequencies: the forward-backward filter's
     (real, non-negative, zero-phase) frequency response."""
@@ -120,7 +136,10 @@ def filtfilt(x, cutoff_hz, fs_hz: float, order: int = 2, pad: "int | None" = Non
         ramp = np.linspace(0.0, 1.0, n)[:, None]
         trend = Y[0] + (Y[-1] - Y[0]) * ramp
         R = Y - trend
-        nfft = 1 << int(np.ceil(np.log2(2 * n)))
+        # room for the kernel's tails (a few time constants of the lowest cutoff) so the
+        # circular convolution is a linear one; a 5-smooth length keeps the FFT fast
+        tail = int(np.ceil(8 * fs_hz / max(fc[cols].min(), 1e-6))) + 16
+        nfft = _fast_len(n + tail)
         F = np.fft.rfft(R, nfft, axis=0)
         f = np.fft.rfftfreq(nfft, 1.0 / fs_hz)
         for fc_, cs in uniq.items():

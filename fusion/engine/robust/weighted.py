@@ -34,22 +34,24 @@ def sensor_weights(R, O, D, F, *, mirrored=None, registration_mm=None,
     R, O, D, F (C, T, J) float with NaN where the sensor has no data (the paper's terms);
     mirrored (C, T) bool: the skeleton was relabelled; registration_mm (C,) the sensor's
     registration residual (NaN: unknown, no penalty)."""
-    R = np.asarray(R, np.float64)
+    # float32 throughout: weights need no more, and the arrays are take-long
+    f32 = np.float32
+    R = np.asarray(R, f32)
     valid = np.isfinite(R)
-    wr = np.where(R >= 0.75, 1.0, np.where(R >= 0.25, inferred_weight, not_tracked_weight))
-    wo = np.where(np.nan_to_num(np.asarray(O, np.float64), nan=1.0) >= 0.5, 1.0,
-                  occluded_weight)
-    d = np.nan_to_num(np.asarray(D, np.float64), nan=1.0)
-    wd = 0.25 + 0.75 * d
-    f = np.nan_to_num(np.asarray(F, np.float64), nan=0.5)
-    wf = 0.3 + 0.7 * np.clip(f, 0, 1)
-    w = wr * wo * wd * wf
+    w = np.where(R >= 0.75, f32(1.0), np.where(R >= 0.25, f32(inferred_weight),
+                                                f32(not_tracked_weight)))
+    w *= np.where(np.asarray(O, f32) < 0.5, f32(occluded_weight), f32(1.0))   # NaN: not occluded
+    d = np.nan_to_num(np.asarray(D, f32), nan=1.0)
+    w *= f32(0.25) + f32(0.75) * d
+    f = np.nan_to_num(np.asarray(F, f32), nan=0.5)
+    w *= f32(0.3) + f32(0.7) * np.clip(f, 0, 1)
     if mirrored is not None:
-        w = w * np.where(np.asarray(mirrored)[..., None], mirrored_weight, 1.0)
+        w *= np.where(np.asarray(mirrored)[..., None], f32(mirrored_weight), f32(1.0))
     if registration_mm is not None:
         r = np.nan_to_num(np.asarray(registration_mm, np.float64), nan=0.0)
-        w = w * (1.0 / (1.0 + (r / registration_scale_mm) ** 2))[:, None, None]
-    return np.where(valid, w, 0.0)
+        w *= (1.0 / (1.0 + (r / registration_scale_mm) ** 2)).astype(f32)[:, None, None]
+    w[~valid] = 0
+    return w
 
 
 def crossfade(w: np.ndarray, frames: int) -> np.ndarray:
@@ -59,7 +61,7 @@ def crossfade(w: np.ndarray, frames: int) -> np.ndarray:
     The ramp is the distance (in frames) to the nearest frame where the weight is 0, divided
     by frames + 1, capped at 1: symmetric in time, so it adds no lag. The take's ends are not
     treated as missing data."""
-    w = np.asarray(w, np.float64)
+    w = np.asarray(w)
     if frames <= 0 or w.shape[1] == 0:
         return w.copy()
     C, T, J = w.shape
@@ -69,7 +71,7 @@ def crossfade(w: np.ndarray, frames: int) -> np.ndarray:
     last = np.maximum.accumulate(np.where(absent, idx, -big), axis=1)
     nxt = np.minimum.accumulate(np.where(absent, idx, big)[:, ::-1], axis=1)[:, ::-1]
     dist = np.minimum(idx - last, nxt - idx)
-    ramp = np.clip(dist / (frames + 1.0), 0.0, 1.0)
+    ramp = np.clip(dist / np.float32(frames + 1.0), 0.0, 1.0).astype(w.dtype, copy=False)
     return w * ramp
 
 
@@ -84,14 +86,15 @@ def robust_average(P, w, *, scale_m: float = 0.05, reject_m: float = 0.15,
     sensors from the result, NaN where none; share (C, T, J) each sensor's final share of
     the weight)."""
     P = np.asarray(P, np.float64)
-    w = np.where(np.isfinite(P).all(axis=-1), np.asarray(w, np.float64), 0.0)
+    w = np.where(np.isfinite(P).all(axis=-1), np.asarray(w, np.float32), np.float32(0))
     C, T, J = w.shape
-    P0 = np.nan_to_num(P)
+    # float32 inside (micrometres are plenty): half the memory traffic on take-long arrays
+    P0 = np.nan_to_num(P).astype(np.float32)
     have = w > 0
     n = have.sum(axis=0)
     # weighted medoid: the sensor with the smallest weighted distance to the others
     if C > 1:
-        cost = np.zeros((C, T, J))
+        cost = np.zeros((C, T, J), np.float32)
         for a in range(C):
             for b in range(a + 1, C):
                 d = np.minimum(_norm(P0[a] - P0[b]), 2 * reject_m)
@@ -121,7 +124,7 @@ def robust_average(P, w, *, scale_m: float = 0.05, reject_m: float = 0.15,
         share = np.where(s > 0, eff / s, 0.0)
         r = np.linalg.norm(P0 - centre[None], axis=-1)
         dis = np.sqrt((share * r ** 2).sum(axis=0))
-    pos = np.where((n > 0)[..., None], centre, np.nan)
+    pos = np.where((n > 0)[..., None], centre.astype(np.float64), np.nan)
     dis = np.where(n > 0, dis, np.nan)
     top = np.argmax(share, axis=0)
     top_share = np.take_along_axis(share, top[None], axis=0)[0]
