@@ -304,3 +304,56 @@ def test_bad_inputs():
         R.retarget(src, smap, q, l, tgt, bad)
     with pytest.raises(TakeError, match="no bone mapped to 'root'"):
         R.retarget(src, smap, q, l, tgt, tmap, R.RetargetOptions(root_motion=True))
+
+
+# --- BVH axes ----------------------------------------------------------------------------------
+
+BVH = """HIERARCHY
+ROOT Hips
+{
+\tOFFSET 0.0 0.0 1.0
+\tCHANNELS 6 Xposition Yposition Zposition Xrotation Yrotation Zrotation
+\tJOINT Spine
+\t{
+\t\tOFFSET 0.0 0.1 0.3
+\t\tCHANNELS 3 Zrotation Xrotation Yrotation
+\t\tEnd Site
+\t\t{
+\t\t\tOFFSET 0.0 0.0 0.2
+\t\t}
+\t}
+}
+MOTION
+Frames: 2
+Frame Time: 0.033333
+0.1 0.2 1.0 10.0 20.0 30.0 5.0 -40.0 60.0
+0.3 -0.2 1.1 -10.0 80.0 170.0 -5.0 40.0 -60.0
+"""
+
+
+def test_bvh_y_up_is_a_rigid_change_of_axes():
+    from fusion import bvh_axes
+    up = bvh_axes.z_up_to_y_up(BVH)
+    assert "OFFSET 0.000000 1.000000 " in up        # the root offset: Z up -> Y up
+    back = bvh_axes.y_up_to_z_up(up)
+    a = np.array([[float(x) for x in ln.split()] for ln in BVH.splitlines()[-2:]])
+    b = np.array([[float(x) for x in ln.split()] for ln in back.splitlines()[-2:]])
+    # same rotations (angles may differ by an equivalent Euler triple)
+    for r in range(2):
+        np.testing.assert_allclose(b[r, :3], a[r, :3], atol=1e-6)
+        # root channels are listed X, Y, Z: R = Rx Ry Rz, Blender order "ZYX"
+        Ma = R.matrix_from_euler(np.radians(a[r, 3:6]), "ZYX")
+        Mb = R.matrix_from_euler(np.radians(b[r, 3:6]), "ZYX")
+        np.testing.assert_allclose(Ma, Mb, atol=1e-6)
+    # the world position of the end site is rotated by the axis change
+    from fusion.bvh import read_bvh
+    import tempfile, os
+    with tempfile.TemporaryDirectory() as d:
+        pz, py = os.path.join(d, "z.bvh"), os.path.join(d, "y.bvh")
+        open(pz, "w").write(BVH)
+        open(py, "w").write(up)
+        Pz = read_bvh(pz).positions(scale=1.0)
+        Py = read_bvh(py).positions(scale=1.0)
+    np.testing.assert_allclose(Py, Pz @ bvh_axes.Z_TO_Y.T, atol=1e-5)
+    with pytest.raises(TakeError, match="channels"):
+        bvh_axes.z_up_to_y_up(BVH.replace("5.0 -40.0 60.0", "5.0"))
