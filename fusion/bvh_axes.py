@@ -16,7 +16,11 @@ from .retarget import euler_from_matrix, matrix_from_euler
 Z_TO_Y = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 
-def _convert(text: str, C: np.ndarray) -> str:
+def _convert(text: str, C: np.ndarray, scale: float = 1.0, shift=None) -> str:
+    """Rotate by C (3x3 rotation), scale lengths by ``scale`` and move the root's position
+    channels by ``shift`` (after the rotation and scale)."""
+    C = np.asarray(C, dtype=np.float64)
+    shift = np.zeros(3) if shift is None else np.asarray(shift, dtype=np.float64)
     lines = text.splitlines()
     out = []
     channels = []        # per joint: list of channel names
@@ -27,7 +31,7 @@ def _convert(text: str, C: np.ndarray) -> str:
         if tok and tok[0] == "OFFSET":
             if len(tok) != 4:
                 raise TakeError(f"BVH line {i + 1}: OFFSET needs 3 numbers")
-            v = C @ np.array([float(x) for x in tok[1:]])
+            v = scale * (C @ np.array([float(x) for x in tok[1:]]))
             indent = ln[:len(ln) - len(ln.lstrip())]
             out.append(f"{indent}OFFSET {v[0]:.6f} {v[1]:.6f} {v[2]:.6f}")
         elif tok and tok[0] == "CHANNELS":
@@ -59,12 +63,12 @@ def _convert(text: str, C: np.ndarray) -> str:
                             f"declares {n} channels")
         data[r] = vals
     col = 0
-    for ch in channels:
+    for ji, ch in enumerate(channels):
         pos = [k for k, c in enumerate(ch) if c.lower().endswith("position")]
         rot = [k for k, c in enumerate(ch) if c.lower().endswith("rotation")]
         if len(pos) == 3:
             cols = [col + k for k in sorted(pos, key=lambda k: ch[k][0].upper())]
-            data[:, cols] = data[:, cols] @ C.T
+            data[:, cols] = scale * (data[:, cols] @ C.T) + (shift if ji == 0 else 0.0)
         if len(rot) == 3:
             axes = [ch[k][0].upper() for k in rot]
             order = "".join(reversed(axes))          # first listed = applied last
@@ -83,6 +87,18 @@ def _convert(text: str, C: np.ndarray) -> str:
 
 def z_up_to_y_up(text: str) -> str:
     return _convert(text, Z_TO_Y)
+
+
+def to_world_y_up(text: str, matrix_world, unit_scale: float = 1.0) -> str:
+    """A BVH of an armature's own space (Blender's exporter) -> the object's world, Y up,
+    lengths times ``unit_scale``. The object's scale must be uniform."""
+    W = np.asarray(matrix_world, dtype=np.float64).reshape(4, 4)
+    sc = np.linalg.norm(W[:3, :3], axis=0)
+    if not np.allclose(sc, sc[0], rtol=1e-4):
+        raise TakeError(f"BVH export needs a uniform object scale, the armature has {sc}")
+    Rw = W[:3, :3] / sc[0]
+    return _convert(text, Z_TO_Y @ Rw, float(sc[0]) * unit_scale,
+                    unit_scale * (Z_TO_Y @ W[:3, 3]))
 
 
 def y_up_to_z_up(text: str) -> str:

@@ -740,7 +740,8 @@ class RetargetOptions:
     in_place: bool = False
     root_motion: bool = False        # horizontal root path on a ground 'root' bone
     floor: bool = True
-    foot_ik: bool = True             # ankles on the scaled source ankles: no new skate
+    foot_ik: bool = True             # planted ankles on the scaled source ankles: no new skate
+    fps: float = 30.0                # frame rate (for the foot-plant speed thresholds)
     up: tuple = (0.0, 0.0, 1.0)      # world up in the target's armature space
 
 
@@ -754,6 +755,7 @@ class RetargetResult:
     pose: dict = field(default_factory=dict)         # bone index -> (T, 4, 4) (solved)
     ankle_goals: dict = field(default_factory=dict)  # side -> (T, 3)
     floor_shift: float = 0.0
+    plant: dict = field(default_factory=dict)        # side -> (T,) foot-plant weight
 
 
 def _heads_tails(spec: RigSpec, pose: dict, bones):
@@ -783,21 +785,56 @@ def source_landmarks(spec: RigSpec, bone_map: dict, quats: dict, locs: dict,
     return landmarks(H, Tl, segs), landmarks(Hr, Tr, segs), segs
 
 
+PLANT_SPEED = (0.15, 0.5)    # m/s for a 0.9 m leg: the plant threshold stays in here
+
+
+def plant_weight(ankle, leg_length, fps):
+    """(T,) 1 where an ankle is planted, 0 where it moves, smooth in between.
+
+    Speeds are made relative to the leg length (as for a 0.9 m leg). Planted means slower
+    than ``lo`` = 1.5 x the take's 10th-percentile ankle speed, kept within 0.15-0.5 m/s:
+    tracking jitter moves a "still" Kinect ankle by a few mm per frame, so the threshold
+    follows the take's own floor of speeds, but a foot that never stops is never planted;
+    the weight falls to 0 at 2 lo."""
+    T = ankle.shape[0]
+    if T < 3:
+        return np.ones(T)
+    v = np.linalg.norm(np.gradient(ankle, axis=0), axis=-1) * float(fps) * (0.9 / leg_length)
+    v = np.convolve(np.pad(v, 1, mode="edge"), np.ones(3) / 3.0, mode="valid")
+    lo = float(np.clip(1.5 * np.percentile(v, 10), *PLANT_SPEED))
+    w = np.clip((2.0 * lo - v) / lo, 0.0, 1.0)
+    k = np.ones(5) / 5.0                 # a short box filter: jitter does not flicker
+    return np.clip(np.convolve(np.pad(w, 2, mode="edge"), k, mode="valid"), 0.0, 1.0)
+
+
 def _leg_length(p, side):
     return (np.linalg.norm(p[f"knee_{side}"] - p[f"hip_{side}"], axis=-1)
             + np.linalg.norm(p[f"ankle_{side}"] - p[f"knee_{side}"], axis=-1))
 
 
-def _two_bone(hip, goal, L1, L2, n):
-    """Knee position of the leg hip -> goal with lengths L1, L2, bending in the plane with
-    normal n (knee forward of the hip-goal line as the hinge normal says)."""
+def _apply3(R, v):
+    return np.einsum("...ij,...j->...i", R, v)
+
+
+def _swing(a, b):
+    """(T, 3, 3) shortest rotations taking unit vectors a to b (Rodrigues)."""
+    v = np.cross(a, b)
+    c = np.sum(a * b, axis=-1)
+    K = np.zeros(a.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    f = (1.0 / np.maximum(1.0 + c, 1e-9))[..., None, None]
+    return np.eye(3) + K + K @ K * f
+
+
+def _two_bone(hip, goal, L1, L2, bend):
+    """Knee and ankle of the leg hip -> goal with lengths L1, L2, the knee on the side of
+    ``bend`` (a direction, made perpendicular to the hip-goal line)."""
     v = goal - hip
     d = np.linalg.norm(v, axis=-1, keepdims=True)
     u = v / np.maximum(d, 1e-9)
     d = np.clip(d, abs(L1 - L2) + 1e-6, L1 + L2 - 1e-6)
-    n = n - np.sum(n * u, axis=-1, keepdims=True) * u
-    n = _unit(n)
-    b = np.cross(u, n)                      # bend direction (knee forward)
+    b = _unit(bend - np.sum(bend * u, axis=-1, keepdims=True) * u)
     ca = (L1 * L1 + d * d - L2 * L2) / (2 * L1 * d)
     sa = np.sqrt(np.maximum(1 - ca * ca, 0.0))
     knee = hip + L1 * (ca * u + sa * b)
@@ -859,6 +896,7 @@ def retarget(src: RigSpec, src_map: dict, src_quats: dict, src_locs: dict,
         return M(P) + shift
     pelvis_goal = Mt(S.pts["pelvis"])
     ankle_goal = {s: Mt(S.pts[f"ankle_{s}"]) for s in SIDES}
+    plant = {s: plant_weight(S.pts[f"ankle_{s}"], ls, o.fps) for s in SIDES}
 
     # per mapped bone: how it is driven
     mapped = {}
@@ -916,9 +954,26 @@ def retarget(src: RigSpec, src_map: dict, src_quats: dict, src_locs: dict,
         if ik and seg.split("_")[0] in ("thigh", "shin"):
             side = seg[-1]
             if seg.startswith("thigh"):
+                # the leg as the source's directions put it, pulled onto the scaled source
+                # ankle where that foot is planted (IK), so plants stay planted
                 hip = base[:, :3, 3]
                 n = Fs[f"leg_normal_{side}"]
-                knee, ankle = _two_bone(hip, ankle_goal[side], *Lrest[side], n)
+                L1, L2 = Lrest[side]
+                d1 = Fs[f"thigh_{side}"][:, :, 1]
+                d2 = Fs[f"shin_{side}"][:, :, 1]
+                fk_ankle = hip + L1 * d1 + L2 * d2
+                w = plant[side][:, None]
+                # horizontal only: the height gap is no skate, and closing it would bend
+                # the knee far from the source's where the tracked leg length jitters
+                gap = ankle_goal[side] - fk_ankle
+                goal = fk_ankle + w * (gap - hz(gap) * up)
+                # swing the whole leg about the hip onto the goal: the knee keeps the
+                # source's bend (bending it instead would amplify the jitter of tracked
+                # leg lengths into knee angles)
+                Rs = _swing(_unit(fk_ankle - hip), _unit(goal - hip))
+                n = _apply3(Rs, n)
+                knee = hip + L1 * _apply3(Rs, d1)
+                ankle = knee + L2 * _apply3(Rs, d2)
                 fr_t = _frame(_unit(knee - hip), n)
                 fr_s = _frame(_unit(ankle - knee), n)
                 ik_rot[f"thigh_{side}"] = fr_t
@@ -950,7 +1005,7 @@ def retarget(src: RigSpec, src_map: dict, src_quats: dict, src_locs: dict,
         if not np.isfinite(quats[b]).all():
             raise TakeError(f"retarget produced non-finite rotations for {tgt.names[b]}")
     return RetargetResult(quats, locs, k, list(dict.fromkeys(warnings)), mapped, ev.pose,
-                          ankle_goal, floor_shift)
+                          ankle_goal, floor_shift, plant if ik else {})
 
 
 # ----------------------------------------------------------------------------------------

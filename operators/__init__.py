@@ -5,12 +5,14 @@ functions appended to File > Import.
 """
 from . import import_raw
 from . import import_fused, refuse, overrides
+from . import retarget
 
 classes = (
     *import_raw.classes,
     *import_fused.classes,
     *refuse.classes,
     *overrides.classes,
+    *retarget.classes,
 )
 
 # One File > Import entry for takes: the fused import (its "Raw Skeletons Only" option runs

@@ -517,15 +517,18 @@ def export_motion(context, ob, filepath, fmt="FBX", bvh_unit="M", y_up=True):
         elif fmt == "BVH":
             scale = BVH_UNITS[bvh_unit]
             bpy.ops.export_anim.bvh(filepath=filepath, frame_start=f0, frame_end=f1,
-                                    global_scale=scale, rotate_mode='NATIVE',
+                                    global_scale=1.0, rotate_mode='NATIVE',
                                     root_transform_only=False)
-            if y_up:
-                with open(filepath, encoding="utf-8") as f:
-                    text = f.read()
-                tmp = filepath + ".part"
-                with open(tmp, "w", encoding="utf-8", newline="\n") as f:
-                    f.write(bvh_axes.z_up_to_y_up(text))
-                os.replace(tmp, filepath)
+            # Blender writes the armature's own space, Z up, without the object transform:
+            # rewrite it in world space, Y up, in the unit asked for
+            with open(filepath, encoding="utf-8") as f:
+                text = f.read()
+            W = np.array(ob.matrix_world)
+            text = (bvh_axes.to_world_y_up(text, W, scale) if y_up else text)
+            tmp = filepath + ".part"
+            with open(tmp, "w", encoding="utf-8", newline="\n") as f:
+                f.write(text)
+            os.replace(tmp, filepath)
         else:
             raise TakeError(f"unknown export format {fmt!r} (FBX or BVH)")
     except RuntimeError as e:

@@ -2,6 +2,16 @@
 
     blender -b --factory-startup --python-exit-code 1 --python tools/batch.py -- TAKE... --out DIR
     python tools/batch.py TAKE... --out DIR              (a Python with the bpy module)
+    python tools/batch.py TAKE... --out DIR --retarget hero.blend --export fbx,bvh --report
+
+``--retarget CHARACTER.blend`` appends the character's armature (``--character NAME`` when
+the file has several) and retargets the fused motion onto it (Retarget to Character, bone
+map detected); the exports are then the character's new action. ``--export`` picks the
+formats (default fbx,bvh; ``none`` for the .blend only), written with the add-on's Export
+Motion settings (baked keys, no leaf bones, the take's range and fps, BVH Y up in
+``--bvh-unit``). ``--sensors a,b`` and ``--preset NAME`` go to the import, ``--overrides
+FILE`` (a JSON list of {first, last, sensor, mode, joints}, take frames) is applied as the
+panel's override rules with a Re-fuse, ``--report`` writes DIR/<take>.report.json.
 
 A TAKE is a take.json or take folder, or several NTU .skeleton / Azure .json files joined
 with commas (``a.skeleton,b.skeleton``: one take seen by several cameras). Per take it runs
@@ -75,6 +85,10 @@ def run_take(bpy, spec: str, out: pathlib.Path, args) -> tuple:
     t0 = time.perf_counter()
     _empty_file(bpy)
     kw = dict(method=args.method, residuals=not args.rigid)
+    if getattr(args, "sensors", None):
+        kw["sensors"] = args.sensors
+    if getattr(args, "preset", None):
+        kw["preset"] = args.preset
     if args.sigma is not None:
         kw["sigma"] = args.sigma
     if args.rho is not None:
@@ -96,25 +110,123 @@ def run_take(bpy, spec: str, out: pathlib.Path, args) -> tuple:
     ob = bpy.context.view_layer.objects.active
     s = ob.skeleton_fusion
     name = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in s.take_name) or "take"
-    blend, bvh, fbx = (out / f"{name}{ext}" for ext in (".blend", ".bvh", ".fbx"))
     for o in bpy.context.view_layer.objects:
         o.select_set(False)
     ob.select_set(True)
     bpy.context.view_layer.objects.active = ob
-    sc = bpy.context.scene
+    return run_take_extras(bpy, spec, ob, name, out, args, t_import)
+
+
+def _append_character(bpy, path: str, name=None):
+    """Append the armature(s) of ``path`` (and their children) into the scene; the one named
+    ``name`` (or the only / first armature) is returned."""
+    path = os.path.abspath(path)
+    if not os.path.isfile(path):
+        raise ValueError(f"{path}: no such character file")
+    with bpy.data.libraries.load(path, link=False) as (src, dst):
+        dst.objects = list(src.objects)
+    obs = [o for o in dst.objects if o is not None]
+    for o in obs:
+        bpy.context.scene.collection.objects.link(o)
+    arms = [o for o in obs if o.type == 'ARMATURE']
+    if name:
+        arms = [o for o in arms if o.name == name]
+    if not arms:
+        raise ValueError(f"{path}: no armature" + (f" named {name!r}" if name else ""))
+    return arms[0]
+
+
+def _apply_overrides(bpy, ob, path):
+    """The JSON rules of ``path`` as the panel's override rules, then a Re-fuse."""
+    import json
+    with open(path, encoding="utf-8") as f:
+        rules = json.load(f)
+    if not isinstance(rules, list):
+        raise ValueError(f"{path}: expected a JSON list of override rules")
+    s = ob.skeleton_fusion
+    s.overrides.clear()
+    for k, r in enumerate(rules):
+        if not isinstance(r, dict) or "sensor" not in r or "first" not in r:
+            raise ValueError(f"{path}: rule {k + 1} needs at least 'first' and 'sensor'")
+        it = s.overrides.add()
+        it.first = int(r["first"]) + s.frame_start
+        it.last = int(r.get("last", r["first"])) + s.frame_start
+        it.sensor = str(r["sensor"])
+        it.mode = str(r.get("mode", "force"))
+        joints = r.get("joints", "all")
+        if joints == "all":
+            it.scope = 'ALL'
+        elif isinstance(joints, str) and joints in ("torso", "head", "left_arm", "right_arm",
+                                                     "left_leg", "right_leg"):
+            it.scope, it.group = 'GROUP', joints
+        elif isinstance(joints, str):
+            it.scope, it.joint = 'JOINT', joints
+        else:
+            it.scope, it.joint = 'LIST', ",".join(joints)
+    bpy.context.view_layer.objects.active = ob
+    res = bpy.ops.skeleton_fusion.refuse()
+    if res != {'FINISHED'}:
+        raise RuntimeError(f"Re-fuse with the overrides returned {res}")
+    return len(rules)
+
+
+def run_take_extras(bpy, spec, ob, name, out, args, t_import):
+    """The take after import with overrides, retarget, chosen exports and a report."""
+    import json
+    s = ob.skeleton_fusion
+    pkg = addon(bpy)
+    RT = importlib.import_module(pkg.__name__ + ".operators.retarget")
+    formats = [f.strip().lower() for f in (args.export or "fbx,bvh").split(",") if f.strip()]
+    formats = [] if formats == ["none"] else formats
+    bad = [f for f in formats if f not in ("fbx", "bvh")]
+    if bad:
+        return False, f"FAIL {spec}: unknown export format(s) {', '.join(bad)} (fbx, bvh, none)"
+    report = {"take": s.take_name, "sensors": [x.name for x in s.sensors if x.use],
+              "frames": s.n_frames, "fps": s.fps, "import_seconds": round(t_import, 3),
+              "exports": {}}
     try:
-        bpy.ops.export_anim.bvh(filepath=str(bvh), frame_start=sc.frame_start,
-                                frame_end=sc.frame_end, rotate_mode='NATIVE',
-                                root_transform_only=False)
-        bpy.ops.export_scene.fbx(filepath=str(fbx), use_selection=True,
-                                 object_types={'ARMATURE'}, add_leaf_bones=False,
-                                 bake_anim=True, bake_anim_use_all_actions=False,
-                                 bake_anim_use_nla_strips=False)
+        if args.overrides:
+            report["overrides"] = _apply_overrides(bpy, ob, args.overrides)
+        target = ob
+        if args.retarget:
+            t0 = time.perf_counter()
+            ch = _append_character(bpy, args.retarget, args.character)
+            res = bpy.ops.skeleton_fusion.retarget(source=ob.name, target=ch.name)
+            if res != {'FINISHED'}:
+                raise RuntimeError(f"retarget returned {res}")
+            act = ch.animation_data.action
+            report["retarget"] = {"character": ch.name, "file": os.path.abspath(args.retarget),
+                                  "action": act.name, "rig": act.get("sf_retarget_rig"),
+                                  "scale": act.get("sf_retarget_scale"),
+                                  "seconds": round(time.perf_counter() - t0, 3)}
+            target = ch
+        written = []
+        for fmt in formats:
+            path = out / f"{name}.{fmt}"
+            RT.export_motion(bpy.context, target, str(path), fmt.upper(), args.bvh_unit)
+            report["exports"][fmt] = str(path)
+            written.append("." + fmt)
+        blend = out / f"{name}.blend"
         bpy.ops.wm.save_as_mainfile(filepath=str(blend), check_existing=False)
-    except (RuntimeError, OSError) as e:
-        return False, f"FAIL {spec}: export failed: {str(e).strip().splitlines()[0]}"
+        if args.report:
+            IF = importlib.import_module(pkg.__name__ + ".operators.import_fused")
+            eng = importlib.import_module(pkg.__name__ + ".fusion.engine")
+            entry = IF.CACHE.get(IF.cache_key(json.loads(s.source or "[]")))
+            if entry is not None:
+                report["fusion"] = eng.build_report(entry["result"])
+            rp = out / f"{name}.report.json"
+            rp.write_text(json.dumps(report, indent=1, default=str))
+            written.append(".report.json")
+    except (RuntimeError, OSError, ValueError) as e:
+        return False, f"FAIL {spec}: {str(e).strip().splitlines()[0]}"
+    except Exception as e:
+        if type(e).__name__ != "TakeError":
+            raise
+        return False, f"FAIL {spec}: {e}"
+    extra = f"  retarget {report['retarget']['character']}" if args.retarget else ""
     return True, (f"OK   {s.take_name}  {len(s.sensors)} sensors  {s.n_frames} frames  "
-                  f"fuse+bake {t_import:.1f} s  -> {blend.with_suffix('')}.blend .bvh .fbx")
+                  f"fuse+bake {t_import:.1f} s{extra}  -> {out / name}.blend "
+                  + " ".join(written))
 
 
 def main(argv=None) -> int:
@@ -126,6 +238,18 @@ def main(argv=None) -> int:
     p.add_argument("--rho", type=float, default=None)
     p.add_argument("--rigid", action="store_true",
                    help="no per-bone location residuals (rotations + root location only)")
+    p.add_argument("--sensors", default=None, help="comma-separated sensors to fuse (default all)")
+    p.add_argument("--preset", default=None, choices=("default", "walking", "boxing"),
+                   help="parameter preset of the import")
+    p.add_argument("--overrides", default=None, metavar="FILE",
+                   help="JSON list of override rules applied with a Re-fuse")
+    p.add_argument("--retarget", default=None, metavar="CHARACTER.blend",
+                   help="retarget the fused motion onto the armature in this .blend")
+    p.add_argument("--character", default=None, help="armature name in --retarget's file")
+    p.add_argument("--export", default=None,
+                   help="formats to write: fbx,bvh (default), fbx, bvh or none")
+    p.add_argument("--bvh-unit", default="M", choices=("M", "CM", "MM"), help="BVH length unit")
+    p.add_argument("--report", action="store_true", help="write DIR/<take>.report.json")
     a = p.parse_args(_argv() if argv is None else argv)
     out = pathlib.Path(a.out).resolve()
     out.mkdir(parents=True, exist_ok=True)

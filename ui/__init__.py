@@ -6,12 +6,14 @@ remove the RNA properties the panels use, so an unregister leaves nothing behind
 import bpy
 
 from . import props, lists, panel
+from . import retarget
 
-classes = (*props.classes, *lists.classes, *panel.classes)
+classes = (*props.classes, *lists.classes, *panel.classes, *retarget.classes)
 
 # (owner type, attribute name, property factory) for every property this package adds.
 PROPERTIES = (
     (bpy.types.Object, "skeleton_fusion", props.settings_pointer),
+    (bpy.types.Object, "skeleton_fusion_retarget", retarget.settings_pointer),
 )
 
 

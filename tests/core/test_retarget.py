@@ -247,9 +247,7 @@ def test_hands_and_feet_follow_and_root_path_is_scaled():
         d_s = A._unit(sl.pts[f"hand_{s}"] - sl.pts[f"wrist_{s}"])
         ang = np.degrees(np.arccos(np.clip(np.sum(d_t * d_s, -1), -1, 1)))
         assert np.median(ang) < 5.0
-        # ankles land on the scaled source ankles (foot IK)
-        gap = np.linalg.norm(tl.pts[f"ankle_{s}"] - res.ankle_goals[s], axis=-1)
-        assert np.percentile(gap, 95) < 0.01, np.percentile(gap, 95)
+
     # the pelvis path is the source's scaled by k
     dp_t = np.diff(tl.pts["pelvis"][:, :2], axis=0)
     dp_s = np.diff(sl.pts["pelvis"][:, :2], axis=0)
@@ -257,17 +255,24 @@ def test_hands_and_feet_follow_and_root_path_is_scaled():
 
 
 def test_no_new_foot_skate():
-    """Where a source foot is planted (ankle nearly still), the target's ankle moves at most
-    k times as much: the retarget adds no skate."""
+    """Where a source foot is planted, the target's ankle is on the scaled source ankle
+    horizontally and moves at most k times as much: the retarget adds no skate."""
     tgt = _character("unreal", scale=0.9, arm_ratio=1.1, seed=5)
-    res, tl, sl, _ = _run(tgt, "walk360")
+    res, tl, sl, _ = _run(tgt, "boxing")
     k = res.scale
     for s in "lr":
-        vs = np.linalg.norm(np.diff(sl.pts[f"ankle_{s}"], axis=0), axis=-1)
-        vt = np.linalg.norm(np.diff(tl.pts[f"ankle_{s}"], axis=0), axis=-1)
-        planted = vs < np.percentile(vs, 30)
-        assert planted.sum() > 5
-        assert np.mean(vt[planted]) <= k * np.mean(vs[planted]) + 1e-3
+        planted = res.plant[s] > 0.999
+        assert planted.sum() > 20, planted.sum()
+        gap = tl.pts[f"ankle_{s}"] - res.ankle_goals[s]
+        assert np.abs(gap[planted, :2]).max() < 5e-4          # horizontal: on the goal
+        vs = np.linalg.norm(np.diff(sl.pts[f"ankle_{s}"][:, :2], axis=0), axis=-1)
+        vt = np.linalg.norm(np.diff(tl.pts[f"ankle_{s}"][:, :2], axis=0), axis=-1)
+        both = planted[1:] & planted[:-1]
+        assert (vt[both] <= k * vs[both] + 5e-4).all()
+    # the legs still follow the source's directions there
+    err = _direction_errors(tl, sl)
+    for kk in ("thigh_l", "shin_r"):
+        assert np.median(err[kk]) < 5.0
 
 
 def test_in_place_floor_and_root_motion_options():
