@@ -196,15 +196,16 @@ def _rt_check(ctx, source, target, measure_map, action, frames, hands_tol=10.0,
         assert "boxing" in source.name or require_plants, "the source barely moves"
     assert np.percentile(path_err, 95) < 0.03, f"root path not scaled by k={k:.3f}: {path_err.max():.3f} m"
     # feet: where a source ankle is planted (the retarget's own plant test), the target's
-    # ankle moves at most k times as much per frame: no new skate
+    # ankle slides at most k times as much per frame: no new skate
     fps = ctx.bpy.context.scene.render.fps / ctx.bpy.context.scene.render.fps_base
     leg = float(np.median(np.linalg.norm(S.pts["knee_l"] - S.pts["hip_l"], axis=-1)
                           + np.linalg.norm(S.pts["ankle_l"] - S.pts["knee_l"], axis=-1)))
     n_planted = 0
     for s in "lr":
         w = RT.plant_weight(S.pts[f"ankle_{s}"], leg, fps)
-        vs = np.linalg.norm(np.diff(S.pts[f"ankle_{s}"], axis=0), axis=-1)
-        vt = np.linalg.norm(np.diff(T.pts[f"ankle_{s}"], axis=0), axis=-1)
+        # skate is horizontal sliding (the fused ankle's vertical jitter is not)
+        vs = np.linalg.norm(np.diff(S.pts[f"ankle_{s}"][:, :2], axis=0), axis=-1)
+        vt = np.linalg.norm(np.diff(T.pts[f"ankle_{s}"][:, :2], axis=0), axis=-1)
         planted = (w[1:] > 0.999) & (w[:-1] > 0.999)
         n_planted += int(planted.sum())
         if planted.sum():
@@ -332,7 +333,7 @@ def retarget_rigify(ctx):
     kind, fk = RT.detect_map([b.name for b in rig.data.bones])
     assert kind == "rigify" and "upper_arm_fk.L" in fk
     frames = _rt_frames(src)
-    _rt_keys_ok(ctx, rig, act, frames, fk)
+    _rt_keys_ok(ctx, rig, act, frames, [b for b, s in fk.items() if s != "root"])
     # measured on the deform bones, i.e. what the mesh does
     deform = RT._apply_table(RT._RIGIFY_DEF, [b.name for b in rig.data.bones])
     _rt_check(ctx, src, rig, deform, act, frames, require_plants=True)

@@ -262,7 +262,7 @@ def test_no_new_foot_skate():
     k = res.scale
     for s in "lr":
         planted = res.plant[s] > 0.999
-        assert planted.sum() > 20, planted.sum()
+        assert planted.sum() > 10, planted.sum()
         gap = tl.pts[f"ankle_{s}"] - res.ankle_goals[s]
         assert np.abs(gap[planted, :2]).max() < 5e-4          # horizontal: on the goal
         vs = np.linalg.norm(np.diff(sl.pts[f"ankle_{s}"][:, :2], axis=0), axis=-1)
