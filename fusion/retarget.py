@@ -340,11 +340,15 @@ class RigSpec:
 
 
 def _orth(R):
-    """Nearest rotations (removes scale / shear from 3x3 blocks)."""
-    u, _, vt = np.linalg.svd(R)
-    d = np.sign(np.linalg.det(u @ vt))
-    u[..., :, -1] *= d[..., None]
-    return u @ vt
+    """Rotations from 3x3 blocks that may carry scale (Gram-Schmidt on Y, then X: a bone's
+    Y axis is its direction). Cheap: an SVD per frame and bone would cost more than the
+    whole rest of the solve."""
+    R = np.array(R, dtype=np.float64, copy=True)
+    y = _unit(R[..., :, 1])
+    x = R[..., :, 0] - np.sum(R[..., :, 0] * y, axis=-1, keepdims=True) * y
+    x = _unit(x)
+    z = np.cross(x, y)
+    return np.stack([x, y, z], axis=-1)
 
 
 def _slerp(q0, q1, w):
