@@ -456,7 +456,8 @@ class _Evaluator:
                 continue
             typ = c["type"]
             tgt = s.index.get(c.get("subtarget", ""))
-            if typ == "COPY_TRANSFORMS" and tgt is not None:
+            if typ == "COPY_TRANSFORMS" and tgt is not None \
+                    and c.get("mix_mode", "REPLACE") == "REPLACE":
                 if c.get("owner_space") == "LOCAL" and c.get("target_space") == "LOCAL":
                     tb = self.basis.get(tgt)
                     own = basis if basis is not None else np.broadcast_to(np.eye(4), P.shape)

@@ -194,11 +194,17 @@ def solve(source, target, options, use_stored=True):
     Ws = np.array(source.matrix_world)
     to_t = np.linalg.inv(Wt) @ Ws
     up = np.linalg.inv(Wt)[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    st = getattr(source, "skeleton_fusion", None)
+    if st is not None and st.is_take and st.fps > 0:
+        fps = float(st.fps)
+    else:
+        r = bpy.context.scene.render
+        fps = r.fps / r.fps_base
     opts = RT.RetargetOptions(in_place=options.get("in_place", False),
                               root_motion=options.get("root_motion", False),
                               floor=options.get("floor", True),
                               foot_ik=options.get("foot_ik", True),
-                              up=tuple(up / np.linalg.norm(up)))
+                              up=tuple(up / np.linalg.norm(up)), fps=fps)
     res = RT.retarget(sspec, smap, q, l, tspec, tmap, opts, src_to_tgt=to_t)
     return res, tspec, frames, kind, tmap, act
 

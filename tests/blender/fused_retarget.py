@@ -507,3 +507,54 @@ def retarget_batch(ctx):
             got.append([tuple(arm.matrix_world @ arm.pose.bones[n].head) for n in m])
         e = np.linalg.norm(np.array(got) - want, axis=-1)
         assert e.max() < 1e-3, f"batch {ext}: max {1000 * e.max():.2f} mm"
+
+
+@scenario
+def batch_fused_export_round_trip(ctx):
+    """tools/batch.py without a character: the fused take's FBX and BVH re-import with every
+    joint within 1 mm of the saved .blend on every frame (the batch FBX used to be 95 mm off
+    and the batch test only checked the file size)."""
+    import contextlib
+    import importlib.util
+    import io
+    import numpy as np
+    bpy = ctx.bpy
+    spec = importlib.util.spec_from_file_location("sf_batch_rt2", ROOT / "tools" / "batch.py")
+    batch = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(batch)
+    good = _sim(ctx, "rt_batch_fused", frames=30, seed=27)     # 4 sensors, as fused_batch
+    out = ctx.work / "rt_batch_fused_out"
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = batch.main([str(good), "--out", str(out)])
+    assert code == 0, buf.getvalue()
+    name = [l for l in buf.getvalue().splitlines() if l.startswith("OK")][0].split()[1]
+    bpy.ops.wm.open_mainfile(filepath=str(out / f"{name}.blend"))
+    bpy = ctx.bpy
+    ob = [o for o in bpy.data.objects if o.type == 'ARMATURE' and o.skeleton_fusion.is_take][0]
+    names = [b.name for b in ob.data.bones]
+    f0, f1 = ob.animation_data.action.frame_range
+    frames = np.arange(int(f0), int(f1) + 1)
+    sc = bpy.context.scene
+
+    def heads(o):
+        out_ = np.zeros((len(frames), len(names), 3))
+        for i, f in enumerate(frames):
+            sc.frame_set(int(f))
+            for k, n in enumerate(names):
+                out_[i, k] = tuple(o.matrix_world @ o.pose.bones[n].head)
+        return out_
+    want = heads(ob)
+    RTo = ctx.mod("operators.retarget")
+    for ext in (".fbx", ".bvh"):
+        before = set(bpy.data.objects.keys())
+        if ext == ".fbx":
+            bpy.ops.import_scene.fbx(filepath=str(out / f"{name}{ext}"), **RTo.FBX_IMPORT_SETTINGS)
+        else:
+            text = (out / f"{name}{ext}").read_text()
+            assert f"Frames: {len(frames)}" in text
+            bpy.ops.import_anim.bvh(filepath=str(out / f"{name}{ext}"))
+        arm = [bpy.data.objects[n] for n in bpy.data.objects.keys()
+               if n not in before and bpy.data.objects[n].type == 'ARMATURE'][0]
+        e = np.linalg.norm(heads(arm) - want, axis=-1)
+        assert e.max() < 1e-3, f"batch {ext}: median {1000 * np.median(e):.3f} mm, max {1000 * e.max():.3f} mm"
