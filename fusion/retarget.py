@@ -847,6 +847,135 @@ def _two_bone(hip, goal, L1, L2, bend):
     return knee, ankle
 
 
+def _vertical(v, up):
+    """Component of ``v`` along ``up``, keeping the last axis (..., 1)."""
+    return np.sum(v * up, axis=-1, keepdims=True)
+
+
+@dataclass
+class _Positions:
+    """Where the target's pelvis and planted ankles go (module docstring, Root, feet)."""
+    k: float
+    pelvis_rest: np.ndarray      # (3,) the target's rest pelvis
+    pelvis: np.ndarray           # (T, 3) goal of the pelvis
+    ankles: dict                 # side -> (T, 3) goal of each ankle
+    plant: dict                  # side -> (T,) foot-plant weight
+    floor_shift: float
+
+
+def _positions(S, S_rest, R_rest, o, up) -> _Positions:
+    """M(p) = o_tgt + k (p - o_src) plus the in-place and floor shifts, applied to the
+    source's pelvis and ankles."""
+    ls = np.mean([_leg_length(S_rest.pts, s)[0] for s in SIDES])
+    lt = np.mean([_leg_length(R_rest.pts, s)[0] for s in SIDES])
+    if not (ls > 1e-6 and lt > 1e-6):
+        raise TakeError("cannot retarget: a leg of the source or the target has no length")
+    k = float(lt / ls)
+
+    def floor_of(P):
+        return min(float(np.min(_vertical(P.pts[f"{n}_{s}"][:1], up)))
+                   for n in ("ankle", "toe") for s in SIDES)
+    fs, ft = floor_of(S_rest), floor_of(R_rest)
+    ps0, pt0 = S_rest.pts["pelvis"][0], R_rest.pts["pelvis"][0]
+    o_s = ps0 - _vertical(ps0, up) * up + fs * up
+    o_t = pt0 - _vertical(pt0, up) * up + ft * up
+
+    def M(P):
+        return o_t + k * (P - o_s)
+    shift = np.zeros_like(S.pts["pelvis"])
+    if o.in_place:
+        d = M(S.pts["pelvis"]) - pt0
+        shift -= d - _vertical(d, up) * up
+    floor_shift = 0.0
+    if o.floor:
+        lows = np.min(np.stack([_vertical(M(S.pts[f"{n}_{s}"]) + shift, up)[:, 0]
+                                for n in ("ankle", "toe") for s in SIDES]), axis=0)
+        # the target's own rest gap between the floor and its lowest foot landmark is kept
+        floor_shift = float(np.percentile(lows, FLOOR_PERCENTILE) - ft)
+        shift -= floor_shift * up
+    return _Positions(k, pt0, M(S.pts["pelvis"]) + shift,
+                      {s: M(S.pts[f"ankle_{s}"]) + shift for s in SIDES},
+                      {s: plant_weight(S.pts[f"ankle_{s}"], ls, o.fps) for s in SIDES},
+                      floor_shift)
+
+
+def _leg_frames(Fs, hip, lengths, ankle_goal, plant, side, up):
+    """(thigh frame, shin frame) (T, 3, 3): the source's leg directions from the target's
+    hip, swung about the hip so the ankle lands horizontally on ``ankle_goal`` where the
+    foot is planted (``plant`` weight). Horizontal only: the height gap is no skate. A swing,
+    not a two-bone IK bend: the knee keeps the source's bend (bending would turn the jitter
+    of tracked leg lengths into knee angles)."""
+    L1, L2 = lengths
+    n = Fs[f"leg_normal_{side}"]
+    d1, d2 = Fs[f"thigh_{side}"][:, :, 1], Fs[f"shin_{side}"][:, :, 1]
+    fk_ankle = hip + L1 * d1 + L2 * d2
+    gap = ankle_goal - fk_ankle
+    goal = fk_ankle + plant[:, None] * (gap - _vertical(gap, up) * up)
+    Rs = _swing(_unit(fk_ankle - hip), _unit(goal - hip))
+    n = _apply3(Rs, n)
+    return _frame(_apply3(Rs, d1), n), _frame(_apply3(Rs, d2), n)
+
+
+class _Solve:
+    """The per-bone state of one retarget: frames of both skeletons, the target's rest
+    frames, positions, and which bone carries which channel."""
+
+    def __init__(self, S, S_rest, R_rest, tgt, tsegs, spans, pos, o, up):
+        keys = {("chain", b): v for b, v in spans.items()}
+        self.Fs = segment_frames(S, keys)
+        self.Fs_rest = segment_frames(S_rest, keys)
+        self.G = segment_frames(R_rest, keys)
+        self.tgt, self.pos, self.up, self.spans = tgt, pos, up, spans
+        self.mapped = {b: seg for seg, bones in tsegs.items() for b in bones}
+        self.loc_bone = next((tsegs[g][0] for g in ("torso", "hips") if g in tsegs), None)
+        if self.loc_bone is None:
+            raise TakeError("bone map has no hips (or Rigify torso) bone to carry the root motion")
+        self.root_bone = tsegs["root"][0] if "root" in tsegs and o.root_motion else None
+        if o.root_motion and self.root_bone is None:
+            raise TakeError("root motion on a root bone: the target has no bone mapped to "
+                            "'root' (a bone on the ground above the hips, e.g. 'root')")
+        self.ik = o.foot_ik and all(len(tsegs.get(f"{g}_{s}", [])) == 1
+                                    for g in ("thigh", "shin") for s in SIDES)
+        P = R_rest.pts
+        self.leg_lengths = {s: (np.linalg.norm(P[f"knee_{s}"][0] - P[f"hip_{s}"][0]),
+                                np.linalg.norm(P[f"ankle_{s}"][0] - P[f"knee_{s}"][0]))
+                            for s in SIDES}
+        self.legs = {}
+
+    def rotation(self, b, base):
+        """(T, 3, 3) world rotation of mapped bone ``b`` (None: keep the rest pose)."""
+        seg, R0 = self.mapped[b], self.tgt.rest[b, :3, :3]
+        if seg == "root":
+            return None
+        if self.ik and seg.split("_")[0] in ("thigh", "shin"):
+            side = seg[-1]
+            if seg.startswith("thigh"):
+                self.legs[f"thigh_{side}"], self.legs[f"shin_{side}"] = _leg_frames(
+                    self.Fs, base[:, :3, 3], self.leg_lengths[side],
+                    self.pos.ankles[side], self.pos.plant[side], side, self.up)
+            return self.legs[seg] @ np.swapaxes(self.G[seg], -1, -2)[0] @ R0
+        key = ("chain", b) if b in self.spans else seg
+        if key not in self.Fs:
+            return None                       # the source has no such segment: rest pose
+        if seg.startswith("clavicle"):
+            return self.Fs[key] @ np.swapaxes(self.Fs_rest[key], -1, -2) @ R0
+        return self.Fs[key] @ np.swapaxes(self.G[key], -1, -2)[0] @ R0
+
+    def head(self, b):
+        """(T, 3) where the location-keyed bone ``b``'s head goes, or None."""
+        pos, up = self.pos, self.up
+        if b == self.root_bone:
+            hp = pos.pelvis - pos.pelvis_rest
+            return self.tgt.rest[b, :3, 3] + (hp - _vertical(hp, up) * up)
+        if b == self.loc_bone:
+            Dh = self.Fs["hips"] @ np.swapaxes(self.G["hips"], -1, -2)[0]
+            return pos.pelvis + np.einsum("tij,j->ti", Dh, self.tgt.rest[b, :3, 3] - pos.pelvis_rest)
+        return None
+
+
+_NO_OVERRIDE = ("COPY_SCALE", "LIMIT_SCALE", "MAINTAIN_VOLUME")
+
+
 def retarget(src: RigSpec, src_map: dict, src_quats: dict, src_locs: dict,
              tgt: RigSpec, tgt_map: dict, options: RetargetOptions = None,
              src_to_tgt: np.ndarray = None) -> RetargetResult:
@@ -860,157 +989,39 @@ def retarget(src: RigSpec, src_map: dict, src_quats: dict, src_locs: dict,
     T = S.spine.shape[0]
     tsegs = chains(tgt_map, tgt.names, tgt.parents)
     R_rest = landmarks(tgt.heads()[None], tgt.tails()[None], tsegs)
-    spans = chain_spans(R_rest, tsegs)
-    span_keys = {b: ("chain", b) for b in spans}
-    Fs = segment_frames(S, {span_keys[b]: v for b, v in spans.items()})
-    Fs_rest = segment_frames(S_rest, {span_keys[b]: v for b, v in spans.items()})
-    G = segment_frames(R_rest, {span_keys[b]: v for b, v in spans.items()})
+    pos = _positions(S, S_rest, R_rest, o, up)
+    sv = _Solve(S, S_rest, R_rest, tgt, tsegs, chain_spans(R_rest, tsegs), pos, o, up)
     warnings = []
-    # scale and the position map M(p) = o_t + k (p - o_s)
-    ls = np.mean([_leg_length(S_rest.pts, s)[0] for s in SIDES])
-    lt = np.mean([_leg_length(R_rest.pts, s)[0] for s in SIDES])
-    if not (ls > 1e-6 and lt > 1e-6):
-        raise TakeError("cannot retarget: a leg of the source or the target has no length")
-    k = float(lt / ls)
-
-    def hz(v):   # vertical component along up
-        return np.sum(v * up, axis=-1, keepdims=True)
-
-    def floor_of(P):
-        return min(float(np.min(hz(P.pts[f"{n}_{s}"][:1]))) for n in ("ankle", "toe") for s in SIDES)
-    fs, ft = floor_of(S_rest), floor_of(R_rest)
-    ps0, pt0 = S_rest.pts["pelvis"][0], R_rest.pts["pelvis"][0]
-    o_s = ps0 - hz(ps0) * up + fs * up
-    o_t = pt0 - hz(pt0) * up + ft * up
-
-    def M(P):
-        return o_t + k * (P - o_s)
-    shift = np.zeros((T, 3))
-    if o.in_place:
-        d = M(S.pts["pelvis"]) - pt0
-        shift -= d - hz(d) * up
-    floor_shift = 0.0
-    if o.floor:
-        lows = np.min(np.stack([hz(M(S.pts[f"{n}_{s}"]) + shift)[:, 0]
-                                for n in ("ankle", "toe") for s in SIDES]), axis=0)
-        # the target's own rest gap between the floor and its lowest foot landmark is kept
-        floor_shift = float(np.percentile(lows, FLOOR_PERCENTILE) - ft)
-        shift -= floor_shift * up
-
-    def Mt(P):
-        return M(P) + shift
-    pelvis_goal = Mt(S.pts["pelvis"])
-    ankle_goal = {s: Mt(S.pts[f"ankle_{s}"]) for s in SIDES}
-    plant = {s: plant_weight(S.pts[f"ankle_{s}"], ls, o.fps) for s in SIDES}
-
-    # per mapped bone: how it is driven
-    mapped = {}
-    for seg, bones in tsegs.items():
-        for b in bones:
-            mapped[b] = seg
-    loc_bone = None
-    for seg in ("torso", "hips"):
-        if seg in tsegs:
-            loc_bone = tsegs[seg][0]
-            break
-    if loc_bone is None:
-        raise TakeError("bone map has no hips (or Rigify torso) bone to carry the root motion")
-    root_bone = tsegs["root"][0] if "root" in tsegs and o.root_motion else None
-    if o.root_motion and root_bone is None:
-        raise TakeError("root motion on a root bone: the target has no bone mapped to 'root' "
-                        "(a bone on the ground above the hips, e.g. 'root')")
-    ik = o.foot_ik and all(len(tsegs.get(f"{g}_{s}", [])) == 1 for g in ("thigh", "shin")
-                           for s in SIDES)
-    Lrest = {s: (np.linalg.norm(R_rest.pts[f"knee_{s}"][0] - R_rest.pts[f"hip_{s}"][0]),
-                 np.linalg.norm(R_rest.pts[f"ankle_{s}"][0] - R_rest.pts[f"knee_{s}"][0]))
-             for s in SIDES}
-
-    def key_of(b):
-        return span_keys.get(b, mapped[b])
-
-    def desired_rotation(b):
-        key = key_of(b)
-        seg = mapped[b]
-        if seg == "root":
-            return None
-        if key not in Fs:
-            return None                       # the source has no such segment: rest pose
-        R0 = tgt.rest[b, :3, :3]
-        if seg.startswith("clavicle"):
-            return Fs[key] @ np.swapaxes(Fs_rest[key], -1, -2) @ R0
-        return Fs[key] @ np.swapaxes(G[key], -1, -2)[0] @ R0
-
     ev = _Evaluator(tgt, T)
     quats, locs = {}, {}
-    ik_rot = {}
-    order = eval_order(tgt, list(mapped))
-    for b in order:
+    for b in eval_order(tgt, list(sv.mapped)):
         base = ev.base(b)
-        if b not in mapped:
+        if b not in sv.mapped:
             ev.finish(b, base, None)
             continue
-        if any(c.get("influence", 0) > 0 and c["type"] not in ("COPY_SCALE", "LIMIT_SCALE",
-                                                                 "MAINTAIN_VOLUME")
+        if any(c.get("influence", 0) > 0 and c["type"] not in _NO_OVERRIDE
                for c in tgt.constraints[b]):
             warnings.append(f"bone {tgt.names[b]} is mapped but has constraints that override "
                             f"its keys")
-        seg = mapped[b]
-        Rw = None
-        if ik and seg.split("_")[0] in ("thigh", "shin"):
-            side = seg[-1]
-            if seg.startswith("thigh"):
-                # the leg as the source's directions put it, pulled onto the scaled source
-                # ankle where that foot is planted (IK), so plants stay planted
-                hip = base[:, :3, 3]
-                n = Fs[f"leg_normal_{side}"]
-                L1, L2 = Lrest[side]
-                d1 = Fs[f"thigh_{side}"][:, :, 1]
-                d2 = Fs[f"shin_{side}"][:, :, 1]
-                fk_ankle = hip + L1 * d1 + L2 * d2
-                w = plant[side][:, None]
-                # horizontal only: the height gap is no skate, and closing it would bend
-                # the knee far from the source's where the tracked leg length jitters
-                gap = ankle_goal[side] - fk_ankle
-                goal = fk_ankle + w * (gap - hz(gap) * up)
-                # swing the whole leg about the hip onto the goal: the knee keeps the
-                # source's bend (bending it instead would amplify the jitter of tracked
-                # leg lengths into knee angles)
-                Rs = _swing(_unit(fk_ankle - hip), _unit(goal - hip))
-                n = _apply3(Rs, n)
-                knee = hip + L1 * _apply3(Rs, d1)
-                ankle = knee + L2 * _apply3(Rs, d2)
-                fr_t = _frame(_unit(knee - hip), n)
-                fr_s = _frame(_unit(ankle - knee), n)
-                ik_rot[f"thigh_{side}"] = fr_t
-                ik_rot[f"shin_{side}"] = fr_s
-            Rw = ik_rot[seg] @ np.swapaxes(G[seg], -1, -2)[0] @ tgt.rest[b, :3, :3]
-        else:
-            Rw = desired_rotation(b)
         Rb = base[:, :3, :3]
         basis = np.tile(np.eye(4), (T, 1, 1))
+        Rw = sv.rotation(b, base)
         if Rw is not None:
-            Rl = np.swapaxes(Rb, -1, -2) @ Rw
-            quats[b] = make_continuous(quat_from_matrix(Rl))
+            quats[b] = make_continuous(quat_from_matrix(np.swapaxes(Rb, -1, -2) @ Rw))
             basis[:, :3, :3] = matrix_from_quat(quats[b])
-        elif seg != "root":
+        elif sv.mapped[b] != "root":
             quats[b] = np.tile([1.0, 0.0, 0.0, 0.0], (T, 1))
-        head = None
-        if b == root_bone:
-            hp = pelvis_goal - pt0
-            head = tgt.rest[b, :3, 3] + (hp - hz(hp) * up)
-        elif b == loc_bone:
-            Dh = Fs["hips"] @ np.swapaxes(G["hips"], -1, -2)[0]
-            head = pelvis_goal + np.einsum("tij,j->ti", Dh, tgt.rest[b, :3, 3] - pt0)
+        head = sv.head(b)
         if head is not None:
             locs[b] = np.einsum("tji,tj->ti", Rb, head - base[:, :3, 3])
             basis[:, :3, 3] = locs[b]
         ev.finish(b, base, basis)
     warnings.extend(ev.warnings)
-    for b in list(quats):
+    for b in quats:
         if not np.isfinite(quats[b]).all():
             raise TakeError(f"retarget produced non-finite rotations for {tgt.names[b]}")
-    return RetargetResult(quats, locs, k, list(dict.fromkeys(warnings)), mapped, ev.pose,
-                          ankle_goal, floor_shift, plant if ik else {})
+    return RetargetResult(quats, locs, pos.k, list(dict.fromkeys(warnings)), sv.mapped, ev.pose,
+                          pos.ankles, pos.floor_shift, pos.plant if sv.ik else {})
 
 
 # ----------------------------------------------------------------------------------------

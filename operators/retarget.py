@@ -18,7 +18,7 @@ import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
 from bpy.types import Operator
 
-from . import compat
+from . import compat, session
 
 OWNER = "skeleton_fusion"
 RIGIFY_FK_SWITCHES = ("upper_arm_parent.L", "upper_arm_parent.R", "thigh_parent.L",
@@ -279,8 +279,7 @@ def retarget_objects(context, source_name, target_name, options=None, use_stored
 
 
 def _fused_source(context):
-    from .refuse import fused_armature
-    return fused_armature(context)
+    return session.fused_armature(context)
 
 
 class SKELETON_FUSION_OT_retarget(Operator):
@@ -328,16 +327,12 @@ class SKELETON_FUSION_OT_retarget(Operator):
             tgt = ob.name if ob is not None else ""
         return src, tgt
 
+    @session.guarded
     def execute(self, context):
-        TakeError = _error()
         src, tgt = self._names(context)
         opts = dict(in_place=self.in_place, root_motion=self.root_motion, floor=self.floor,
                     foot_ik=self.foot_ik)
-        try:
-            action, res = retarget_objects(context, src, tgt, opts, self.use_panel_map)
-        except TakeError as e:
-            self.report({'ERROR'}, str(e))
-            return {'CANCELLED'}
+        action, res = retarget_objects(context, src, tgt, opts, self.use_panel_map)
         for w in res.warnings[:5]:
             self.report({'WARNING'}, w)
         self.report({'INFO'}, f"Retargeted {src} onto {tgt}: action {action.name} "
@@ -354,14 +349,10 @@ class SKELETON_FUSION_OT_bone_map_detect(Operator):
     target: StringProperty(name="Target", default="",
                            description="Armature (empty: the active object)")
 
+    @session.guarded
     def execute(self, context):
-        TakeError = _error()
-        try:
-            ob = _armature(self.target or getattr(context.active_object, "name", ""), "target")
-            kind, m = bone_map_for(ob, use_stored=False)
-        except TakeError as e:
-            self.report({'ERROR'}, str(e))
-            return {'CANCELLED'}
+        ob = _armature(self.target or getattr(context.active_object, "name", ""), "target")
+        kind, m = bone_map_for(ob, use_stored=False)
         fill_stored_map(ob, kind, m)
         self.report({'INFO'}, f"{ob.name}: {kind} rig, {len(m)} bones mapped")
         return {'FINISHED'}
@@ -376,24 +367,25 @@ class SKELETON_FUSION_OT_bone_map_save(Operator):
     filter_glob: StringProperty(default="*.json", options={'HIDDEN'})
     target: StringProperty(name="Target", default="", description="Armature (empty: active)")
 
+    @session.guarded
     def invoke(self, context, event):
         context.window_manager.fileselect_add(self)
         return {'RUNNING_MODAL'}
 
+    @session.guarded
     def execute(self, context):
         from ..fusion import retarget as RT
         TakeError = _error()
+        ob = _armature(self.target or getattr(context.active_object, "name", ""), "target")
+        kind, m = bone_map_for(ob, use_stored=True)
+        path = bpy.path.abspath(self.filepath)
+        tmp = path + ".part"
         try:
-            ob = _armature(self.target or getattr(context.active_object, "name", ""), "target")
-            kind, m = bone_map_for(ob, use_stored=True)
-            path = bpy.path.abspath(self.filepath)
-            tmp = path + ".part"
             with open(tmp, "w", encoding="utf-8") as f:
                 f.write(RT.map_to_json(kind, m))
             os.replace(tmp, path)
-        except (TakeError, OSError) as e:
-            self.report({'ERROR'}, str(e))
-            return {'CANCELLED'}
+        except OSError as e:
+            raise TakeError(f"cannot write the preset: {e.strerror or e}", path) from None
         self.report({'INFO'}, f"Saved {len(m)} bones to {path}")
         return {'FINISHED'}
 
@@ -408,30 +400,28 @@ class SKELETON_FUSION_OT_bone_map_load(Operator):
     filter_glob: StringProperty(default="*.json", options={'HIDDEN'})
     target: StringProperty(name="Target", default="", description="Armature (empty: active)")
 
+    @session.guarded
     def invoke(self, context, event):
         context.window_manager.fileselect_add(self)
         return {'RUNNING_MODAL'}
 
+    @session.guarded
     def execute(self, context):
         from ..fusion import retarget as RT
         TakeError = _error()
         path = bpy.path.abspath(self.filepath)
+        ob = _armature(self.target or getattr(context.active_object, "name", ""), "target")
         try:
-            ob = _armature(self.target or getattr(context.active_object, "name", ""), "target")
-            try:
-                with open(path, encoding="utf-8") as f:
-                    text = f.read()
-            except (OSError, UnicodeDecodeError) as e:
-                raise TakeError(f"cannot read the preset: {e}", path) from None
-            kind, m = RT.map_from_json(text, path)
-            missing = [b for b in m if b not in ob.data.bones]
-            if missing:
-                raise TakeError(f"the preset maps bones {ob.name} does not have: "
-                                f"{', '.join(missing[:5])}", path)
-            m = RT.validate_map(m, [b.name for b in ob.data.bones])
-        except TakeError as e:
-            self.report({'ERROR'}, str(e))
-            return {'CANCELLED'}
+            with open(path, encoding="utf-8") as f:
+                text = f.read()
+        except (OSError, UnicodeDecodeError) as e:
+            raise TakeError(f"cannot read the preset: {e}", path) from None
+        kind, m = RT.map_from_json(text, path)
+        missing = [b for b in m if b not in ob.data.bones]
+        if missing:
+            raise TakeError(f"the preset maps bones {ob.name} does not have: "
+                            f"{', '.join(missing[:5])}", path)
+        m = RT.validate_map(m, [b.name for b in ob.data.bones])
         fill_stored_map(ob, kind, m)
         self.report({'INFO'}, f"Loaded {len(m)} mapped bones from {path}")
         return {'FINISHED'}
@@ -564,6 +554,7 @@ class SKELETON_FUSION_OT_export_motion(Operator):
                                   ('MM', "Millimetres", "BVH offsets in millimetres")],
                            description="Length unit of the BVH file")
 
+    @session.guarded
     def invoke(self, context, event):
         ob = bpy.data.objects.get(self.object) or context.active_object
         if ob is not None and not self.filepath:
@@ -572,19 +563,15 @@ class SKELETON_FUSION_OT_export_motion(Operator):
         context.window_manager.fileselect_add(self)
         return {'RUNNING_MODAL'}
 
+    @session.guarded
     def execute(self, context):
         TakeError = _error()
-        try:
-            ob = _armature(self.object or getattr(context.active_object, "name", ""), "export")
-            if not self.filepath:
-                raise TakeError("no file path given")
-            path = bpy.path.abspath(self.filepath)
-            ext = ".fbx" if self.format == 'FBX' else ".bvh"
-            path = bpy.path.ensure_ext(path, ext)
-            export_motion(context, ob, path, self.format, self.bvh_unit)
-        except TakeError as e:
-            self.report({'ERROR'}, str(e))
-            return {'CANCELLED'}
+        ob = _armature(self.object or getattr(context.active_object, "name", ""), "export")
+        if not self.filepath:
+            raise TakeError("no file path given")
+        path = bpy.path.abspath(self.filepath)
+        path = bpy.path.ensure_ext(path, ".fbx" if self.format == 'FBX' else ".bvh")
+        export_motion(context, ob, path, self.format, self.bvh_unit)
         self.report({'INFO'}, f"Exported {ob.name} to {path}")
         return {'FINISHED'}
 

@@ -209,9 +209,9 @@ def run_take_extras(bpy, spec, ob, name, out, args, t_import):
         blend = out / f"{name}.blend"
         bpy.ops.wm.save_as_mainfile(filepath=str(blend), check_existing=False)
         if args.report:
-            IF = importlib.import_module(pkg.__name__ + ".operators.import_fused")
+            SES = importlib.import_module(pkg.__name__ + ".operators.session")
             eng = importlib.import_module(pkg.__name__ + ".fusion.engine")
-            entry = IF.CACHE.get(IF.cache_key(json.loads(s.source or "[]")))
+            entry = SES.cached(ob)
             if entry is not None:
                 report["fusion"] = eng.build_report(entry["result"])
             rp = out / f"{name}.report.json"

@@ -29,7 +29,8 @@ LAYERS = (
     # the fusion stages, on the evidence of a read take
     ("fusion.result", "fusion.engine"),
     # what uses a fused result: writing takes, baking maths, grading
-    ("fusion.writer", "fusion.armature", "fusion.evaluate"),
+    ("fusion.writer", "fusion.armature", "fusion.evaluate", "fusion.retarget",
+     "fusion.bvh_axes"),
     # the simulator (writes takes, grades them)
     ("fusion.sim",),
     # the command line
