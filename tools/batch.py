@@ -100,6 +100,8 @@ def run_take(bpy, spec: str, out: pathlib.Path, args) -> tuple:
             res = bpy.ops.import_scene.multikinect_fused(
                 directory=os.path.dirname(paths[0]),
                 files=[{"name": os.path.basename(p)} for p in paths], **kw)
+    except TypeError as e:                # an option value the operator does not take
+        return False, f"FAIL {spec}: {str(e).strip().splitlines()[0]}"
     except RuntimeError as e:             # background Blender raises the operator's report
         msg = str(e).strip().splitlines()[0].removeprefix("Error: ")
         # the reader's message already starts with the file's path
@@ -239,8 +241,8 @@ def main(argv=None) -> int:
     p.add_argument("--rigid", action="store_true",
                    help="no per-bone location residuals (rotations + root location only)")
     p.add_argument("--sensors", default=None, help="comma-separated sensors to fuse (default all)")
-    p.add_argument("--preset", default=None, choices=("default", "walking", "boxing"),
-                   help="parameter preset of the import")
+    p.add_argument("--preset", default=None,
+                   help="parameter preset of the import (fusion.params.PRESETS, e.g. boxing)")
     p.add_argument("--overrides", default=None, metavar="FILE",
                    help="JSON list of override rules applied with a Re-fuse")
     p.add_argument("--retarget", default=None, metavar="CHARACTER.blend",
