@@ -558,3 +558,43 @@ def batch_fused_export_round_trip(ctx):
                if n not in before and bpy.data.objects[n].type == 'ARMATURE'][0]
         e = np.linalg.norm(heads(arm) - want, axis=-1)
         assert e.max() < 1e-3, f"batch {ext}: median {1000 * np.median(e):.3f} mm, max {1000 * e.max():.3f} mm"
+
+
+@scenario
+def retarget_bad_inputs(ctx):
+    """Clear errors, and the file untouched: a missing target, a rig whose names match no
+    scheme, a source without an action, an export without an action."""
+    bpy = ctx.bpy
+    src = _rt_source(ctx, "rt_bad_src", frames=10, seed=28)
+    arm = bpy.data.armatures.new("Blob")
+    blob = bpy.data.objects.new("Blob", arm)
+    bpy.context.scene.collection.objects.link(blob)
+    vl = bpy.context.view_layer
+    prev = vl.objects.active
+    vl.objects.active = blob
+    bpy.ops.object.mode_set(mode='EDIT')
+    for i in range(3):
+        eb = arm.edit_bones.new(f"Bone.{i:03d}")
+        eb.head, eb.tail = (0, 0, i * 0.3), (0, 0, i * 0.3 + 0.3)
+    bpy.ops.object.mode_set(mode='OBJECT')
+    vl.objects.active = prev
+    cases = [(dict(source=src.name, target="NoSuchCharacter"), "no object named 'NoSuchCharacter'"),
+             (dict(source=src.name, target="Blob"), "could not recognise the bone names"),
+             (dict(source="Blob", target=src.name), "has no action to retarget"),
+             (dict(source=src.name, target=src.name), "the same armature")]
+    for kw, msg in cases:
+        before = _counts(bpy)
+        try:
+            bpy.ops.skeleton_fusion.retarget(**kw)
+        except RuntimeError as e:
+            assert msg in str(e), f"{kw}: {e}"
+        else:
+            raise AssertionError(f"retarget {kw} did not fail")
+        assert _counts(bpy) == before, f"a failed retarget changed the file: {kw}"
+    try:
+        bpy.ops.skeleton_fusion.export_motion(object="Blob", filepath=str(ctx.work / "x.fbx"))
+    except RuntimeError as e:
+        assert "has no action to export" in str(e), e
+    else:
+        raise AssertionError("an export without an action did not fail")
+    assert not (ctx.work / "x.fbx").exists()
