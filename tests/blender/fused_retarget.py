@@ -376,6 +376,9 @@ def _rt_export_round_trip(ctx, ob, frames, bones, tol=1e-3):
         else:
             text = open(path).read()
             assert "Frames: %d" % len(frames) in text
+            st = ob.skeleton_fusion
+            fps = st.fps if st.is_take else sc.render.fps / sc.render.fps_base
+            assert "Frame Time: %.6f" % (1.0 / fps) in text, "BVH not at the take's fps"
             bpy.ops.import_anim.bvh(filepath=path, global_scale=1.0)
         new = [bpy.data.objects[n] for n in bpy.data.objects.keys() if n not in before]
         arm = [o for o in new if o.type == 'ARMATURE'][0]
