@@ -167,7 +167,7 @@ def _rt_landmarks(ctx, ob, bone_map, frames):
 
 
 def _rt_check(ctx, source, target, measure_map, action, frames, hands_tol=10.0,
-              require_plants=False):
+              require_plants=False, expect_path=True):
     """Limb directions (median 5 deg, 95th pct 10 deg), hands and feet, scaled root path."""
     import numpy as np
     RT = ctx.mod("fusion.retarget")
@@ -193,7 +193,8 @@ def _rt_check(ctx, source, target, measure_map, action, frames, hands_tol=10.0,
     ds = S.pts["pelvis"][:, :2] - S.pts["pelvis"][:1, :2]
     path_err = np.linalg.norm(dt - k_world(target, k) * ds, axis=-1)
     if np.ptp(ds, axis=0).max() < 0.2:
-        assert "boxing" in source.name or require_plants, "the source barely moves"
+        assert not expect_path or "boxing" in source.name or require_plants, \
+            "the source barely moves: the path check is empty"
     assert np.percentile(path_err, 95) < 0.03, f"root path not scaled by k={k:.3f}: {path_err.max():.3f} m"
     # feet: where a source ankle is planted (the retarget's own plant test), the target's
     # ankle slides at most k times as much per frame: no new skate
@@ -601,3 +602,23 @@ def retarget_bad_inputs(ctx):
     else:
         raise AssertionError("an export without an action did not fail")
     assert not (ctx.work / "x.fbx").exists()
+
+
+@scenario
+def retarget_real_ntu(ctx):
+    """Real Kinect v2 recordings (NTU RGB+D, held out: never used while developing the
+    retarget) through the fused import, retargeted onto the Mixamo-named A-pose rig and
+    onto an Unreal-named one: the same direction, hand/foot, path and skate checks."""
+    files = sorted(NTU_DATA.glob("*.skeleton")) if NTU_DATA.is_dir() else []
+    if not files:
+        raise Skip(f"real NTU data {NTU_DATA} is absent")
+    RT = ctx.mod("fusion.retarget")
+    for i, p in enumerate(files):
+        _top, src = _fused_import(ctx, [p])
+        assert src.skeleton_fusion.joint_set == "kinect_v2"
+        frames = _rt_frames(src)
+        style = ("mixamo", "unreal")[i % 2]
+        tgt = _rt_character(ctx, f"Ntu{i}", style, apose=35.0, scale=1.05, seed=31 + i)
+        act = _rt_run(ctx, src, tgt)
+        _k, m = RT.detect_map([b.name for b in tgt.data.bones])
+        _rt_check(ctx, src, tgt, m, act, frames, expect_path=False)
