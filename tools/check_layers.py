@@ -30,7 +30,8 @@ LAYERS = (
     # temporal stages on the fused motion)
     ("fusion.result", "fusion.engine", "fusion.cleanup"),
     # what uses a fused result: writing takes, baking maths, grading
-    ("fusion.writer", "fusion.armature", "fusion.evaluate"),
+    ("fusion.writer", "fusion.armature", "fusion.evaluate", "fusion.retarget",
+     "fusion.bvh_axes"),
     # the simulator (writes takes, grades them)
     ("fusion.sim",),
     # the command line
