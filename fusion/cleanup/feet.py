@@ -86,7 +86,7 @@ def two_bone_ik(root, target, l1, l2, pole):
     return root + dn * a + side * h, end
 
 
-def _anchored(free, runs, radius, blend, conf=None):
+def _anchored(free, runs, radius, blend):
     """Lock targets (T, 3) for the contact runs: each run is split where the free foot
     drifts more than ``radius`` from the mean of its current piece (a foot that shuffles
     or pivots gets a new anchor instead of being dragged back), the move to a new anchor
@@ -94,28 +94,23 @@ def _anchored(free, runs, radius, blend, conf=None):
     T = free.shape[0]
     tgt = np.full((T, 3), np.nan)
     fl = free.tolist()          # plain floats: this loop runs once per contact frame
-    cf = [1.0] * T if conf is None else np.clip(np.asarray(conf, np.float64), 0.0, 1.0).tolist()
     r2 = radius * radius
     for a0, b0 in runs:
         pieces = []
         start = a0
-        w0 = max(cf[a0], 1e-3)
-        ax, ay, az = (v * w0 for v in fl[a0])
-        n = w0
+        ax, ay, az = fl[a0]
+        n = 1
         for t in range(a0 + 1, b0 + 1):
             if t < b0:
                 x, y, z = fl[t]
-                wt = max(cf[t], 1e-3)
                 dx, dy, dz = x - ax / n, y - ay / n, z - az / n
-                # a frame the sensors barely measured (an inferred or filled foot drifts)
-                # never moves the anchor; it only adds its small weight
-                if dx * dx + dy * dy + dz * dz <= r2 or wt < 0.5:
-                    ax, ay, az, n = ax + wt * x, ay + wt * y, az + wt * z, n + wt
+                if dx * dx + dy * dy + dz * dz <= r2:
+                    ax, ay, az, n = ax + x, ay + y, az + z, n + 1
                     continue
             pieces.append((start, t, np.array([ax, ay, az]) / n))
             if t < b0:
-                start, n = t, max(cf[t], 1e-3)
-                ax, ay, az = (v * n for v in fl[t])
+                start, n = t, 1
+                ax, ay, az = fl[t]
         for k, (s0, s1, m) in enumerate(pieces):
             tgt[s0:s1] = m
             if k > 0:
@@ -143,12 +138,10 @@ def _fade(delta, inside, frames):
 
 
 def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: int = 3,
-              radius_m: float = 0.03, confidence=None):
+              radius_m: float = 0.03):
     """pos (T, J, 3) without NaN; contact (T, 2) from detect_contacts; lengths (J,) bone
     lengths (default: the median over the take); radius_m: a contact piece's anchor is
-    renewed when the free foot drifts farther than this; confidence (T, 2) optional, in
-    [0, 1] per foot and frame (how well the sensors measured it): the anchor is a weighted
-    mean, and a frame under 0.5 never renews it. Returns the new positions."""
+    renewed when the free foot drifts farther than this. Returns the new positions."""
     pos = np.array(pos, np.float64)
     up = np.asarray(up, np.float64)
     T = pos.shape[0]
@@ -156,8 +149,7 @@ def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: in
         return pos
     for s, (h, k, a, f) in enumerate(_legs(js)):
         runs = _runs(contact[:, s])
-        tgt = _anchored(pos[:, f], runs, radius_m, blend_frames,
-                        None if confidence is None else confidence[:, s])
+        tgt = _anchored(pos[:, f], runs, radius_m, blend_frames)
         inside = np.isfinite(tgt).all(axis=1)
         hgt = tgt @ up
         low = inside & (hgt < floor)

@@ -79,7 +79,7 @@ def _orient(Pw, valid, js, fps, view, found, cache, warnings):
     return ori
 
 
-def _cleanup(pos, measured, js, fps, params, up, warnings, foot_conf=None):
+def _cleanup(pos, measured, js, fps, params, up, warnings):
     """Filter, bone lengths, foot contacts on a NaN-free motion (skipped, with a warning,
     where holes are left because gap filling is off). Returns (pos, contact, floor,
     lengths)."""
@@ -101,8 +101,7 @@ def _cleanup(pos, measured, js, fps, params, up, warnings, foot_conf=None):
                                              height_m=params.foot_height_m)
         pos = FT_.lock_feet(pos, js, contact, up, floor,
                             lengths if params.bone_lengths else None,
-                            params.foot_blend_frames, params.foot_lock_radius_m,
-                            confidence=foot_conf)
+                            params.foot_blend_frames, params.foot_lock_radius_m)
     return pos, contact, floor, lengths
 
 
@@ -154,12 +153,7 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
                             "parent joint (marked filled)")
     source = np.where(filled, SOURCE_FILLED, source)
     up = ori["up"] if ori is not None else np.array([0.0, 1.0, 0.0])
-    # how well each foot was measured: the best sensor's weight (1: tracked, in view,
-    # smooth), 0 where filled
-    feet = [js.named("foot_l"), js.named("foot_r")]
-    foot_conf = np.where(filled[:, feet], 0.0, w[:, :, feet].max(axis=0) if C else 0.0)
-    pos, contact, floor, lengths = _cleanup(pos, measured, js, fps, params, up, warnings,
-                                            foot_conf)
+    pos, contact, floor, lengths = _cleanup(pos, measured, js, fps, params, up, warnings)
     q = Q_.quality(pos, js, fps, disagreement_m=dis, contact=contact, up=up,
                    sensor_positions=Pw, registration_mm=registration_mm, filled=filled)
     return dict(positions=pos, source=source, filled=filled, mirrored=mirrored,
