@@ -5,6 +5,7 @@ import math
 import numbers
 import os
 import re
+import stat
 import string
 
 import numpy as np
@@ -12,7 +13,9 @@ import numpy as np
 from ..errors import TakeError
 from ..take import Intrinsics
 
-NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
+# Patterns are always applied with fullmatch: "$" alone also matches before a trailing
+# newline, which let "cam1\n" through as a camera name.
+NAME_RE = re.compile(r"[A-Za-z0-9_-]{1,32}")
 MAX_CAMERAS = 16
 # The largest image we ever agree to decode (an 8K frame); anything bigger is hostile.
 MAX_IMAGE_PIXELS = 8192 * 8192
@@ -20,7 +23,7 @@ MAX_IMAGE_SIDE = 16384
 
 
 def check_name(name, path=None, where=None) -> str:
-    if not isinstance(name, str) or not NAME_RE.match(name):
+    if not isinstance(name, str) or not NAME_RE.fullmatch(name):
         raise TakeError(f"camera name {name!r} is invalid, expected 1-32 characters of "
                         f"A-Z a-z 0-9 _ -", path, where)
     return name
@@ -37,19 +40,33 @@ def sanitize_name(stem: str, taken) -> str:
     return name
 
 
+def is_finite_number(v) -> bool:
+    """A real number (not a bool) that is finite as a float. An int too large for a float
+    (a 400-digit literal in a JSON file) is not: math.isfinite would raise OverflowError."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:
+        return False
+
+
 def check_fps(fps, path=None, where="fps") -> float:
-    if isinstance(fps, (bool, np.bool_)) or not isinstance(fps, numbers.Real) \
-            or not math.isfinite(fps) \
-            or not fps > 0 or fps > 10000:
+    if not is_finite_number(fps) or not fps > 0 or fps > 10000:
         raise TakeError(f"fps is {fps!r}, expected a finite number > 0 (at most 10000)",
                         path, where)
     return float(fps)
 
 
+def short_repr(v, n=40) -> str:
+    """repr of a value from a file, cut so a hostile 10,000-digit number stays one short line."""
+    r = repr(v)
+    return r if len(r) <= n else f"{r[:n]}... ({len(r)} characters)"
+
+
 def _num(v, what, path, where, positive=False):
-    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real) \
-            or not math.isfinite(v):
-        raise TakeError(f"{what} is {v!r}, expected a finite number", path, where)
+    if not is_finite_number(v):
+        raise TakeError(f"{what} is {short_repr(v)}, expected a finite number", path, where)
     if positive and not v > 0:
         raise TakeError(f"{what} is {v!r}, expected a number > 0", path, where)
     return float(v)
@@ -77,9 +94,11 @@ def parse_intrinsics(obj, path=None, where="intrinsics") -> Intrinsics:
         # numbers.Integral also admits numpy integers handed in by Python callers
         if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral) and not (
                 isinstance(v, float) and math.isfinite(v) and v == int(v)):
-            raise TakeError(f"{k} is {v!r}, expected a whole number of pixels", path, where)
+            raise TakeError(f"{k} is {short_repr(v)}, expected a whole number of pixels",
+                            path, where)
         if not 1 <= v <= MAX_IMAGE_SIDE:
-            raise TakeError(f"{k} is {v!r}, expected 1..{MAX_IMAGE_SIDE} pixels", path, where)
+            raise TakeError(f"{k} is {short_repr(v)}, expected 1..{MAX_IMAGE_SIDE} pixels",
+                            path, where)
     if int(w) * int(h) > MAX_IMAGE_PIXELS:
         raise TakeError(f"image size {int(w)}x{int(h)} is larger than the {MAX_IMAGE_PIXELS} "
                         f"pixels we decode", path, where)
@@ -101,8 +120,9 @@ def parse_rigid(obj, path=None, where="matrix", tol=1e-4) -> np.ndarray:
         raise TakeError("expected a 4x4 matrix as 4 rows of 4 numbers", path, where)
     for r in rows:
         for v in r:
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise TakeError(f"matrix entry {v!r} is not a finite number", path, where)
+            if not isinstance(v, (int, float)) or not is_finite_number(v):
+                raise TakeError(f"matrix entry {short_repr(v)} is not a finite number", path,
+                                where)
     M = np.array(rows, dtype=np.float64)
     R = M[:3, :3]
     if not np.allclose(M[3], (0, 0, 0, 1), atol=1e-9):
@@ -125,7 +145,7 @@ def check_relative(rel, path=None, where=None) -> str:
     if "\x00" in rel or "\\" in rel:
         raise TakeError(f"path {rel!r} contains a NUL or a backslash; use '/' separators",
                         path, where)
-    if rel.startswith("/") or os.path.isabs(rel) or re.match(r"^[A-Za-z]:", rel):
+    if rel.startswith("/") or os.path.isabs(rel) or re.match(r"[A-Za-z]:", rel):
         raise TakeError(f"path {rel!r} is absolute, expected a path relative to the take "
                         f"folder", path, where)
     if ".." in rel.split("/"):
@@ -147,14 +167,18 @@ def resolve_inside(folder_real: str, rel: str, path=None, where=None) -> str:
     return full
 
 
-_SPEC_RE = re.compile(r"^0?[0-9]{0,2}d?$")
+_SPEC_RE = re.compile(r"0?[0-9]{0,2}d?")   # used with fullmatch (see NAME_RE)
 
 
 def check_pattern(pattern, path=None, where=None, need_frame=True) -> str:
     """A frame file pattern like ``north/depth/{frame:06d}.png``: only the ``frame`` field,
     a plain integer format spec, formatting to a safe relative path."""
     if not isinstance(pattern, str) or not pattern:
-        raise TakeError(f"expected a file pattern string, got {pattern!r}", path, where)
+        raise TakeError(f"expected a file pattern string, got {short_repr(pattern)}", path,
+                        where)
+    if len(pattern) > 1024:
+        raise TakeError(f"pattern {short_repr(pattern)} is longer than 1024 characters",
+                        path, where)
     try:
         parts = list(string.Formatter().parse(pattern))
     except ValueError as e:
@@ -167,7 +191,7 @@ def check_pattern(pattern, path=None, where=None, need_frame=True) -> str:
     for f, spec, conv in fields:
         # Refusing everything but {frame[:0Nd]} keeps attribute access, '!r' and
         # absurd widths ({frame:999999999d}) out.
-        if f != "frame" or conv is not None or not _SPEC_RE.match(spec or ""):
+        if f != "frame" or conv is not None or not _SPEC_RE.fullmatch(spec or ""):
             raise TakeError(f"pattern {pattern!r}: field {{{f}{'!' + conv if conv else ''}"
                             f"{':' + spec if spec else ''}}} is not allowed, expected "
                             f"{{frame}} or {{frame:06d}}", path, where)
@@ -176,14 +200,64 @@ def check_pattern(pattern, path=None, where=None, need_frame=True) -> str:
     return pattern
 
 
-def read_limited(path: str, limit: int, what: str) -> bytes:
-    """The whole file, refusing it (before reading) when larger than ``limit`` bytes."""
+_KINDS = ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a named pipe (FIFO)"),
+          (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+          (stat.S_ISSOCK, "a socket"))
+
+
+def _kind(mode) -> str:
+    return next((name for test, name in _KINDS if test(mode)), "not a regular file")
+
+
+def check_regular(path: str, what: str, missing: "str | None" = None) -> os.stat_result:
+    """stat ``path`` (links followed) and refuse anything but a regular file: reading a FIFO
+    blocks forever and /dev/zero never ends. ``missing``: the message for a missing file."""
     try:
-        size = os.path.getsize(path)
-        if size > limit:
-            raise TakeError(f"{what} is {size} bytes, more than the {limit} bytes we accept",
-                            path)
-        with open(path, "rb") as f:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise TakeError(missing or f"{what} is missing", path) from None
+    except OSError as e:
+        raise TakeError(f"cannot read {what}: {e.strerror or e}", path) from None
+    if not stat.S_ISREG(st.st_mode):
+        raise TakeError(f"{what} is {_kind(st.st_mode)}, expected a regular file", path)
+    return st
+
+
+_O_READ = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0) \
+    | getattr(os, "O_CLOEXEC", 0)
+
+
+def open_regular(path: str, what: str, limit: "int | None" = None, missing=None):
+    """Open a regular file for reading (binary), refusing anything else *on the opened
+    descriptor*, so a file swapped for a FIFO between a check and the open cannot block us:
+    O_NONBLOCK makes the open itself return at once on a FIFO (it changes nothing for a
+    regular file). ``limit``: refuse files larger than this many bytes."""
+    check_regular(path, what, missing)        # the clear message in the common case
+    try:
+        fd = os.open(path, _O_READ)
+    except FileNotFoundError:
+        raise TakeError(missing or f"{what} is missing", path) from None
+    except OSError as e:
+        raise TakeError(f"cannot read {what}: {e.strerror or e}", path) from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise TakeError(f"{what} is {_kind(st.st_mode)}, expected a regular file", path)
+        if limit is not None and st.st_size > limit:
+            raise TakeError(f"{what} is {st.st_size} bytes, more than the {limit} bytes we "
+                            f"accept", path)
+        return os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
+def read_limited(path: str, limit: int, what: str, missing=None) -> bytes:
+    """The whole file, refusing it (before reading) when larger than ``limit`` bytes or not
+    a regular file; the read itself stops at ``limit`` + 1 bytes whatever the file says."""
+    f = open_regular(path, what, limit, missing)
+    try:
+        with f:
             data = f.read(limit + 1)
     except OSError as e:
         raise TakeError(f"cannot read {what}: {e.strerror or e}", path) from None

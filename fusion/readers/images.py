@@ -2,8 +2,11 @@
 
 Nothing here runs at load time: readers build closures ``frame -> array`` that open one
 file when asked. Before any decoding, the image size is read from the file header (PNG
-IHDR, JPEG SOFn) and compared with the camera's intrinsics, so a small file claiming a huge
-image is refused without allocating it. Every problem is a TakeError naming the file.
+IHDR, JPEG SOFn) and compared with the camera's intrinsics, and a PNG's chunks are walked
+(every declared length must fit in the file), so a small file claiming a huge image or a huge
+chunk is refused without allocating it. Only regular files are opened (a FIFO would block).
+Every problem is a TakeError naming the file; OpenCV's own warnings are silenced, so bad
+input gives exactly that one message.
 """
 from __future__ import annotations
 
@@ -13,7 +16,7 @@ import struct
 import numpy as np
 
 from ..errors import TakeError
-from .checks import MAX_IMAGE_PIXELS, resolve_inside
+from .checks import MAX_IMAGE_PIXELS, check_regular, open_regular, resolve_inside
 from ..take import Intrinsics
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -21,6 +24,56 @@ VIDEO_EXTS = (".mp4", ".avi")
 IMAGE_EXTS = (".png", ".jpg", ".jpeg")
 # JPEG start-of-frame markers (baseline, progressive, lossless...); C4/C8/CC are not frames.
 _SOF = set(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+# Animation chunks: a depth or colour frame is one still image (OpenCV 4.11 would decode
+# APNG frames with their own sizes, which the IHDR check does not cover).
+_APNG = {b"acTL", b"fcTL", b"fdAT"}
+_cv2_module = None
+
+
+def _cv2():
+    """cv2, with its log level at ERROR: its ``[ WARN ... grfmt_png]`` lines about a corrupt
+    file would otherwise precede our one-line error (we report every decoding failure)."""
+    global _cv2_module
+    if _cv2_module is None:
+        import cv2
+        try:
+            cv2.setLogLevel(2)    # 2 = ERROR (0 silent, 3 warning, 4 info)
+        except Exception:         # an OpenCV build without the logging API: keep going
+            pass
+        _cv2_module = cv2
+    return _cv2_module
+
+
+def png_chunks(data: bytes, path="") -> None:
+    """Walk a PNG's chunks before anything decodes it: every chunk's declared length must
+    fit in the file (OpenCV allocates a chunk's declared length before reading it, so an
+    IDAT claiming 2^31-1 bytes in a 79 kB file cost 2 GB), the file must hold IHDR first,
+    at least one IDAT and end with IEND, and animation chunks are refused."""
+    n = len(data)
+    i = 8
+    seen_idat = False
+    while True:
+        if i + 12 > n:
+            raise TakeError(f"truncated PNG: chunk header at byte {i} runs past the end of "
+                            f"the {n}-byte file (no IEND chunk)", path)
+        length, ctype = struct.unpack(">I4s", data[i:i + 8])
+        if not ctype.isalpha() or not ctype.isascii():
+            raise TakeError(f"corrupt PNG: chunk type {ctype!r} at byte {i}", path)
+        name = ctype.decode("ascii")
+        if length > n - i - 12:
+            raise TakeError(f"corrupt PNG: chunk {name} at byte {i} declares {length} bytes, "
+                            f"but only {n - i - 12} remain in the file", path)
+        if ctype in _APNG:
+            raise TakeError(f"animated PNG (chunk {name}), expected a single image", path)
+        if ctype == b"IDAT":
+            seen_idat = True
+        elif ctype == b"IHDR" and i != 8:
+            raise TakeError(f"corrupt PNG: a second IHDR chunk at byte {i}", path)
+        elif ctype == b"IEND":
+            if not seen_idat:
+                raise TakeError("corrupt PNG: no image data (IDAT) before IEND", path)
+            return
+        i += 12 + length
 
 
 def png_header(data: bytes, path="") -> tuple:
@@ -70,18 +123,19 @@ def jpeg_header(data: bytes, path="") -> tuple:
 
 
 def _read_file(path: str, limit: int) -> bytes:
+    f = open_regular(path, "frame file", missing="frame file is missing")
     try:
-        size = os.path.getsize(path)
-    except OSError:
-        raise TakeError("frame file is missing", path) from None
-    if size > limit:
-        raise TakeError(f"frame file is {size} bytes, more than {limit} for this image size",
-                        path)
-    try:
-        with open(path, "rb") as f:
-            return f.read(limit + 1)
+        with f:
+            size = os.fstat(f.fileno()).st_size
+            if size > limit:
+                raise TakeError(f"frame file is {size} bytes, more than {limit} for this "
+                                f"image size", path)
+            data = f.read(limit + 1)
     except OSError as e:
         raise TakeError(f"cannot read frame file: {e.strerror or e}", path) from None
+    if len(data) > limit:
+        raise TakeError(f"frame file is more than {limit} bytes for this image size", path)
+    return data
 
 
 def _limit(K: Intrinsics, channels: int, bytes_per: int) -> int:
@@ -106,7 +160,8 @@ def decode_depth(path: str, K: Intrinsics) -> np.ndarray:
     if bit_depth != 16 or colour_type != 0:
         raise TakeError(f"depth PNG has bit depth {bit_depth}, colour type {colour_type}; "
                         f"expected a 16-bit single-channel (greyscale) PNG", path)
-    import cv2
+    png_chunks(data, path)
+    cv2 = _cv2()
 
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None or img.dtype != np.uint16 or img.shape != (K.height, K.width):
@@ -126,7 +181,9 @@ def decode_color(path: str, K: Intrinsics, gray: bool = False) -> np.ndarray:
         w, h, _ = jpeg_header(data, path)
         kind = "colour JPEG"
     _check_size(w, h, K, path, kind)
-    import cv2
+    if kind == "colour PNG":
+        png_chunks(data, path)
+    cv2 = _cv2()
 
     img = cv2.imdecode(np.frombuffer(data, np.uint8),
                        cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR)
@@ -171,10 +228,10 @@ class VideoReader:
         self._count = None
 
     def _open(self):
-        import cv2
-
-        if not os.path.isfile(self.path):
-            raise TakeError("colour video file is missing", self.path)
+        cv2 = _cv2()
+        # VideoCapture takes a path, so this check cannot be made on the opened file; a
+        # FIFO swapped in between is the one race left (documented in take-format.md).
+        check_regular(self.path, "colour video file", missing="colour video file is missing")
         cap = cv2.VideoCapture(self.path)
         if not cap.isOpened():
             raise TakeError("colour video could not be opened (corrupt or unknown codec)",
@@ -192,7 +249,7 @@ class VideoReader:
     supports_gray = True
 
     def __call__(self, frame: int, gray: bool = False) -> np.ndarray:
-        import cv2
+        cv2 = _cv2()
 
         frame = int(frame)
         if frame < 0:

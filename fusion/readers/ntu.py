@@ -23,7 +23,10 @@ from ..joints import KINECT_V2
 from ..take import Camera, SkeletonStream, Take
 from . import checks as C
 
-NTU_NAME = re.compile(r"^S(\d{3})C(\d{3})P(\d{3})R(\d{3})A(\d{3})$")
+# fullmatch: "$" would also match before a trailing newline in a file name
+NTU_NAME = re.compile(r"S(\d{3})C(\d{3})P(\d{3})R(\d{3})A(\d{3})", re.ASCII)
+INT64 = (-(2 ** 63), 2 ** 63 - 1)
+MAX_INT_CHARS = 24           # a sign and 20 digits, with room for blanks
 MAX_NTU_BYTES = 64 << 20     # the largest NTU files are a few MB
 MAX_NTU_FRAMES = 100_000
 MAX_BODIES_PER_FRAME = 8     # Kinect v2 tracks at most 6
@@ -46,6 +49,8 @@ class _Lines:
     def integer(self, what, lo, hi):
         s = self.next(what).strip()
         try:
+            if len(s) > MAX_INT_CHARS:    # int() of a long digit string is slow
+                raise ValueError
             v = int(s)
         except ValueError:
             raise TakeError(f"{what} is {s[:40]!r}, expected an integer", self.path,
@@ -79,11 +84,16 @@ def read_ntu_file(path: str, fps: float = 30.0) -> SkeletonStream:
                                 f"(bodyID clippedEdges ... trackingState)", path,
                                 f"line {L.i}")
             try:
+                if len(info[0]) > MAX_INT_CHARS:
+                    raise ValueError
                 bid = int(info[0])
                 [float(v) for v in info[1:]]
             except ValueError:
-                raise TakeError(f"body info line holds a non-number (bodyID {info[0]!r})",
-                                path, f"line {L.i}") from None
+                raise TakeError(f"body info line holds a non-number (bodyID "
+                                f"{C.short_repr(info[0])})", path, f"line {L.i}") from None
+            if not INT64[0] <= bid <= INT64[1]:
+                # the ids are held as int64: a larger one would overflow there
+                raise TakeError(f"bodyID {bid} does not fit in 64 bits", path, f"line {L.i}")
             if bid in seen:
                 raise TakeError(f"body {bid} appears twice in frame {f}", path, f"line {L.i}")
             seen.add(bid)
@@ -165,7 +175,7 @@ def load_ntu(paths, fps=None) -> Take:
     keys, names = [], []
     for p in paths:
         stem = os.path.splitext(os.path.basename(p))[0]
-        m = NTU_NAME.match(stem)
+        m = NTU_NAME.fullmatch(stem)
         if m:
             keys.append((m.group(1), m.group(3), m.group(4), m.group(5)))
             names.append(f"C{m.group(2)}")

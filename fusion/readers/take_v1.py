@@ -37,6 +37,20 @@ def _reject_constant(name):
     raise ValueError(f"{name} is not a number JSON allows")
 
 
+# No integer any reader accepts has more digits than this (the largest are 64-bit body ids);
+# refusing longer literals while parsing keeps 400-digit numbers (too large for a float)
+# out of every later check, and int() of a long digit string is costly.
+MAX_INT_DIGITS = 20
+
+
+def _parse_int(text):
+    digits = len(text) - (text[0] == "-")
+    if digits > MAX_INT_DIGITS:
+        raise ValueError(f"an integer has {digits} digits, more than the {MAX_INT_DIGITS} "
+                         f"any field allows")
+    return int(text)
+
+
 def read_json(path: str, limit: int, what: str):
     """Parse a JSON file of at most ``limit`` bytes, holding only one copy of its text."""
     return parse_json(C.read_limited(path, limit, what), path, what)
@@ -46,7 +60,7 @@ def parse_json(data: bytes, path: str, what: str):
     text = C.decode_utf8(data, path, what)
     del data   # the caller's reference is gone too (read_json): keep one copy only
     try:
-        return json.loads(text, parse_constant=_reject_constant)
+        return json.loads(text, parse_constant=_reject_constant, parse_int=_parse_int)
     except json.JSONDecodeError as e:
         raise TakeError(f"{what} is not valid JSON: {e.msg}", path,
                         f"line {e.lineno} column {e.colno}") from None
@@ -60,9 +74,10 @@ def manifest_path(path) -> str:
     path = os.fspath(path)
     if os.path.isdir(path):
         path = os.path.join(path, "take.json")
-        if not os.path.isfile(path):
+        if not os.path.lexists(path):
             raise TakeError("folder has no take.json (expected a take folder)",
                             os.path.dirname(path))
+        C.check_regular(path, "take.json")
     return path
 
 
@@ -139,10 +154,10 @@ def _camera(cd, i, js: JointSet, fps, path, folder_real, names, warnings) -> Cam
     skel_rel = cd["skeleton"]
     C.check_relative(skel_rel, path, f"{where}.skeleton")
     skel_path = C.resolve_inside(folder_real, skel_rel, path, f"{where}.skeleton")
-    if not os.path.isfile(skel_path):
+    if not os.path.lexists(skel_path):
         raise TakeError(f"skeleton file {skel_rel!r} of camera {name} is missing "
                         f"(the skeleton stream is required)", path, f"{where}.skeleton")
-    stream = read_skeleton_csv(skel_path, js)
+    stream = read_skeleton_csv(skel_path, js)   # refuses a FIFO, a device or a folder
 
     depth = color = None
     first = int(stream.frames[0]) if len(stream) else 0
@@ -184,8 +199,14 @@ def _camera(cd, i, js: JointSet, fps, path, folder_real, names, warnings) -> Cam
 
 
 def _exists(folder_real, rel) -> bool:
+    """Whether a stream's probe file exists; something there that is not a regular file
+    (a FIFO would block the first read) is an error, not a missing stream."""
     # resolve_inside refuses a link out of the folder even for this probe
-    return os.path.isfile(C.resolve_inside(folder_real, rel))
+    full = C.resolve_inside(folder_real, rel)
+    if not os.path.lexists(full):
+        return False
+    C.check_regular(full, "frame file", missing="frame file is a broken link")
+    return True
 
 
 # ---------------------------------------------------------------------------------------
@@ -331,10 +352,7 @@ def _parse_chunk(chunk: bytes, line0: int, path, js: JointSet):
 
 def read_skeleton_csv(path: str, js: JointSet) -> SkeletonStream:
     """Parse one camera's skeleton.csv into a SkeletonStream (actor picked)."""
-    try:
-        f = open(path, "rb")
-    except OSError as e:
-        raise TakeError(f"cannot read skeleton CSV: {e.strerror or e}", path) from None
+    f = C.open_regular(path, "skeleton CSV", MAX_CSV_BYTES)
     parts, lines = [], []
     with f:
         try:
