@@ -1,12 +1,14 @@
 """``python -m fusion COMMAND ...``: the engine's command line for pipelines.
 
 Each command lives in its own module exposing ``add_arguments(parser)`` and
-``run(args) -> int``. Bad input prints one line on stderr and exits with status 2.
+``run(args) -> int``. Bad input prints one line on stderr and exits with status 2; a bug
+prints one "internal error, please report" line and exits with status 1.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from .errors import TakeError, Cancelled
@@ -44,3 +46,13 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except Exception as e:
+        # A bug, not bad input: one line and exit 1 (bad input is 2), the traceback only
+        # on request, so a pipeline's log stays readable. FUSION_DEBUG=1 re-raises (tests
+        # and the fuzz harness see the real traceback; nothing is masked there).
+        if os.environ.get("FUSION_DEBUG"):
+            raise
+        msg = " ".join(str(e).split())[:300]
+        print(f"internal error, please report: {type(e).__name__}: {msg} (run with "
+              f"FUSION_DEBUG=1 for the traceback)", file=sys.stderr)
+        return 1

@@ -46,6 +46,8 @@ def add_arguments(p):
     p.add_argument("--sensors", default=None, help="comma-separated camera names to use")
     p.add_argument("--report", default=None, help="write the provenance/registration JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing output / report file (never a file of the take)")
 
 
 def params_from_args(args) -> FusionParams:
@@ -66,10 +68,21 @@ def params_from_args(args) -> FusionParams:
 
 
 class _Bar:
-    def __init__(self, enabled):
-        self.enabled = enabled and sys.stderr is not None
+    """Progress on stderr: a bar redrawn in place on a terminal; elsewhere (a pipe, a CI
+    log) a plain line every few seconds and one at the end, not ~100 carriage returns."""
+
+    PLAIN_EVERY_S = 5.0
+
+    def __init__(self, enabled, stream=None):
+        self.stream = stream if stream is not None else sys.stderr
+        self.enabled = enabled and self.stream is not None
+        try:
+            self.tty = self.enabled and self.stream.isatty()
+        except (AttributeError, ValueError):
+            self.tty = False
         self.t0 = time.perf_counter()
         self.last = -1
+        self.last_plain = self.t0
 
     def __call__(self, fraction, message):
         if not self.enabled:
@@ -78,34 +91,49 @@ class _Bar:
         if pct == self.last:
             return
         self.last = pct
+        now = time.perf_counter()
+        el = now - self.t0
+        if not self.tty:
+            if fraction >= 1.0 or now - self.last_plain >= self.PLAIN_EVERY_S:
+                self.last_plain = now
+                self.stream.write(f"{pct:3d}% {message} {el:.0f}s\n")
+                self.stream.flush()
+            return
         n = pct // 4
-        el = time.perf_counter() - self.t0
-        sys.stderr.write(f"\r[{'#' * n}{'.' * (25 - n)}] {pct:3d}% {message} {el:.0f}s  ")
+        self.stream.write(f"\r[{'#' * n}{'.' * (25 - n)}] {pct:3d}% {message} {el:.0f}s  ")
         if fraction >= 1.0:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
+            self.stream.write("\n")
+        self.stream.flush()
 
 
 def run(args) -> int:
     from .readers import load_take
     from .engine import fuse, build_report
     from .fused_csv import write_fused_csv
+    from .outpath import Protected, atomic_output, check_distinct, check_output
     params = params_from_args(args)
+    force = bool(getattr(args, "force", False))
+    # cheap checks first (a folder, a link, no parent), so a wrong path fails before the
+    # take is read; whether it is a file of the take is known once the take is loaded
+    check_output(args.output, force=True, what="output")
+    if args.report:
+        check_output(args.report, force=True, what="report")
+    check_distinct(args.output, args.report)
     take = load_take(args.path)
-    out_dir = os.path.dirname(os.path.abspath(args.output))
-    if not os.path.isdir(out_dir):
-        raise TakeError("the output folder does not exist", out_dir)
+    protect = Protected.of_take(take)
+    check_output(args.output, force=force, protect=protect, what="output")
+    if args.report:
+        check_output(args.report, force=force, protect=protect, what="report")
     result = fuse(take, params, progress=_Bar(not args.quiet))
+    # the report is built before anything is written, so a failure there leaves no output
+    rep = json.dumps(build_report(result), indent=1) if args.report else None
     write_fused_csv(args.output, result.joint_set, result.timestamps_us, result.positions,
                     result.source_names())
     for w in result.warnings:
         print(f"warning: {w}", file=sys.stderr)
     if args.report:
-        rep = build_report(result)
-        tmp = args.report + ".part"
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(rep, f, indent=1)
-        os.replace(tmp, args.report)
+        with atomic_output(args.report, "w", what="report") as f:
+            f.write(rep)
     n = result.n_frames
     cov = float((result.source >= 0).mean()) if n else 0.0
     print(f"fused {n} frames x {len(result.joint_set)} joints from "

@@ -434,12 +434,23 @@ def run(args) -> int:
     rep = evaluate_take(args.fused, args.ground_truth, sensors=not args.no_sensors)
     print(format_report(rep))
     if args.json:
-        tmp = args.json + ".part"
-        try:
-            with open(tmp, "w", encoding="utf-8") as f:
-                json.dump(_clean(rep), f, indent=2)
-                f.write("\n")
-            os.replace(tmp, args.json)
-        except OSError as e:
-            raise TakeError(f"cannot write the report: {e.strerror}", args.json) from None
+        from .outpath import Protected, atomic_output, check_output
+        # an earlier report is replaced (as always), but never an input of the evaluation
+        protect = Protected(files=[args.fused] + _files_of(args.ground_truth),
+                            folders=[args.ground_truth])
+        check_output(args.json, force=True, protect=protect, what="report")
+        with atomic_output(args.json, "w", what="report") as f:
+            json.dump(_clean(rep), f, indent=2)
+            f.write("\n")
     return 0
+
+
+def _files_of(folder):
+    """The files at the top of a take folder and of its ground_truth folder."""
+    out = []
+    for d in (folder, os.path.join(folder, "ground_truth")):
+        try:
+            out += [e.path for e in os.scandir(d) if e.is_file()]
+        except OSError:
+            pass
+    return out

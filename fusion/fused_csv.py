@@ -15,6 +15,7 @@ import numpy as np
 
 from .errors import TakeError
 from .joints import JointSet
+from .outpath import atomic_output
 
 HEADER = ["frame", "timestamp_us", "joint", "x", "y", "z", "source"]
 
@@ -25,8 +26,8 @@ def write_fused_csv(path, joint_set: JointSet, timestamps_us, positions, sources
     T, J = positions.shape[:2]
     if J != len(joint_set):
         raise TakeError(f"{J} joints given for joint set {joint_set.name} ({len(joint_set)})")
-    tmp = f"{os.fspath(path)}.part"
-    with open(tmp, "w", newline="", encoding="utf-8") as f:
+    # never a half-written file under the real name, never through a link (outpath)
+    with atomic_output(path, "w", newline="") as f:
         w = csv.writer(f, lineterminator="\n")
         w.writerow(HEADER)
         for t in range(T):
@@ -38,7 +39,6 @@ def write_fused_csv(path, joint_set: JointSet, timestamps_us, positions, sources
                                 f"{p[2]:.5f}", sources[t][j]])
                 else:
                     w.writerow([t, ts, joint_set.names[j], "", "", "", "none"])
-    os.replace(tmp, path)  # never leave a half-written file under the real name
 
 
 def read_fused_csv(path, joint_set: JointSet):

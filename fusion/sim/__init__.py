@@ -74,8 +74,9 @@ def _load_motion(motion, duration_s, seed, mapping, warnings, notes) -> Motion:
                     f".bvh file")
 
 
-def _check_out(out_dir, force):
-    out_dir = os.path.abspath(os.fspath(out_dir))
+def _check_out(out_dir, force, inputs=()):
+    from ..outpath import check_output_folder   # no link, no input of the run inside
+    out_dir = os.path.abspath(check_output_folder(out_dir, force=force, inputs=inputs))
     if os.path.exists(out_dir):
         if not os.path.isdir(out_dir):
             raise TakeError("the output exists and is not a folder", out_dir)
@@ -134,7 +135,7 @@ def simulate(out_dir, motion="walk360", *, sensors: int = 4, seed: int = 0,
         raise TakeError("image_scale / color_scale must be in [0.05, 1]")
     if not (0.2 <= height <= 2.8):
         raise TakeError(f"sensor height must be 0.2-2.8 m (the room is 3 m high), got {height}")
-    out_dir = _check_out(out_dir, force)
+    out_dir = _check_out(out_dir, force, inputs=(motion, mapping, face_image))
     ss = np.random.SeedSequence(int(seed))
     r_rig, r_time, r_motion, r_cams = [np.random.default_rng(s) for s in ss.spawn(4)]
     cam_seeds = np.random.SeedSequence(int(r_cams.integers(2 ** 63))).spawn(sensors)
