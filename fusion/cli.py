@@ -21,6 +21,13 @@ COMMANDS = {
 }
 
 
+def one_line(text: str) -> str:
+    """A message as exactly one line: a file name or a value from a hostile file may hold
+    line breaks (a camera named "cam1\\n"), shown escaped instead."""
+    return text.replace("\\", "\\\\").replace("\r", "\\r").replace("\n", "\\n") \
+        if ("\n" in text or "\r" in text) else text
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m fusion", description=(
         "Skeleton Fusion engine: inspect, simulate, fuse and evaluate multi-Kinect takes."))
@@ -38,7 +45,7 @@ def main(argv=None) -> int:
     try:
         return int(runners[args.command](args) or 0)
     except TakeError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {one_line(str(e))}", file=sys.stderr)
         return 2
     except Cancelled:
         print("cancelled", file=sys.stderr)

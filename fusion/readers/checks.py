@@ -192,9 +192,10 @@ def check_pattern(pattern, path=None, where=None, need_frame=True) -> str:
         # Refusing everything but {frame[:0Nd]} keeps attribute access, '!r' and
         # absurd widths ({frame:999999999d}) out.
         if f != "frame" or conv is not None or not _SPEC_RE.fullmatch(spec or ""):
-            raise TakeError(f"pattern {pattern!r}: field {{{f}{'!' + conv if conv else ''}"
-                            f"{':' + spec if spec else ''}}} is not allowed, expected "
-                            f"{{frame}} or {{frame:06d}}", path, where)
+            field = f"{{{f}{'!' + conv if conv else ''}{':' + spec if spec else ''}}}"
+            raise TakeError(f"pattern {short_repr(pattern, 80)}: field {short_repr(field)} "
+                            f"is not allowed, expected {{frame}} or {{frame:06d}}", path,
+                            where)
     for probe in (0, 123456789):
         check_relative(pattern.format(frame=probe), path, where)
     return pattern

@@ -10,8 +10,13 @@ input gives exactly that one message.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import struct
+import sys
+import tempfile
+import threading
+import zlib
 
 import numpy as np
 
@@ -44,14 +49,45 @@ def _cv2():
     return _cv2_module
 
 
-def png_chunks(data: bytes, path="") -> None:
-    """Walk a PNG's chunks before anything decodes it: every chunk's declared length must
-    fit in the file (OpenCV allocates a chunk's declared length before reading it, so an
-    IDAT claiming 2^31-1 bytes in a 79 kB file cost 2 GB), the file must hold IHDR first,
-    at least one IDAT and end with IEND, and animation chunks are refused."""
+# (bit depths allowed) per PNG colour type, and its channels
+_PNG_TYPES = {0: ((1, 2, 4, 8, 16), 1), 2: ((8, 16), 3), 3: ((1, 2, 4, 8), 1),
+              4: ((8, 16), 2), 6: ((8, 16), 4)}
+_ADAM7 = ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4),
+          (1, 0, 2, 2), (0, 1, 1, 2))   # x0, y0, dx, dy of the 7 interlace passes
+
+
+def _png_rows(w, h, bit_depth, colour_type, interlace):
+    """(rows, bytes per row without the filter byte) of each pass of the image data."""
+    bits = bit_depth * _PNG_TYPES[colour_type][1]
+    passes = [(0, 0, 1, 1)] if interlace == 0 else _ADAM7
+    out = []
+    for x0, y0, dx, dy in passes:
+        pw = (w - x0 + dx - 1) // dx
+        ph = (h - y0 + dy - 1) // dy
+        if pw > 0 and ph > 0:
+            out.append((ph, (pw * bits + 7) // 8))
+    return out
+
+
+def png_chunks(data: bytes, path="") -> bytes:
+    """Check a PNG completely before OpenCV sees it, and return it with only its critical
+    chunks (IHDR, PLTE, IDAT, IEND).
+
+    OpenCV allocates a chunk's declared length before reading it (an IDAT claiming 2^31-1
+    bytes in a 79 kB file cost 2 GB), and libpng prints its own "libpng error" / "[ WARN ]"
+    lines for a damaged file. So here: every declared length must fit in the file, every
+    CRC must match, IHDR must be valid and first, the IDATs consecutive, the zlib stream
+    complete with exactly the bytes the image needs (inflated with that bound, so no more
+    is ever allocated) and every row's filter type 0-4; animation chunks and unknown
+    critical chunks are refused and ancillary chunks dropped (nothing we read needs them).
+    What reaches libpng then decodes without a complaint.
+    """
     n = len(data)
+    if n < 8 or data[:8] != PNG_SIGNATURE:
+        raise TakeError("not a PNG file (bad signature or truncated header)", path)
     i = 8
-    seen_idat = False
+    keep = [PNG_SIGNATURE]
+    idat, idat_done, ihdr, plte = [], False, None, None
     while True:
         if i + 12 > n:
             raise TakeError(f"truncated PNG: chunk header at byte {i} runs past the end of "
@@ -63,17 +99,74 @@ def png_chunks(data: bytes, path="") -> None:
         if length > n - i - 12:
             raise TakeError(f"corrupt PNG: chunk {name} at byte {i} declares {length} bytes, "
                             f"but only {n - i - 12} remain in the file", path)
+        body = data[i + 8:i + 8 + length]
+        (crc,) = struct.unpack(">I", data[i + 8 + length:i + 12 + length])
+        if zlib.crc32(ctype + body) != crc:
+            raise TakeError(f"corrupt PNG: CRC mismatch in chunk {name} at byte {i}", path)
+        whole = data[i:i + 12 + length]
+        if (i == 8) != (ctype == b"IHDR"):
+            raise TakeError("corrupt PNG: IHDR must be the first chunk, and only once", path)
         if ctype in _APNG:
             raise TakeError(f"animated PNG (chunk {name}), expected a single image", path)
-        if ctype == b"IDAT":
-            seen_idat = True
-        elif ctype == b"IHDR" and i != 8:
-            raise TakeError(f"corrupt PNG: a second IHDR chunk at byte {i}", path)
+        if idat and ctype != b"IDAT":
+            idat_done = True
+        if ctype == b"IHDR":
+            if length != 13:
+                raise TakeError("PNG does not start with a valid IHDR chunk", path)
+            ihdr = struct.unpack(">IIBBBBB", body)
+            w, h, bit_depth, colour_type, comp, filt, interlace = ihdr
+            allowed = _PNG_TYPES.get(colour_type, ((), 0))[0]
+            if bit_depth not in allowed or comp != 0 or filt != 0 or interlace not in (0, 1) \
+                    or not 0 < w < 2 ** 31 or not 0 < h < 2 ** 31:
+                raise TakeError(f"corrupt PNG: invalid IHDR ({w}x{h}, bit depth {bit_depth}, "
+                                f"colour type {colour_type}, compression {comp}, filter "
+                                f"{filt}, interlace {interlace})", path)
+            keep.append(whole)
+        elif ctype == b"PLTE":
+            if plte is not None or idat or length % 3 or not 3 <= length <= 768:
+                raise TakeError(f"corrupt PNG: invalid palette chunk at byte {i}", path)
+            plte = whole
+            if ihdr[3] in (2, 3, 6):      # greyscale palettes are refused by libpng
+                keep.append(whole)
+        elif ctype == b"IDAT":
+            if idat_done:
+                raise TakeError(f"corrupt PNG: IDAT chunks are not consecutive (byte {i})",
+                                path)
+            idat.append(body)
+            keep.append(whole)
         elif ctype == b"IEND":
-            if not seen_idat:
-                raise TakeError("corrupt PNG: no image data (IDAT) before IEND", path)
-            return
+            break
+        elif name[0].isupper():
+            raise TakeError(f"PNG has an unknown critical chunk {name}", path)
         i += 12 + length
+    if not idat:
+        raise TakeError("corrupt PNG: no image data (IDAT) before IEND", path)
+    w, h, bit_depth, colour_type, _, _, interlace = ihdr
+    if colour_type == 3 and (plte is None or len(plte) - 12 > 3 * (1 << bit_depth)):
+        raise TakeError("corrupt PNG: a palette image without a valid palette", path)
+    rows = _png_rows(w, h, bit_depth, colour_type, interlace)
+    need = sum(r * (1 + b) for r, b in rows)
+    d = zlib.decompressobj()
+    try:
+        # at most need + 1 bytes out: a stream inflating to more is refused unallocated
+        raw = d.decompress(b"".join(idat), need + 1)
+    except zlib.error as e:
+        raise TakeError(f"corrupt PNG: image data does not decompress ({e})", path) from None
+    if d.unused_data:
+        raise TakeError("corrupt PNG: data after the end of the image data stream", path)
+    if len(raw) != need or not d.eof:
+        raise TakeError(f"corrupt PNG: image data holds "
+                        f"{'more than ' if len(raw) > need else ''}{len(raw)} bytes "
+                        f"{'' if d.eof else '(stream incomplete) '}, the {w}x{h} image "
+                        f"needs {need}", path)
+    a = np.frombuffer(raw, np.uint8)
+    k = 0
+    for r, b in rows:
+        if (a[k:k + r * (1 + b):1 + b] > 4).any():
+            raise TakeError("corrupt PNG: a row has an invalid filter type", path)
+        k += r * (1 + b)
+    keep.append(data[i:i + 12])     # IEND
+    return b"".join(keep)
 
 
 def png_header(data: bytes, path="") -> tuple:
@@ -160,7 +253,7 @@ def decode_depth(path: str, K: Intrinsics) -> np.ndarray:
     if bit_depth != 16 or colour_type != 0:
         raise TakeError(f"depth PNG has bit depth {bit_depth}, colour type {colour_type}; "
                         f"expected a 16-bit single-channel (greyscale) PNG", path)
-    png_chunks(data, path)
+    data = png_chunks(data, path)
     cv2 = _cv2()
 
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
@@ -182,16 +275,84 @@ def decode_color(path: str, K: Intrinsics, gray: bool = False) -> np.ndarray:
         kind = "colour JPEG"
     _check_size(w, h, K, path, kind)
     if kind == "colour PNG":
-        png_chunks(data, path)
+        data = png_chunks(data, path)
     cv2 = _cv2()
 
-    img = cv2.imdecode(np.frombuffer(data, np.uint8),
-                       cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR)
+    with _quiet_native_stderr(kind == "colour JPEG"):
+        img = cv2.imdecode(np.frombuffer(data, np.uint8),
+                           cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR)
     if img is None or img.shape != ((K.height, K.width) if gray else (K.height, K.width, 3)):
         raise TakeError(f"{kind} is corrupt (could not be decoded)", path)
     if img.dtype != np.uint8:
         img = (img >> 8).astype(np.uint8)   # a 16-bit PNG: keep the high byte
     return img
+
+
+# libjpeg writes its own lines for damaged data straight to the C stderr ("Corrupt JPEG
+# data: 33 extraneous bytes before marker 0xc4", "Premature end of JPEG file"), which
+# OpenCV's log level does not reach and no pre-check can foresee (it is the entropy-coded
+# data). While a JPEG decodes, the descriptor 2 is sent to a temporary file; when the last
+# concurrent decode is done, whatever else was written meanwhile is put back, minus the
+# decoder's lines, so bad input still gives exactly our one message.
+_LIB_NOISE = (b"Corrupt JPEG", b"Premature end of JPEG", b"Invalid JPEG", b"Invalid SOS",
+              b"Not a JPEG", b"Bogus ", b"Unsupported JPEG", b"Unsupported marker",
+              b"Inconsistent progression", b"Huffman", b"JPEG datastream", b"Warning: ",
+              b"libpng ", b"[ WARN", b"[ERROR")
+_native = {"lock": threading.Lock(), "depth": 0, "saved": None, "tmp": None}
+
+
+@contextlib.contextmanager
+def _quiet_native_stderr(enabled=True):
+    st = _native
+    active = False
+    if enabled:
+        with st["lock"]:
+            if st["depth"] == 0:
+                try:
+                    if sys.stderr is not None:
+                        sys.stderr.flush()
+                    tmp = tempfile.TemporaryFile()
+                    saved = os.dup(2)
+                    os.dup2(tmp.fileno(), 2)
+                    st["saved"], st["tmp"] = saved, tmp
+                except (OSError, ValueError, AttributeError):
+                    st["saved"] = None    # no usable descriptor 2 (a GUI): nothing to hide
+            st["depth"] += 1
+            active = True
+    try:
+        yield
+    finally:
+        if active:
+            with st["lock"]:
+                st["depth"] -= 1
+                if st["depth"] == 0 and st["saved"] is not None:
+                    _restore_stderr(st)
+
+
+def _restore_stderr(st):
+    try:
+        if sys.stderr is not None:
+            sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
+    saved, tmp = st["saved"], st["tmp"]
+    st["saved"] = st["tmp"] = None
+    os.dup2(saved, 2)
+    os.close(saved)
+    try:
+        tmp.seek(0)
+        data = tmp.read(1 << 20)
+    finally:
+        tmp.close()
+    if data:
+        keep = [ln for ln in data.split(b"\n") if not ln.lstrip(b"\r").startswith(_LIB_NOISE)]
+        out = b"\n".join(keep)
+        if out.strip(b"\n"):
+            try:
+                os.write(2, out if out.endswith(b"\n") or not data.endswith(b"\n")
+                         else out + b"\n")
+            except OSError:
+                pass
 
 
 def frame_path(folder_real: str, pattern: str, frame: int, source) -> str:
