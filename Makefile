@@ -13,7 +13,7 @@ BPY_4.2 := bpy==4.2.*
 venv_py = .venv/$(1)/bin/python
 VPY     := $(call venv_py,$(MAIN))
 
-.PHONY: test test-core test-blender venv extension wheels demo bench clean
+.PHONY: test test-core test-blender venv extension wheels demo bench fuzz clean
 
 .venv/%/.ready: requirements/dev.txt Makefile
 	@echo "== setting up .venv/$* (bpy $(BPY_$*))"
@@ -49,5 +49,10 @@ demo: .venv/$(MAIN)/.ready extension
 bench: .venv/$(MAIN)/.ready
 	$(VPY) bench/run_all.py
 
+# Mutational fuzzing of every reader and of fuse end to end (not part of make test):
+# FUZZ_N inputs per reader (default 10000), summary and reproducers in fuzz_out/.
+fuzz: .venv/$(MAIN)/.ready
+	$(VPY) tools/fuzz.py
+
 clean:
-	rm -rf dist wheels demo/out bench/results .pytest_cache
+	rm -rf dist wheels demo/out bench/results fuzz_out .pytest_cache

@@ -127,7 +127,9 @@ def parse_rigid(obj, path=None, where="matrix", tol=1e-4) -> np.ndarray:
     R = M[:3, :3]
     if not np.allclose(M[3], (0, 0, 0, 1), atol=1e-9):
         raise TakeError(f"last row is {M[3].tolist()}, expected [0, 0, 0, 1]", path, where)
-    if not np.allclose(R @ R.T, np.eye(3), atol=tol):
+    # entries of a rotation are within [-1, 1]; checked first, so R @ R.T of 1e308s never
+    # overflows (numpy would print a RuntimeWarning beside our error)
+    if np.abs(R).max() > 1 + tol or not np.allclose(R @ R.T, np.eye(3), atol=tol):
         raise TakeError("rotation part is not orthonormal (expected a rigid transform: "
                         "rotation + translation in metres, no scale or shear)", path, where)
     if not np.linalg.det(R) > 0:
@@ -253,13 +255,34 @@ def open_regular(path: str, what: str, limit: "int | None" = None, missing=None)
         raise
 
 
+def read_upto(f, limit: int) -> bytes:
+    """At most ``limit`` + 1 bytes of an open file. Sized by the file, not by the limit:
+    ``f.read(limit + 1)`` allocates its whole argument up front (1 GiB of address space
+    for every small JSON file); a file growing while it is read is read on in 1 MB steps."""
+    try:
+        size = os.fstat(f.fileno()).st_size
+    except OSError:
+        size = 0
+    data = f.read(min(size, limit) + 1)
+    if len(data) <= size or len(data) > limit:
+        return data                   # the usual case: the whole file, one copy
+    buf = bytearray(data)
+    del data
+    while len(buf) <= limit:
+        more = f.read(min(1 << 20, limit + 1 - len(buf)))
+        if not more:
+            break
+        buf += more
+    return bytes(buf)
+
+
 def read_limited(path: str, limit: int, what: str, missing=None) -> bytes:
     """The whole file, refusing it (before reading) when larger than ``limit`` bytes or not
     a regular file; the read itself stops at ``limit`` + 1 bytes whatever the file says."""
     f = open_regular(path, what, limit, missing)
     try:
         with f:
-            data = f.read(limit + 1)
+            data = read_upto(f, limit)
     except OSError as e:
         raise TakeError(f"cannot read {what}: {e.strerror or e}", path) from None
     if len(data) > limit:

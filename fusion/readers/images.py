@@ -21,7 +21,8 @@ import zlib
 import numpy as np
 
 from ..errors import TakeError
-from .checks import MAX_IMAGE_PIXELS, check_regular, open_regular, resolve_inside
+from .checks import (MAX_IMAGE_PIXELS, check_regular, open_regular, read_upto,
+                     resolve_inside)
 from ..take import Intrinsics
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -135,6 +136,9 @@ def png_chunks(data: bytes, path="") -> bytes:
             idat.append(body)
             keep.append(whole)
         elif ctype == b"IEND":
+            if length:
+                raise TakeError(f"corrupt PNG: IEND chunk holds {length} bytes, expected 0",
+                                path)
             break
         elif name[0].isupper():
             raise TakeError(f"PNG has an unknown critical chunk {name}", path)
@@ -223,7 +227,7 @@ def _read_file(path: str, limit: int) -> bytes:
             if size > limit:
                 raise TakeError(f"frame file is {size} bytes, more than {limit} for this "
                                 f"image size", path)
-            data = f.read(limit + 1)
+            data = read_upto(f, limit)
     except OSError as e:
         raise TakeError(f"cannot read frame file: {e.strerror or e}", path) from None
     if len(data) > limit:

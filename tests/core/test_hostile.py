@@ -15,6 +15,7 @@ import shutil
 import struct
 import subprocess
 import sys
+import warnings
 import zlib
 
 import numpy as np
@@ -160,6 +161,10 @@ def test_huge_integer_extrinsics_and_intrinsics(take, capfd):
         C.parse_rigid([[1, 0, 0, 10 ** 400], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
     with pytest.raises(TakeError, match="finite"):
         C.parse_intrinsics(dict(width=64, height=48, fx=10 ** 400, fy=1, cx=1, cy=1))
+    with warnings.catch_warnings():                 # found by fuzzing: no numpy warning
+        warnings.simplefilter("error")
+        with pytest.raises(TakeError, match="not orthonormal"):
+            C.parse_rigid([[1e308, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
     with pytest.raises(TakeError, match=r"\.\.\. \(401 characters\)"):
         C.parse_intrinsics(dict(width=10 ** 400, height=48, fx=1, fy=1, cx=1, cy=1))
 
@@ -358,6 +363,9 @@ def test_png_image_data_checked_with_a_bound(monkeypatch):
     badfilter = b"".join(b"\x07" + b"\0" * 128 for _ in range(48))
     with pytest.raises(TakeError, match="filter type"):
         png_chunks(ihdr + chunk(b"IDAT", zlib.compress(badfilter)) + iend, "x.png")
+    with pytest.raises(TakeError, match="IEND chunk holds 4 bytes"):      # found by fuzzing
+        png_chunks(ihdr + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b"abcd"),
+                   "x.png")
     split = zlib.compress(raw)
     two = ihdr + chunk(b"IDAT", split[:10]) + chunk(b"tEXt", b"a\0b") + \
         chunk(b"IDAT", split[10:]) + iend
