@@ -44,10 +44,8 @@ def write_fused_csv(path, joint_set: JointSet, timestamps_us, positions, sources
 def read_fused_csv(path, joint_set: JointSet):
     """-> (timestamps_us (T,), positions (T, J, 3) with NaN, sources (T, J) object array)."""
     path = os.fspath(path)
-    try:
-        f = open(path, newline="", encoding="utf-8")
-    except OSError as e:
-        raise TakeError(f"cannot read fused output: {e.strerror}", path) from None
+    from .readers.checks import open_regular     # a FIFO or a device is refused, not read
+    f = io.TextIOWrapper(open_regular(path, "fused output"), encoding="utf-8", newline="")
     rows = {}
     with f:
         r = csv.reader(f)

@@ -16,6 +16,7 @@ import struct
 import sys
 import tempfile
 import threading
+import time
 import zlib
 
 import numpy as np
@@ -295,42 +296,51 @@ def decode_color(path: str, K: Intrinsics, gray: bool = False) -> np.ndarray:
 # libjpeg writes its own lines for damaged data straight to the C stderr ("Corrupt JPEG
 # data: 33 extraneous bytes before marker 0xc4", "Premature end of JPEG file"), which
 # OpenCV's log level does not reach and no pre-check can foresee (it is the entropy-coded
-# data). While a JPEG decodes, the descriptor 2 is sent to a temporary file; when the last
+# data). While JPEGs decode, the descriptor 2 is sent to a temporary file; when the last
 # concurrent decode is done, whatever else was written meanwhile is put back, minus the
-# decoder's lines, so bad input still gives exactly our one message.
+# decoder's lines, so bad input still gives exactly our one message. Decodes running in
+# parallel share one such window, but a window is never held open longer than
+# MAX_WINDOW_S (a new decode then waits for it to close), so other output (the progress
+# bar) is held back at most that long.
 _LIB_NOISE = (b"Corrupt JPEG", b"Premature end of JPEG", b"Invalid JPEG", b"Invalid SOS",
               b"Not a JPEG", b"Bogus ", b"Unsupported JPEG", b"Unsupported marker",
               b"Inconsistent progression", b"Huffman", b"JPEG datastream", b"Warning: ",
               b"libpng ", b"[ WARN", b"[ERROR")
-_native = {"lock": threading.Lock(), "depth": 0, "saved": None, "tmp": None}
+MAX_WINDOW_S = 0.2
+_native = {"cond": threading.Condition(), "depth": 0, "opened": 0.0, "saved": None,
+           "tmp": None}
 
 
 @contextlib.contextmanager
 def _quiet_native_stderr(enabled=True):
+    if not enabled:
+        yield
+        return
     st = _native
-    active = False
-    if enabled:
-        with st["lock"]:
-            if st["depth"] == 0:
-                try:
-                    if sys.stderr is not None:
-                        sys.stderr.flush()
-                    tmp = tempfile.TemporaryFile()
-                    saved = os.dup(2)
-                    os.dup2(tmp.fileno(), 2)
-                    st["saved"], st["tmp"] = saved, tmp
-                except (OSError, ValueError, AttributeError):
-                    st["saved"] = None    # no usable descriptor 2 (a GUI): nothing to hide
-            st["depth"] += 1
-            active = True
+    with st["cond"]:
+        while st["depth"] > 0 and time.monotonic() - st["opened"] > MAX_WINDOW_S:
+            st["cond"].wait(0.5)
+        if st["depth"] == 0:
+            st["opened"] = time.monotonic()
+            try:
+                if sys.stderr is not None:
+                    sys.stderr.flush()
+                tmp = tempfile.TemporaryFile()
+                saved = os.dup(2)
+                os.dup2(tmp.fileno(), 2)
+                st["saved"], st["tmp"] = saved, tmp
+            except (OSError, ValueError, AttributeError):
+                st["saved"] = None        # no usable descriptor 2 (a GUI): nothing to hide
+        st["depth"] += 1
     try:
         yield
     finally:
-        if active:
-            with st["lock"]:
-                st["depth"] -= 1
-                if st["depth"] == 0 and st["saved"] is not None:
+        with st["cond"]:
+            st["depth"] -= 1
+            if st["depth"] == 0:
+                if st["saved"] is not None:
                     _restore_stderr(st)
+                st["cond"].notify_all()
 
 
 def _restore_stderr(st):

@@ -640,3 +640,36 @@ def test_internal_error_is_one_line_exit_1(monkeypatch, capfd):
     monkeypatch.setenv("FUSION_DEBUG", "1")
     with pytest.raises(OverflowError):
         main(["inspect", "x"])
+
+
+def test_fifo_as_fused_csv_for_evaluate(take, fifo_ok):
+    fifo = take.parent / "fused.csv"
+    os.mkfifo(fifo)
+    rc, lines = cli_proc("evaluate", fifo, take)
+    one_error(rc, lines, "fused.csv", "named pipe (FIFO)")
+
+
+def test_libjpeg_lines_kept_off_stderr_other_output_passed_on(tmp_path, capfd):
+    import threading
+    import cv2
+    img = (np.random.default_rng(0).random((48, 64, 3)) * 255).astype(np.uint8)
+    data = bytearray(bytes(cv2.imencode(".jpg", img)[1]))
+    data[300:400] = b"\x55" * 100                      # damage the entropy-coded data
+    p = tmp_path / "c.jpg"
+    p.write_bytes(bytes(data))
+    K = Intrinsics(64, 48, 50, 50, 32, 24)
+    capfd.readouterr()
+
+    def work():
+        for _ in range(30):
+            images.decode_color(str(p), K)
+    threads = [threading.Thread(target=work) for _ in range(3)]
+    for t in threads:
+        t.start()
+    for k in range(5):
+        print(f"tick {k}", file=sys.stderr, flush=True)
+    for t in threads:
+        t.join()
+    err = capfd.readouterr().err
+    assert "Corrupt JPEG" not in err
+    assert [ln for ln in err.splitlines()] == [f"tick {k}" for k in range(5)]
