@@ -54,35 +54,19 @@ def _cv2():
 # (bit depths allowed) per PNG colour type, and its channels
 _PNG_TYPES = {0: ((1, 2, 4, 8, 16), 1), 2: ((8, 16), 3), 3: ((1, 2, 4, 8), 1),
               4: ((8, 16), 2), 6: ((8, 16), 4)}
-_ADAM7 = ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4),
-          (1, 0, 2, 2), (0, 1, 1, 2))   # x0, y0, dx, dy of the 7 interlace passes
-
-
-def _png_rows(w, h, bit_depth, colour_type, interlace):
-    """(rows, bytes per row without the filter byte) of each pass of the image data."""
-    bits = bit_depth * _PNG_TYPES[colour_type][1]
-    passes = [(0, 0, 1, 1)] if interlace == 0 else _ADAM7
-    out = []
-    for x0, y0, dx, dy in passes:
-        pw = (w - x0 + dx - 1) // dx
-        ph = (h - y0 + dy - 1) // dy
-        if pw > 0 and ph > 0:
-            out.append((ph, (pw * bits + 7) // 8))
-    return out
-
-
 def png_chunks(data: bytes, path="") -> bytes:
-    """Check a PNG completely before OpenCV sees it, and return it with only its critical
+    """Check a PNG's structure before OpenCV sees it, and return it with only its critical
     chunks (IHDR, PLTE, IDAT, IEND).
 
     OpenCV allocates a chunk's declared length before reading it (an IDAT claiming 2^31-1
     bytes in a 79 kB file cost 2 GB), and libpng prints its own "libpng error" / "[ WARN ]"
     lines for a damaged file. So here: every declared length must fit in the file, every
-    CRC must match, IHDR must be valid and first, the IDATs consecutive, the zlib stream
-    complete with exactly the bytes the image needs (inflated with that bound, so no more
-    is ever allocated) and every row's filter type 0-4; animation chunks and unknown
-    critical chunks are refused and ancillary chunks dropped (nothing we read needs them).
-    What reaches libpng then decodes without a complaint.
+    CRC must match, IHDR must be valid and first, the IDATs consecutive and starting with a
+    zlib header, IEND empty; animation chunks and unknown critical chunks are refused and
+    ancillary chunks dropped (nothing we read needs them). Damage inside the compressed
+    data is left to libpng (which inflates no more than the image size), decoding inside
+    ``_quiet_native_stderr`` so its message is not printed; checking it here would mean
+    inflating every frame twice.
     """
     n = len(data)
     if n < 8 or data[:8] != PNG_SIGNATURE:
@@ -149,27 +133,11 @@ def png_chunks(data: bytes, path="") -> bytes:
     w, h, bit_depth, colour_type, _, _, interlace = ihdr
     if colour_type == 3 and (plte is None or len(plte) - 12 > 3 * (1 << bit_depth)):
         raise TakeError("corrupt PNG: a palette image without a valid palette", path)
-    rows = _png_rows(w, h, bit_depth, colour_type, interlace)
-    need = sum(r * (1 + b) for r, b in rows)
-    d = zlib.decompressobj()
-    try:
-        # at most need + 1 bytes out: a stream inflating to more is refused unallocated
-        raw = d.decompress(b"".join(idat), need + 1)
-    except zlib.error as e:
-        raise TakeError(f"corrupt PNG: image data does not decompress ({e})", path) from None
-    if d.unused_data:
-        raise TakeError("corrupt PNG: data after the end of the image data stream", path)
-    if len(raw) != need or not d.eof:
-        raise TakeError(f"corrupt PNG: image data holds "
-                        f"{'more than ' if len(raw) > need else ''}{len(raw)} bytes "
-                        f"{'' if d.eof else '(stream incomplete) '}, the {w}x{h} image "
-                        f"needs {need}", path)
-    a = np.frombuffer(raw, np.uint8)
-    k = 0
-    for r, b in rows:
-        if (a[k:k + r * (1 + b):1 + b] > 4).any():
-            raise TakeError("corrupt PNG: a row has an invalid filter type", path)
-        k += r * (1 + b)
+    z = idat[0][:2] if len(idat[0]) >= 2 else b"".join(idat)[:2]
+    if len(z) < 2 or z[0] & 0x0F != 8 or z[0] >> 4 > 7 or (z[0] << 8 | z[1]) % 31 \
+            or z[1] & 0x20:
+        raise TakeError("corrupt PNG: the image data does not start with a zlib header",
+                        path)
     keep.append(data[i:i + 12])     # IEND
     return b"".join(keep)
 
@@ -261,7 +229,8 @@ def decode_depth(path: str, K: Intrinsics) -> np.ndarray:
     data = png_chunks(data, path)
     cv2 = _cv2()
 
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    with _quiet_native_stderr():
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None or img.dtype != np.uint16 or img.shape != (K.height, K.width):
         raise TakeError("depth PNG is corrupt (could not be decoded)", path)
     return img
@@ -283,7 +252,7 @@ def decode_color(path: str, K: Intrinsics, gray: bool = False) -> np.ndarray:
         data = png_chunks(data, path)
     cv2 = _cv2()
 
-    with _quiet_native_stderr(kind == "colour JPEG"):
+    with _quiet_native_stderr():
         img = cv2.imdecode(np.frombuffer(data, np.uint8),
                            cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR)
     if img is None or img.shape != ((K.height, K.width) if gray else (K.height, K.width, 3)):
@@ -293,10 +262,10 @@ def decode_color(path: str, K: Intrinsics, gray: bool = False) -> np.ndarray:
     return img
 
 
-# libjpeg writes its own lines for damaged data straight to the C stderr ("Corrupt JPEG
-# data: 33 extraneous bytes before marker 0xc4", "Premature end of JPEG file"), which
-# OpenCV's log level does not reach and no pre-check can foresee (it is the entropy-coded
-# data). While JPEGs decode, the descriptor 2 is sent to a temporary file; when the last
+# libjpeg and libpng write their own lines for damaged data straight to the C stderr
+# ("Corrupt JPEG data: 33 extraneous bytes before marker 0xc4", "libpng error: IDAT:
+# invalid distance too far back"), which OpenCV's log level does not reach and no cheap
+# pre-check can foresee (it is in the compressed data). While images decode, the descriptor 2 is sent to a temporary file; when the last
 # concurrent decode is done, whatever else was written meanwhile is put back, minus the
 # decoder's lines, so bad input still gives exactly our one message. Decodes running in
 # parallel share one such window, but a window is never held open longer than
