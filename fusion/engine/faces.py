@@ -97,6 +97,10 @@ class FaceDetector:
         # The crop is resampled so the head spans HEAD_PX pixels: small heads become large
         # enough for the cascades' 20-24 px windows, large ones cost no more than small ones.
         scale = HEAD_PX / head_px
+        # a crop that would shrink below the cascades' 20 px window holds no face (and an
+        # absurd head size, e.g. from fx = 65535 on a 64 px image, would resize it to 0 px)
+        if min(y1 - y0, x1 - x0) * scale < 20:
+            return out
         if abs(scale - 1.0) > 0.05:
             crop = self.cv2.resize(crop, None, fx=scale, fy=scale,
                                    interpolation=self.cv2.INTER_AREA if scale < 1

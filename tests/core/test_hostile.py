@@ -683,3 +683,18 @@ def test_libjpeg_lines_kept_off_stderr_other_output_passed_on(tmp_path, capfd):
     err = capfd.readouterr().err
     assert "Corrupt JPEG" not in err
     assert [ln for ln in err.splitlines()] == [f"tick {k}" for k in range(5)]
+
+
+def test_absurd_colour_focal_length_fuses(sim_take, tmp_path, capfd):
+    """Found by the fuzz harness: fx = 65535 on a 64 px colour image made the projected head
+    thousands of pixels wide, and the face search resized its crop to 0 px (cv2.error)."""
+    take = tmp_path / "take"
+    shutil.copytree(sim_take, take)
+    edit_manifest(take, lambda m: m["cameras"][1]["color_intrinsics"].__setitem__(
+        "fx", 65535))
+    rc, lines = cli(capfd, "fuse", take, "-o", tmp_path / "f.csv", "--quiet")
+    assert rc == 0, lines
+    from fusion.engine.faces import FaceDetector
+    img = np.zeros((48, 64, 3), np.uint8)
+    out = FaceDetector().detect(img, np.array([32.0, 24.0]), 4000.0, 2.0)
+    assert np.isnan(out).all()
