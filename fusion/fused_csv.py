@@ -15,6 +15,7 @@ import numpy as np
 
 from .errors import TakeError
 from .joints import JointSet
+from .files import open_regular       # a FIFO or a device is refused, not read
 from .outpath import atomic_output
 
 HEADER = ["frame", "timestamp_us", "joint", "x", "y", "z", "source"]
@@ -44,7 +45,6 @@ def write_fused_csv(path, joint_set: JointSet, timestamps_us, positions, sources
 def read_fused_csv(path, joint_set: JointSet):
     """-> (timestamps_us (T,), positions (T, J, 3) with NaN, sources (T, J) object array)."""
     path = os.fspath(path)
-    from .readers.checks import open_regular     # a FIFO or a device is refused, not read
     f = io.TextIOWrapper(open_regular(path, "fused output"), encoding="utf-8", newline="")
     rows = {}
     with f:

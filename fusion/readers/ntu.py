@@ -60,6 +60,26 @@ class _Lines:
         return v
 
 
+def _body_id(line: str, path, line_no: int) -> int:
+    """The bodyID of a body info line (its other nine values only checked for numbers)."""
+    info = line.split()
+    if len(info) != 10:
+        raise TakeError(f"body info line has {len(info)} values, expected 10 "
+                        f"(bodyID clippedEdges ... trackingState)", path, f"line {line_no}")
+    try:
+        if len(info[0]) > MAX_INT_CHARS:
+            raise ValueError
+        bid = int(info[0])
+        [float(v) for v in info[1:]]
+    except ValueError:
+        raise TakeError(f"body info line holds a non-number (bodyID "
+                        f"{C.short_repr(info[0])})", path, f"line {line_no}") from None
+    if not INT64[0] <= bid <= INT64[1]:
+        # the ids are held as int64: a larger one would overflow there
+        raise TakeError(f"bodyID {bid} does not fit in 64 bits", path, f"line {line_no}")
+    return bid
+
+
 def read_ntu_file(path: str, fps: float = 30.0) -> SkeletonStream:
     data = C.read_limited(path, MAX_NTU_BYTES, "NTU skeleton file")
     text = C.decode_utf8(data, path, "NTU skeleton file")
@@ -78,22 +98,7 @@ def read_ntu_file(path: str, fps: float = 30.0) -> SkeletonStream:
         nb = L.integer(f"the body count of frame {f}", 0, MAX_BODIES_PER_FRAME)
         seen = set()
         for b in range(nb):
-            info = L.next(f"body {b} of frame {f}").split()
-            if len(info) != 10:
-                raise TakeError(f"body info line has {len(info)} values, expected 10 "
-                                f"(bodyID clippedEdges ... trackingState)", path,
-                                f"line {L.i}")
-            try:
-                if len(info[0]) > MAX_INT_CHARS:
-                    raise ValueError
-                bid = int(info[0])
-                [float(v) for v in info[1:]]
-            except ValueError:
-                raise TakeError(f"body info line holds a non-number (bodyID "
-                                f"{C.short_repr(info[0])})", path, f"line {L.i}") from None
-            if not INT64[0] <= bid <= INT64[1]:
-                # the ids are held as int64: a larger one would overflow there
-                raise TakeError(f"bodyID {bid} does not fit in 64 bits", path, f"line {L.i}")
+            bid = _body_id(L.next(f"body {b} of frame {f}"), path, L.i)
             if bid in seen:
                 raise TakeError(f"body {bid} appears twice in frame {f}", path, f"line {L.i}")
             seen.add(bid)

@@ -279,7 +279,8 @@ def test_open_regular_checks_the_opened_file(tmp_path, monkeypatch, fifo_ok):
     fifo = tmp_path / "x.png"
     os.mkfifo(fifo)
     real_stat = os.stat
-    monkeypatch.setattr(C, "check_regular", lambda *a, **k: real_stat(tmp_path))
+    import fusion.files
+    monkeypatch.setattr(fusion.files, "check_regular", lambda *a, **k: real_stat(tmp_path))
     with pytest.raises(TakeError, match="named pipe"):
         C.open_regular(str(fifo), "frame file")
 

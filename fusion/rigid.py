@@ -1,0 +1,60 @@
+"""Rigid and similarity fits of point sets (Kabsch / Umeyama): the one implementation the
+registration, the evaluation and the tools share."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def kabsch(P: np.ndarray, Q: np.ndarray, w: "np.ndarray | None" = None, scale=False):
+    """Weighted rigid (optionally similarity) fit of point sets P -> Q.
+
+    P, Q: (..., N, 3); w: (..., N) weights (0 = ignore; points with a NaN are ignored too).
+    Returns R (..., 3, 3), t (..., 3), s (...,) with Q ~ s R P + t; det R = +1. Leading
+    dimensions are fitted one by one: every fit runs the same floating-point operations,
+    whichever caller asks.
+    """
+    P = np.asarray(P, np.float64)
+    Q = np.asarray(Q, np.float64)
+    if P.ndim > 2:
+        batch = P.shape[:-2]
+        R, t, s = np.empty(batch + (3, 3)), np.empty(batch + (3,)), np.empty(batch)
+        for i in np.ndindex(*batch):
+            R[i], t[i], s[i] = kabsch(P[i], Q[i], None if w is None else w[i], scale)
+        return R, t, s
+    n = P.shape[0]
+    w = np.ones(n) if w is None else np.asarray(w, np.float64)
+    finite = np.isfinite(P).all(-1) & np.isfinite(Q).all(-1)
+    if not finite.all():
+        w = np.where(finite, w, 0.0)
+        P, Q = np.nan_to_num(P), np.nan_to_num(Q)
+    w = w / max(w.sum(), 1e-12)
+    mp = w @ P
+    mq = w @ Q
+    a = P - mp
+    b = Q - mq
+    H = (a * w[:, None]).T @ b
+    U, S, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+    D = np.diag([1.0, 1.0, d])   # the reflection fix: det R = +1 always
+    R = Vt.T @ D @ U.T
+    if scale:
+        var = w @ (a ** 2).sum(-1)
+        s = float((S[0] + S[1] + d * S[2]) / max(var, 1e-12))
+    else:
+        s = 1.0
+    t = mq - s * (R @ mp)
+    return R, t, np.asarray(s)
+
+
+def degenerate(P: np.ndarray, w: "np.ndarray | None" = None) -> bool:
+    """True when the points (N, 3) cannot fix a rotation: fewer than 3, or (near) collinear
+    or coincident (a rank < 2 weighted covariance)."""
+    P = np.asarray(P, np.float64)
+    n = P.shape[0]
+    if n < 3:
+        return True
+    w = np.ones(n) if w is None else np.asarray(w, np.float64)
+    w = w / w.sum()
+    a = P - w @ P
+    sv = np.linalg.svd(a * np.sqrt(w)[:, None], compute_uv=False)
+    return bool(sv.shape[0] < 2 or sv[1] < 1e-6 * max(sv[0], 1e-12) or sv[0] < 1e-9)
