@@ -77,8 +77,9 @@ def _load_motion(motion, duration_s, seed, mapping, warnings, notes) -> Motion:
                     f".bvh file")
 
 
-def _check_out(out_dir, force):
-    out_dir = os.path.abspath(os.fspath(out_dir))
+def _check_out(out_dir, force, inputs=()):
+    from ..outpath import check_output_folder   # no link, no input of the run inside
+    out_dir = os.path.abspath(check_output_folder(out_dir, force=force, inputs=inputs))
     if os.path.exists(out_dir):
         if not os.path.isdir(out_dir):
             raise TakeError("the output exists and is not a folder", out_dir)
@@ -125,7 +126,7 @@ def simulate(out_dir, motion="walk360", *, sensors: int = 4, seed: int = 0,
     fps = float(fps or pre.fps)
     model = _check_args(fps, model, difficulty, sensors, frames, image_scale, color_scale,
                         height)
-    out_dir = _check_out(out_dir, force)
+    out_dir = _check_out(out_dir, force, inputs=(motion, mapping, face_image))
     cfg = _configure(js, pre, fps, model, motion, sensors=sensors, seed=seed, frames=frames,
                      radius=radius, height=height, image_scale=image_scale,
                      color_scale=color_scale, center=center, face_yaw_deg=face_yaw_deg,
