@@ -63,7 +63,8 @@ def speed(take_dir) -> dict:
     runs = []
     for _ in range(2):                                    # best of two, like the floor
         t0 = time.perf_counter()
-        res = fuse(take)
+        # this benchmark measures the paper method (bench_robust.py measures the default)
+        res = fuse(take, FusionParams(method="paper"))
         runs.append(time.perf_counter() - t0)
     t_fuse = min(runs)
     t0 = time.perf_counter()
@@ -177,9 +178,10 @@ import json, resource, sys, time
 sys.path.insert(0, sys.argv[2])
 from fusion.readers import load_take
 from fusion.engine import fuse
+from fusion.params import FusionParams
 take = load_take(sys.argv[1])
 t0 = time.perf_counter()
-res = fuse(take)
+res = fuse(take, FusionParams(method="paper"))
 dt = time.perf_counter() - t0
 # VmHWM (peak RSS of this process image): ru_maxrss would carry the parent's peak over exec
 hwm = [l for l in open("/proc/self/status") if l.startswith("VmHWM")]
@@ -229,7 +231,7 @@ def mpjpe_table(tmp, frames: int) -> dict:
         d = tmp / f"acc_{label}"
         simulate(str(d), motion, sensors=4, frames=frames, seed=11)
         take = load_take(str(d))
-        res = fuse(take)
+        res = fuse(take, FusionParams(method="paper"))
         rep = evaluate_take(res, str(d))
         avg = refuse(res, FusionParams(method="average"))
         rep_avg = evaluate_take(avg, str(d), sensors=False)
