@@ -1,0 +1,358 @@
+"""Pairwise registration of two sensors from their skeletons, faces or no faces.
+
+A sensor that sees the actor's back reports a mirrored skeleton: joint *positions* are about
+right, left/right *labels* are swapped. As point sets the two views still agree, so for every
+frame two label hypotheses are tried: b's skeleton as reported, and b's skeleton with left and
+right swapped. Under the right hypothesis every frame gives the same rigid transform (the rig
+is static); under the wrong one a frame gives a "mirrored twin" transform, which moves as the
+actor turns. So: each sampled frame proposes a transform per hypothesis, the proposal most
+frames agree with (under either hypothesis, decided per frame) wins, and the fit is refined
+on the agreeing frames with each frame's own hypothesis.
+
+Depth bias: Kinect joints sit a few centimetres towards the sensor along its viewing ray. The
+fit models ``p_true = p + b * p / |p|`` per sensor (camera space) and estimates b_a and b_b
+with (t) in one linear least-squares step between Kabsch steps, with a ridge pull towards
+``bias_prior_m`` (see docs/method.md: only some combinations are identifiable).
+
+Plain arrays in and out; no fusion types. ``fit_pair`` is also what a time-offset search
+minimises (``PairFit.residual_mm`` / ``evaluate_pair``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# A frame agrees with a transform when more than half its joints are within this distance.
+INLIER_M = 0.10
+
+
+@dataclass
+class PairFit:
+    """b's camera space -> a's camera space, after bias correction of both.
+
+    ``a_from_b`` maps ``pb + bias_b * pb/|pb|`` onto ``pa + bias_a * pa/|pa|``.
+    ``swapped`` (T,) int8: 1 where b's labels had to be left/right swapped to match a's in
+    that frame, 0 where as reported, -1 where the frame was not used (no data / outlier).
+    """
+    R: np.ndarray
+    t: np.ndarray
+    bias_a: float
+    bias_b: float
+    residual_mm: float          # median joint distance over the inlier frames
+    rms_mm: float               # RMS over the inlier joints (after trimming)
+    inlier_frames: int          # frames agreeing with the fit
+    frames: int                 # frames with enough joints in both sensors
+    support: int                # inlier joint correspondences
+    swapped: np.ndarray         # (T,) int8
+    inliers: np.ndarray         # (T,) bool
+    twin_frames: int = 0        # frames of the best competing (mirrored-twin) proposal
+    notes: list = field(default_factory=list)
+
+    @property
+    def a_from_b(self) -> np.ndarray:
+        m = np.eye(4)
+        m[:3, :3] = self.R
+        m[:3, 3] = self.t
+        return m
+
+    @property
+    def inlier_fraction(self) -> float:
+        return self.inlier_frames / self.frames if self.frames else 0.0
+
+    def inverse(self) -> "PairFit":
+        """The same fit seen from b (a's space -> b's space, biases swapped)."""
+        Ri = self.R.T
+        return PairFit(Ri, -Ri @ self.t, self.bias_b, self.bias_a, self.residual_mm,
+                       self.rms_mm, self.inlier_frames, self.frames, self.support,
+                       self.swapped.copy(), self.inliers.copy(), self.twin_frames,
+                       list(self.notes))
+
+
+def unbias(P: np.ndarray, bias: float) -> np.ndarray:
+    """Move camera-space points (..., 3) by ``bias`` metres away from the sensor along their
+    ray: the inverse of the Kinect's pull towards the sensor."""
+    if not bias:
+        return P
+    n = np.linalg.norm(P, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return P + bias * P / np.where(n > 1e-9, n, np.nan)
+
+
+def _kabsch_batch(A, B, M):
+    """Per-frame rigid fits mapping A onto B. A, B (F, J, 3) (NaN-free where M), M (F, J)
+    bool. Returns R (F,3,3), t (F,3), ok (F,)."""
+    w = M.astype(np.float64)
+    n = w.sum(1)
+    ok = n >= 3
+    n = np.maximum(n, 1)
+    A0 = np.where(M[..., None], A, 0.0)
+    B0 = np.where(M[..., None], B, 0.0)
+    ma = A0.sum(1) / n[:, None]
+    mb = B0.sum(1) / n[:, None]
+    a = (A0 - ma[:, None]) * w[..., None]
+    b = (B0 - mb[:, None]) * w[..., None]
+    H = np.einsum("fji,fjk->fik", a, b)
+    U, S, Vt = np.linalg.svd(H)
+    ok &= S[:, 1] > 1e-6 * np.maximum(S[:, 0], 1e-12)
+    d = np.sign(np.linalg.det(np.einsum("fij,fjk->fik", np.swapaxes(Vt, 1, 2),
+                                        np.swapaxes(U, 1, 2))))
+    d[d == 0] = 1.0
+    D = np.zeros((len(d), 3, 3))
+    D[:, 0, 0] = D[:, 1, 1] = 1.0
+    D[:, 2, 2] = d
+    R = np.swapaxes(Vt, 1, 2) @ D @ np.swapaxes(U, 1, 2)
+    t = mb - np.einsum("fij,fj->fi", R, ma)
+    return R, t, ok
+
+
+def _kabsch(src, dst):
+    R, t, ok = _kabsch_batch(src[None], dst[None], np.ones((1, len(src)), bool))
+    return (R[0], t[0]) if ok[0] else None
+
+
+def _frame_medians(R, t, Pa, Pb_h, M_h):
+    """Median joint distance per frame and hypothesis: (H, F); inf where no joints."""
+    d = np.linalg.norm(np.einsum("ij,hfkj->hfki", R, Pb_h) + t - Pa[None], axis=-1)
+    d = np.where(M_h, d, np.nan)
+    with np.errstate(all="ignore"):
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(d, axis=-1)
+    return np.where(np.isfinite(med), med, np.inf), d
+
+
+def _hypotheses(Pa, Pb, va, vb, mirror, allow_swap):
+    """b's joints under each label hypothesis and the joints usable in both: (H, T, J, 3),
+    (H, T, J)."""
+    Pb_h = [Pb]
+    M_h = [va & vb]
+    if allow_swap:
+        Pb_h.append(Pb[:, mirror])
+        M_h.append(va & vb[:, mirror])
+    return np.stack(Pb_h), np.stack(M_h)
+
+
+def _solve_bias(R, Pa, Pb, ua, ub, prior, ridge, fix_a, fix_b):
+    """(t, ba, bb) minimising |R (pb + bb ub) + t - (pa + ba ua)|^2 + ridge ((ba-p)^2 +
+    (bb-p)^2), R fixed; fixed biases are given as numbers (None: estimated)."""
+    Rub = ub @ R.T
+    n = len(Pa)
+    y = (Pa - Pb @ R.T).reshape(-1)
+    cols = [np.tile(np.eye(3), (n, 1))]
+    names = []
+    if fix_a is None:
+        cols.append(-ua.reshape(-1, 1))
+        names.append("a")
+    else:
+        y = y + fix_a * ua.reshape(-1)
+    if fix_b is None:
+        cols.append(Rub.reshape(-1, 1))
+        names.append("b")
+    else:
+        y = y - fix_b * Rub.reshape(-1)
+    A = np.hstack(cols)
+    k = A.shape[1]
+    AtA = A.T @ A
+    Aty = A.T @ y
+    for i in range(3, k):
+        AtA[i, i] += ridge
+        Aty[i] += ridge * prior
+    x = np.linalg.solve(AtA + 1e-12 * np.eye(k), Aty)
+    t = x[:3]
+    vals = dict(zip(names, x[3:]))
+    ba = float(np.clip(vals.get("a", fix_a), -0.15, 0.15))
+    bb = float(np.clip(vals.get("b", fix_b), -0.15, 0.15))
+    return t, ba, bb
+
+
+def _fit_rt_bias(Pa, Pb, bias, prior, ridge, fix_a, fix_b, ba, bb, rounds=3):
+    """Alternate Kabsch on bias-corrected points and the linear (t, biases) step."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ua = Pa / np.linalg.norm(Pa, axis=-1, keepdims=True)
+        ub = Pb / np.linalg.norm(Pb, axis=-1, keepdims=True)
+    fit = None
+    for _ in range(rounds if bias else 1):
+        fit = _kabsch(Pb + bb * ub, Pa + ba * ua)
+        if fit is None:
+            return None
+        R, t = fit
+        if not bias:
+            break
+        t, ba, bb = _solve_bias(R, Pa, Pb, ua, ub, prior, ridge, fix_a, fix_b)
+    return R, t, ba, bb
+
+
+def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
+             bias: bool = True, bias_prior_m: float = 0.0, bias_ridge: float = 1.0,
+             bias_a: "float | None" = None, bias_b: "float | None" = None,
+             min_joints: int = 6, inlier_m: float = INLIER_M, max_candidates: int = 120,
+             max_score_frames: int = 600, iterations: int = 4, init=None) -> "PairFit | None":
+    """Rigid fit (+ depth biases) of sensor b onto sensor a from corresponding frames.
+
+    Pa, Pb: (T, J, 3) camera-space joints of the same output frames, NaN where missing.
+    va, vb: (T, J) bool, joints allowed in the fit (default: the finite ones). mirror (J,):
+    the joint set's left/right counterpart of every joint (needed when allow_swap).
+    bias_a / bias_b: a number fixes that sensor's bias (None: estimated when ``bias``).
+    bias_ridge: the pull towards bias_prior_m, in units of squared metres per squared metre
+    of bias (about noise^2 / prior_sigma^2 summed over one correspondence's worth of data).
+    init: a previous PairFit (or (R, t)) to refine instead of searching proposals (fast, for
+    time-offset searches). Returns a PairFit, or None when fewer than 3 frames overlap.
+    """
+    Pa = np.asarray(Pa, np.float64)
+    Pb = np.asarray(Pb, np.float64)
+    T, J = Pa.shape[:2]
+    fa = np.isfinite(Pa).all(-1)
+    fb = np.isfinite(Pb).all(-1)
+    va = fa if va is None else (np.asarray(va, bool) & fa)
+    vb = fb if vb is None else (np.asarray(vb, bool) & fb)
+    if allow_swap:
+        if mirror is None:
+            raise ValueError("fit_pair: allow_swap needs the joint set's mirror indices")
+        mirror = np.asarray(mirror, int)
+    Pa0 = np.where(va[..., None], Pa, 0.0)
+    Pb0 = np.where(vb[..., None], Pb, 0.0)
+    Pb_h, M_h = _hypotheses(Pa0, Pb0, va, vb, mirror, allow_swap)
+    H = Pb_h.shape[0]
+    cnt = M_h.sum(-1)                                   # (H, T)
+    usable = cnt.max(0) >= min_joints
+    frames = np.flatnonzero(usable)
+    if frames.size < 3:
+        return None
+    ba = float(bias_prior_m if bias_a is None else bias_a) if bias else 0.0
+    bb = float(bias_prior_m if bias_b is None else bias_b) if bias else 0.0
+    Pa_c = unbias(Pa0, ba)
+    Pb_hc = unbias(Pb_h, bb)
+
+    # -- proposals: every sampled frame, both hypotheses -------------------------------
+    twin = 0
+    if init is None:
+        sel = frames
+        if sel.size > max_candidates:
+            sel = sel[np.linspace(0, sel.size - 1, max_candidates).astype(int)]
+        sc = frames
+        if sc.size > max_score_frames:
+            sc = sc[np.linspace(0, sc.size - 1, max_score_frames).astype(int)]
+        props = []
+        for h in range(H):
+            ok_f = cnt[h, sel] >= min_joints
+            if not ok_f.any():
+                continue
+            f = sel[ok_f]
+            R, t, ok = _kabsch_batch(Pb_hc[h, f], Pa_c[f], M_h[h, f])
+            props += [(R[i], t[i]) for i in np.flatnonzero(ok)]
+        if not props:
+            return None
+        Rs = np.stack([p[0] for p in props])
+        ts = np.stack([p[1] for p in props])
+        # agreement of every proposal with every scored frame, either hypothesis
+        scores = np.zeros(len(props))
+        err = np.zeros(len(props))
+        A = Pa_c[sc]
+        for k0 in range(0, len(props), 16):
+            Rk, tk = Rs[k0:k0 + 16], ts[k0:k0 + 16]
+            d = np.linalg.norm(np.einsum("kij,hfnj->khfni", Rk, Pb_hc[:, sc])
+                               + tk[:, None, None, None] - A[None, None], axis=-1)
+            close = ((d < inlier_m) & M_h[None, :, sc]).sum(-1)     # (k, H, F)
+            n = np.maximum(cnt[None, :, sc], 1)
+            agree = (close > n / 2.0) & (cnt[None, :, sc] >= min_joints)
+            scores[k0:k0 + 16] = agree.any(1).sum(-1)
+            dm = np.where(M_h[None, :, sc], d, 0.0).sum(-1) / n
+            err[k0:k0 + 16] = np.where(agree, dm, 0).min(1).sum(-1)
+        order = np.lexsort((err, -scores))
+        best = order[0]
+        R, t = Rs[best], ts[best]
+        # the best proposal clearly elsewhere (> 10 degrees or 0.25 m): the mirrored twin
+        for k in order[1:]:
+            dR = np.degrees(np.arccos(np.clip((np.trace(Rs[k] @ R.T) - 1) / 2, -1, 1)))
+            if dR > 10 or np.linalg.norm(ts[k] - t) > 0.25:
+                twin = int(scores[k])
+                break
+    else:
+        R, t = (init.R, init.t) if isinstance(init, PairFit) else init
+        if isinstance(init, PairFit) and bias:
+            ba = init.bias_a if bias_a is None else bias_a
+            bb = init.bias_b if bias_b is None else bias_b
+            Pa_c, Pb_hc = unbias(Pa0, ba), unbias(Pb_h, bb)
+
+    # -- refinement on the agreeing frames, each with its own hypothesis --------------
+    thr = inlier_m
+    inl = np.zeros(T, bool)
+    hyp = np.full(T, -1, np.int8)
+    fit_sets = None
+    for it in range(iterations):
+        med, d = _frame_medians(R, t, Pa_c[frames], Pb_hc[:, frames], M_h[:, frames])
+        h = np.argmin(med, 0)
+        m = med[h, np.arange(frames.size)]
+        good = (m < thr) & (cnt[h, frames] >= min_joints)
+        if good.sum() < 3:
+            break
+        dj = d[h, np.arange(frames.size)]                # (F, J)
+        fsel = frames[good]
+        hsel = h[good]
+        Mj = M_h[hsel, fsel]
+        dd = dj[good]
+        # joint-level trimming inside agreeing frames (glitches, inferred joints)
+        v = dd[Mj]
+        medj = np.median(v)
+        mad = np.median(np.abs(v - medj))
+        Mj = Mj & (dd <= max(medj + 3.0 * 1.4826 * mad, 0.01))
+        src = Pb_h[hsel, fsel][Mj]
+        dst = Pa0[fsel][Mj]
+        if src.shape[0] < 3:
+            break
+        out = _fit_rt_bias(dst, src, bias, bias_prior_m, bias_ridge, bias_a, bias_b, ba, bb)
+        if out is None:
+            break
+        R, t, ba, bb = out
+        Pa_c, Pb_hc = unbias(Pa0, ba), unbias(Pb_h, bb)
+        inl[:] = False
+        inl[fsel] = True
+        hyp[:] = -1
+        hyp[fsel] = hsel
+        fit_sets = (src, dst, Mj)
+        # tighten towards the data's own spread, never above inlier_m
+        thr = min(inlier_m, max(0.04, 3.0 * float(np.median(m[good]))))
+    if fit_sets is None:
+        return None
+    med, d = _frame_medians(R, t, Pa_c[inl], Pb_hc[:, inl], M_h[:, inl])
+    hs = hyp[inl].astype(int)
+    dj = d[hs, np.arange(hs.size)]
+    resid = float(np.nanmedian(dj)) * 1000.0
+    src, dst, Mj = fit_sets
+    r = np.linalg.norm(unbias(src, bb) @ R.T + t - unbias(dst, ba), axis=-1)
+    return PairFit(R=R, t=t, bias_a=float(ba), bias_b=float(bb), residual_mm=resid,
+                   rms_mm=float(np.sqrt(np.mean(r ** 2)) * 1000.0),
+                   inlier_frames=int(inl.sum()), frames=int(frames.size),
+                   support=int(src.shape[0]), swapped=hyp, inliers=inl, twin_frames=twin)
+
+
+def evaluate_pair(fit, Pa, Pb, va=None, vb=None, mirror=None, *, min_joints: int = 6,
+                  inlier_m: float = INLIER_M) -> dict:
+    """How well a given fit (PairFit) explains other corresponding frames (e.g. b shifted in
+    time), without refitting: per frame the better label hypothesis. Returns dict(
+    residual_mm = median joint distance over agreeing frames, frames = frames with data,
+    inlier_frames, score = mean over frames with data of min(frame median, inlier_m) in mm,
+    a bounded cost that is lowest where the two streams line up)."""
+    Pa = np.asarray(Pa, np.float64)
+    Pb = np.asarray(Pb, np.float64)
+    fa = np.isfinite(Pa).all(-1)
+    fb = np.isfinite(Pb).all(-1)
+    va = fa if va is None else (np.asarray(va, bool) & fa)
+    vb = fb if vb is None else (np.asarray(vb, bool) & fb)
+    allow = mirror is not None
+    Pb_h, M_h = _hypotheses(np.where(va[..., None], Pa, 0.0), np.where(vb[..., None], Pb, 0.0),
+                            va, vb, np.asarray(mirror, int) if allow else None, allow)
+    Pa_c = unbias(np.where(va[..., None], Pa, 0.0), fit.bias_a)
+    Pb_hc = unbias(Pb_h, fit.bias_b)
+    cnt = M_h.sum(-1)
+    frames = np.flatnonzero(cnt.max(0) >= min_joints)
+    if frames.size == 0:
+        return dict(residual_mm=np.inf, frames=0, inlier_frames=0, score=inlier_m * 1000.0)
+    med, _ = _frame_medians(fit.R, fit.t, Pa_c[frames], Pb_hc[:, frames], M_h[:, frames])
+    m = med.min(0)
+    good = m < inlier_m
+    return dict(residual_mm=float(np.median(m[good]) * 1000.0) if good.any() else np.inf,
+                frames=int(frames.size), inlier_frames=int(good.sum()),
+                score=float(np.mean(np.minimum(m, inlier_m)) * 1000.0))
