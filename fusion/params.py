@@ -47,7 +47,7 @@ class FusionParams:
     face_max_dist: float = 1.0           # face centre within this x head size of the Head
     # Registration (spec 3)
     registration_min_s1: float = 2.0
-    registration_min_joints: int = 3
+    registration_min_joints: int = 6     # joints two sensors share in a frame to use it
     # Selection (spec 4)
     tie_eps: float = 1e-6
     sensors: tuple = ()                  # camera names to use; empty: all
@@ -79,6 +79,21 @@ class FusionParams:
     registration_iterations: int = 3     # robust Kabsch: fit, drop outliers, refit
     registration_near_face_frames: int = 15  # 1st registration pass: frames this near a face
     registration_frame_max_rms_m: float = 0.03  # 'frame' mode: worse per-frame fits unused
+    # Registration from every frame two sensors track, faces or not (docs/method.md,
+    # "Registration"). 'all': per pair both label hypotheses per frame (as reported, one
+    # side left/right swapped), consensus, sensor graph; 'faced': the earlier two-pass
+    # registration from face-gated frames only.
+    registration_frames: str = "all"
+    registration_label_swap: bool = True     # try the left/right-swapped hypothesis per frame
+    registration_bias: bool = True           # estimate each sensor's depth bias along its rays
+    registration_bias_prior_m: float = 0.02  # "a few cm towards the sensor"; what the fit
+                                             # cannot identify stays here
+    registration_bias_ridge: float = 0.1     # pull towards the prior, per correspondence
+    registration_max_residual_mm: float = 100.0  # a link whose sensors disagree more: refused
+    registration_min_inlier_frames: int = 10
+    registration_min_inlier_fraction: float = 0.5
+    registration_loop_max_deg: float = 3.0   # independent chains must agree within these
+    registration_loop_max_mm: float = 100.0
 
     def with_(self, **kw) -> "FusionParams":
         return replace(self, **kw)

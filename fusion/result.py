@@ -24,7 +24,8 @@ class FusionResult:
     faced: np.ndarray              # (C, T) bool: sensor is a candidate (faced) in frame t
     face_reason: np.ndarray        # (C, T) int8 code, see fusion.engine.faces.REASONS
     world_from_camera: np.ndarray  # (C, 4, 4) camera-to-world used for every frame
-    residuals_mm: dict             # "a->b" -> RMS residual of the registration, mm
+    residuals_mm: dict             # "a->b" -> median disagreement of the pair after
+                                   # registration, mm (docs/method.md)
     params: FusionParams
     warnings: list = field(default_factory=list)
     evidence: Optional[Any] = field(default=None, repr=False)  # cache for refuse()
@@ -35,6 +36,9 @@ class FusionResult:
     front: Optional[np.ndarray] = field(default=None, repr=False)   # (T, 3) actor's front
     # (C, T) bool: the sensor's skeleton was used with left/right swapped back in that frame
     unmirrored: Optional[np.ndarray] = field(default=None, repr=False)
+    # per sensor: registration state (reference | registered | refused | unreachable), why,
+    # residual_mm and inlier_frames of the link that placed it, depth bias_m (lists of C)
+    registration_info: Optional[dict] = field(default=None, repr=False)
 
     @property
     def n_frames(self) -> int:

@@ -18,6 +18,8 @@ from ..result import FusionResult, SOURCE_NONE, SOURCE_BLEND
 from ..take import TRACKED, INFERRED
 from . import faces as F_
 from . import normals as N_
+from . import graph as GR_
+from . import pairwise as PW_
 from . import registration as G_
 from . import scores as S_
 from . import select as L_
@@ -41,6 +43,9 @@ def _check(params: FusionParams) -> FusionParams:
     if params.registration not in REGISTRATION_MODES:
         raise TakeError(f"registration must be one of {REGISTRATION_MODES}, "
                         f"got {params.registration!r}")
+    if params.registration_frames not in ("all", "faced"):
+        raise TakeError("registration_frames must be 'all' or 'faced', got "
+                        f"{params.registration_frames!r}")
     for name in ("occlusion_tol_m", "normal_radius_m", "min_motion_m", "face_max_dist",
                  "face_region_scale", "tie_eps"):
         if not getattr(params, name) >= 0:
@@ -177,10 +182,13 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
     # near a face (first pass), apply continuity with that geometry, then register again from
     # the frames faced by face, gap filling or continuity (second pass).
     regargs = (P, S1, valid, ev, params, names, ref_warn := [])
+    # 'all': registration needs no faces (both label hypotheses per frame and pair), so one
+    # pass over every frame the sensors track; 'faced' keeps the two face-gated passes
+    faced_reg = params.registration_frames == "faced"
     if gate:
         colour = ev.has_color[:, None]
-        first = np.where(colour, F_.near_faced(faced0, params.registration_near_face_frames),
-                         faced0)
+        first = (np.where(colour, F_.near_faced(faced0, params.registration_near_face_frames),
+                          faced0) if faced_reg else available)
         reg = _register(first & available, *regargs)
         geo = _geometry(reg, P, valid, has_d, ev, params, js)
         # tracking needs a face to fix the sign; without one (no colour stream, or no face
@@ -199,7 +207,7 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
             params.continuity_min_dot, params.fallback_margin, params.continuity_max_frames,
             prefer=prefer)
         faced &= geo["avail"]
-        if ev.extrinsics is None:
+        if ev.extrinsics is None and faced_reg:
             second = faced & (reasons != F_.FALLBACK)
             reg2 = _register(second, *regargs)
             # keep the second pass where it reaches as many sensors and agrees better with the
@@ -217,16 +225,19 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
         if params.method != "paper":
             faced = geo["avail"].copy()
     else:
-        reg = _register(faced0, *regargs)
+        reg = _register(faced0 if faced_reg else available, *regargs)
         geo = _geometry(reg, P, valid, has_d, ev, params, js)
         faced, front = geo["avail"].copy(), np.full((T, 3), np.nan)
     W, Wt, reach, residuals, world = (reg["W"], reg["Wt"], reg["reach"], reg["residuals"],
                                       reg["world"])
     Pw, centres, normals, valid = geo["Pw"], geo["centres"], geo["normals"], geo["valid"]
     warnings += ref_warn[:1]
-    for c in np.flatnonzero(~reach):
-        warnings.append(f"{names[c]}: cannot be registered (never faced together with a "
-                        "registered sensor on enough joints): its data is unused")
+    if reg.get("warnings") is not None:
+        warnings += reg["warnings"]
+    else:
+        for c in np.flatnonzero(~reach):
+            warnings.append(f"{names[c]}: cannot be registered (never faced together with a "
+                            "registered sensor on enough joints): its data is unused")
 
     unmirrored = np.zeros((C, T), bool)
     if gate and params.method == "paper" and params.mirror_check and ev.has_color.any():
@@ -296,6 +307,7 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
         params=params, warnings=warnings, evidence=full_ev, fps=ev.fps,
         world_from_camera_t=Wt, front=front, unmirrored=unmirrored)
     out.world = world
+    out.registration_info = reg.get("info")
     return out
 
 
@@ -318,13 +330,40 @@ def _disagreement(P, usable, reg) -> float:
 
 
 def _register(faced, P, S1, valid, ev, params, names, ref_warn):
-    """Registration from the joints with S1 > min_s1 in the given faced frames (spec 3)."""
+    """Registration from the joints with S1 > min_s1 in the given frames (spec 3): the
+    sensor graph of fusion.engine.graph ('all'), or the earlier face-gated pairwise chain
+    ('faced'). Returns W, Wt, reach, residuals, world, ref, the bias-corrected positions P
+    and per-sensor info (state, reason, residual, inlier frames, bias) for the report."""
     C = P.shape[0]
     usable = G_.usable_joints(S1, faced, params.registration_min_s1) & valid
     ref = 0
+    mirror = np.asarray(ev.joint_set.mirror)
+    bias = np.zeros(C)
+    info = None
+    gwarn = None
     if ev.extrinsics is not None:
         W = ev.extrinsics.copy()
         world = "the take's extrinsics"
+    elif params.registration_frames == "all":
+        gates = GR_.GraphGates(
+            max_residual_mm=params.registration_max_residual_mm,
+            min_inlier_frames=params.registration_min_inlier_frames,
+            min_inlier_fraction=params.registration_min_inlier_fraction,
+            loop_max_deg=params.registration_loop_max_deg,
+            loop_max_mm=params.registration_loop_max_mm)
+        g = GR_.register_graph(P, usable, mirror, names, 0, gates=gates,
+                               allow_swap=params.registration_label_swap,
+                               bias=params.registration_bias,
+                               bias_prior_m=params.registration_bias_prior_m,
+                               bias_ridge=params.registration_bias_ridge,
+                               min_joints=params.registration_min_joints)
+        W, ref, bias, gwarn = g.world_from_camera, g.reference, g.bias_m, g.warnings
+        world = f"{names[ref]}'s camera space"
+        info = dict(state=list(g.state), reason=list(g.reason),
+                    residual_mm=g.residual_mm.tolist(), inlier_frames=g.inlier_frames.tolist(),
+                    bias_m=g.bias_m.tolist(), parent=g.parent.tolist(),
+                    loops=[dict(a=names[a], b=names[b], rotation_deg=r, translation_mm=t,
+                                ok=bool(ok)) for a, b, r, t, ok in g.loops])
     else:
         counts = usable.sum(axis=(1, 2))
         ref = 0 if counts[0] > 0 or not counts.any() else int(np.argmax(counts > 0))
@@ -335,21 +374,38 @@ def _register(faced, P, S1, valid, ev, params, names, ref_warn):
                                           params.registration_iterations), C, ref)
         world = f"{names[ref]}'s camera space"
     reach = np.isfinite(W).all(axis=(1, 2))
+    if bias.any():
+        P = P.copy()
+        for c in np.flatnonzero(bias):
+            P[c] = PW_.unbias(P[c], float(bias[c]))
+    if info is None:
+        info = dict(state=["reference" if c == ref else ("registered" if reach[c] else
+                                                         "unreachable") for c in range(C)],
+                    reason=["" if reach[c] else "no registration" for c in range(C)],
+                    residual_mm=[float("nan")] * C, inlier_frames=[0] * C,
+                    bias_m=[0.0] * C, parent=[-1] * C, loops=[])
     Wt = None
     if params.registration == "frame" and ev.extrinsics is None:
         Wt = G_.per_frame(P, usable, W, params.registration_min_joints, ref,
-                          params.registration_frame_max_rms_m)
-    res_mm = G_.residuals_mm(P, usable, np.where(reach[:, None, None], W, np.eye(4)),
-                             params.registration_min_joints)
+                          params.registration_frame_max_rms_m,
+                          mirror=mirror if params.registration_label_swap else None)
+    Wsafe = np.where(reach[:, None, None], W, np.eye(4))
+    if params.registration_frames == "all":
+        res_mm = GR_.pair_residuals(P, usable, Wsafe, mirror if params.registration_label_swap
+                                    else None, params.registration_min_joints)
+    else:
+        res_mm = G_.residuals_mm(P, usable, Wsafe, params.registration_min_joints)
     residuals = {f"{names[a]}->{names[b]}": v for (a, b), v in res_mm.items()
                  if reach[a] and reach[b]}
-    return dict(W=W, Wt=Wt, reach=reach, residuals=residuals, world=world, ref=ref)
+    return dict(W=W, Wt=Wt, reach=reach, residuals=residuals, world=world, ref=ref, P=P,
+                info=info, warnings=gwarn)
 
 
 def _geometry(reg, P, valid, has_d, ev, params, js):
     """World positions, sensor centres, unified normals, each sensor's front and view."""
     C, T, J = P.shape[:3]
     W, Wt, reach = reg["W"], reg["Wt"], reg["reach"]
+    P = reg.get("P", P)          # depth bias removed along each sensor's rays
     Wsafe = np.where(reach[:, None, None], W, np.eye(4))
     Wuse = Wsafe if Wt is None else np.where(reach[:, None, None, None], Wt, np.eye(4))
     Pw = _apply(Wuse, P)

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import warnings
+
 import numpy as np
 
 # A frame agrees with a transform when more than half its joints are within this distance.
@@ -46,7 +48,10 @@ class PairFit:
     support: int                # inlier joint correspondences
     swapped: np.ndarray         # (T,) int8
     inliers: np.ndarray         # (T,) bool
-    twin_frames: int = 0        # frames of the best competing (mirrored-twin) proposal
+    twin_ratio: float = float("inf")  # cost of the best far-away (mirrored-twin) proposal
+                                       # over the chosen one's: near 1 = ambiguous
+    all_frames_mm: float = float("nan")  # median over *all* overlapping frames of the
+                                         # frame's median distance (honest: no inlier choice)
     notes: list = field(default_factory=list)
 
     @property
@@ -65,8 +70,8 @@ class PairFit:
         Ri = self.R.T
         return PairFit(Ri, -Ri @ self.t, self.bias_b, self.bias_a, self.residual_mm,
                        self.rms_mm, self.inlier_frames, self.frames, self.support,
-                       self.swapped.copy(), self.inliers.copy(), self.twin_frames,
-                       list(self.notes))
+                       self.swapped.copy(), self.inliers.copy(), self.twin_ratio,
+                       self.all_frames_mm, list(self.notes))
 
 
 def unbias(P: np.ndarray, bias: float) -> np.ndarray:
@@ -115,11 +120,9 @@ def _frame_medians(R, t, Pa, Pb_h, M_h):
     """Median joint distance per frame and hypothesis: (H, F); inf where no joints."""
     d = np.linalg.norm(np.einsum("ij,hfkj->hfki", R, Pb_h) + t - Pa[None], axis=-1)
     d = np.where(M_h, d, np.nan)
-    with np.errstate(all="ignore"):
-        import warnings
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            med = np.nanmedian(d, axis=-1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        med = np.nanmedian(d, axis=-1)
     return np.where(np.isfinite(med), med, np.inf), d
 
 
@@ -157,8 +160,10 @@ def _solve_bias(R, Pa, Pb, ua, ub, prior, ridge, fix_a, fix_b):
     AtA = A.T @ A
     Aty = A.T @ y
     for i in range(3, k):
-        AtA[i, i] += ridge
-        Aty[i] += ridge * prior
+        # per correspondence: the prior's weight grows with the data, so a bias moves off
+        # the prior only where the data constrain it well (see docs/method.md)
+        AtA[i, i] += ridge * n
+        Aty[i] += ridge * n * prior
     x = np.linalg.solve(AtA + 1e-12 * np.eye(k), Aty)
     t = x[:3]
     vals = dict(zip(names, x[3:]))
@@ -226,7 +231,7 @@ def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
     Pb_hc = unbias(Pb_h, bb)
 
     # -- proposals: every sampled frame, both hypotheses -------------------------------
-    twin = 0
+    twin = float("inf")
     if init is None:
         sel = frames
         if sel.size > max_candidates:
@@ -246,28 +251,34 @@ def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
             return None
         Rs = np.stack([p[0] for p in props])
         ts = np.stack([p[1] for p in props])
-        # agreement of every proposal with every scored frame, either hypothesis
-        scores = np.zeros(len(props))
-        err = np.zeros(len(props))
+        # every proposal against every scored frame, the better hypothesis per frame: a
+        # truncated cost (mean of min(frame median, inlier_m)), so the frames a proposal
+        # explains count by how well, and the others by a fixed penalty
+        cost = np.zeros(len(props))
         A = Pa_c[sc]
+        ok_sc = cnt[:, sc] >= min_joints                                   # (H, F)
         for k0 in range(0, len(props), 16):
             Rk, tk = Rs[k0:k0 + 16], ts[k0:k0 + 16]
             d = np.linalg.norm(np.einsum("kij,hfnj->khfni", Rk, Pb_hc[:, sc])
                                + tk[:, None, None, None] - A[None, None], axis=-1)
-            close = ((d < inlier_m) & M_h[None, :, sc]).sum(-1)     # (k, H, F)
-            n = np.maximum(cnt[None, :, sc], 1)
-            agree = (close > n / 2.0) & (cnt[None, :, sc] >= min_joints)
-            scores[k0:k0 + 16] = agree.any(1).sum(-1)
-            dm = np.where(M_h[None, :, sc], d, 0.0).sum(-1) / n
-            err[k0:k0 + 16] = np.where(agree, dm, 0).min(1).sum(-1)
-        order = np.lexsort((err, -scores))
+            # per frame the mean of truncated joint distances, not the median: the twin
+            # differs from the truth on the few joints off the body's coronal plane (feet,
+            # hands, head), which a median would ignore
+            d = np.where(M_h[None, :, sc], np.minimum(d, inlier_m), 0.0)
+            fm = d.sum(-1) / np.maximum(cnt[None, :, sc], 1)               # (k, H, F)
+            fm = np.where(ok_sc[None], fm, np.inf)
+            cost[k0:k0 + 16] = np.minimum(fm.min(1), inlier_m).mean(-1)
+        order = np.argsort(cost, kind="stable")
         best = order[0]
         R, t = Rs[best], ts[best]
-        # the best proposal clearly elsewhere (> 10 degrees or 0.25 m): the mirrored twin
+        # the best proposal clearly elsewhere (> 10 degrees or 0.25 m away): usually the
+        # mirrored twin (the true pose turned 180 degrees about the actor's vertical axis,
+        # which fits a mostly flat skeleton nearly as well). Its cost over ours says how
+        # clearly the label hypotheses were decided.
         for k in order[1:]:
             dR = np.degrees(np.arccos(np.clip((np.trace(Rs[k] @ R.T) - 1) / 2, -1, 1)))
             if dR > 10 or np.linalg.norm(ts[k] - t) > 0.25:
-                twin = int(scores[k])
+                twin = float(cost[k] / max(cost[best], 1e-9))
                 break
     else:
         R, t = (init.R, init.t) if isinstance(init, PairFit) else init
@@ -316,16 +327,25 @@ def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
         thr = min(inlier_m, max(0.04, 3.0 * float(np.median(m[good]))))
     if fit_sets is None:
         return None
-    med, d = _frame_medians(R, t, Pa_c[inl], Pb_hc[:, inl], M_h[:, inl])
-    hs = hyp[inl].astype(int)
-    dj = d[hs, np.arange(hs.size)]
-    resid = float(np.nanmedian(dj)) * 1000.0
+    # final agreement at the loose threshold: the frames that support this transform (the
+    # tightened set above is only what the last refit used)
+    med, d = _frame_medians(R, t, Pa_c[frames], Pb_hc[:, frames], M_h[:, frames])
+    h = np.argmin(med, 0)
+    m = med[h, np.arange(frames.size)]
+    good = (m < inlier_m) & (cnt[h, frames] >= min_joints)
+    inl[:] = False
+    inl[frames[good]] = True
+    hyp[:] = -1
+    hyp[frames[good]] = h[good]
+    dj = d[h[good], np.flatnonzero(good)]
+    resid = float(np.nanmedian(dj)) * 1000.0 if good.any() else np.inf
     src, dst, Mj = fit_sets
     r = np.linalg.norm(unbias(src, bb) @ R.T + t - unbias(dst, ba), axis=-1)
     return PairFit(R=R, t=t, bias_a=float(ba), bias_b=float(bb), residual_mm=resid,
                    rms_mm=float(np.sqrt(np.mean(r ** 2)) * 1000.0),
-                   inlier_frames=int(inl.sum()), frames=int(frames.size),
-                   support=int(src.shape[0]), swapped=hyp, inliers=inl, twin_frames=twin)
+                   inlier_frames=int(good.sum()), frames=int(frames.size),
+                   support=int(src.shape[0]), swapped=hyp, inliers=inl, twin_ratio=twin,
+                   all_frames_mm=float(np.median(np.minimum(m, 10.0))) * 1000.0)
 
 
 def evaluate_pair(fit, Pa, Pb, va=None, vb=None, mirror=None, *, min_joints: int = 6,
@@ -349,10 +369,12 @@ def evaluate_pair(fit, Pa, Pb, va=None, vb=None, mirror=None, *, min_joints: int
     cnt = M_h.sum(-1)
     frames = np.flatnonzero(cnt.max(0) >= min_joints)
     if frames.size == 0:
-        return dict(residual_mm=np.inf, frames=0, inlier_frames=0, score=inlier_m * 1000.0)
+        return dict(residual_mm=np.inf, frames=0, inlier_frames=0, all_frames_mm=np.inf,
+                    score=inlier_m * 1000.0)
     med, _ = _frame_medians(fit.R, fit.t, Pa_c[frames], Pb_hc[:, frames], M_h[:, frames])
     m = med.min(0)
     good = m < inlier_m
     return dict(residual_mm=float(np.median(m[good]) * 1000.0) if good.any() else np.inf,
                 frames=int(frames.size), inlier_frames=int(good.sum()),
+                all_frames_mm=float(np.median(m) * 1000.0),
                 score=float(np.mean(np.minimum(m, inlier_m)) * 1000.0))

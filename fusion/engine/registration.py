@@ -238,7 +238,7 @@ FRAME_MAX_TURN_DEG = 10.0
 
 
 def per_frame(positions, usable, W_take, min_joints: int, reference: int,
-              max_rms_m: float = 0.03):
+              max_rms_m: float = 0.03, mirror=None):
     """The paper's per-frame registration, kept in one fixed world frame.
 
     For each frame, each sensor usable in it is registered by a Kabsch fit of that frame's
@@ -247,7 +247,10 @@ def per_frame(positions, usable, W_take, min_joints: int, reference: int,
     such a fit (or whose robust fit leaves an RMS residual above max_rms_m) keeps its last
     pose. So the world frame never jumps when the faced set changes:
     every per-frame pose is one Kabsch fit away from a take-level pose tied to the reference.
-    Returns (C, T, 4, 4).
+    With ``mirror`` (the joint set's left/right counterparts) each frame's fit is also tried
+    with the sensor's labels swapped (a back view), and the hypothesis closer to the
+    take-level pose is kept: a mirrored frame then still gives a pose instead of a
+    mirrored-twin fit that is thrown away. Returns (C, T, 4, 4).
     """
     C, T = positions.shape[:2]
     Wt = np.repeat(W_take[:, None], T, axis=1)
@@ -278,18 +281,32 @@ def per_frame(positions, usable, W_take, min_joints: int, reference: int,
                 if best is None:
                     continue
                 a, _, both = best
-                fit = robust_kabsch(positions[c, t][both], positions[a, t][both], 2)
-                # one frame's fit on few, possibly mislabelled joints can be far off: such a
-                # fit is not used and the sensor keeps its last pose
-                if fit is None or fit[3] > max_rms_m:
+                hyps = [(positions[c, t], both)]
+                if mirror is not None:
+                    sw = usable[c, t][mirror] & usable[a, t]
+                    if sw.sum() >= min_joints:
+                        hyps.append((positions[c, t][mirror], sw))
+                pick = None
+                for pc, m in hyps:
+                    fit = robust_kabsch(pc[m], positions[a, t][m], 2)
+                    # one frame's fit on few, possibly mislabelled joints can be far off:
+                    # such a fit is not used and the sensor keeps its last pose
+                    if fit is None or fit[3] > max_rms_m:
+                        continue
+                    pose = placed[a] @ to_matrix(fit[0], fit[1])
+                    # a back-facing (mirrored) skeleton fits its front-facing twin turned by
+                    # 180 degrees with a small residual: per-frame poses far from the
+                    # take-level one are such fits, not a moving sensor
+                    shift = np.linalg.norm(pose[:3, 3] - W_take[c][:3, 3])
+                    turn = rotation_angle_deg(pose[:3, :3] @ W_take[c][:3, :3].T)
+                    if shift > FRAME_MAX_SHIFT_M or turn > FRAME_MAX_TURN_DEG:
+                        continue
+                    score = shift + turn / FRAME_MAX_TURN_DEG * FRAME_MAX_SHIFT_M
+                    if pick is None or score < pick[0]:
+                        pick = (score, pose)
+                if pick is None:
                     continue
-                pose = placed[a] @ to_matrix(fit[0], fit[1])
-                # a back-facing (mirrored) skeleton fits its front-facing twin turned by
-                # 180 degrees with a small residual: per-frame poses far from the take-level
-                # one are such fits, not a moving sensor
-                if (np.linalg.norm(pose[:3, 3] - W_take[c][:3, 3]) > FRAME_MAX_SHIFT_M or
-                        rotation_angle_deg(pose[:3, :3] @ W_take[c][:3, :3].T) > FRAME_MAX_TURN_DEG):
-                    continue
+                pose = pick[1]
                 placed[c] = last[c] = pose
                 todo.remove(c)
                 progress = True

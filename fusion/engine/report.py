@@ -35,6 +35,7 @@ def build_report(result) -> dict:
             registered=bool(np.isfinite(W).all()),
             world_from_camera=[[_num(v) for v in row] for row in W],
         )
+    _registration_states(result, sensors)
     sw = switches(result.source) if T else np.zeros(len(js), int)
     used = np.isfinite(result.positions).all(axis=-1)
     rep = dict(
@@ -44,6 +45,8 @@ def build_report(result) -> dict:
         coverage=_num(used.mean()) if T else 0.0,
         sensors=sensors,
         registration=dict(mode=result.params.registration,
+                          frames=getattr(result.params, "registration_frames", "faced"),
+                          loops=(getattr(result, "registration_info", None) or {}).get("loops", []),
                           residuals_mm={k: _num(v) for k, v in result.residuals_mm.items()}),
         switches_per_joint={js.names[j]: int(sw[j]) for j in range(len(js))},
         # frames where the actor's front (gating, mirror check, fallback) was known
@@ -62,3 +65,27 @@ def build_report(result) -> dict:
             max_translation_mm=_num(dt.max()) if dt.size else None,
             max_rotation_deg=_num(rotation_angle_deg(rel).max()) if dt.size else None)
     return rep
+
+
+def _registration_states(result, sensors: dict) -> None:
+    """Per sensor its registration state (reference, registered, refused, unreachable), why,
+    the residual and inlier frames of the link that placed it, its depth bias and its time
+    offset (when the evidence carries one)."""
+    info = getattr(result, "registration_info", None) or {}
+    ev = getattr(result, "evidence", None)
+    offsets = getattr(ev, "time_offset_s", None) if ev is not None else None
+    names = list(result.sensor_names)
+    ev_names = list(getattr(ev, "sensor_names", names)) if ev is not None else names
+    for c, name in enumerate(names):
+        s = sensors[name]
+        st = info.get("state")
+        s["state"] = st[c] if st else ("registered" if s["registered"] else "unreachable")
+        s["reason"] = (info.get("reason") or [""] * len(names))[c]
+        s["residual_mm"] = _num((info.get("residual_mm") or [np.nan] * len(names))[c])
+        s["inlier_frames"] = int((info.get("inlier_frames") or [0] * len(names))[c])
+        s["bias_m"] = _num((info.get("bias_m") or [0.0] * len(names))[c])
+        off = None
+        if offsets is not None and name in ev_names:
+            v = np.asarray(offsets, float)[ev_names.index(name)]
+            off = _num(v)
+        s["time_offset_s"] = off

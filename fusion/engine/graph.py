@@ -1,0 +1,307 @@
+"""The sensor graph: every pair fitted, links gated, chained to one reference, loops checked.
+
+Plain arrays in and out. ``register_graph`` fits every pair of sensors with
+:func:`fusion.engine.pairwise.fit_pair`, keeps the links that pass the gates (residual,
+inlier frames, inlier fraction, a clear decision between the label hypotheses), pools each
+sensor's depth bias over its links and refits with it fixed, chains the sensors to the
+reference along a maximum-support spanning tree, and checks every loop the other links close.
+A sensor is
+
+- ``reference``: its camera space is the world;
+- ``registered``: reached from the reference through links that passed every gate;
+- ``refused``: it overlaps other sensors but no link to the registered ones passed the gates
+  (or two independent chains put it in different places): excluded from fusion;
+- ``unreachable``: it never shares enough joints of a frame with a registered sensor.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import pairwise as PW
+
+STATES = ("reference", "registered", "refused", "unreachable")
+
+
+@dataclass(frozen=True)
+class GraphGates:
+    max_residual_mm: float = 100.0   # median joint distance over all overlapping frames
+    min_inlier_frames: int = 10      # frames agreeing with the link
+    min_inlier_fraction: float = 0.5  # ... of the frames the two sensors share
+    min_twin_ratio: float = 1.03     # mirrored-twin cost / ours: below, the labels are a coin toss
+    loop_max_deg: float = 3.0        # independent chains must agree this well ...
+    loop_max_mm: float = 100.0       # ... on the relative pose
+
+
+@dataclass
+class GraphResult:
+    world_from_camera: np.ndarray    # (C, 4, 4), NaN where not registered
+    bias_m: np.ndarray               # (C,) depth bias along the rays (0 where unknown)
+    state: list                      # per sensor, one of STATES
+    reason: list                     # per sensor: why refused / unreachable ("" otherwise)
+    residual_mm: np.ndarray          # (C,) of the link that placed it (NaN: none)
+    inlier_frames: np.ndarray        # (C,) of that link (0: none)
+    parent: np.ndarray               # (C,) the sensor it was chained from (-1: none)
+    reference: int
+    pairs: dict = field(default_factory=dict)     # (a, b) a < b -> PairFit (all fitted pairs)
+    links: dict = field(default_factory=dict)     # (a, b) -> "ok" | why rejected
+    loops: list = field(default_factory=list)     # (a, b, rot_deg, trans_mm, ok)
+    warnings: list = field(default_factory=list)
+
+    @property
+    def registered(self) -> np.ndarray:
+        return np.array([s in ("reference", "registered") for s in self.state])
+
+
+def _rot_deg(R):
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+
+
+def _link_ok(fit, gates: GraphGates) -> str:
+    if fit is None:
+        return "too few frames in common"
+    if not fit.all_frames_mm <= gates.max_residual_mm:
+        return (f"the sensors disagree by {fit.all_frames_mm:.0f} mm (median over "
+                f"{fit.frames} shared frames; at most {gates.max_residual_mm:.0f})")
+    if fit.inlier_frames < gates.min_inlier_frames:
+        return (f"only {fit.inlier_frames} frames agree (at least "
+                f"{gates.min_inlier_frames})")
+    if fit.inlier_fraction < gates.min_inlier_fraction:
+        return (f"only {100 * fit.inlier_fraction:.0f} % of {fit.frames} shared frames agree "
+                f"(at least {100 * gates.min_inlier_fraction:.0f} %)")
+    if fit.twin_ratio < gates.min_twin_ratio:
+        return (f"a mirrored-twin pose fits almost as well (cost ratio {fit.twin_ratio:.3f}): "
+                "the left/right labels cannot be told apart")
+    return "ok"
+
+
+def register_graph(P, usable, mirror, names=None, reference: int = 0, *,
+                   gates: GraphGates = GraphGates(), allow_swap: bool = True,
+                   bias: bool = True, bias_prior_m: float = 0.02, bias_ridge: float = 0.1,
+                   min_joints: int = 6, inlier_m: float = PW.INLIER_M,
+                   fixed_bias=None) -> GraphResult:
+    """Register C sensors. P (C, T, J, 3) camera-space joints on one timeline (NaN where
+    missing); usable (C, T, J) joints allowed in the fits; mirror (J,) left/right
+    counterparts; reference: preferred world sensor (another is taken when it cannot be
+    registered with anyone: the one with the most link support). fixed_bias: optional (C,)
+    biases (NaN: estimate)."""
+    P = np.asarray(P, np.float64)
+    C = P.shape[0]
+    names = list(names) if names is not None else [f"sensor{c + 1}" for c in range(C)]
+    usable = np.asarray(usable, bool) & np.isfinite(P).all(-1)
+    fixed = (np.full(C, np.nan) if fixed_bias is None else np.asarray(fixed_bias, float))
+    fb = lambda c: None if not np.isfinite(fixed[c]) else float(fixed[c])
+    kw = dict(mirror=mirror, allow_swap=allow_swap, bias=bias, bias_prior_m=bias_prior_m,
+              bias_ridge=bias_ridge, min_joints=min_joints, inlier_m=inlier_m)
+    pairs, links = {}, {}
+    for a in range(C):
+        for b in range(a + 1, C):
+            if not (usable[a].any() and usable[b].any()):
+                continue
+            f = PW.fit_pair(P[a], P[b], usable[a], usable[b], bias_a=fb(a), bias_b=fb(b), **kw)
+            if f is None:
+                continue
+            pairs[(a, b)] = f
+            links[(a, b)] = _link_ok(f, gates)
+
+    # one bias per sensor: the support-weighted mean of its accepted links' estimates, then
+    # every accepted link refitted with the biases fixed, so all links agree on them
+    bias_m = np.where(np.isfinite(fixed), fixed, bias_prior_m if bias else 0.0)
+    if bias:
+        for c in range(C):
+            if np.isfinite(fixed[c]):
+                continue
+            est, w = [], []
+            for (a, b), f in pairs.items():
+                if links[(a, b)] == "ok" and c in (a, b):
+                    est.append(f.bias_a if c == a else f.bias_b)
+                    w.append(f.support)
+            if w:
+                bias_m[c] = float(np.average(est, weights=w))
+        for (a, b), f in list(pairs.items()):
+            if links[(a, b)] != "ok":
+                continue
+            g = PW.fit_pair(P[a], P[b], usable[a], usable[b], init=f, **dict(
+                kw, bias_a=float(bias_m[a]), bias_b=float(bias_m[b])))
+            if g is not None:
+                g.twin_ratio = f.twin_ratio
+                pairs[(a, b)] = g
+                links[(a, b)] = _link_ok(g, gates)
+
+    def link(a, b):
+        """(a_from_b 4x4, fit) for an accepted link, either direction."""
+        if (a, b) in pairs:
+            return pairs[(a, b)].a_from_b, pairs[(a, b)]
+        f = pairs[(b, a)]
+        return np.linalg.inv(f.a_from_b), f
+
+    ok = {k for k, v in links.items() if v == "ok"}
+    nbr = {c: [] for c in range(C)}
+    for a, b in ok:
+        nbr[a].append(b)
+        nbr[b].append(a)
+    support = np.zeros(C)
+    for a, b in ok:
+        support[a] += pairs[(a, b)].support
+        support[b] += pairs[(a, b)].support
+    warnings = []
+    ref = int(reference)
+    if not nbr[ref] and support.any():
+        ref = int(np.argmax(support))
+        warnings.append(f"{names[reference]} cannot be registered with any other sensor; "
+                        f"the world frame is {names[ref]}'s camera space")
+
+    refused_by_loop = {}
+    while True:
+        W, parent, depth = _tree(C, ref, ok, pairs, link, refused_by_loop)
+        loops, bad = _check_loops(W, parent, depth, ok, pairs, link, gates, refused_by_loop)
+        if bad is None:
+            break
+        c, why = bad
+        refused_by_loop[c] = why
+
+    state, reason = [], []
+    residual = np.full(C, np.nan)
+    inl = np.zeros(C, int)
+    for c in range(C):
+        if c == ref:
+            state.append("reference")
+            reason.append("")
+            fits = [pairs[k] for k in ok if c in k]
+            if fits:
+                best = max(fits, key=lambda f: f.support)
+                residual[c], inl[c] = best.all_frames_mm, best.inlier_frames
+            continue
+        if np.isfinite(W[c]).all():
+            state.append("registered")
+            reason.append("")
+            _, f = link(parent[c], c)
+            residual[c], inl[c] = f.all_frames_mm, f.inlier_frames
+            continue
+        tried = [(k, links[k]) for k in links if c in k]
+        if c in refused_by_loop:
+            state.append("refused")
+            reason.append(refused_by_loop[c])
+        elif not tried:
+            state.append("unreachable")
+            reason.append("it never shares enough joints of a frame with another sensor")
+        else:
+            # the best link it has to a registered sensor says why it failed
+            reg = [(k, v) for k, v in tried if np.isfinite(W[k[0] if k[1] == c else k[1]]).all()]
+            if not reg:
+                state.append("unreachable")
+                reason.append("no link to a registered sensor passed the gates: "
+                              + "; ".join(f"with {names[k[0] if k[1] == c else k[1]]}: {v}"
+                                          for k, v in tried))
+            else:
+                k, v = max(reg, key=lambda kv: pairs[kv[0]].inlier_frames)
+                o = k[0] if k[1] == c else k[1]
+                state.append("refused")
+                reason.append(f"with {names[o]}: {v}")
+                residual[c], inl[c] = pairs[k].all_frames_mm, pairs[k].inlier_frames
+    bias_out = np.where([s in ("reference", "registered") for s in state], bias_m, 0.0)
+    for c in range(C):
+        if state[c] == "refused":
+            warnings.append(f"{names[c]}: refused, not used in the fusion ({reason[c]}). Try: "
+                            "check that its stream shows the same actor at the same time "
+                            "(time offset, body), or register it with the take's extrinsics")
+        elif state[c] == "unreachable":
+            warnings.append(f"{names[c]}: cannot be registered ({reason[c]}): its data is "
+                            "unused")
+    return GraphResult(world_from_camera=W, bias_m=bias_out, state=state, reason=reason,
+                       residual_mm=residual, inlier_frames=inl, parent=parent, reference=ref,
+                       pairs=pairs, links=links, loops=loops, warnings=warnings)
+
+
+def _tree(C, ref, ok, pairs, link, refused):
+    """Prim's maximum-support spanning tree from the reference over the accepted links
+    (refused sensors left out): each sensor is placed through the best-supported link that
+    reaches it, so a link fitted on a handful of frames loses to solid ones."""
+    W = np.full((C, 4, 4), np.nan)
+    parent = np.full(C, -1)
+    depth = np.zeros(C, int)
+    W[ref] = np.eye(4)
+    done = {ref}
+    while True:
+        best = None
+        for a, b in ok:
+            for u, v in ((a, b), (b, a)):
+                if u in done and v not in done and v not in refused:
+                    s = pairs[(a, b)].support
+                    if best is None or s > best[0]:
+                        best = (s, u, v)
+        if best is None:
+            break
+        _, u, v = best
+        T, _ = link(u, v)
+        W[v] = W[u] @ T
+        parent[v] = u
+        depth[v] = depth[u] + 1
+        done.add(v)
+    return W, parent, depth
+
+
+def _check_loops(W, parent, depth, ok, pairs, link, gates, refused):
+    """Every accepted link outside the tree closes a loop: the two chains must agree. A
+    link that disagrees is the loop's weakest (the tree keeps the best-supported links);
+    when it is still well supported (at least half the support of the weakest tree link
+    of the loop), the two chains are independent evidence that disagree, and the sensor of
+    the loop deepest in the tree (the longest chain) is refused; else the weak link is only
+    noted. Returns (loops, (sensor, reason) or None)."""
+    loops = []
+    for a, b in sorted(ok):
+        if parent[b] == a or parent[a] == b:
+            continue
+        if not (np.isfinite(W[a]).all() and np.isfinite(W[b]).all()):
+            continue
+        T, f = link(a, b)
+        d = np.linalg.inv(W[a] @ T) @ W[b]
+        r, tmm = _rot_deg(d[:3, :3]), float(np.linalg.norm(d[:3, 3]) * 1000)
+        good = r <= gates.loop_max_deg and tmm <= gates.loop_max_mm
+        loops.append((a, b, r, tmm, good))
+        if good:
+            continue
+        # the tree path a .. b
+        pa, pb = [a], [b]
+        while pa[-1] != -1:
+            pa.append(parent[pa[-1]])
+        while pb[-1] != -1:
+            pb.append(parent[pb[-1]])
+        common = next(x for x in pa if x in pb)
+        cyc = pa[:pa.index(common) + 1] + pb[:pb.index(common)][::-1]
+        tree_support = min(link(cyc[i], cyc[i + 1])[1].support for i in range(len(cyc) - 1))
+        if f.support >= 0.5 * tree_support:
+            worst = max((c for c in cyc if parent[c] != -1), key=lambda c: depth[c])
+            return loops, (worst, f"two independent chains place it {r:.1f} degrees and "
+                                  f"{tmm:.0f} mm apart (loop through "
+                                  f"{len(cyc)} sensors)")
+    return loops, None
+
+
+class _Rel:
+    """The relative pose of two registered sensors, as evaluate_pair wants it (positions
+    already bias-corrected, so no bias here)."""
+    bias_a = bias_b = 0.0
+
+    def __init__(self, M):
+        self.R, self.t = M[:3, :3], M[:3, 3]
+
+
+def pair_residuals(P, usable, W, mirror, min_joints: int = 6) -> dict:
+    """(a, b) -> median over every frame the two share (>= min_joints joints) of the frame's
+    median joint distance in the world, the better label hypothesis per frame when mirror
+    is given: the registration's honest disagreement, no inlier selection. P bias-corrected;
+    W (C, 4, 4) world_from_camera (every entry finite)."""
+    C = P.shape[0]
+    out = {}
+    for a in range(C):
+        for b in range(a + 1, C):
+            if not (usable[a].any() and usable[b].any()):
+                continue
+            rel = _Rel(np.linalg.inv(W[a]) @ W[b])
+            e = PW.evaluate_pair(rel, P[a], P[b], usable[a], usable[b], mirror,
+                                 min_joints=min_joints)
+            if e["frames"]:
+                out[(a, b)] = e["all_frames_mm"]
+    return out
