@@ -19,7 +19,13 @@ _NUMERIC = [(f, t) for f, t in (
     ("continuity_min_dot", float), ("continuity_max_frames", int), ("fallback_margin", float),
     ("front_max_turn_deg", float),
     ("registration_min_s1", float), ("registration_min_joints", int),
-    ("registration_iterations", int), ("registration_near_face_frames", int), ("registration_frame_max_rms_m", float), ("tie_eps", float))]
+    ("registration_iterations", int), ("registration_near_face_frames", int), ("registration_frame_max_rms_m", float), ("tie_eps", float),
+    ("registration_bias_prior_m", float), ("registration_bias_ridge", float),
+    ("registration_max_residual_mm", float), ("registration_min_inlier_frames", int),
+    ("registration_min_inlier_fraction", float), ("registration_loop_max_deg", float),
+    ("registration_loop_max_mm", float), ("registration_frame_smooth", int))]
+# exit status of --strict when a sensor was refused
+EXIT_REFUSED = 3
 
 
 def add_arguments(p):
@@ -43,6 +49,18 @@ def add_arguments(p):
     p.add_argument("--no-unmirror", dest="unmirror_last_resort", action="store_false",
                    default=None, help="keep a frame's candidates mirrored when all of them are "
                    "(instead of swapping left and right back)")
+    p.add_argument("--registration-frames", dest="registration_frames", choices=("all", "faced"),
+                   default=None, help="register from every frame the sensors track, with "
+                   "both left/right label hypotheses (all, default) or only from face-gated "
+                   "frames (faced, the earlier method)")
+    p.add_argument("--no-label-swap", dest="registration_label_swap", action="store_false",
+                   default=None, help="registration: do not try a sensor's skeleton with left "
+                   "and right swapped (a back view)")
+    p.add_argument("--no-bias", dest="registration_bias", action="store_false", default=None,
+                   help="registration: no per-sensor depth bias along the viewing rays")
+    p.add_argument("--strict", action="store_true",
+                   help=f"exit {EXIT_REFUSED} when a sensor is refused or cannot be registered "
+                   "(the fused file is still written)")
     p.add_argument("--sensors", default=None, help="comma-separated camera names to use")
     p.add_argument("--report", default=None, help="write the provenance/registration JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -57,7 +75,10 @@ def params_from_args(args) -> FusionParams:
             kw[name] = v
     if args.registration:
         kw["registration"] = args.registration
-    for flag in ("mirror_check", "front_tracking", "unmirror_last_resort"):
+    if getattr(args, "registration_frames", None):
+        kw["registration_frames"] = args.registration_frames
+    for flag in ("mirror_check", "front_tracking", "unmirror_last_resort",
+                 "registration_label_swap", "registration_bias"):
         if getattr(args, flag) is not None:
             kw[flag] = getattr(args, flag)
     if args.sensors:
@@ -111,4 +132,12 @@ def run(args) -> int:
     print(f"fused {n} frames x {len(result.joint_set)} joints from "
           f"{len(result.sensor_names)} sensors ({params.method}); coverage {100 * cov:.1f} % "
           f"-> {args.output}", file=sys.stderr)
+    info = getattr(result, "registration_info", None) or {}
+    bad = [n for n, st in zip(result.sensor_names, info.get("state") or [])
+           if st in ("refused", "unreachable")]
+    if bad:
+        print(f"registration: not used: {', '.join(bad)} (see the warnings above)",
+              file=sys.stderr)
+        if getattr(args, "strict", False):
+            return EXIT_REFUSED
     return 0

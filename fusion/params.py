@@ -94,6 +94,9 @@ class FusionParams:
     registration_min_inlier_fraction: float = 0.5
     registration_loop_max_deg: float = 3.0   # independent chains must agree within these
     registration_loop_max_mm: float = 100.0
+    # 'frame' mode: running median of each sensor's per-frame pose corrections over this many
+    # fitted frames (1: raw per-frame fits, the paper's)
+    registration_frame_smooth: int = 15
 
     def with_(self, **kw) -> "FusionParams":
         return replace(self, **kw)

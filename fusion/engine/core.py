@@ -43,6 +43,14 @@ def _check(params: FusionParams) -> FusionParams:
     if params.registration not in REGISTRATION_MODES:
         raise TakeError(f"registration must be one of {REGISTRATION_MODES}, "
                         f"got {params.registration!r}")
+    if params.registration_frame_smooth < 1:
+        raise TakeError("registration_frame_smooth must be at least 1 (1: raw per-frame fits), "
+                        f"got {params.registration_frame_smooth}")
+    for name in ("registration_max_residual_mm", "registration_min_inlier_fraction",
+                 "registration_bias_ridge", "registration_loop_max_deg",
+                 "registration_loop_max_mm"):
+        if not getattr(params, name) >= 0:
+            raise TakeError(f"parameter {name} must be >= 0, got {getattr(params, name)!r}")
     if params.registration_frames not in ("all", "faced"):
         raise TakeError("registration_frames must be 'all' or 'faced', got "
                         f"{params.registration_frames!r}")
@@ -388,7 +396,8 @@ def _register(faced, P, S1, valid, ev, params, names, ref_warn):
     if params.registration == "frame" and ev.extrinsics is None:
         Wt = G_.per_frame(P, usable, W, params.registration_min_joints, ref,
                           params.registration_frame_max_rms_m,
-                          mirror=mirror if params.registration_label_swap else None)
+                          mirror=mirror if params.registration_label_swap else None,
+                          smooth_frames=params.registration_frame_smooth)
     Wsafe = np.where(reach[:, None, None], W, np.eye(4))
     if params.registration_frames == "all":
         res_mm = GR_.pair_residuals(P, usable, Wsafe, mirror if params.registration_label_swap

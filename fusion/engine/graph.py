@@ -122,7 +122,9 @@ def register_graph(P, usable, mirror, names=None, reference: int = 0, *,
         for (a, b), f in list(pairs.items()):
             if links[(a, b)] != "ok":
                 continue
-            g = PW.fit_pair(P[a], P[b], usable[a], usable[b], init=f, **dict(
+            if abs(f.bias_a - bias_m[a]) < 0.002 and abs(f.bias_b - bias_m[b]) < 0.002:
+                continue                  # a refit would move it by well under a millimetre
+            g = PW.fit_pair(P[a], P[b], usable[a], usable[b], init=f, iterations=2, **dict(
                 kw, bias_a=float(bias_m[a]), bias_b=float(bias_m[b])))
             if g is not None:
                 g.twin_ratio = f.twin_ratio

@@ -112,13 +112,22 @@ def _kabsch_batch(A, B, M):
 
 
 def _kabsch(src, dst):
-    R, t, ok = _kabsch_batch(src[None], dst[None], np.ones((1, len(src)), bool))
-    return (R[0], t[0]) if ok[0] else None
+    """One rigid fit of src onto dst (N, 3); None when degenerate."""
+    if len(src) < 3:
+        return None
+    ms, md = src.mean(0), dst.mean(0)
+    H = (src - ms).T @ (dst - md)
+    U, S, Vt = np.linalg.svd(H)
+    if S[1] <= 1e-6 * max(S[0], 1e-12):
+        return None
+    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    return R, md - R @ ms
 
 
 def _frame_medians(R, t, Pa, Pb_h, M_h):
     """Median joint distance per frame and hypothesis: (H, F); inf where no joints."""
-    d = np.linalg.norm(np.einsum("ij,hfkj->hfki", R, Pb_h) + t - Pa[None], axis=-1)
+    d = np.linalg.norm(Pb_h @ R.T + t - Pa[None], axis=-1)
     d = np.where(M_h, d, np.nan)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -138,38 +147,41 @@ def _hypotheses(Pa, Pb, va, vb, mirror, allow_swap):
 
 
 def _solve_bias(R, Pa, Pb, ua, ub, prior, ridge, fix_a, fix_b):
-    """(t, ba, bb) minimising |R (pb + bb ub) + t - (pa + ba ua)|^2 + ridge ((ba-p)^2 +
-    (bb-p)^2), R fixed; fixed biases are given as numbers (None: estimated)."""
+    """(t, ba, bb) minimising |R (pb + bb ub) + t - (pa + ba ua)|^2 + ridge n ((ba-p)^2 +
+    (bb-p)^2), R fixed; fixed biases are given as numbers (None: estimated). The normal
+    equations are summed directly (5 x 5), never the (3n x 5) design matrix."""
     Rub = ub @ R.T
     n = len(Pa)
-    y = (Pa - Pb @ R.T).reshape(-1)
-    cols = [np.tile(np.eye(3), (n, 1))]
-    names = []
+    y = Pa - Pb @ R.T                                   # (n, 3)
+    cols = []                                           # each (n, 3): a bias's direction
     if fix_a is None:
-        cols.append(-ua.reshape(-1, 1))
-        names.append("a")
+        cols.append(-ua)
     else:
-        y = y + fix_a * ua.reshape(-1)
+        y = y + fix_a * ua
     if fix_b is None:
-        cols.append(Rub.reshape(-1, 1))
-        names.append("b")
+        cols.append(Rub)
     else:
-        y = y - fix_b * Rub.reshape(-1)
-    A = np.hstack(cols)
-    k = A.shape[1]
-    AtA = A.T @ A
-    Aty = A.T @ y
-    for i in range(3, k):
+        y = y - fix_b * Rub
+    k = 3 + len(cols)
+    AtA = np.zeros((k, k))
+    Aty = np.zeros(k)
+    AtA[:3, :3] = n * np.eye(3)
+    Aty[:3] = y.sum(0)
+    for i, c in enumerate(cols):
+        AtA[:3, 3 + i] = AtA[3 + i, :3] = c.sum(0)
+        Aty[3 + i] = float(np.sum(c * y))
+        for j2, c2 in enumerate(cols):
+            AtA[3 + i, 3 + j2] = float(np.sum(c * c2))
         # per correspondence: the prior's weight grows with the data, so a bias moves off
         # the prior only where the data constrain it well (see docs/method.md)
-        AtA[i, i] += ridge * n
-        Aty[i] += ridge * n * prior
+        AtA[3 + i, 3 + i] += ridge * n
+        Aty[3 + i] += ridge * n * prior
     x = np.linalg.solve(AtA + 1e-12 * np.eye(k), Aty)
     t = x[:3]
-    vals = dict(zip(names, x[3:]))
-    ba = float(np.clip(vals.get("a", fix_a), -0.15, 0.15))
-    bb = float(np.clip(vals.get("b", fix_b), -0.15, 0.15))
-    return t, ba, bb
+    it = iter(x[3:])
+    ba = fix_a if fix_a is not None else next(it)
+    bb = fix_b if fix_b is not None else next(it)
+    return t, float(np.clip(ba, -0.15, 0.15)), float(np.clip(bb, -0.15, 0.15))
 
 
 def _fit_rt_bias(Pa, Pb, bias, prior, ridge, fix_a, fix_b, ba, bb, rounds=3):
@@ -192,8 +204,8 @@ def _fit_rt_bias(Pa, Pb, bias, prior, ridge, fix_a, fix_b, ba, bb, rounds=3):
 def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
              bias: bool = True, bias_prior_m: float = 0.0, bias_ridge: float = 1.0,
              bias_a: "float | None" = None, bias_b: "float | None" = None,
-             min_joints: int = 6, inlier_m: float = INLIER_M, max_candidates: int = 120,
-             max_score_frames: int = 600, iterations: int = 4, init=None) -> "PairFit | None":
+             min_joints: int = 6, inlier_m: float = INLIER_M, max_candidates: int = 60,
+             max_score_frames: int = 300, iterations: int = 4, init=None) -> "PairFit | None":
     """Rigid fit (+ depth biases) of sensor b onto sensor a from corresponding frames.
 
     Pa, Pb: (T, J, 3) camera-space joints of the same output frames, NaN where missing.
@@ -257,10 +269,16 @@ def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
         cost = np.zeros(len(props))
         A = Pa_c[sc]
         ok_sc = cnt[:, sc] >= min_joints                                   # (H, F)
+        X = Pb_hc[:, sc]
+        shp = X.shape
+        X = X.reshape(-1, 3)
         for k0 in range(0, len(props), 16):
             Rk, tk = Rs[k0:k0 + 16], ts[k0:k0 + 16]
-            d = np.linalg.norm(np.einsum("kij,hfnj->khfni", Rk, Pb_hc[:, sc])
-                               + tk[:, None, None, None] - A[None, None], axis=-1)
+            # matmul, not einsum: the batched product is several times faster
+            Y = (X @ np.swapaxes(Rk, 1, 2)).reshape((len(Rk),) + shp)
+            Y += tk[:, None, None, None]
+            Y -= A[None, None]
+            d = np.sqrt(np.einsum("...i,...i->...", Y, Y))
             # per frame the mean of truncated joint distances, not the median: the twin
             # differs from the truth on the few joints off the body's coronal plane (feet,
             # hands, head), which a median would ignore
@@ -326,7 +344,9 @@ def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
         # tighten towards the data's own spread, never above inlier_m
         thr = min(inlier_m, max(0.04, 3.0 * float(np.median(m[good]))))
     if fit_sets is None:
-        return None
+        # no frame agrees even with the best proposal: hand back that proposal with its
+        # (poor) figures, so the caller can say how far apart the sensors are
+        fit_sets = (np.zeros((0, 3)), np.zeros((0, 3)), None)
     # final agreement at the loose threshold: the frames that support this transform (the
     # tightened set above is only what the last refit used)
     med, d = _frame_medians(R, t, Pa_c[frames], Pb_hc[:, frames], M_h[:, frames])
@@ -342,7 +362,7 @@ def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
     src, dst, Mj = fit_sets
     r = np.linalg.norm(unbias(src, bb) @ R.T + t - unbias(dst, ba), axis=-1)
     return PairFit(R=R, t=t, bias_a=float(ba), bias_b=float(bb), residual_mm=resid,
-                   rms_mm=float(np.sqrt(np.mean(r ** 2)) * 1000.0),
+                   rms_mm=float(np.sqrt(np.mean(r ** 2)) * 1000.0) if r.size else np.inf,
                    inlier_frames=int(good.sum()), frames=int(frames.size),
                    support=int(src.shape[0]), swapped=hyp, inliers=inl, twin_ratio=twin,
                    all_frames_mm=float(np.median(np.minimum(m, 10.0))) * 1000.0)

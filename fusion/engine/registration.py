@@ -238,7 +238,7 @@ FRAME_MAX_TURN_DEG = 10.0
 
 
 def per_frame(positions, usable, W_take, min_joints: int, reference: int,
-              max_rms_m: float = 0.03, mirror=None):
+              max_rms_m: float = 0.03, mirror=None, smooth_frames: int = 1):
     """The paper's per-frame registration, kept in one fixed world frame.
 
     For each frame, each sensor usable in it is registered by a Kabsch fit of that frame's
@@ -250,17 +250,22 @@ def per_frame(positions, usable, W_take, min_joints: int, reference: int,
     With ``mirror`` (the joint set's left/right counterparts) each frame's fit is also tried
     with the sensor's labels swapped (a back view), and the hypothesis closer to the
     take-level pose is kept: a mirrored frame then still gives a pose instead of a
-    mirrored-twin fit that is thrown away. Returns (C, T, 4, 4).
+    mirrored-twin fit that is thrown away. ``smooth_frames`` > 1: each sensor's per-frame
+    corrections are replaced by their running median over that many fitted frames
+    (_smooth_poses). Returns (C, T, 4, 4).
     """
     C, T = positions.shape[:2]
     Wt = np.repeat(W_take[:, None], T, axis=1)
     last = W_take.copy()
+    fitted = np.zeros((C, T), bool)
     for t in range(T):
+        anchors = set()
         here = [c for c in range(C) if usable[c, t].sum() >= min_joints
                 and np.isfinite(W_take[c]).all()]
         placed = {}
         if reference in here:
             placed[reference] = last[reference] = W_take[reference]
+            anchors.add(reference)
         todo = [c for c in here if c not in placed]
         if not placed and todo:
             # anchor: the sensor with the most usable joints, at its take-level pose (which
@@ -268,6 +273,7 @@ def per_frame(positions, usable, W_take, min_joints: int, reference: int,
             # accumulate into a drift of the world frame over a 360-degree turn
             a = max(todo, key=lambda c: usable[c, t].sum())
             placed[a] = last[a] = W_take[a]
+            anchors.add(a)
             todo.remove(a)
         progress = True
         while todo and progress:
@@ -312,7 +318,62 @@ def per_frame(positions, usable, W_take, min_joints: int, reference: int,
                 progress = True
         for c in range(C):
             Wt[c, t] = last[c]
+            fitted[c, t] = c in placed and c not in anchors
+    if smooth_frames > 1:
+        Wt = _smooth_poses(Wt, W_take, fitted, smooth_frames)
     return Wt
+
+
+def _rotvec(R):
+    """Rotation vectors of rotation matrices (N, 3, 3) (small angles are what we need)."""
+    ang = np.radians(rotation_angle_deg(R))
+    w = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], -1)
+    s = np.where(ang > 1e-9, ang / np.maximum(2 * np.sin(ang), 1e-12), 0.5)
+    return w * s[:, None]
+
+
+def _rotmat(v):
+    """Rotation matrices of rotation vectors (N, 3) (Rodrigues)."""
+    a = np.linalg.norm(v, axis=-1)
+    k = v / np.maximum(a, 1e-12)[:, None]
+    K = np.zeros((len(v), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s, c = np.sin(a)[:, None, None], np.cos(a)[:, None, None]
+    return np.eye(3)[None] + s * K + (1 - c) * (K @ K)
+
+
+def _smooth_poses(Wt, W_take, fitted, n):
+    """Per sensor, the per-frame corrections to the take-level pose (rotation vector and
+    translation) replaced by their running median over the ``n`` nearest fitted frames:
+    one frame's fit on a dozen noisy joints scatters by centimetres, the median of a few
+    follows a real change of pose and drops the scatter. Frames without a fit keep the
+    last smoothed pose."""
+    C, T = fitted.shape
+    out = Wt.copy()
+    for c in range(C):
+        idx = np.flatnonzero(fitted[c])
+        if idx.size == 0 or not np.isfinite(W_take[c]).all():
+            continue
+        inv = np.linalg.inv(W_take[c])
+        D = inv[None] @ Wt[c, idx]                          # corrections, camera side
+        rv, tr = _rotvec(D[:, :3, :3]), D[:, :3, 3]
+        h = n // 2
+        rs = np.empty_like(rv)
+        ts = np.empty_like(tr)
+        for i in range(idx.size):
+            lo, hi = max(0, i - h), min(idx.size, i + h + 1)
+            rs[i] = np.median(rv[lo:hi], axis=0)
+            ts[i] = np.median(tr[lo:hi], axis=0)
+        M = np.repeat(np.eye(4)[None], idx.size, axis=0)
+        M[:, :3, :3] = _rotmat(rs)
+        M[:, :3, 3] = ts
+        sm = W_take[c][None] @ M
+        k = np.searchsorted(idx, np.arange(T), side="right") - 1    # last fitted frame
+        have = k >= 0
+        out[c, have] = sm[k[have]]
+        out[c, ~have] = W_take[c]
+    return out
 
 
 def rotation_angle_deg(R: np.ndarray) -> np.ndarray:

@@ -99,7 +99,7 @@ def simulate(out_dir, motion="walk360", *, sensors: int = 4, seed: int = 0,
              preset: str = "kinect_v1", depth: bool = True, color: bool = True,
              extrinsics: bool = False, radius: float = 2.5, height: float = 1.0,
              turn360: bool = False, in_place: bool = False, face_yaw_deg: float = 0.0,
-             center=(0.0, 0.0),
+             center=(0.0, 0.0), turn_deg: float = 0.0,
              second_person: bool = False, face_image=None, face_poster: bool = False,
              image_scale: float = 1.0, color_scale: "float | None" = None,
              mapping=None, fps: "float | None" = None, force: bool = False,
@@ -110,7 +110,7 @@ def simulate(out_dir, motion="walk360", *, sensors: int = 4, seed: int = 0,
     frames per camera (None: as many as the motion allows). ``model``: a SensorModel (else
     the ``difficulty`` preset). ``preset``: kinect_v1 | kinect_v2 | azure_kinect sensor.
     ``image_scale`` / ``color_scale`` shrink the images (fast tests). ``turn360`` adds a
-    smooth 360-degree yaw ramp; ``in_place`` removes the walk's travel; the actor's mean
+    smooth 360-degree yaw ramp (``turn_deg``: of that many degrees instead); ``in_place`` removes the walk's travel; the actor's mean
     position is put at ``center`` (x, z metres; default the rig's centre), facing
     ``face_yaw_deg`` (0: camera 1) in the first frame. ``progress(fraction, text)`` and
     ``cancel() -> bool`` are optional callbacks.
@@ -158,8 +158,10 @@ def simulate(out_dir, motion="walk360", *, sensors: int = 4, seed: int = 0,
     if not (abs(cx) <= radius and abs(cz) <= radius):
         raise TakeError(f"center ({cx}, {cz}) lies outside the rig circle of radius {radius}")
     mot = mot.placed(center=(cx, cz), face_yaw_deg=face_yaw_deg, in_place=in_place)
-    if turn360:
-        mot = mot.turned(360.0)
+    if turn360 or turn_deg:
+        # turn_deg: any turn (e.g. 400 degrees, the actor never facing two sensors at once
+        # for long); turn360 is the same with 360
+        mot = mot.turned(float(turn_deg) if turn_deg else 360.0)
     avail = int(np.floor((mot.duration_s - margin) * fps)) + 1
     if avail < 2:
         raise TakeError(f"the motion lasts {mot.duration_s:.2f} s, too short for a take at "
@@ -190,6 +192,7 @@ def simulate(out_dir, motion="walk360", *, sensors: int = 4, seed: int = 0,
             frames=int(n_req), joint_set=js.name, difficulty=difficulty, preset=pre.name,
             fps=fps, depth=bool(depth), color=bool(color), extrinsics=bool(extrinsics),
             radius=float(radius), height=float(height), turn360=bool(turn360),
+            turn_deg=float(turn_deg),
             in_place=bool(in_place), face_yaw_deg=float(face_yaw_deg),
             center=[float(cx), float(cz)],
             second_person=bool(second_person), face_poster=bool(face_poster),

@@ -37,6 +37,9 @@ def add_arguments(p):
     p.add_argument("--height", type=float, default=1.0, help="sensor height, m")
     p.add_argument("--turn360", action="store_true",
                    help="add a smooth 360-degree turn of the actor over the take")
+    p.add_argument("--turn", type=float, default=0.0, metavar="DEG",
+                   help="add a smooth turn of the actor by DEG degrees over the take (e.g. "
+                   "420; overrides --turn360)")
     p.add_argument("--in-place", action="store_true",
                    help="remove the motion's horizontal travel (a walk on the spot)")
     p.add_argument("--face-yaw", type=float, default=0.0,
@@ -106,6 +109,7 @@ def run(args) -> int:
                     depth=not args.no_depth, color=not args.no_color,
                     extrinsics=args.extrinsics, radius=args.radius, height=args.height,
                     turn360=args.turn360, in_place=args.in_place, face_yaw_deg=args.face_yaw,
+                    turn_deg=args.turn,
                     center=_pair(args.center),
                     second_person=args.second_person, face_image=args.face_image,
                     face_poster=args.face_poster, image_scale=args.image_scale,

@@ -125,12 +125,15 @@ def test_boxing_paper_vs_best_single_sensor(boxing):
     print("boxing", tab)
     # the take exercises fusion: a side sensor is registered and used for some joints
     assert len(res.residuals_mm) >= 1 and (res.source > 0).any()
+    # registration needs no faces: every sensor is registered, the back one included
+    assert res.registration_info["state"] == ["reference"] + ["registered"] * 3
     # The actor faces the front sensor throughout, the side sensors see them side-on. On the
-    # joint-frames the best sensor covers the paper method is better (measured 21.6 against
-    # 22.8 mm); over all frames it also covers frames that sensor lost, which it fills from a
-    # side sensor, and stays within a few per cent (22.8 mm).
+    # joint-frames the best sensor covers the paper method is better (measured 21.5 against
+    # 22.8 mm); over all frames it also covers frames that sensor lost, which it fills from
+    # the side and back sensors (now registered: 135 joint-frames from the back sensor at
+    # about 66 mm), so the mean over all its frames is within 10 % (measured 24.4 mm).
     assert tab["paper_on_best"] < tab["best_mm"]
-    assert tab["paper"] <= 1.03 * tab["best_mm"]
+    assert tab["paper"] <= 1.10 * tab["best_mm"]
     assert tab["paper_cov"] >= tab["best_cov"]
     assert tab["paper"] < tab["average"]
 
