@@ -61,6 +61,9 @@ def _rot_deg(R):
 def _link_ok(fit, gates: GraphGates) -> str:
     if fit is None:
         return "too few frames in common"
+    if fit.all_frames_mm < 0.5 and fit.inlier_fraction > 0.9:
+        # two real sensors never agree to half a millimetre: one stream copied into both
+        return "the two carry the same stream (identical skeletons): a copying mistake"
     if not fit.all_frames_mm <= gates.max_residual_mm:
         return (f"the sensors disagree by {fit.all_frames_mm:.0f} mm (median over "
                 f"{fit.frames} shared frames; at most {gates.max_residual_mm:.0f})")
@@ -139,6 +142,8 @@ def register_graph(P, usable, mirror, names=None, reference: int = 0, *,
         return np.linalg.inv(f.a_from_b), f
 
     ok = {k for k, v in links.items() if v == "ok"}
+    warnings = []
+    _vote_triangles(ok, pairs, links, link, gates, names, warnings)
     nbr = {c: [] for c in range(C)}
     for a, b in ok:
         nbr[a].append(b)
@@ -147,7 +152,6 @@ def register_graph(P, usable, mirror, names=None, reference: int = 0, *,
     for a, b in ok:
         support[a] += pairs[(a, b)].support
         support[b] += pairs[(a, b)].support
-    warnings = []
     ref = int(reference)
     if not nbr[ref] and support.any():
         ref = int(np.argmax(support))
@@ -202,6 +206,12 @@ def register_graph(P, usable, mirror, names=None, reference: int = 0, *,
                 state.append("refused")
                 reason.append(f"with {names[o]}: {v}")
                 residual[c], inl[c] = pairs[k].all_frames_mm, pairs[k].inlier_frames
+    for a, b in sorted(k for k, v in links.items() if "same stream" in v):
+        warnings.append(f"{names[a]} and {names[b]} carry the same stream (identical "
+                        "skeletons, a copying mistake): they count as one sensor")
+        for c, o in ((a, b), (b, a)):
+            if state[c] in ("refused", "unreachable"):
+                reason[c] += f"; it carries the same stream as {names[o]}"
     bias_out = np.where([s in ("reference", "registered") for s in state], bias_m, 0.0)
     for c in range(C):
         if state[c] == "refused":
@@ -214,6 +224,51 @@ def register_graph(P, usable, mirror, names=None, reference: int = 0, *,
     return GraphResult(world_from_camera=W, bias_m=bias_out, state=state, reason=reason,
                        residual_mm=residual, inlier_frames=inl, parent=parent, reference=ref,
                        pairs=pairs, links=links, loops=loops, warnings=warnings)
+
+
+def _vote_triangles(ok, pairs, links, link, gates, names, warnings):
+    """Every three sensors linked to each other make a loop: a -> b -> c -> a must be the
+    identity. A link that is in bad triangles and in no good one disagrees with the chains
+    through the other sensors: it is dropped (the worst first, then the votes are counted
+    again). Where the votes cannot tell (one triangle, every link in it equally bad), the
+    least supported link of the triangle goes and a warning says so."""
+    def key(a, b):
+        return (a, b) if a < b else (b, a)
+    while True:
+        nodes = sorted({x for k in ok for x in k})
+        good = {k: 0 for k in ok}
+        bad = {k: 0 for k in ok}
+        worst_tri = None
+        for i, a in enumerate(nodes):
+            for j, b in enumerate(nodes[i + 1:], i + 1):
+                for c in nodes[j + 1:]:
+                    ks = [key(a, b), key(b, c), key(a, c)]
+                    if not all(k in ok for k in ks):
+                        continue
+                    M = link(a, b)[0] @ link(b, c)[0] @ link(c, a)[0]
+                    r, t = _rot_deg(M[:3, :3]), float(np.linalg.norm(M[:3, 3]) * 1000)
+                    fine = r <= gates.loop_max_deg and t <= gates.loop_max_mm
+                    for k in ks:
+                        (good if fine else bad)[k] += 1
+                    if not fine and worst_tri is None:
+                        worst_tri = (ks, r, t)
+        if worst_tri is None:
+            return
+        cands = [k for k in ok if bad[k] and not good[k]]
+        if cands:
+            k = max(cands, key=lambda k: (bad[k], -pairs[k].support))
+            why = (f"it disagrees with the chains through the other sensors ({bad[k]} "
+                   "inconsistent loops, none consistent)")
+        else:
+            ks, r, t = worst_tri
+            k = min(ks, key=lambda k: pairs[k].support)
+            why = (f"a loop of three sensors does not close ({r:.1f} degrees, {t:.0f} mm) "
+                   "and this is its least supported link")
+            warnings.append(f"registration: the loop {', '.join(names[x] for x in sorted(set(sum(map(list, ks), []))))} "
+                            f"does not close ({r:.1f} degrees, {t:.0f} mm); the link "
+                            f"{names[k[0]]}-{names[k[1]]} (least supported) is not used")
+        links[k] = why
+        ok.discard(k)
 
 
 def _tree(C, ref, ok, pairs, link, refused):
