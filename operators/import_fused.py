@@ -109,6 +109,26 @@ def summary_texts(result) -> dict:
             "warnings": "\n".join(str(w) for w in result.warnings)}
 
 
+def registration_texts(result) -> list:
+    """Per sensor of result: (state, one line of figures or the reason it was refused)."""
+    info = getattr(result, "registration_info", None) or {}
+    out = []
+    for c, name in enumerate(result.sensor_names):
+        st = (info.get("state") or [""] * (c + 1))[c] or "registered"
+        why = (info.get("reason") or [""] * (c + 1))[c]
+        res = (info.get("residual_mm") or [float("nan")] * (c + 1))[c]
+        inl = (info.get("inlier_frames") or [0] * (c + 1))[c]
+        bias = (info.get("bias_m") or [0.0] * (c + 1))[c]
+        off = getattr(getattr(result, "evidence", None), "time_offset_s", None)
+        off = f", offset {float(off[c]):+.3f} s" if off is not None else ""
+        if st in ("refused", "unreachable"):
+            out.append((st, why))
+        else:
+            r = f"{res:.0f} mm" if res == res else "-"
+            out.append((st, f"{r}, {inl} frames, bias {1000 * bias:.0f} mm{off}"))
+    return out
+
+
 def coverage(result) -> list:
     faced = np.asarray(result.faced, dtype=bool)
     if faced.size == 0:
@@ -129,6 +149,7 @@ def write_settings(ob, take, result, paths, frame_start, *, method, keep_params=
     s.residuals_text = txt["residuals"]
     s.warnings_text = txt["warnings"]
     cov = coverage(result)
+    regs = registration_texts(result)
     used = {x.name: x.use for x in s.sensors}
     s.sensors.clear()
     for c, cam in enumerate(take.cameras):
@@ -139,9 +160,11 @@ def write_settings(ob, take, result, paths, frame_start, *, method, keep_params=
             k = list(result.sensor_names).index(cam.name)
             it.coverage = cov[k]
             it.palette = B.palette_for(k)
+            it.reg_state, it.reg_text = regs[k]
         else:
             it.coverage = 0.0
             it.palette = ""
+            it.reg_state, it.reg_text = "not used", ""
     if not keep_params:
         p = result.params
         s.method = method

@@ -57,6 +57,31 @@ class SKELETON_FUSION_PT_take(_MocapPanel, Panel):
                 box.label(text=line, icon='ERROR')
 
 
+# icon per registration state of a sensor
+REG_ICONS = {"reference": 'PIVOT_CURSOR', "registered": 'CHECKMARK', "refused": 'ERROR',
+             "unreachable": 'UNLINKED', "not used": 'HIDE_ON'}
+
+
+class SKELETON_FUSION_PT_registration(_TakeChildPanel, Panel):
+    """Per sensor its registration state and figures: a refused sensor is excluded from
+    the fusion, and the line says why."""
+    bl_idname = "SKELETON_FUSION_PT_registration"
+    bl_label = "Registration"
+
+    def draw(self, context):
+        layout = self.layout
+        s = _take(context).skeleton_fusion
+        col = layout.column(align=True)
+        for it in s.sensors:
+            st = it.reg_state or "registered"
+            row = col.row(align=True)
+            row.label(text=f"{it.name}: {st}", icon=REG_ICONS.get(st, 'QUESTION'))
+            if it.reg_text:
+                sub = col.row()
+                sub.alert = st in ("refused", "unreachable")
+                sub.label(text="    " + it.reg_text)
+
+
 class SKELETON_FUSION_PT_params(_TakeChildPanel, Panel):
     bl_idname = "SKELETON_FUSION_PT_params"
     bl_label = "Parameters"
@@ -187,5 +212,6 @@ class SKELETON_FUSION_PT_frame(_TakeChildPanel, Panel):
                                             ("blend" if code == -2 else "none")))
 
 
-classes = (SKELETON_FUSION_PT_take, SKELETON_FUSION_PT_params, SKELETON_FUSION_PT_overrides,
+classes = (SKELETON_FUSION_PT_take, SKELETON_FUSION_PT_registration, SKELETON_FUSION_PT_params,
+           SKELETON_FUSION_PT_overrides,
            SKELETON_FUSION_PT_frame)

@@ -94,6 +94,12 @@ class SF_Sensor(PropertyGroup):
     coverage: FloatProperty(name="Faced", default=0.0, subtype='FACTOR', min=0.0, max=1.0,
                             description="Fraction of frames in which the actor faced this "
                                         "sensor (a fusion candidate)")
+    reg_state: StringProperty(name="Registration", default="",
+                              description="reference, registered, refused (excluded from the "
+                                          "fusion) or unreachable")
+    reg_text: StringProperty(name="Registration Figures", default="",
+                             description="Residual, inlier frames, depth bias and time offset "
+                                         "of this sensor's registration, or why it was refused")
 
 
 def _apply_preset(self, context):
