@@ -1,11 +1,12 @@
 """Registration benchmark: rig x motion on skeleton-only simulated takes, the second model's
 takes and the real multi-view takes.
 
-For every simulated take (the actor turning ~420 degrees while acting in place, skeleton only,
-no faces) it fuses with the default parameters and prints: sensors registered, the worst
+For every simulated take (the actor turning 420 degrees while acting in place, skeleton only,
+no faces) it fuses with the default parameters and prints, once with free-running clocks
+(the simulator's default) and once with clocks in step: sensors registered, the worst
 pair's rotation (deg) and translation (mm) error of the relative pose against the
-simulator's true rig, the worst pair residual after registration (mm) and seconds of
-registration + fusion. The second model's takes are graded against their rig.json the same
+simulator's true rig; then the worst pair residual after registration (mm) and the seconds
+of both fusions. The second model's takes are graded against their rig.json the same
 way; the real takes (no ground truth) by their residuals and which sensors were refused.
 
     python bench/bench_registration.py [--quick] [--seeds 11,12] [--out bench/results/registration.json]
@@ -31,7 +32,7 @@ from fusion.engine import fuse                   # noqa: E402
 from fusion.engine.report import build_report    # noqa: E402
 from fusion.params import FusionParams           # noqa: E402
 from fusion.readers import load_take             # noqa: E402
-from fusion.sim import simulate                  # noqa: E402
+from fusion.sim import simulate, get_model       # noqa: E402
 
 DATA = pathlib.Path(os.environ.get("SKELETON_FUSION_DATA", ROOT.parent / "shared" / "data"))
 BVH = DATA / "bvh"
@@ -103,8 +104,9 @@ def main():
     presets = (presets * n)[:n]
     rows = []
     tmp = tempfile.mkdtemp(prefix="benchreg-")
-    hdr = (f"{'rig':<13} {'motion':<20} {'sensor':<9} {'seed':>4} {'reg':>5} {'rot deg':>8} "
-           f"{'trans mm':>9} {'resid mm':>9} {'s':>6}")
+    hdr = (f"{'rig':<13} {'motion':<20} {'sensor':<9} {'seed':>4} "
+           f"{'free clocks: reg':>5} {'deg':>6} {'mm':>7} {'synced: reg':>5} {'deg':>6} "
+           f"{'mm':>7} {'resid mm':>8} {'s':>6}")
     print(hdr)
     print("-" * len(hdr))
     try:
@@ -117,22 +119,34 @@ def main():
                 # mix, not the full product, keeps the bench to a few minutes)
                 for preset, seed in zip(presets, seeds):
                     if True:
-                        k += 1
-                        d = os.path.join(tmp, f"t{k}")
                         js = "kinect_v2" if preset == "kinect_v2" else "kinect_v1"
-                        simulate(d, motion, sensors=n, seed=seed, frames=a.frames,
-                                 joint_set=js, preset=preset, depth=False, color=False,
-                                 turn_deg=420.0, in_place=True, force=True)
-                        gt = json.load(open(os.path.join(d, "ground_truth", "rig.json")))
-                        true = {c["name"]: np.array(c["cam_to_world"]) for c in gt["cameras"]}
+                        out = {}
+                        # free-running clocks (the simulator's default: each sensor starts
+                        # 0-0.3 s late, so frames are up to half a period apart), and clocks
+                        # in step (registration on its own)
+                        for clocks, model in (("free", get_model("normal")),
+                                              ("synced", get_model("normal",
+                                                                   start_offset_max_s=0.0))):
+                            k += 1
+                            d = os.path.join(tmp, f"t{k}")
+                            simulate(d, motion, sensors=n, seed=seed, frames=a.frames,
+                                     joint_set=js, preset=preset, depth=False, color=False,
+                                     turn_deg=420.0, in_place=True, force=True, model=model)
+                            gt = json.load(open(os.path.join(d, "ground_truth", "rig.json")))
+                            true = {c["name"]: np.array(c["cam_to_world"])
+                                    for c in gt["cameras"]}
+                            out[clocks] = run_take(d, true)
+                            shutil.rmtree(d, ignore_errors=True)
+                        f, y = out["free"], out["synced"]
                         row = dict(rig=rig, motion=mname, preset=preset, seed=seed,
-                                   **run_take(d, true))
+                                   free=f, synced=y)
                         rows.append(row)
                         print(f"{rig:<13} {mname:<20} {preset:<9} {seed:>4} "
-                              f"{row['registered']}/{row['sensors']:<3} {row['rot_deg']:>8.2f} "
-                              f"{row['trans_mm']:>9.1f} {row['worst_residual_mm'] or 0:>9.1f} "
-                              f"{row['seconds']:>6.2f}", flush=True)
-                        shutil.rmtree(d, ignore_errors=True)
+                              f"{f['registered']}/{f['sensors']:<3} {f['rot_deg']:>6.2f} "
+                              f"{f['trans_mm']:>7.1f} {y['registered']}/{y['sensors']:<3} "
+                              f"{y['rot_deg']:>6.2f} {y['trans_mm']:>7.1f} "
+                              f"{max(f['worst_residual_mm'] or 0, y['worst_residual_mm'] or 0):>8.1f} "
+                              f"{f['seconds'] + y['seconds']:>6.2f}", flush=True)
         sm = DATA / "second_model"
         if sm.is_dir():
             print("\nsecond model (held out: independent simulator and Kinect model)")

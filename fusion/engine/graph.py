@@ -22,6 +22,9 @@ import numpy as np
 from . import pairwise as PW
 
 STATES = ("reference", "registered", "refused", "unreachable")
+# two sensors closer than this, looking the same way, are one stream copied twice
+SAME_PLACE_M = 0.15
+SAME_PLACE_DEG = 5.0
 
 
 @dataclass(frozen=True)
@@ -64,6 +67,13 @@ def _link_ok(fit, gates: GraphGates) -> str:
     if fit.all_frames_mm < 0.5 and fit.inlier_fraction > 0.9:
         # two real sensors never agree to half a millimetre: one stream copied into both
         return "the two carry the same stream (identical skeletons): a copying mistake"
+    if (np.linalg.norm(fit.t) < SAME_PLACE_M and _rot_deg(fit.R) < SAME_PLACE_DEG
+            and fit.inlier_fraction > 0.5):
+        # two sensors cannot sit in one place looking the same way: the same stream again,
+        # perhaps shifted in time (the fit then finds the identity plus the motion's drift)
+        return ("the two carry the same stream, perhaps shifted in time (the fit puts them "
+                f"{1000 * np.linalg.norm(fit.t):.0f} mm and {_rot_deg(fit.R):.1f} degrees "
+                "apart): a copying mistake")
     if not fit.all_frames_mm <= gates.max_residual_mm:
         return (f"the sensors disagree by {fit.all_frames_mm:.0f} mm (median over "
                 f"{fit.frames} shared frames; at most {gates.max_residual_mm:.0f})")

@@ -118,14 +118,17 @@ def test_real_takes_agree_or_refuse(shared_data):
         assert max(rep["registration"]["residuals_mm"].values()) < 60
 
 
-def test_duplicate_stream_is_not_registered_as_a_second_view(shared_data):
-    d = shared_data / "nwucla" / "nwucla_a02_s02_e01"
+@pytest.mark.parametrize("take", ["nwucla_a02_s02_e01", "nwucla_a09_s01_e02"])
+def test_duplicate_stream_is_not_registered_as_a_second_view(shared_data, take):
+    # a02: v02 and v03 are one stream; a09: v02 repeats v01 six frames later
+    d = shared_data / "nwucla" / take
     if not (d / "take.json").exists():
         pytest.skip(f"{d} is absent")
     res = fuse(load_take(str(d)), FusionParams())
     info = res.registration_info
-    assert "refused" in info["state"]
+    assert "refused" in info["state"] or "unreachable" in info["state"]
     assert any("same stream" in r for r in info["reason"])
+    assert any("same stream" in w for w in res.warnings)
 
 
 def test_fuse_strict_exits_3_when_a_sensor_is_refused(tmp_path):
