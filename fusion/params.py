@@ -206,7 +206,7 @@ SPEC: tuple = (
           "mirrored, use them with left and right swapped back (needs Mirror Check)",
           group="Gating", cli="--no-unmirror"),
     Param("registration", "take", "Registration Mode", "One transform per sensor for the "
-          "take, or one per frame", group="Registration",
+          "take, or one per frame", group="Registration", on_import=True,
           choices=(("take", "Take", "One rigid transform per sensor for the whole take"),
                    ("frame", "Frame", "A transform per sensor and frame (moving sensors)"))),
     Param("registration_iterations", 3, "Registration Iterations", "Robust fit: fit, drop "

@@ -12,6 +12,10 @@ then writes ``DIR/<take>.blend``, ``DIR/<take>.bvh`` (Blender's io_anim_bvh expo
     OK   walk  4 sensors  200 frames  fuse+bake 1.9 s  -> out/walk.blend .bvh .fbx
     FAIL bad/take.json: <the reader's message>
 
+A take fused with a sensor refused or unreachable by the registration still counts as done;
+its line names those sensors (``not registered: cam3``). ``--registration take|frame`` and
+``--registration-frames all|faced`` choose the registration (docs/method.md, 3).
+
 The exit status is 1 when any take failed. The add-on is used as installed and enabled in
 this Blender when it is; otherwise it is loaded from this source tree (then OpenCV must be
 importable for takes with colour frames).
@@ -79,6 +83,9 @@ def run_take(bpy, spec: str, out: pathlib.Path, args) -> tuple:
         kw["sigma"] = args.sigma
     if args.rho is not None:
         kw["rho"] = args.rho
+    for name in ("registration", "registration_frames"):
+        if getattr(args, name, None):
+            kw[name] = getattr(args, name)
     try:
         if len(paths) == 1:
             res = bpy.ops.import_scene.multikinect_fused(filepath=paths[0], **kw)
@@ -113,7 +120,9 @@ def run_take(bpy, spec: str, out: pathlib.Path, args) -> tuple:
         bpy.ops.wm.save_as_mainfile(filepath=str(blend), check_existing=False)
     except (RuntimeError, OSError) as e:
         return False, f"FAIL {spec}: export failed: {str(e).strip().splitlines()[0]}"
-    return True, (f"OK   {s.take_name}  {len(s.sensors)} sensors  {s.n_frames} frames  "
+    refused = [x.name for x in s.sensors if x.reg_state in ("refused", "unreachable")]
+    note = f"  not registered: {', '.join(refused)}" if refused else ""
+    return True, (f"OK   {s.take_name}  {len(s.sensors)} sensors{note}  {s.n_frames} frames  "
                   f"fuse+bake {t_import:.1f} s  -> {blend.with_suffix('')}.blend .bvh .fbx")
 
 
@@ -124,6 +133,11 @@ def main(argv=None) -> int:
     p.add_argument("--method", default="paper", choices=("paper", "average"))
     p.add_argument("--sigma", type=float, default=None)
     p.add_argument("--rho", type=float, default=None)
+    p.add_argument("--registration", default=None, choices=("take", "frame"),
+                   help="one transform per sensor for the take (default) or per frame")
+    p.add_argument("--registration-frames", dest="registration_frames", default=None,
+                   choices=("all", "faced"), help="register from every tracked frame with "
+                   "both label hypotheses (all, default) or from face-gated frames only")
     p.add_argument("--rigid", action="store_true",
                    help="no per-bone location residuals (rotations + root location only)")
     a = p.parse_args(_argv() if argv is None else argv)

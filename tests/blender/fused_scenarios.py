@@ -558,6 +558,10 @@ def fused_batch(ctx):
     js = ctx.mod("fusion.joints").KINECT_V1
     assert set(b.name for b in arm.data.bones) == set(js.names)
     assert batch.main([str(good), "--out", str(out)]) == 0
+    # the registration mode reaches the import
+    assert batch.main([str(good), "--out", str(out), "--registration", "frame"]) == 0
+    ob = bpy.context.view_layer.objects.active
+    assert ob.skeleton_fusion.registration == "frame"
 
 
 @scenario

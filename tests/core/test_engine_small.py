@@ -36,8 +36,23 @@ def test_tiny_takes(F, nan):
 
 
 def test_same_skeletons_register_to_identity():
+    # one skeleton seen from another place (a rigid copy with 2 mm of sensor noise: an
+    # exact copy is a copying mistake, below) registers to that place
+    import dataclasses
+    from fusion.engine.registration import rotation_angle_deg
+    a = np.radians(30.0)
+    R0 = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    t0 = np.array([1.0, 0.1, 0.5])
     s = _stream(40, 2)
+    noise = np.random.default_rng(5).normal(scale=0.002, size=s.positions.shape)
+    moved = dataclasses.replace(s, positions=(s.positions - t0) @ R0 + noise)  # R0^T (a - t0)
+    take = Take("x", js, 30.0, [Camera("a", s, K), Camera("b", moved, K)])
+    res = fuse(take, FusionParams(registration_bias=False))
+    W = res.world_from_camera[1]
+    assert rotation_angle_deg(W[:3, :3] @ R0.T) < 0.2 and np.allclose(W[:3, 3], t0, atol=0.005)
+    assert res.residuals_mm["a->b"] < 6
+    # the very same stream twice is a copying mistake, not a second sensor
     take = Take("x", js, 30.0, [Camera("a", s, K), Camera("b", _stream(40, 2), K)])
     res = fuse(take)
-    assert np.allclose(res.world_from_camera[1], np.eye(4), atol=1e-6)
-    assert res.residuals_mm["a->b"] < 1e-3
+    assert res.registration_info["state"][1] in ("refused", "unreachable")
+    assert any("same stream" in w for w in res.warnings)

@@ -31,6 +31,8 @@ def _other_value(p):
         v = p.default - 1 if p.type is int else (p.default + (p.min or 0.0)) / 2
     if p.name == "rho":      # keeps sigma <= rho
         v = p.default + 1.0
+    if v == p.default:       # 0.02 is its own image under x / 2 + 0.01
+        v = p.default / 2
     assert v != p.default and p.error(v) is None, (p.name, v)
     return v
 
