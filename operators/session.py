@@ -117,9 +117,9 @@ def summary_texts(result) -> dict:
 def registration_texts(result) -> list:
     """Per sensor of result: (state, one line of figures or the reason it was refused)."""
     info = getattr(result, "registration_info", None) or {}
-    off = getattr(getattr(result, "evidence", None), "time_offset_s", None)
+    clocks = (getattr(result, "sync", None) or {}).get("clocks", {})
     out = []
-    for c, _name in enumerate(result.sensor_names):
+    for c, name in enumerate(result.sensor_names):
         pick = lambda k, d: (info.get(k) or [d] * (c + 1))[c]
         st = pick("state", "") or "registered"
         if st in ("refused", "unreachable"):
@@ -127,7 +127,8 @@ def registration_texts(result) -> list:
             continue
         res = pick("residual_mm", float("nan"))
         r = f"{res:.0f} mm" if res == res else "-"
-        o = f", offset {float(off[c]):+.3f} s" if off is not None else ""
+        off = clocks.get(name, {}).get("time_offset_s")
+        o = f", offset {float(off):+.3f} s" if off is not None else ""
         out.append((st, f"{r}, {pick('inlier_frames', 0)} frames, bias "
                         f"{1000 * pick('bias_m', 0.0):.0f} mm{o}"))
     return out

@@ -69,13 +69,10 @@ def build_report(result) -> dict:
 
 def _registration_states(result, sensors: dict) -> None:
     """Per sensor its registration state (reference, registered, refused, unreachable), why,
-    the residual and inlier frames of the link that placed it, its depth bias and its time
-    offset (when the evidence carries one)."""
+    the residual and inlier frames of the link that placed it, its depth bias and a
+    time_offset_s key (null until the clock stage fills it)."""
     info = getattr(result, "registration_info", None) or {}
-    ev = getattr(result, "evidence", None)
-    offsets = getattr(ev, "time_offset_s", None) if ev is not None else None
     names = list(result.sensor_names)
-    ev_names = list(getattr(ev, "sensor_names", names)) if ev is not None else names
     for c, name in enumerate(names):
         s = sensors[name]
         st = info.get("state")
@@ -84,8 +81,5 @@ def _registration_states(result, sensors: dict) -> None:
         s["residual_mm"] = _num((info.get("residual_mm") or [np.nan] * len(names))[c])
         s["inlier_frames"] = int((info.get("inlier_frames") or [0] * len(names))[c])
         s["bias_m"] = _num((info.get("bias_m") or [0.0] * len(names))[c])
-        off = None
-        if offsets is not None and name in ev_names:
-            v = np.asarray(offsets, float)[ev_names.index(name)]
-            off = _num(v)
-        s["time_offset_s"] = off
+        # the clock stage's estimate replaces this when it ran (add_sync)
+        s["time_offset_s"] = None
