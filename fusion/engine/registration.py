@@ -8,37 +8,24 @@ one world frame that never jumps when the set of faced sensors changes.
 from __future__ import annotations
 
 import heapq
+from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 
+from .. import rigid
+
 
 def kabsch(src: np.ndarray, dst: np.ndarray, weights=None):
-    """Rigid (R, t) minimising sum w |R src + t - dst|^2, with det R = +1.
+    """Rigid (R, t) minimising sum w |R src + t - dst|^2, with det R = +1 (``fusion.rigid``).
 
     src, dst: (N, 3). Returns (R (3,3), t (3,)) or None when the points are degenerate
     (fewer than 3, or collinear).
     """
     src = np.asarray(src, np.float64)
-    dst = np.asarray(dst, np.float64)
-    n = src.shape[0]
-    if n < 3:
+    if rigid.degenerate(src, weights):
         return None
-    w = np.ones(n) if weights is None else np.asarray(weights, np.float64)
-    w = w / w.sum()
-    ms = w @ src
-    md = w @ dst
-    a = src - ms
-    b = dst - md
-    h = (a * w[:, None]).T @ b
-    # Degenerate (collinear or coincident) point sets give a rank < 2 covariance.
-    sv = np.linalg.svd(a * np.sqrt(w)[:, None], compute_uv=False)
-    if sv.shape[0] < 2 or sv[1] < 1e-6 * max(sv[0], 1e-12) or sv[0] < 1e-9:
-        return None
-    u, _, vt = np.linalg.svd(h)
-    dfix = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
-    D = np.diag([1.0, 1.0, dfix])   # the reflection fix: det R = +1 always
-    R = vt.T @ D @ u.T
-    t = md - R @ ms
+    R, t, _ = rigid.kabsch(src, dst, weights)
     return R, t
 
 
@@ -380,3 +367,136 @@ def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
     """Angle of rotation matrices (..., 3, 3) in degrees."""
     tr = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
     return np.degrees(np.arccos(tr))
+
+
+# ----------------------------------------------------------------------------------------
+# the registration stage
+
+# per-sensor registration states; "refused" (a fit found and rejected) is for registrations
+# that can tell it apart from "unreachable" (no fit at all)
+STATES = ("reference", "registered", "refused", "unreachable")
+
+
+@dataclass
+class Registration:
+    """Where each sensor is in the world frame, and how well that is known."""
+    world_from_camera: np.ndarray            # (C, 4, 4), NaN rows: not registered
+    world_from_camera_t: Optional[np.ndarray]  # (C, T, 4, 4) per-frame poses, or None
+    reach: np.ndarray                        # (C,) bool: registered
+    residuals_mm: dict                       # "a->b" sensor names -> RMS residual, mm
+    world: str                               # what the world frame is, for the report
+    reference: int                           # the sensor whose camera space is the world
+    state: list                              # (C,) one of STATES per sensor
+    time_offset_us: np.ndarray               # (C,) int64 clock offsets (0: the take's clock)
+    warnings: list = field(default_factory=list)
+    # the sensor graph's per-sensor figures (state, reason, residual_mm, inlier_frames,
+    # bias_m, parent, loops) for the report and the panel; None for the 'faced' method
+    info: Optional[dict] = None
+    # the skeletons with each sensor's depth bias removed (what the later stages use), or
+    # None when no bias was estimated
+    positions: Optional[np.ndarray] = None
+
+
+def register(faced, positions, S1, valid, extrinsics, params, sensor_names,
+             mirror=None) -> Registration:
+    """Registration from the joints with S1 > registration_min_s1 in the given faced (C, T)
+    frames (spec 3); the take's extrinsics when it has them. ``registration_frames='all'``:
+    the sensor graph (fusion.engine.graph: label hypotheses, depth bias, gates, loops);
+    'faced': the earlier pairwise chain. ``mirror``: the joint set's left/right counterpart
+    of each joint (without it no label hypothesis is tried)."""
+    P = positions
+    C = P.shape[0]
+    usable = usable_joints(S1, faced, params.registration_min_s1) & valid
+    ref = 0
+    warnings = []
+    info = None
+    bias = np.zeros(C)
+    graph = params.registration_frames == "all"
+    mirror = None if mirror is None else np.asarray(mirror, int)
+    if extrinsics is not None:
+        W = extrinsics.copy()
+        world = "the take's extrinsics"
+    elif graph:
+        g = _graph(P, usable, params, sensor_names, mirror)
+        W, ref, bias, warnings = g.world_from_camera, g.reference, g.bias_m, list(g.warnings)
+        world = f"{sensor_names[ref]}'s camera space"
+        info = dict(state=list(g.state), reason=list(g.reason),
+                    residual_mm=g.residual_mm.tolist(), inlier_frames=g.inlier_frames.tolist(),
+                    bias_m=g.bias_m.tolist(), parent=g.parent.tolist(),
+                    loops=[dict(a=sensor_names[a], b=sensor_names[b], rotation_deg=r,
+                                translation_mm=t, ok=bool(ok)) for a, b, r, t, ok in g.loops])
+    else:
+        counts = usable.sum(axis=(1, 2))
+        ref = 0 if counts[0] > 0 or not counts.any() else int(np.argmax(counts > 0))
+        if ref != 0:
+            warnings.append(f"{sensor_names[0]} has no joints usable for registration; the "
+                            f"world frame is {sensor_names[ref]}'s camera space")
+        W, _parent = chain(pairwise(P, usable, params.registration_min_joints,
+                                    params.registration_iterations), C, ref)
+        world = f"{sensor_names[ref]}'s camera space"
+    reach = np.isfinite(W).all(axis=(1, 2))
+    corrected = None
+    if bias.any():
+        from .pairwise import unbias
+        corrected = P.copy()
+        for c in np.flatnonzero(bias):
+            corrected[c] = unbias(P[c], float(bias[c]))
+        P = corrected
+    Wt = None
+    if params.registration == "frame" and extrinsics is None:
+        Wt = per_frame(P, usable, W, params.registration_min_joints, ref,
+                       params.registration_frame_max_rms_m,
+                       mirror=mirror if params.registration_label_swap else None,
+                       smooth_frames=params.registration_frame_smooth)
+    Wsafe = np.where(reach[:, None, None], W, np.eye(4))
+    if graph and extrinsics is None:
+        from . import graph as gr
+        res_mm = gr.pair_residuals(P, usable, Wsafe, mirror if params.registration_label_swap
+                                   else None, params.registration_min_joints)
+    else:
+        res_mm = residuals_mm(P, usable, Wsafe, params.registration_min_joints)
+    residuals = {f"{sensor_names[a]}->{sensor_names[b]}": v for (a, b), v in res_mm.items()
+                 if reach[a] and reach[b]}
+    state = (list(info["state"]) if info is not None else
+             ["reference" if c == ref and extrinsics is None else
+              "registered" if reach[c] else "unreachable" for c in range(C)])
+    return Registration(world_from_camera=W, world_from_camera_t=Wt, reach=reach,
+                        residuals_mm=residuals, world=world, reference=ref, state=state,
+                        time_offset_us=np.zeros(C, np.int64), warnings=warnings, info=info,
+                        positions=corrected)
+
+
+def _graph(P, usable, params, sensor_names, mirror):
+    """The sensor graph (fusion.engine.graph) with the parameters' gates."""
+    from . import graph as gr
+    gates = gr.GraphGates(
+        max_residual_mm=params.registration_max_residual_mm,
+        min_inlier_frames=params.registration_min_inlier_frames,
+        min_inlier_fraction=params.registration_min_inlier_fraction,
+        loop_max_deg=params.registration_loop_max_deg,
+        loop_max_mm=params.registration_loop_max_mm)
+    return gr.register_graph(P, usable, mirror, sensor_names, 0, gates=gates,
+                             allow_swap=params.registration_label_swap and mirror is not None,
+                             bias=params.registration_bias,
+                             bias_prior_m=params.registration_bias_prior_m,
+                             bias_ridge=params.registration_bias_ridge,
+                             min_joints=params.registration_min_joints)
+
+
+def disagreement(positions, usable, reg: Registration) -> float:
+    """Median distance (m) between registered sensors' usable joints of the same frames.
+    Only those joints are transformed, not the whole take."""
+    d = []
+    P = positions
+    C = P.shape[0]
+    reach, W = reg.reach, reg.world_from_camera
+    for a in range(C):
+        for b in range(a + 1, C):
+            if not (reach[a] and reach[b]):
+                continue
+            both = usable[a] & usable[b]
+            if both.any():
+                pa = P[a][both] @ W[a, :3, :3].T + W[a, :3, 3]
+                pb = P[b][both] @ W[b, :3, :3].T + W[b, :3, 3]
+                d.append(np.linalg.norm(pa - pb, axis=-1))
+    return float(np.median(np.concatenate(d))) if d else np.inf
