@@ -104,45 +104,12 @@ def register_graph(P, usable, mirror, names=None, reference: int = 0, *,
     names = list(names) if names is not None else [f"sensor{c + 1}" for c in range(C)]
     usable = np.asarray(usable, bool) & np.isfinite(P).all(-1)
     fixed = (np.full(C, np.nan) if fixed_bias is None else np.asarray(fixed_bias, float))
-    fb = lambda c: None if not np.isfinite(fixed[c]) else float(fixed[c])
     kw = dict(mirror=mirror, allow_swap=allow_swap, bias=bias, bias_prior_m=bias_prior_m,
               bias_ridge=bias_ridge, min_joints=min_joints, inlier_m=inlier_m)
-    pairs, links = {}, {}
-    for a in range(C):
-        for b in range(a + 1, C):
-            if not (usable[a].any() and usable[b].any()):
-                continue
-            f = PW.fit_pair(P[a], P[b], usable[a], usable[b], bias_a=fb(a), bias_b=fb(b), **kw)
-            if f is None:
-                continue
-            pairs[(a, b)] = f
-            links[(a, b)] = _link_ok(f, gates)
-
-    # one bias per sensor: the support-weighted mean of its accepted links' estimates, then
-    # every accepted link refitted with the biases fixed, so all links agree on them
+    pairs, links = _fit_links(P, usable, fixed, kw, gates)
     bias_m = np.where(np.isfinite(fixed), fixed, bias_prior_m if bias else 0.0)
     if bias:
-        for c in range(C):
-            if np.isfinite(fixed[c]):
-                continue
-            est, w = [], []
-            for (a, b), f in pairs.items():
-                if links[(a, b)] == "ok" and c in (a, b):
-                    est.append(f.bias_a if c == a else f.bias_b)
-                    w.append(f.support)
-            if w:
-                bias_m[c] = float(np.average(est, weights=w))
-        for (a, b), f in list(pairs.items()):
-            if links[(a, b)] != "ok":
-                continue
-            if abs(f.bias_a - bias_m[a]) < 0.002 and abs(f.bias_b - bias_m[b]) < 0.002:
-                continue                  # a refit would move it by well under a millimetre
-            g = PW.fit_pair(P[a], P[b], usable[a], usable[b], init=f, iterations=2, **dict(
-                kw, bias_a=float(bias_m[a]), bias_b=float(bias_m[b])))
-            if g is not None:
-                g.twin_ratio = f.twin_ratio
-                pairs[(a, b)] = g
-                links[(a, b)] = _link_ok(g, gates)
+        bias_m = _pool_biases(P, usable, fixed, bias_m, pairs, links, kw, gates)
 
     def link(a, b):
         """(a_from_b 4x4, fit) for an accepted link, either direction."""
@@ -154,86 +121,131 @@ def register_graph(P, usable, mirror, names=None, reference: int = 0, *,
     ok = {k for k, v in links.items() if v == "ok"}
     warnings = []
     _vote_triangles(ok, pairs, links, link, gates, names, warnings)
-    nbr = {c: [] for c in range(C)}
-    for a, b in ok:
-        nbr[a].append(b)
-        nbr[b].append(a)
     support = np.zeros(C)
     for a, b in ok:
         support[a] += pairs[(a, b)].support
         support[b] += pairs[(a, b)].support
     ref = int(reference)
-    if not nbr[ref] and support.any():
+    if not any(ref in k for k in ok) and support.any():
         ref = int(np.argmax(support))
         warnings.append(f"{names[reference]} cannot be registered with any other sensor; "
                         f"the world frame is {names[ref]}'s camera space")
-
-    refused_by_loop = {}
+    # a copy of another sensor's stream is never a second view, even where it links fine
+    # to a third sensor (it would then count twice in the fusion)
+    refused = {b: f"it carries the same stream as {names[a]}"
+               for (a, b), v in sorted(links.items()) if "same stream" in v and b != ref}
     while True:
-        W, parent, depth = _tree(C, ref, ok, pairs, link, refused_by_loop)
-        loops, bad = _check_loops(W, parent, depth, ok, pairs, link, gates, refused_by_loop)
+        W, parent, depth = _tree(C, ref, ok, pairs, link, refused)
+        loops, bad = _check_loops(W, parent, depth, ok, pairs, link, gates, refused)
         if bad is None:
             break
-        c, why = bad
-        refused_by_loop[c] = why
-
-    state, reason = [], []
-    residual = np.full(C, np.nan)
-    inl = np.zeros(C, int)
-    for c in range(C):
-        if c == ref:
-            state.append("reference")
-            reason.append("")
-            fits = [pairs[k] for k in ok if c in k]
-            if fits:
-                best = max(fits, key=lambda f: f.support)
-                residual[c], inl[c] = best.all_frames_mm, best.inlier_frames
-            continue
-        if np.isfinite(W[c]).all():
-            state.append("registered")
-            reason.append("")
-            _, f = link(parent[c], c)
-            residual[c], inl[c] = f.all_frames_mm, f.inlier_frames
-            continue
-        tried = [(k, links[k]) for k in links if c in k]
-        if c in refused_by_loop:
-            state.append("refused")
-            reason.append(refused_by_loop[c])
-        elif not tried:
-            state.append("unreachable")
-            reason.append("it never shares enough joints of a frame with another sensor")
-        else:
-            # the best link it has to a registered sensor says why it failed
-            reg = [(k, v) for k, v in tried if np.isfinite(W[k[0] if k[1] == c else k[1]]).all()]
-            if not reg:
-                state.append("unreachable")
-                reason.append("no link to a registered sensor passed the gates: "
-                              + "; ".join(f"with {names[k[0] if k[1] == c else k[1]]}: {v}"
-                                          for k, v in tried))
-            else:
-                k, v = max(reg, key=lambda kv: pairs[kv[0]].inlier_frames)
-                o = k[0] if k[1] == c else k[1]
-                state.append("refused")
-                reason.append(f"with {names[o]}: {v}")
-                residual[c], inl[c] = pairs[k].all_frames_mm, pairs[k].inlier_frames
-    for a, b in sorted(k for k, v in links.items() if "same stream" in v):
-        warnings.append(f"{names[a]} and {names[b]} carry the same stream (identical "
-                        "skeletons, a copying mistake): they count as one sensor")
-        for c, o in ((a, b), (b, a)):
-            if state[c] in ("refused", "unreachable"):
-                reason[c] += f"; it carries the same stream as {names[o]}"
+        refused[bad[0]] = bad[1]
+    state, reason, residual, inl = _states(C, ref, W, parent, ok, pairs, links, link, refused,
+                                           names)
     bias_out = np.where([s in ("reference", "registered") for s in state], bias_m, 0.0)
-    for c in range(C):
-        if state[c] == "refused":
-            warnings.append(f"{names[c]}: refused, not used in the fusion ({reason[c]}). Try: "
-                            "check that its stream shows the same actor at the same time "
-                            "(time offset, body), or register it with the take's extrinsics")
-        elif state[c] == "unreachable":
-            warnings.append(f"{names[c]}: cannot be registered ({reason[c]}): its data is "
-                            "unused")
+    warnings += _warnings(state, reason, links, names)
     return GraphResult(world_from_camera=W, bias_m=bias_out, state=state, reason=reason,
                        residual_mm=residual, inlier_frames=inl, parent=parent, reference=ref,
                        pairs=pairs, links=links, loops=loops, warnings=warnings)
+
+
+def _fit_links(P, usable, fixed, kw, gates):
+    """Every pair with data fitted and gated: ({(a, b): PairFit}, {(a, b): "ok" | why})."""
+    C = P.shape[0]
+    fb = lambda c: None if not np.isfinite(fixed[c]) else float(fixed[c])
+    pairs, links = {}, {}
+    for a in range(C):
+        for b in range(a + 1, C):
+            if not (usable[a].any() and usable[b].any()):
+                continue
+            f = PW.fit_pair(P[a], P[b], usable[a], usable[b], bias_a=fb(a), bias_b=fb(b), **kw)
+            if f is not None:
+                pairs[(a, b)] = f
+                links[(a, b)] = _link_ok(f, gates)
+    return pairs, links
+
+
+def _pool_biases(P, usable, fixed, bias_m, pairs, links, kw, gates):
+    """One bias per sensor: the support-weighted mean of its accepted links' estimates;
+    then every accepted link is refitted with the biases fixed, so all links agree on them
+    (pairs and links are updated in place). Returns the biases (C,)."""
+    bias_m = bias_m.copy()
+    for c in range(len(bias_m)):
+        if np.isfinite(fixed[c]):
+            continue
+        est, w = [], []
+        for (a, b), f in pairs.items():
+            if links[(a, b)] == "ok" and c in (a, b):
+                est.append(f.bias_a if c == a else f.bias_b)
+                w.append(f.support)
+        if w:
+            bias_m[c] = float(np.average(est, weights=w))
+    for (a, b), f in list(pairs.items()):
+        if links[(a, b)] != "ok":
+            continue
+        if abs(f.bias_a - bias_m[a]) < 0.002 and abs(f.bias_b - bias_m[b]) < 0.002:
+            continue                      # a refit would move it by well under a millimetre
+        g = PW.fit_pair(P[a], P[b], usable[a], usable[b], init=f, iterations=2, **dict(
+            kw, bias_a=float(bias_m[a]), bias_b=float(bias_m[b])))
+        if g is not None:
+            g.twin_ratio = f.twin_ratio
+            pairs[(a, b)] = g
+            links[(a, b)] = _link_ok(g, gates)
+    return bias_m
+
+
+def _states(C, ref, W, parent, ok, pairs, links, link, refused, names):
+    """Per sensor: state, reason, residual (mm) and inlier frames of the link that placed it
+    (for a refused sensor: of its best link to a registered one)."""
+    state, reason = [], []
+    residual = np.full(C, np.nan)
+    inl = np.zeros(C, int)
+    other = lambda k, c: k[0] if k[1] == c else k[1]
+    for c in range(C):
+        fit = None
+        if c == ref:
+            st, why = "reference", ""
+            fits = [pairs[k] for k in ok if c in k]
+            fit = max(fits, key=lambda f: f.support) if fits else None
+        elif np.isfinite(W[c]).all():
+            st, why = "registered", ""
+            fit = link(parent[c], c)[1]
+        elif c in refused:
+            st, why = "refused", refused[c]
+        else:
+            tried = [(k, links[k]) for k in links if c in k]
+            reg = [(k, v) for k, v in tried if np.isfinite(W[other(k, c)]).all()]
+            if not tried:
+                st, why = "unreachable", "it never shares enough joints of a frame with another sensor"
+            elif not reg:
+                st = "unreachable"
+                why = ("no link to a registered sensor passed the gates: "
+                       + "; ".join(f"with {names[other(k, c)]}: {v}" for k, v in tried))
+            else:
+                # the best link it has to a registered sensor says why it failed
+                k, v = max(reg, key=lambda kv: pairs[kv[0]].inlier_frames)
+                st, why = "refused", f"with {names[other(k, c)]}: {v}"
+                fit = pairs[k]
+        state.append(st)
+        reason.append(why)
+        if fit is not None:
+            residual[c], inl[c] = fit.all_frames_mm, fit.inlier_frames
+    return state, reason, residual, inl
+
+
+def _warnings(state, reason, links, names):
+    out = []
+    for a, b in sorted(k for k, v in links.items() if "same stream" in v):
+        out.append(f"{names[a]} and {names[b]} carry the same stream (a copying mistake): "
+                   f"{names[b]} is not used as a second view")
+    for c, st in enumerate(state):
+        if st == "refused":
+            out.append(f"{names[c]}: refused, not used in the fusion ({reason[c]}). Try: "
+                       "check that its stream shows the same actor at the same time (time "
+                       "offset, body), or register it with the take's extrinsics")
+        elif st == "unreachable":
+            out.append(f"{names[c]}: cannot be registered ({reason[c]}): its data is unused")
+    return out
 
 
 def _vote_triangles(ok, pairs, links, link, gates, names, warnings):

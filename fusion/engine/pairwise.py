@@ -184,7 +184,7 @@ def _solve_bias(R, Pa, Pb, ua, ub, prior, ridge, fix_a, fix_b):
     return t, float(np.clip(ba, -0.15, 0.15)), float(np.clip(bb, -0.15, 0.15))
 
 
-def _fit_rt_bias(Pa, Pb, bias, prior, ridge, fix_a, fix_b, ba, bb, rounds=3):
+def _fit_rt_bias(Pa, Pb, *, bias, prior, ridge, fix_a, fix_b, ba, bb, rounds=3):
     """Alternate Kabsch on bias-corrected points and the linear (t, biases) step."""
     with np.errstate(invalid="ignore", divide="ignore"):
         ua = Pa / np.linalg.norm(Pa, axis=-1, keepdims=True)
@@ -201,25 +201,24 @@ def _fit_rt_bias(Pa, Pb, bias, prior, ridge, fix_a, fix_b, ba, bb, rounds=3):
     return R, t, ba, bb
 
 
-def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
-             bias: bool = True, bias_prior_m: float = 0.0, bias_ridge: float = 1.0,
-             bias_a: "float | None" = None, bias_b: "float | None" = None,
-             min_joints: int = 6, inlier_m: float = INLIER_M, max_candidates: int = 60,
-             max_score_frames: int = 300, iterations: int = 4, init=None) -> "PairFit | None":
-    """Rigid fit (+ depth biases) of sensor b onto sensor a from corresponding frames.
+@dataclass
+class _Pair:
+    """The two sensors' frames under both label hypotheses (NaN set to 0 where masked)."""
+    Pa0: np.ndarray       # (T, J, 3)
+    Pb_h: np.ndarray      # (H, T, J, 3) b as reported (, b swapped)
+    M_h: np.ndarray       # (H, T, J) joints usable in both under each hypothesis
+    cnt: np.ndarray       # (H, T) their counts
+    frames: np.ndarray    # frames with >= min_joints under some hypothesis
+    min_joints: int
+    inlier_m: float
 
-    Pa, Pb: (T, J, 3) camera-space joints of the same output frames, NaN where missing.
-    va, vb: (T, J) bool, joints allowed in the fit (default: the finite ones). mirror (J,):
-    the joint set's left/right counterpart of every joint (needed when allow_swap).
-    bias_a / bias_b: a number fixes that sensor's bias (None: estimated when ``bias``).
-    bias_ridge: the pull towards bias_prior_m, in units of squared metres per squared metre
-    of bias (about noise^2 / prior_sigma^2 summed over one correspondence's worth of data).
-    init: a previous PairFit (or (R, t)) to refine instead of searching proposals (fast, for
-    time-offset searches). Returns a PairFit, or None when fewer than 3 frames overlap.
-    """
+    def corrected(self, ba, bb):
+        return unbias(self.Pa0, ba), unbias(self.Pb_h, bb)
+
+
+def _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m) -> "_Pair | None":
     Pa = np.asarray(Pa, np.float64)
     Pb = np.asarray(Pb, np.float64)
-    T, J = Pa.shape[:2]
     fa = np.isfinite(Pa).all(-1)
     fb = np.isfinite(Pb).all(-1)
     va = fa if va is None else (np.asarray(va, bool) & fa)
@@ -231,141 +230,167 @@ def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
     Pa0 = np.where(va[..., None], Pa, 0.0)
     Pb0 = np.where(vb[..., None], Pb, 0.0)
     Pb_h, M_h = _hypotheses(Pa0, Pb0, va, vb, mirror, allow_swap)
-    H = Pb_h.shape[0]
-    cnt = M_h.sum(-1)                                   # (H, T)
-    usable = cnt.max(0) >= min_joints
-    frames = np.flatnonzero(usable)
+    cnt = M_h.sum(-1)
+    frames = np.flatnonzero(cnt.max(0) >= min_joints)
     if frames.size < 3:
+        return None
+    return _Pair(Pa0, Pb_h, M_h, cnt, frames, min_joints, inlier_m)
+
+
+def _spread(frames, n):
+    return frames if frames.size <= n else frames[np.linspace(0, frames.size - 1, n).astype(int)]
+
+
+def _propose(d: _Pair, Pa_c, Pb_hc, max_candidates, max_score_frames):
+    """The best of every sampled frame's fit under either hypothesis: (R, t, twin ratio) or
+    None. Every proposal is scored on the sampled frames, the better hypothesis per frame,
+    by a truncated cost (the mean of min(frame mean, inlier_m)), so the frames a proposal
+    explains count by how well, and the others by a fixed penalty."""
+    sel = _spread(d.frames, max_candidates)
+    sc = _spread(d.frames, max_score_frames)
+    props = []
+    for h in range(d.Pb_h.shape[0]):
+        f = sel[d.cnt[h, sel] >= d.min_joints]
+        if f.size:
+            R, t, ok = _kabsch_batch(Pb_hc[h, f], Pa_c[f], d.M_h[h, f])
+            props += [(R[i], t[i]) for i in np.flatnonzero(ok)]
+    if not props:
+        return None
+    Rs = np.stack([p[0] for p in props])
+    ts = np.stack([p[1] for p in props])
+    cost = np.zeros(len(props))
+    A = Pa_c[sc]
+    ok_sc = d.cnt[:, sc] >= d.min_joints                                   # (H, F)
+    X = Pb_hc[:, sc]
+    shp = X.shape
+    X = X.reshape(-1, 3)
+    for k0 in range(0, len(props), 16):
+        Rk, tk = Rs[k0:k0 + 16], ts[k0:k0 + 16]
+        # matmul, not einsum: the batched product is several times faster
+        Y = (X @ np.swapaxes(Rk, 1, 2)).reshape((len(Rk),) + shp)
+        Y += tk[:, None, None, None]
+        Y -= A[None, None]
+        dist = np.sqrt(np.einsum("...i,...i->...", Y, Y))
+        # per frame the mean of truncated joint distances, not the median: the twin differs
+        # from the truth on the few joints off the body's coronal plane (feet, hands, head),
+        # which a median would ignore
+        dist = np.where(d.M_h[None, :, sc], np.minimum(dist, d.inlier_m), 0.0)
+        fm = dist.sum(-1) / np.maximum(d.cnt[None, :, sc], 1)             # (k, H, F)
+        fm = np.where(ok_sc[None], fm, np.inf)
+        cost[k0:k0 + 16] = np.minimum(fm.min(1), d.inlier_m).mean(-1)
+    order = np.argsort(cost, kind="stable")
+    best = order[0]
+    R, t = Rs[best], ts[best]
+    # the best proposal clearly elsewhere (> 10 degrees or 0.25 m away): usually the mirrored
+    # twin (the true pose turned 180 degrees about the actor's vertical axis, which fits a
+    # mostly flat skeleton nearly as well). Its cost over ours says how clearly the label
+    # hypotheses were decided.
+    twin = float("inf")
+    for k in order[1:]:
+        dR = np.degrees(np.arccos(np.clip((np.trace(Rs[k] @ R.T) - 1) / 2, -1, 1)))
+        if dR > 10 or np.linalg.norm(ts[k] - t) > 0.25:
+            twin = float(cost[k] / max(cost[best], 1e-9))
+            break
+    return R, t, twin
+
+
+def _best_hypothesis(d: _Pair, R, t, Pa_c, Pb_hc):
+    """Per overlapping frame: the better hypothesis h, its median joint distance m and the
+    joint distances dj (F, J) under it."""
+    med, dist = _frame_medians(R, t, Pa_c[d.frames], Pb_hc[:, d.frames], d.M_h[:, d.frames])
+    h = np.argmin(med, 0)
+    idx = np.arange(d.frames.size)
+    return h, med[h, idx], dist[h, idx]
+
+
+def _refine(d: _Pair, R, t, ba, bb, iterations, fit_kw):
+    """Refit on the agreeing frames, each with its own hypothesis, joints trimmed; the
+    agreement threshold tightens towards the data's own spread. Returns (R, t, ba, bb,
+    (src, dst) of the last refit or None)."""
+    thr = d.inlier_m
+    used = None
+    for _ in range(iterations):
+        Pa_c, Pb_hc = d.corrected(ba, bb)
+        h, m, dj = _best_hypothesis(d, R, t, Pa_c, Pb_hc)
+        good = (m < thr) & (d.cnt[h, d.frames] >= d.min_joints)
+        if good.sum() < 3:
+            break
+        fsel, hsel = d.frames[good], h[good]
+        Mj = d.M_h[hsel, fsel]
+        dd = dj[good]
+        # joint-level trimming inside agreeing frames (glitches, inferred joints)
+        v = dd[Mj]
+        medj = np.median(v)
+        Mj = Mj & (dd <= max(medj + 3.0 * 1.4826 * np.median(np.abs(v - medj)), 0.01))
+        src, dst = d.Pb_h[hsel, fsel][Mj], d.Pa0[fsel][Mj]
+        if src.shape[0] < 3:
+            break
+        out = _fit_rt_bias(dst, src, ba=ba, bb=bb, **fit_kw)
+        if out is None:
+            break
+        R, t, ba, bb = out
+        used = (src, dst)
+        thr = min(d.inlier_m, max(0.04, 3.0 * float(np.median(m[good]))))
+    return R, t, ba, bb, used
+
+
+def _finish(d: _Pair, R, t, ba, bb, used, twin, T) -> PairFit:
+    """The figures of a fit: agreement at the loose threshold (the frames that support it),
+    per-frame hypotheses, residuals."""
+    Pa_c, Pb_hc = d.corrected(ba, bb)
+    h, m, dj = _best_hypothesis(d, R, t, Pa_c, Pb_hc)
+    good = (m < d.inlier_m) & (d.cnt[h, d.frames] >= d.min_joints)
+    inl = np.zeros(T, bool)
+    inl[d.frames[good]] = True
+    hyp = np.full(T, -1, np.int8)
+    hyp[d.frames[good]] = h[good]
+    resid = float(np.nanmedian(dj[good])) * 1000.0 if good.any() else np.inf
+    # no frame agreed even with the best proposal: its (poor) figures still say how far
+    # apart the sensors are
+    src, dst = used if used is not None else (np.zeros((0, 3)), np.zeros((0, 3)))
+    r = np.linalg.norm(unbias(src, bb) @ R.T + t - unbias(dst, ba), axis=-1)
+    return PairFit(R=R, t=t, bias_a=float(ba), bias_b=float(bb), residual_mm=resid,
+                   rms_mm=float(np.sqrt(np.mean(r ** 2)) * 1000.0) if r.size else np.inf,
+                   inlier_frames=int(good.sum()), frames=int(d.frames.size),
+                   support=int(src.shape[0]), swapped=hyp, inliers=inl, twin_ratio=twin,
+                   all_frames_mm=float(np.median(np.minimum(m, 10.0))) * 1000.0)
+
+
+def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
+             bias: bool = True, bias_prior_m: float = 0.0, bias_ridge: float = 1.0,
+             bias_a: "float | None" = None, bias_b: "float | None" = None,
+             min_joints: int = 6, inlier_m: float = INLIER_M, max_candidates: int = 60,
+             max_score_frames: int = 300, iterations: int = 4, init=None) -> "PairFit | None":
+    """Rigid fit (+ depth biases) of sensor b onto sensor a from corresponding frames.
+
+    Pa, Pb: (T, J, 3) camera-space joints of the same output frames, NaN where missing.
+    va, vb: (T, J) bool, joints allowed in the fit (default: the finite ones). mirror (J,):
+    the joint set's left/right counterpart of every joint (needed when allow_swap).
+    bias_a / bias_b: a number fixes that sensor's bias (None: estimated when ``bias``).
+    bias_ridge: the pull towards bias_prior_m per correspondence (docs/method.md, 3).
+    init: a previous PairFit (or (R, t)) to refine instead of searching proposals (fast, for
+    time-offset searches). Returns a PairFit, or None when fewer than 3 frames overlap.
+    """
+    d = _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m)
+    if d is None:
         return None
     ba = float(bias_prior_m if bias_a is None else bias_a) if bias else 0.0
     bb = float(bias_prior_m if bias_b is None else bias_b) if bias else 0.0
-    Pa_c = unbias(Pa0, ba)
-    Pb_hc = unbias(Pb_h, bb)
-
-    # -- proposals: every sampled frame, both hypotheses -------------------------------
     twin = float("inf")
     if init is None:
-        sel = frames
-        if sel.size > max_candidates:
-            sel = sel[np.linspace(0, sel.size - 1, max_candidates).astype(int)]
-        sc = frames
-        if sc.size > max_score_frames:
-            sc = sc[np.linspace(0, sc.size - 1, max_score_frames).astype(int)]
-        props = []
-        for h in range(H):
-            ok_f = cnt[h, sel] >= min_joints
-            if not ok_f.any():
-                continue
-            f = sel[ok_f]
-            R, t, ok = _kabsch_batch(Pb_hc[h, f], Pa_c[f], M_h[h, f])
-            props += [(R[i], t[i]) for i in np.flatnonzero(ok)]
-        if not props:
+        prop = _propose(d, *d.corrected(ba, bb), max_candidates, max_score_frames)
+        if prop is None:
             return None
-        Rs = np.stack([p[0] for p in props])
-        ts = np.stack([p[1] for p in props])
-        # every proposal against every scored frame, the better hypothesis per frame: a
-        # truncated cost (mean of min(frame median, inlier_m)), so the frames a proposal
-        # explains count by how well, and the others by a fixed penalty
-        cost = np.zeros(len(props))
-        A = Pa_c[sc]
-        ok_sc = cnt[:, sc] >= min_joints                                   # (H, F)
-        X = Pb_hc[:, sc]
-        shp = X.shape
-        X = X.reshape(-1, 3)
-        for k0 in range(0, len(props), 16):
-            Rk, tk = Rs[k0:k0 + 16], ts[k0:k0 + 16]
-            # matmul, not einsum: the batched product is several times faster
-            Y = (X @ np.swapaxes(Rk, 1, 2)).reshape((len(Rk),) + shp)
-            Y += tk[:, None, None, None]
-            Y -= A[None, None]
-            d = np.sqrt(np.einsum("...i,...i->...", Y, Y))
-            # per frame the mean of truncated joint distances, not the median: the twin
-            # differs from the truth on the few joints off the body's coronal plane (feet,
-            # hands, head), which a median would ignore
-            d = np.where(M_h[None, :, sc], np.minimum(d, inlier_m), 0.0)
-            fm = d.sum(-1) / np.maximum(cnt[None, :, sc], 1)               # (k, H, F)
-            fm = np.where(ok_sc[None], fm, np.inf)
-            cost[k0:k0 + 16] = np.minimum(fm.min(1), inlier_m).mean(-1)
-        order = np.argsort(cost, kind="stable")
-        best = order[0]
-        R, t = Rs[best], ts[best]
-        # the best proposal clearly elsewhere (> 10 degrees or 0.25 m away): usually the
-        # mirrored twin (the true pose turned 180 degrees about the actor's vertical axis,
-        # which fits a mostly flat skeleton nearly as well). Its cost over ours says how
-        # clearly the label hypotheses were decided.
-        for k in order[1:]:
-            dR = np.degrees(np.arccos(np.clip((np.trace(Rs[k] @ R.T) - 1) / 2, -1, 1)))
-            if dR > 10 or np.linalg.norm(ts[k] - t) > 0.25:
-                twin = float(cost[k] / max(cost[best], 1e-9))
-                break
+        R, t, twin = prop
     else:
         R, t = (init.R, init.t) if isinstance(init, PairFit) else init
         if isinstance(init, PairFit) and bias:
             ba = init.bias_a if bias_a is None else bias_a
             bb = init.bias_b if bias_b is None else bias_b
-            Pa_c, Pb_hc = unbias(Pa0, ba), unbias(Pb_h, bb)
-
-    # -- refinement on the agreeing frames, each with its own hypothesis --------------
-    thr = inlier_m
-    inl = np.zeros(T, bool)
-    hyp = np.full(T, -1, np.int8)
-    fit_sets = None
-    for it in range(iterations):
-        med, d = _frame_medians(R, t, Pa_c[frames], Pb_hc[:, frames], M_h[:, frames])
-        h = np.argmin(med, 0)
-        m = med[h, np.arange(frames.size)]
-        good = (m < thr) & (cnt[h, frames] >= min_joints)
-        if good.sum() < 3:
-            break
-        dj = d[h, np.arange(frames.size)]                # (F, J)
-        fsel = frames[good]
-        hsel = h[good]
-        Mj = M_h[hsel, fsel]
-        dd = dj[good]
-        # joint-level trimming inside agreeing frames (glitches, inferred joints)
-        v = dd[Mj]
-        medj = np.median(v)
-        mad = np.median(np.abs(v - medj))
-        Mj = Mj & (dd <= max(medj + 3.0 * 1.4826 * mad, 0.01))
-        src = Pb_h[hsel, fsel][Mj]
-        dst = Pa0[fsel][Mj]
-        if src.shape[0] < 3:
-            break
-        out = _fit_rt_bias(dst, src, bias, bias_prior_m, bias_ridge, bias_a, bias_b, ba, bb)
-        if out is None:
-            break
-        R, t, ba, bb = out
-        Pa_c, Pb_hc = unbias(Pa0, ba), unbias(Pb_h, bb)
-        inl[:] = False
-        inl[fsel] = True
-        hyp[:] = -1
-        hyp[fsel] = hsel
-        fit_sets = (src, dst, Mj)
-        # tighten towards the data's own spread, never above inlier_m
-        thr = min(inlier_m, max(0.04, 3.0 * float(np.median(m[good]))))
-    if fit_sets is None:
-        # no frame agrees even with the best proposal: hand back that proposal with its
-        # (poor) figures, so the caller can say how far apart the sensors are
-        fit_sets = (np.zeros((0, 3)), np.zeros((0, 3)), None)
-    # final agreement at the loose threshold: the frames that support this transform (the
-    # tightened set above is only what the last refit used)
-    med, d = _frame_medians(R, t, Pa_c[frames], Pb_hc[:, frames], M_h[:, frames])
-    h = np.argmin(med, 0)
-    m = med[h, np.arange(frames.size)]
-    good = (m < inlier_m) & (cnt[h, frames] >= min_joints)
-    inl[:] = False
-    inl[frames[good]] = True
-    hyp[:] = -1
-    hyp[frames[good]] = h[good]
-    dj = d[h[good], np.flatnonzero(good)]
-    resid = float(np.nanmedian(dj)) * 1000.0 if good.any() else np.inf
-    src, dst, Mj = fit_sets
-    r = np.linalg.norm(unbias(src, bb) @ R.T + t - unbias(dst, ba), axis=-1)
-    return PairFit(R=R, t=t, bias_a=float(ba), bias_b=float(bb), residual_mm=resid,
-                   rms_mm=float(np.sqrt(np.mean(r ** 2)) * 1000.0) if r.size else np.inf,
-                   inlier_frames=int(good.sum()), frames=int(frames.size),
-                   support=int(src.shape[0]), swapped=hyp, inliers=inl, twin_ratio=twin,
-                   all_frames_mm=float(np.median(np.minimum(m, 10.0))) * 1000.0)
+    fit_kw = dict(bias=bias, prior=bias_prior_m, ridge=bias_ridge, fix_a=bias_a,
+                  fix_b=bias_b)
+    R, t, ba, bb, used = _refine(d, R, t, ba, bb, iterations, fit_kw)
+    return _finish(d, R, t, ba, bb, used, twin, d.Pa0.shape[0])
 
 
 def evaluate_pair(fit, Pa, Pb, va=None, vb=None, mirror=None, *, min_joints: int = 6,
