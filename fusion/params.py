@@ -232,7 +232,8 @@ SPEC: tuple = (
           group="Registration", cli="--no-bias"),
     Param("registration_bias_prior_m", 0.02, "Bias Prior", "The depth bias assumed where the "
           "data cannot tell (an actor in place: the common part of all sensors' biases)",
-          group="Registration", unit="m", min=-0.1, max=0.1, precision=4),
+          group="Registration", unit="m", min=-0.25, max=0.25, soft_min=-0.05,
+          soft_max=0.1, precision=4),
     Param("registration_bias_ridge", 0.1, "Bias Ridge", "Pull of each bias towards the prior, "
           "per correspondence (0: the data alone)", group="Registration", min=0.0,
           soft_max=1.0, precision=4),

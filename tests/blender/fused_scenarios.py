@@ -493,10 +493,10 @@ def fused_panel_draws(ctx):
                 assert len(rows) == len(ob["sf_sensors"]), rows
                 assert all("(" in r and ("candidate" in r or "not used" in r) for r in rows)
             if cls.bl_idname == "SKELETON_FUSION_PT_registration":
-                # each sensor's registration state, the reference first
+                # each sensor's registration state (this take has extrinsics: every sensor
+                # is placed by them, none is the reference of a fit)
                 rows = [x for x in log if x.startswith("label:cam") and ": " in x]
                 assert len(rows) == len(ob["sf_sensors"]), rows
-                assert rows[0].endswith("reference"), rows
                 assert all(r.split(": ")[1] in ("reference", "registered", "refused",
                                                 "unreachable") for r in rows), rows
     props = ctx.mod("ui.props")
