@@ -148,9 +148,9 @@ def test_time_shifted_sensor_is_refused_and_named():
     assert g.state[:2] == ["reference", "registered"]
     assert g.state[2] == "refused"
     assert not np.isfinite(g.world_from_camera[2]).any()
+    assert "disagree" in g.reason[2]
     w = [w for w in g.warnings if w.startswith("c:")]
-    assert w and "refused" in w[0] and "Try" in w[0] and "disagree" in w[0] + g.reason[2] \
-        or "agree" in g.reason[2]
+    assert len(w) == 1 and "refused" in w[0] and "disagree" in w[0] and "Try" in w[0]
 
 
 def test_sensor_without_overlap_is_unreachable():
