@@ -209,3 +209,23 @@ def test_evaluate_pair_finds_the_time_offset():
     scores = {s: PW.evaluate_pair(f, P[0][10:-10], np.roll(P[1], s, axis=0)[10:-10],
                                   mirror=MIRROR)["score"] for s in range(-5, 6)}
     assert min(scores, key=scores.get) == 0
+
+
+def test_per_frame_mode_uses_back_views_and_stays_near_the_take_pose():
+    # the paper's per-frame registration, made robust: a front/back pair has one mirrored
+    # skeleton in every frame; with the swapped hypothesis every frame gives a pose, and the
+    # running median of the corrections keeps the poses near the take-level one
+    from fusion.engine import registration as G
+    P, G_true, _ = _take(2, T=120, bias=(0.0,), seed=9)
+    ok = np.isfinite(P).all(-1)
+    W = np.stack([np.eye(4), np.linalg.inv(G_true[0]) @ G_true[1]])
+
+    def spread(Wt):
+        dev = np.linalg.norm(Wt[1, :, :3, 3] - W[1, :3, 3], axis=-1)
+        ang = G.rotation_angle_deg(np.einsum("tba,bd->tad", Wt[1, :, :3, :3], W[1, :3, :3]))
+        return (dev > 1e-9).sum(), np.percentile(dev, 95), ang.max()
+
+    n_raw, p95_raw, _ = spread(G.per_frame(P, ok, W, 6, 0, 0.03, mirror=MIRROR))
+    n, p95, ang = spread(G.per_frame(P, ok, W, 6, 0, 0.03, mirror=MIRROR, smooth_frames=15))
+    assert n_raw == n == 120
+    assert p95 < 0.5 * p95_raw and p95 < 0.03 and ang < 1.5
