@@ -233,6 +233,23 @@ def _states(C, ref, W, parent, ok, pairs, links, link, refused, names):
     return state, reason, residual, inl
 
 
+def _hint(reason: str, name: str) -> str:
+    """What to try for a refused sensor, by why it was refused."""
+    if "same stream" in reason:
+        return "remove the copy from the take (or give the camera its own recording)"
+    if "twin" in reason:
+        return ("a take where the actor turns or walks about (then the left/right labels "
+                "can be told apart), or the take's extrinsics")
+    if "disagree" in reason or "agree" in reason:
+        return (f"check that {name}'s stream shows the same actor at the same time (its "
+                f"time offset: --time-offset {name}=SECONDS; the tracked body), or register "
+                "it with the take's extrinsics")
+    if "chains" in reason or "loop" in reason:
+        return ("fuse without the sensors of that loop one at a time (--sensors) to find "
+                "the odd one, or give the take's extrinsics")
+    return "register it with the take's extrinsics"
+
+
 def _warnings(state, reason, links, names):
     out = []
     for a, b in sorted(k for k, v in links.items() if "same stream" in v):
@@ -241,8 +258,7 @@ def _warnings(state, reason, links, names):
     for c, st in enumerate(state):
         if st == "refused":
             out.append(f"{names[c]}: refused, not used in the fusion ({reason[c]}). Try: "
-                       "check that its stream shows the same actor at the same time (time "
-                       "offset, body), or register it with the take's extrinsics")
+                       f"{_hint(reason[c], names[c])}")
         elif st == "unreachable":
             out.append(f"{names[c]}: cannot be registered ({reason[c]}): its data is unused")
     return out
