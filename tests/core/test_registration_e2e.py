@@ -138,7 +138,7 @@ def test_fuse_strict_exits_3_when_a_sensor_is_refused(tmp_path):
              turn_deg=300.0, in_place=True)
     env = dict(os.environ, PYTHONPATH=ROOT)
     base = [sys.executable, "-m", "fusion", "fuse", str(d), "-o", str(tmp_path / "f.csv"),
-            "--quiet", "--report", str(tmp_path / "r.json")]
+            "--quiet", "--force", "--report", str(tmp_path / "r.json")]
     ok = subprocess.run(base + ["--strict"], cwd=ROOT, env=env, capture_output=True, text=True)
     assert ok.returncode == 0, ok.stderr
     # gates no real pair can pass: the sensors are refused, the fused file is still
