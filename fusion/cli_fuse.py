@@ -9,6 +9,9 @@ import time
 from .errors import TakeError
 from .params import FusionParams, PRESETS, SPEC
 
+# exit status of --strict when a sensor was refused or could not be registered
+EXIT_REFUSED = 3
+
 
 def _add_param_flag(p, spec):
     """One flag per parameter of the spec; every default None, so only given flags count."""
@@ -33,6 +36,9 @@ def add_arguments(p):
                    help="start from a named parameter preset")
     for spec in SPEC:
         _add_param_flag(p, spec)
+    p.add_argument("--strict", action="store_true",
+                   help=f"exit {EXIT_REFUSED} when a sensor is refused or cannot be registered "
+                   "(the fused file is still written)")
     p.add_argument("--sensors", default=None, help="comma-separated camera names to use")
     p.add_argument("--report", default=None, help="write the provenance/registration JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -124,4 +130,12 @@ def run(args) -> int:
     print(f"fused {n} frames x {len(result.joint_set)} joints from "
           f"{len(result.sensor_names)} sensors ({params.method}); coverage {100 * cov:.1f} % "
           f"-> {args.output}", file=sys.stderr)
+    info = getattr(result, "registration_info", None) or {}
+    bad = [n for n, st in zip(result.sensor_names, info.get("state") or [])
+           if st in ("refused", "unreachable")]
+    if bad:
+        print(f"registration: not used: {', '.join(bad)} (see the warnings above)",
+              file=sys.stderr)
+        if getattr(args, "strict", False):
+            return EXIT_REFUSED
     return 0
