@@ -42,7 +42,8 @@ class FusionResult:
     faced: np.ndarray              # (C, T) bool: sensor is a candidate (faced) in frame t
     face_reason: np.ndarray        # (C, T) int8 code, see fusion.engine.faces.REASONS
     world_from_camera: np.ndarray  # (C, 4, 4) camera-to-world used for every frame
-    residuals_mm: dict             # "a->b" -> RMS residual of the registration, mm
+    residuals_mm: dict             # "a->b" -> median disagreement of the pair after
+                                   # registration, mm (docs/method.md)
     params: FusionParams
     warnings: list = field(default_factory=list)
     evidence: Optional[Any] = field(default=None, repr=False)  # cache for refuse()
@@ -54,6 +55,9 @@ class FusionResult:
     # (C, T) bool: the sensor's skeleton was used with left/right swapped back in that frame
     unmirrored: Optional[np.ndarray] = field(default=None, repr=False)
     world: str = ""                # what the world frame is ("cam1's camera space", ...)
+    # per sensor: registration state (reference | registered | refused | unreachable), why,
+    # residual_mm and inlier_frames of the link that placed it, depth bias_m (lists of C)
+    registration_info: Optional[dict] = field(default=None, repr=False)
     # The robust method: per joint-and-frame quality figures (fusion.cleanup.quality), their
     # take-level summary, and the detected foot contacts (T, 2)
     quality: Optional[dict] = field(default=None, repr=False)

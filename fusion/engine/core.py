@@ -3,11 +3,12 @@
 The spec leaves the circularity between faces, registration and normals open; the order is
 1. scores R, O, D and S1 (no geometry needed)                      scores.measure -> Scores
 2. faces found and gap-filled (no geometry needed)          gating.face_gating -> Gating
-3. registration from the frames near a face, joints with S1 > 2  registration.register
+3. registration from every tracked frame (or, 'faced', those near a face), joints with
+   S1 > 2                                                        registration.register
 4. world positions, unified normals, fronts, views         geometry.geometry -> Geometry
 5. the actor's front, continuity and fallback                   gating.follow_front
-   (then a second registration from the frames faced by face, gap filling or continuity,
-   kept where it is at least as good: ``_register``)
+   ('faced' only: then a second registration from the frames faced by face, gap filling
+   or continuity, kept where it is at least as good: ``_register``)
 6. the mirror check                                     gating.check_mirrors -> Mirroring
 7. F and S = S1 + F                                                  scores.final_terms
 8. the fusion method (selection, or the average)           select.FUSION_METHODS -> Fused
@@ -138,7 +139,9 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
         fused = sel.FUSION_METHODS[params.method](terms, geo, mirror.faced, ev.states, force,
                                                   exclude, params)
     warnings = (list(ev.warnings) + score_warnings + gating.warnings
-                + reg.warnings + _unreachable_warnings(reg, names) + mirror.warnings
+                + reg.warnings
+                + (_unreachable_warnings(reg, names) if reg.info is None else [])
+                + mirror.warnings
                 + swap_warnings + gt.face_coverage_warnings(gating, geo, ev.has_color, params)
                 + (rob.warnings if rob is not None else []))
     res = FusionResult(
@@ -147,7 +150,7 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
         faced=mirror.faced, face_reason=gating.reasons, world_from_camera=reg.world_from_camera,
         residuals_mm=reg.residuals_mm, params=params, warnings=warnings, evidence=full_ev,
         fps=ev.fps, world_from_camera_t=reg.world_from_camera_t, front=gating.front,
-        unmirrored=mirror.unmirrored, world=reg.world)
+        unmirrored=mirror.unmirrored, world=reg.world, registration_info=reg.info)
     if rob is not None:
         rob.attach(res)
     return res
@@ -206,13 +209,25 @@ def _register(ev: Evidence, params, scores: sc.Scores, gating: gt.Gating):
         return _register_cached(ev, faced, P, scores, params, names)
 
     def geo_of(reg) -> Geometry:
-        return geometry(reg, P, scores.valid, scores.has_depth, ev.moments, ev.has_depth,
+        # the skeletons with each sensor's depth bias removed, where it was estimated
+        Pb = P if reg.positions is None else reg.positions
+        return geometry(reg, Pb, scores.valid, scores.has_depth, ev.moments, ev.has_depth,
                         params, ev.joint_set)
 
     if not gating.gated:
         reg = reg_from(gating.faced)
         geo = geo_of(reg)
         gating.faced = geo.available.copy()
+        return reg, geo, gating
+    if params.registration_frames == "all":
+        # registration needs no faces (both label hypotheses per frame and pair): one pass
+        # on every frame the sensors track, then the front and continuity with it
+        reg = reg_from(scores.available)
+        geo = geo_of(reg)
+        gating = gt.follow_front(gating, geo, params)
+        gating.faced &= geo.available
+        if params.method != "paper":
+            gating.faced = geo.available.copy()
         return reg, geo, gating
     reg = reg_from(gt.registration_frames(gating, ev.has_color, scores.available, params))
     geo = geo_of(reg)
@@ -264,7 +279,8 @@ def _register_cached(ev, faced, P, scores, params, names) -> Registration:
     cache = _robust_cache(ev).setdefault("registration", {})
     hit = cache.get(key)
     if hit is None:
-        hit = register(faced, P, S1, scores.valid, ev.extrinsics, params, names)
+        hit = register(faced, P, S1, scores.valid, ev.extrinsics, params, names,
+                       mirror=ev.joint_set.mirror)
         if len(cache) >= 4:
             cache.clear()
         cache[key] = hit

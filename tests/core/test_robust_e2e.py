@@ -159,6 +159,12 @@ def test_single_sensor_ntu_take_is_reproduced(shared_data):
     have = np.isfinite(raw).all(-1)
     assert not res.unmirrored.any()          # the actor faces the camera
     W = res.world_from_camera[0]
+    info = res.registration_info or {}
+    bias = (info.get("bias_m") or [0.0])[0]
+    if bias:
+        # the registration's per-sensor depth bias (along each joint's ray) is removed
+        from fusion.engine.pairwise import unbias
+        raw = unbias(raw, float(bias))
     world = raw @ W[:3, :3].T + W[:3, 3]
     assert np.allclose(res.positions[have], world[have], atol=1e-9)
     full = fuse(take)
