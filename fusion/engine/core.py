@@ -114,7 +114,12 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
     full_ev = ev
     ev = _subset(ev, params)
     pre_mirrored = None
-    if params.method == "robust" and params.robust_relabel:
+    # stage 0 only for the pairwise chain: the sensor graph ('all') tries both label
+    # hypotheses per frame itself, and measured on second_model/walk_ring4 registers worse
+    # from relabelled skeletons (82 mm worst pair against 60); the world-frame orientation
+    # stage then relabels with the registered sensors' consensus
+    if (params.method == "robust" and params.robust_relabel
+            and getattr(params, "registration_frames", "faced") != "all"):
         ev, pre_mirrored = _relabel_cameras(ev)
     names = list(ev.sensor_names)
     P, js = ev.positions, ev.joint_set
@@ -262,12 +267,10 @@ def _register_cached(ev, faced, P, scores, params, names) -> Registration:
     does not register again. Registration is most of a re-fuse's time on long takes."""
     import copy
     import hashlib
+    # (registering from R and O alone, D taken as 1, would make the registration independent
+    # of sigma/rho; measured on second_model it costs the sensor graph 8-10 mm of
+    # translation, so every method registers from S1 as the spec says)
     S1 = scores.S1
-    if params.method == "robust":
-        # ours: the robust method registers from R and O only (D taken as 1). The fit is
-        # robust to a jumping joint anyway (fit, drop outliers, refit), and registration
-        # then does not depend on sigma / rho: re-fusing with other ones never re-registers
-        S1 = scores.R + scores.O + np.float32(1.0)
     usable = usable_joints(S1, faced, params.registration_min_s1) & scores.valid
     h = hashlib.blake2b(digest_size=16)
     for a in (usable, P, ev.extrinsics):
