@@ -170,3 +170,23 @@ def test_single_sensor_ntu_take_is_reproduced(shared_data):
     full = fuse(take)
     d = np.linalg.norm(full.positions - world, axis=-1)[have]
     assert np.median(d) < 0.02 and np.percentile(d, 95) < 0.06
+
+
+def test_overrides_name_the_actors_joints(tmp_path):
+    """A forced sensor is the only source of those joints and frames, also where its view
+    was mirrored and swapped back (the override names the actor's joint)."""
+    from fusion.params import Override
+    take = _sim(tmp_path, "walk360", 4, frames=90)
+    res = fuse(take)
+    k = 1
+    name = res.sensor_names[k]
+    assert res.unmirrored[k].any() and (~res.unmirrored[k]).any()
+    r = refuse(res, FusionParams(overrides=(Override(0, 89, name, "force", "left_arm"),)))
+    arm = list(res.joint_set.groups["left_arm"])
+    both = arm + list(res.joint_set.groups["right_arm"])
+    # where the sensor has both arms (a swapped-back view's left arm is its right one)
+    have = np.isfinite(res.evidence.positions[k][:, both]).all(axis=(-1, -2))
+    assert have.sum() > 60
+    assert (r.source[have][:, arm] == k).all()
+    ex = refuse(res, FusionParams(overrides=(Override(0, 89, name, "exclude", "all"),)))
+    assert not (ex.source == k).any()

@@ -56,14 +56,13 @@ def robust(ev, terms, geo, gating, reg, force, exclude, params, pre_mirrored=Non
     from ...cleanup.quality import summarise
     names = list(ev.sensor_names)
     js = ev.joint_set
-    use = geo.valid & ~exclude
-    use = np.where(force.any(axis=0)[None], force & geo.valid, use)
     Pw = geo.positions
     sample = getattr(ev, "sample_us", None)
     if params.robust_resample and sample is not None:
         Pw = resample(Pw, sample, ev.timestamps_us, ev.fps)
     found = (gating.found & geo.available) if gating.gated else None
-    out = pipeline.run(Pw, use, ev.states, terms, js, ev.fps, params, view=geo.view,
+    out = pipeline.run(Pw, geo.valid, ev.states, terms, js, ev.fps, params, view=geo.view,
+                       force=force, exclude=exclude,
                        found=found, registration_mm=sensor_residuals(reg.residuals_mm, names),
                        pre_mirrored=pre_mirrored, cache=cache)
     warnings = list(out["warnings"])

@@ -106,7 +106,8 @@ def _cleanup(pos, measured, js, fps, params, up, warnings):
 
 
 def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
-        registration_mm=None, pre_mirrored=None, cache=None) -> dict:
+        registration_mm=None, pre_mirrored=None, cache=None, force=None,
+        exclude=None) -> dict:
     """Pw (C, T, J, 3) registered world positions as labelled; valid (C, T, J); states
     (C, T, J); terms dict of (C, T, J) "R", "O", "D", "F" (NaN: no data); view (C, T, 3);
     found (C, T) faces found; registration_mm (C,) per-sensor registration residual;
@@ -114,7 +115,10 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
     registration, see core._relabel_cameras): this stage then only catches what that missed,
     with the registered sensors' consensus, and the weights treat both alike; cache: a dict
     kept with the evidence, where the orientation of the same world positions is reused (a
-    re-fuse that changes only the weights or the cleanup does not redo it).
+    re-fuse that changes only the weights or the cleanup does not redo it); force, exclude
+    (C, T, J) bool the user's overrides (select.override_masks). They name the actor's
+    joints, so they apply after the relabelling: "force cam2 for ElbowLeft" is the actor's
+    left elbow, whichever label cam2 gave it.
 
     Returns dict: positions (T, J, 3) (no NaN unless no sensor ever saw anything), source
     (T, J) int (SOURCE_FILLED where filled), filled (T, J), mirrored (C, T), front (T, 3),
@@ -134,6 +138,10 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
     if pre_mirrored is not None:
         # swapped in camera space and again here: back to as recorded, i.e. not mirrored
         mirrored = mirrored ^ pre_mirrored
+    if exclude is not None:
+        valid = valid & ~exclude
+    if force is not None:
+        valid = np.where(force.any(axis=0)[None], force & valid, valid)
     w = sensor_weights(terms["R"], terms["O"], terms["D"], terms["F"], mirrored=mirrored,
                        registration_mm=registration_mm,
                        inferred_weight=params.robust_inferred_weight,
