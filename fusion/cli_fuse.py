@@ -23,7 +23,11 @@ _NUMERIC = [(f, t) for f, t in (
 
 
 def add_arguments(p):
-    p.add_argument("path", help="take folder or take.json (or another format the readers know)")
+    p.add_argument("paths", nargs="+", metavar="PATH",
+                   help="take.json or take folder, NTU .skeleton file(s), Azure Kinect body "
+                        "tracking JSON file(s), or a folder of such files (as inspect)")
+    p.add_argument("--fps", type=float, default=None,
+                   help="frame rate for formats without one (NTU, Azure; default 30)")
     p.add_argument("-o", "--output", required=True, help="fused.csv to write")
     p.add_argument("--method", choices=("paper", "average"), default="paper")
     p.add_argument("--preset", choices=sorted(PRESETS), default=None,
@@ -44,6 +48,17 @@ def add_arguments(p):
                    default=None, help="keep a frame's candidates mirrored when all of them are "
                    "(instead of swapping left and right back)")
     p.add_argument("--sensors", default=None, help="comma-separated camera names to use")
+    p.add_argument("--time-offset", dest="time_offsets", action="append", default=[],
+                   metavar="NAME=SECONDS",
+                   help="seconds added to camera NAME's timestamps to put it on the take's "
+                        "clock, used as given (repeatable; overrides take.json "
+                        "time_offset_s; the others are estimated unless --clock-sync off)")
+    p.add_argument("--clock-sync", dest="clock_sync", choices=("auto", "off"), default=None,
+                   help="auto (default): estimate each sensor's time offset (and drift) from "
+                        "the skeletons where not given; off: the timestamps as recorded")
+    p.add_argument("--clock-max-offset", dest="clock_max_offset_s", type=float, default=None,
+                   metavar="SECONDS", help="largest time offset searched for (default "
+                   f"{FusionParams().clock_max_offset_s:g})")
     p.add_argument("--report", default=None, help="write the provenance/registration JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -62,7 +77,22 @@ def params_from_args(args) -> FusionParams:
             kw[flag] = getattr(args, flag)
     if args.sensors:
         kw["sensors"] = tuple(s.strip() for s in args.sensors.split(",") if s.strip())
+    kw.update(clock_params(args))
     return FusionParams(**kw)
+
+
+def clock_params(args) -> dict:
+    """--time-offset / --clock-sync / --clock-max-offset as FusionParams fields."""
+    from .engine.clocks import parse_assignments
+    kw = {}
+    offs = parse_assignments(getattr(args, "time_offsets", None), "--time-offset", 86400.0)
+    if offs:
+        kw["time_offsets"] = tuple(offs.items())
+    if getattr(args, "clock_sync", None):
+        kw["clock_sync"] = args.clock_sync
+    if getattr(args, "clock_max_offset_s", None) is not None:
+        kw["clock_max_offset_s"] = args.clock_max_offset_s
+    return kw
 
 
 class _Bar:
@@ -91,7 +121,7 @@ def run(args) -> int:
     from .engine import fuse, build_report
     from .fused_csv import write_fused_csv
     params = params_from_args(args)
-    take = load_take(args.path)
+    take = load_take(args.paths if len(args.paths) > 1 else args.paths[0], fps=args.fps)
     out_dir = os.path.dirname(os.path.abspath(args.output))
     if not os.path.isdir(out_dir):
         raise TakeError("the output folder does not exist", out_dir)

@@ -79,6 +79,12 @@ class FusionParams:
     registration_iterations: int = 3     # robust Kabsch: fit, drop outliers, refit
     registration_near_face_frames: int = 15  # 1st registration pass: frames this near a face
     registration_frame_max_rms_m: float = 0.03  # 'frame' mode: worse per-frame fits unused
+    # Clocks (see fusion/engine/clocks.py): 'auto' estimates each sensor's time offset (and
+    # drift on long takes) from the skeletons where take.json / time_offsets do not give it;
+    # 'off' keeps the recorded timestamps.
+    clock_sync: str = "auto"
+    time_offsets: tuple = ()             # ((camera name, seconds added to its clock), ...)
+    clock_max_offset_s: float = 10.0     # the largest offset searched for
 
     def with_(self, **kw) -> "FusionParams":
         return replace(self, **kw)
@@ -90,11 +96,17 @@ class FusionParams:
             v = getattr(self, f.name)
             if isinstance(v, float) and not v == v:
                 raise TakeError(f"parameter {f.name} is NaN")
+        if self.clock_sync not in ("auto", "off"):
+            raise TakeError(f"clock_sync must be 'auto' or 'off', got {self.clock_sync!r}")
+        if not self.clock_max_offset_s > 0:
+            raise TakeError("clock_max_offset_s must be > 0, got "
+                            f"{self.clock_max_offset_s!r}")
         return self
 
     def as_dict(self) -> dict:
         d = asdict(self)
         d["overrides"] = [asdict(o) for o in self.overrides]
+        d["time_offsets"] = [list(t) for t in self.time_offsets]
         return d
 
 

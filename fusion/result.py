@@ -35,6 +35,8 @@ class FusionResult:
     front: Optional[np.ndarray] = field(default=None, repr=False)   # (T, 3) actor's front
     # (C, T) bool: the sensor's skeleton was used with left/right swapped back in that frame
     unmirrored: Optional[np.ndarray] = field(default=None, repr=False)
+    # clocks, duplicates and actors found before the evidence pass (fusion.engine.sync)
+    sync: Optional[dict] = field(default=None, repr=False)
 
     @property
     def n_frames(self) -> int:

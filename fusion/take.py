@@ -74,6 +74,9 @@ class SkeletonStream:
     actor: int = 0
     depth_uv: Optional[np.ndarray] = None
     color_uv: Optional[np.ndarray] = None
+    # (F,) body index per row (-1: the actor is not in that row), when the actor is followed
+    # across body ids (see fusion.engine.actors); None: ``actor`` in every row
+    actor_rows: Optional[np.ndarray] = None
 
     def __len__(self):
         return int(self.frames.shape[0])
@@ -90,16 +93,73 @@ class SkeletonStream:
         self.actor = int(np.argmax(counts))
         return self.actor
 
+    def actor_body(self) -> np.ndarray:
+        """(F,) body index of the actor in each row, -1 where the actor is not there."""
+        F = len(self)
+        if self.present.shape[1] == 0:
+            return np.full(F, -1, np.int64)
+        if self.actor_rows is not None:
+            b = np.asarray(self.actor_rows, np.int64)
+        else:
+            b = np.full(F, self.actor, np.int64)
+        ok = b >= 0
+        ok[ok] = self.present[np.flatnonzero(ok), b[ok]]
+        return np.where(ok, b, -1)
+
+    def actor_present(self) -> np.ndarray:
+        return self.actor_body() >= 0
+
     def actor_positions(self) -> np.ndarray:
-        """(F, J, 3) positions of the actor body."""
+        """(F, J, 3) positions of the actor body (NaN where it is absent)."""
         if self.positions.shape[1] == 0:
             return np.full(self.positions.shape[:1] + self.positions.shape[2:], np.nan)
-        return self.positions[:, self.actor]
+        if self.actor_rows is None:
+            return self.positions[:, self.actor]
+        b = self.actor_body()
+        out = self.positions[np.arange(len(self)), np.maximum(b, 0)].copy()
+        out[b < 0] = np.nan
+        return out
 
     def actor_states(self) -> np.ndarray:
         if self.states.shape[1] == 0:
             return np.zeros(self.states.shape[:1] + self.states.shape[2:], np.int8)
-        return self.states[:, self.actor]
+        if self.actor_rows is None:
+            return self.states[:, self.actor]
+        b = self.actor_body()
+        out = self.states[np.arange(len(self)), np.maximum(b, 0)].copy()
+        out[b < 0] = 0
+        return out
+
+
+@dataclass(frozen=True)
+class Clock:
+    """How a camera's timestamps map onto the take's clock.
+
+    take time (us) = timestamp + offset_s * 1e6 + drift * (timestamp - ref_us)
+
+    ``offset_s`` is take-format ``time_offset_s`` (seconds added to the camera's
+    timestamps); ``drift`` the fractional rate error of the camera's clock against the
+    take's (1e-3: 1000 ppm, a camera stamping 30 fps that really ran at 30.03), zero unless
+    estimated on a long take; ``ref_us`` the camera timestamp where ``offset_s`` holds
+    (its first frame). ``source``: "recorded" (shared clock, nothing changed), "file"
+    (take.json), "user" (set by the caller), "estimated" (from the skeletons).
+    """
+    offset_s: float = 0.0
+    drift: float = 0.0
+    ref_us: int = 0
+    source: str = "recorded"
+
+    @property
+    def identity(self) -> bool:
+        return self.offset_s == 0.0 and self.drift == 0.0
+
+    def to_take_us(self, ts_us) -> np.ndarray:
+        ts = np.asarray(ts_us, np.float64)
+        return ts + self.offset_s * 1e6 + self.drift * (ts - float(self.ref_us))
+
+    def as_dict(self) -> dict:
+        return dict(time_offset_s=float(self.offset_s), drift_ppm=float(self.drift * 1e6),
+                    source=self.source)
 
 
 @dataclass
@@ -114,6 +174,14 @@ class Camera:
     depth_reader: Optional[Callable[[int], np.ndarray]] = None
     color_reader: Optional[Callable[[int], np.ndarray]] = None
     source: str = ""                                 # file or folder it came from
+    # take.json ``time_offset_s`` (None: absent, the clocks are taken as shared)
+    time_offset_s: Optional[float] = None
+    # the mapping in use from this camera's timestamps to the take's clock (see Clock)
+    clock: Clock = field(default_factory=Clock)
+
+    def take_times_us(self) -> np.ndarray:
+        """(F,) float64 take-clock time of each skeleton row."""
+        return self.clock.to_take_us(self.skeleton.timestamps_us)
 
     @property
     def streams(self) -> list:
@@ -185,16 +253,22 @@ class Timeline:
 MAX_TIMELINE_FRAMES = 30 * 60 * 60 * 24
 
 
-def build_timeline(streams: list, fps: float) -> Timeline:
-    """Put every camera on one timeline by timestamp (nearest frame within half a period)."""
+def build_timeline(streams: list, fps: float, clocks: Optional[list] = None) -> Timeline:
+    """Put every camera on one timeline by timestamp (nearest frame within half a period).
+
+    ``clocks``: one :class:`Clock` per stream (None: the timestamps as recorded)."""
     if not fps > 0:
         raise TakeError(f"fps must be > 0, got {fps!r}")
-    nonempty = [s for s in streams if len(s)]
+    if clocks is None:
+        clocks = [Clock()] * len(streams)
+    times = [np.round(k.to_take_us(s.timestamps_us)).astype(np.int64) if not k.identity
+             else s.timestamps_us for s, k in zip(streams, clocks)]
+    nonempty = [t for s, t in zip(streams, times) if len(s)]
     if not nonempty:
         return Timeline(fps, 0, 0, np.zeros((len(streams), 0), np.int64),
                         [CameraTiming(0, 0, 0, 0, 0) for _ in streams])
-    t0 = int(min(int(s.timestamps_us[0]) for s in nonempty))
-    t1 = int(max(int(s.timestamps_us[-1]) for s in nonempty))
+    t0 = int(min(int(t[0]) for t in nonempty))
+    t1 = int(max(int(t[-1]) for t in nonempty))
     period = 1e6 / fps
     n = int(np.floor((t1 - t0) / period + 0.5)) + 1
     if n > MAX_TIMELINE_FRAMES:
@@ -207,7 +281,7 @@ def build_timeline(streams: list, fps: float) -> Timeline:
         if not len(s):
             timing.append(CameraTiming(0, 0, 0, 0, 0))
             continue
-        ts = s.timestamps_us.astype(np.float64)
+        ts = times[c].astype(np.float64)
         j = np.searchsorted(ts, grid)
         lo = np.clip(j - 1, 0, len(ts) - 1)
         hi = np.clip(j, 0, len(ts) - 1)
@@ -217,7 +291,7 @@ def build_timeline(streams: list, fps: float) -> Timeline:
         span = (grid >= ts[0] - period / 2) & (grid <= ts[-1] + period / 2)
         timing.append(CameraTiming(
             frames=len(s), dropped=int((span & ~ok).sum()),
-            start_offset_us=int(s.timestamps_us[0]) - t0,
+            start_offset_us=int(times[c][0]) - t0,
             first_timestamp_us=int(s.timestamps_us[0]),
             last_timestamp_us=int(s.timestamps_us[-1])))
     return Timeline(fps, t0, n, rows, timing)
@@ -236,8 +310,21 @@ class Take:
     @property
     def timeline(self) -> Timeline:
         if self._timeline is None:
-            self._timeline = build_timeline([c.skeleton for c in self.cameras], self.fps)
+            self._timeline = build_timeline([c.skeleton for c in self.cameras], self.fps,
+                                            [c.clock for c in self.cameras])
         return self._timeline
+
+    def set_clocks(self, clocks: list) -> None:
+        """Use these :class:`Clock` s (one per camera); the timeline is rebuilt."""
+        if len(clocks) != len(self.cameras):
+            raise TakeError(f"{len(clocks)} clocks for {len(self.cameras)} cameras")
+        for cam, k in zip(self.cameras, clocks):
+            cam.clock = k
+        self._timeline = None
+
+    def reset_timeline(self) -> None:
+        """Forget the timeline (after a change of a camera's clock or actor)."""
+        self._timeline = None
 
     def camera(self, name: str) -> Camera:
         for c in self.cameras:
@@ -262,12 +349,46 @@ class Take:
         fr = np.full(tl.n_frames, -1, np.int64)
         ok = r >= 0
         if ok.any() and s.positions.shape[1] > 0:
-            present = s.present[r[ok], s.actor]
+            present = s.actor_present()[r[ok]]
             p = s.actor_positions()[r[ok]]
             q = s.actor_states()[r[ok]]
             p[~present] = np.nan
             q[~present] = 0
             pos[ok] = p
             st[ok] = q
+            cam = self.cameras[c]
+            if not cam.clock.identity:
+                # a corrected clock puts the camera's frames at any phase of the output
+                # frames: the skeleton is interpolated onto the output times (the frame index,
+                # which names the images, stays the nearest frame)
+                pos = _interpolate_onto(pos, ok, cam.take_times_us(), s, tl)
         fr[ok] = s.frames[r[ok]]
         return pos, st, fr
+
+
+def _interpolate_onto(pos, ok, times_us, s: SkeletonStream, tl: Timeline) -> np.ndarray:
+    """Linear interpolation of the actor's joints between the two camera frames bracketing
+    each output time (both within 1.5 periods, both with the joint); elsewhere the nearest
+    frame's value in ``pos`` is kept."""
+    grid = tl.timestamps_us.astype(np.float64)
+    period = 1e6 / tl.fps
+    P = s.actor_positions()
+    present = s.actor_present()
+    i1 = np.clip(np.searchsorted(times_us, grid, side="right"), 1, len(times_us) - 1)
+    i0 = i1 - 1
+    if len(times_us) < 2:
+        return pos
+    gap = times_us[i1] - times_us[i0]
+    use = ok & (gap <= 1.5 * period) & present[i0] & present[i1] & \
+        (grid >= times_us[i0]) & (grid <= times_us[i1])
+    if not use.any():
+        return pos
+    k = np.flatnonzero(use)
+    w = ((grid[k] - times_us[i0[k]]) / gap[k])[:, None, None]
+    lerp = (1.0 - w) * P[i0[k]] + w * P[i1[k]]
+    good = np.isfinite(lerp).all(axis=-1)
+    out = pos.copy()
+    sub = out[k]
+    sub[good] = lerp[good]
+    out[k] = sub
+    return out

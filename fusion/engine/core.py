@@ -21,7 +21,7 @@ from . import normals as N_
 from . import registration as G_
 from . import scores as S_
 from . import select as L_
-from .evidence import Evidence, collect
+from .evidence import Evidence, collect, used_cameras
 
 METHODS = ("paper", "average")
 REGISTRATION_MODES = ("take", "frame")
@@ -59,10 +59,21 @@ def _check(params: FusionParams) -> FusionParams:
 def fuse(take, params: FusionParams = FusionParams(), progress=None, cancel=None) -> FusionResult:
     """Fuse a take: one streaming pass over its frames, then the method on the evidence."""
     params = _check(params)
+    # duplicates, the actor in every sensor and the clocks, from the skeletons alone; a
+    # duplicate stream is refused: the evidence pass never reads it
+    sync = prepare(take, params)
+    run = params
+    if sync["refused"]:
+        run = params.with_(sensors=tuple(
+            take.cameras[i].name for i in used_cameras(take, params)
+            if take.cameras[i].name not in sync["refused"]))
     # faces are searched for both methods: the average baseline uses the same face-gated
     # registration as the paper method, so the two differ only in how joints are chosen
-    ev = collect(take, params, progress=progress, cancel=cancel, faces=True)
-    res = compute(ev, params)
+    ev = collect(take, run, progress=progress, cancel=cancel, faces=True)
+    ev.sync = sync
+    ev.warnings = list(ev.warnings) + list(sync["warnings"])
+    res = compute(ev, params.with_(sensors=run.sensors) if sync["refused"] else params)
+    res.sync = sync
     if progress is not None:
         progress(1.0, "done")
     return res
@@ -83,10 +94,25 @@ def refuse(result: FusionResult, params: FusionParams) -> FusionResult:
         if getattr(params, name) != old:
             raise TakeError(f"changing {name} ({old!r} -> {getattr(params, name)!r}) needs the "
                             "depth/colour images again: run fuse, not refuse")
+    sync = getattr(ev, "sync", None)
+    if sync is not None and (
+            sync.get("mode") != params.clock_sync
+            or sync.get("time_offsets") != [list(t) for t in params.time_offsets]
+            or sync.get("max_offset_s") != params.clock_max_offset_s):
+        raise TakeError("changing the clocks (clock_sync, time offsets) puts the sensors on "
+                        "another timeline: run fuse, not refuse")
     if params.method == "paper" and not ev.faces_searched and ev.has_color.any():
         raise TakeError("this result's evidence was gathered without the face search; run "
                         "fuse for the 'paper' method")
-    return compute(ev, params)
+    res = compute(ev, params)
+    res.sync = getattr(ev, "sync", None)
+    return res
+
+
+def prepare(take, params) -> dict:
+    """Duplicates, actors and clocks of ``take`` (see fusion.engine.sync); in place."""
+    from .sync import synchronise
+    return synchronise(take, params, used=used_cameras(take, params))
 
 
 def _subset(ev: Evidence, params) -> Evidence:

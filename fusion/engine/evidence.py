@@ -54,6 +54,8 @@ class Evidence:
     faces_searched: bool = True      # False: collect(faces=False) skipped the face search
     timing_s: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
+    # what fusion.engine.sync found before the pass (clocks, duplicates, actors); None: not run
+    sync: Optional[dict] = None
 
     @property
     def nbytes(self) -> int:

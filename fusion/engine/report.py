@@ -52,6 +52,9 @@ def build_report(result) -> dict:
         warnings=list(result.warnings),
         params=result.params.as_dict(),
     )
+    sync = getattr(result, "sync", None)
+    if sync:
+        add_sync(rep, sync)
     if result.world_from_camera_t is not None and T:
         from .registration import rotation_angle_deg
         Wt, W = result.world_from_camera_t, result.world_from_camera
@@ -62,3 +65,23 @@ def build_report(result) -> dict:
             max_translation_mm=_num(dt.max()) if dt.size else None,
             max_rotation_deg=_num(rotation_angle_deg(rel).max()) if dt.size else None)
     return rep
+
+
+def add_sync(rep: dict, sync: dict) -> None:
+    """Per sensor its clock (time_offset_s, drift_ppm, clock_source) and actor; refused
+    duplicates listed as sensors that are not registered; a ``clocks`` section."""
+    sensors = rep["sensors"]
+    for name, k in sync.get("clocks", {}).items():
+        if name in sensors:
+            sensors[name]["time_offset_s"] = _num(k["time_offset_s"])
+            sensors[name]["clock_drift_ppm"] = _num(k["drift_ppm"])
+            sensors[name]["clock_source"] = k["source"]
+    for name, a in sync.get("actors", {}).items():
+        if name in sensors:
+            sensors[name]["actor_body_ids"] = list(a["body_ids"])
+    for name, why in sync.get("refused", {}).items():
+        if name not in sensors:
+            sensors[name] = dict(registered=False, state="refused", reason=why,
+                                 world_from_camera=[[None] * 4 for _ in range(4)])
+    rep["clocks"] = dict(mode=sync.get("mode"), sensors=sync.get("clocks", {}),
+                         duplicates=list(sync.get("duplicates", [])))

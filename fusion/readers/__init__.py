@@ -2,7 +2,7 @@
 
 Accepted: a take.json (format v1), a folder holding one, one or more NTU RGB+D ``.skeleton``
 files of the same take, or one or more Azure Kinect body-tracking JSON files (one per
-device). ``checks`` holds the bounds and validators every reader shares (the writer uses them
+device), or a folder holding such files and no take.json (its files are the take). ``checks`` holds the bounds and validators every reader shares (the writer uses them
 too); ``images`` decodes depth and colour frames on demand.
 """
 from __future__ import annotations
@@ -39,7 +39,9 @@ def load_take(paths, *, fps=None):
         if not os.path.exists(p):
             raise TakeError("no such file or folder", p)
     if len(paths) == 1 and os.path.isdir(paths[0]):
-        return load_take_v1(paths[0])
+        if os.path.isfile(os.path.join(paths[0], "take.json")):
+            return load_take_v1(paths[0])
+        paths = folder_files(paths[0])
     kinds = set()
     for p in paths:
         if os.path.isdir(p):
@@ -81,6 +83,36 @@ def load_take(paths, *, fps=None):
     return load_azure(paths, docs(), fps=fps)
 
 
+MAX_FOLDER_FILES = 16      # a take has at most 16 cameras
+
+
+def folder_files(folder) -> list:
+    """The files of a folder without take.json that make one take: its NTU ``.skeleton``
+    files, else its ``.json`` files (Azure Kinect, one per device), sorted by name. Only
+    regular files directly inside the folder count; links and sub-folders are ignored."""
+    try:
+        entries = sorted(os.scandir(folder), key=lambda e: e.name)
+    except OSError as e:
+        raise TakeError(f"cannot list the folder ({e.strerror})", folder) from None
+    found = {".skeleton": [], ".json": []}
+    for e in entries:
+        ext = os.path.splitext(e.name)[1].lower()
+        if ext in found and e.is_file(follow_symlinks=False):
+            found[ext].append(e.path)
+    files = found[".skeleton"] or found[".json"]
+    if not files:
+        raise TakeError("folder has no take.json and no NTU .skeleton or Azure Kinect .json "
+                        "files (expected a take folder, or a folder of one take's files)",
+                        folder)
+    if found[".skeleton"] and found[".json"]:
+        raise TakeError("folder has no take.json and holds both NTU .skeleton and .json files; "
+                        "give the files of one take explicitly", folder)
+    if len(files) > MAX_FOLDER_FILES:
+        raise TakeError(f"folder holds {len(files)} take files, more than the "
+                        f"{MAX_FOLDER_FILES} cameras a take may have", folder)
+    return files
+
+
 def _is_manifest(doc) -> bool:
     return isinstance(doc, dict) and "format" in doc
 
@@ -90,4 +122,4 @@ def _read_any_json(path):
     return read_json(path, azure.MAX_JSON_BYTES, "JSON file")
 
 
-__all__ = ["load_take"]
+__all__ = ["load_take", "folder_files"]

@@ -14,7 +14,7 @@ import numpy as np
 from ..errors import TakeError
 from .images import color_reader, depth_reader, VIDEO_EXTS, IMAGE_EXTS
 from ..joints import JOINT_SETS, JointSet
-from ..take import Camera, SkeletonStream, Take
+from ..take import Camera, Clock, SkeletonStream, Take
 from . import checks as C
 
 MAX_MANIFEST_BYTES = 1 << 20
@@ -30,7 +30,9 @@ CSV_COLUMNS = ["frame", "timestamp_us", "body", "joint", "x", "y", "z", "state"]
 
 TOP_KEYS = {"format", "version", "joint_set", "fps", "cameras"}
 CAM_KEYS = {"name", "skeleton", "depth", "color", "depth_intrinsics", "color_intrinsics",
-            "depth_to_color", "extrinsics"}
+            "depth_to_color", "extrinsics", "time_offset_s"}
+# a camera clock more than this many seconds off the take's is a unit mistake, not a clock
+MAX_TIME_OFFSET_S = 86_400.0
 
 
 def _reject_constant(name):
@@ -178,9 +180,25 @@ def _camera(cd, i, js: JointSet, fps, path, folder_real, names, warnings) -> Cam
     else:
         warnings.append(f"camera {name}: no colour stream; face gating is skipped for this "
                         f"camera")
+    off = _time_offset(cd, path, where)
     return Camera(name=name, skeleton=stream, depth_intrinsics=dK, color_intrinsics=cK,
                   depth_to_color=d2c, extrinsics=ext, depth_reader=depth,
-                  color_reader=color, source=skel_path)
+                  color_reader=color, source=skel_path, time_offset_s=off,
+                  clock=Clock(offset_s=off, source="file") if off is not None else Clock())
+
+
+def _time_offset(cd, path, where):
+    """``time_offset_s``: seconds added to the camera's timestamps (absent: None)."""
+    if "time_offset_s" not in cd:
+        return None
+    v = cd["time_offset_s"]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+        raise TakeError(f"time_offset_s must be a finite number of seconds, got {v!r}",
+                        path, f"{where}.time_offset_s")
+    if abs(v) > MAX_TIME_OFFSET_S:
+        raise TakeError(f"time_offset_s {v!r} is more than a day; it must be in seconds",
+                        path, f"{where}.time_offset_s")
+    return float(v)
 
 
 def _exists(folder_real, rel) -> bool:

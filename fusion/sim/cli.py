@@ -51,6 +51,12 @@ def add_arguments(p):
                    help="hang a face poster on a wall (a false positive for detectors)")
     p.add_argument("--image-scale", type=float, default=1.0,
                    help="shrink depth (and colour) images by this factor (0.05-1)")
+    p.add_argument("--clock-offset", action="append", default=[], metavar="NAME=SECONDS",
+                   help="camera NAME's clock runs SECONDS ahead of the shared one (its "
+                        "timestamps rewritten; truth in ground_truth/clock.json; repeatable)")
+    p.add_argument("--clock-drift", action="append", default=[], metavar="NAME=PPM",
+                   help="camera NAME's clock runs PPM parts per million fast (-1000: a 30 fps "
+                        "camera really running at 29.97; repeatable)")
     p.add_argument("--force", action="store_true", help="replace a non-empty TAKE_DIR")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
@@ -112,6 +118,11 @@ def run(args) -> int:
                     mapping=args.mapping, force=args.force, progress=progress)
     if not args.quiet:
         print(file=sys.stderr)
+    if args.clock_offset or args.clock_drift:
+        from .clock import shift_clocks, parse_assignments, MAX_OFFSET_S, MAX_DRIFT_PPM
+        shift_clocks(info.take_dir,
+                     parse_assignments(args.clock_offset, "--clock-offset", MAX_OFFSET_S),
+                     parse_assignments(args.clock_drift, "--clock-drift", MAX_DRIFT_PPM))
     for n in info.notes:
         print(f"note: {n}", file=sys.stderr)
     for w in info.warnings:
