@@ -17,6 +17,7 @@ tracker may lose the actor and find them again under a new body id. Two steps:
 from __future__ import annotations
 
 import itertools
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -117,9 +118,9 @@ def _agree(Pa, ta, Pb, tb, js, period):
         R, t = pose
         QQ = Q if mi is None else Q[:, mi]
         d = np.linalg.norm(QQ @ R.T + t - Pa, axis=-1)
-        with np.errstate(invalid="ignore"):
-            med = np.nanmedian(np.where(np.isfinite(d), d, np.nan), axis=1) \
-                if np.isfinite(d).any() else np.full(len(d), np.nan)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)   # frames without a joint
+            med = np.nanmedian(d, axis=1)
         n = int((med < AGREE_M).sum())
         if n > best[0]:
             best = (n, pose)

@@ -66,30 +66,39 @@ def synchronise(take, params, used=None) -> dict:
         warnings.append(d.message(names))
     exclude = {d.duplicate for d in dups} | (set(range(len(cams))) - set(used))
 
-    # 2. provisional actors (tracks, ids followed), then clocks, then cross-sensor choice
+    # 2. the actor's track in each sensor (id changes followed); where a sensor tracks
+    # several bodies, the choice that agrees across sensors, first on the recorded clocks,
+    # then again on the estimated ones (3.) if they moved
     tr0 = {c: A_.tracks(cams[c].skeleton) for c in used}
     multi = [c for c in used if len(tr0[c]) > 1]
     first = A_.Association({c: t[0] for c, t in tr0.items() if t}, [], [])
-    A_.apply(take, first)
+    chosen = first.choice
+    assoc = None
+    if multi:
+        assoc = A_.associate(take)
+        chosen = assoc.choice
+    A_.apply(take, A_.Association(chosen, [], []))
     kw = dict(mode=mode, exclude=exclude,
               max_offset_s=getattr(params, "clock_max_offset_s", None))
     res = K_.estimate_clocks(take, locked, **kw)
     take.set_clocks(res.clocks)
-    actors = {}
-    if multi:
-        assoc = A_.associate(take)
-        A_.apply(take, assoc)
+    if multi and any(not k.identity for k in res.clocks):
+        again = A_.associate(take)
+        def same(x, y):
+            return (y is not None and np.array_equal(x.rows, y.rows)
+                    and np.array_equal(x.bodies, y.bodies))
+        if not all(same(t, chosen.get(c)) for c, t in again.choice.items()):
+            assoc, chosen = again, again.choice
+            A_.apply(take, assoc)
+            res = K_.estimate_clocks(take, locked, **kw)
+            take.set_clocks(res.clocks)
+    if assoc is not None:
         for c in assoc.changed:
             warnings.append(
                 f"{names[c]}: tracks {len(tr0[c])} bodies; the actor is the one that agrees "
                 f"with the other sensors (body id {assoc.choice[c].ids[0]}), not its "
                 "most-tracked body")
-        if assoc.changed and mode == "auto":
-            res = K_.estimate_clocks(take, locked, **kw)
-            take.set_clocks(res.clocks)
-        chosen = assoc.choice
-    else:
-        chosen = first.choice
+    actors = {}
     for c, tr in chosen.items():
         actors[names[c]] = dict(body_ids=list(tr.ids), rows=int(tr.size),
                                 bodies_tracked=len(tr0.get(c, [])))

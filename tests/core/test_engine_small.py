@@ -36,8 +36,12 @@ def test_tiny_takes(F, nan):
 
 
 def test_same_skeletons_register_to_identity():
+    # the same skeletons 0.5 m apart (identical coordinates would be one stream copied
+    # twice, which is refused: see tests/core/test_sync.py)
     s = _stream(40, 2)
-    take = Take("x", js, 30.0, [Camera("a", s, K), Camera("b", _stream(40, 2), K)])
+    take = Take("x", js, 30.0, [Camera("a", s, K), Camera("b", _stream(40, 2, shift=0.5), K)])
     res = fuse(take)
-    assert np.allclose(res.world_from_camera[1], np.eye(4), atol=1e-6)
+    want = np.eye(4)
+    want[0, 3] = -0.5
+    assert np.allclose(res.world_from_camera[1], want, atol=1e-6)
     assert res.residuals_mm["a->b"] < 1e-3
