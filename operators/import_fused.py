@@ -130,6 +130,8 @@ def write_settings(ob, take, result, paths, frame_start, *, method, keep_params=
     s.warnings_text = txt["warnings"]
     cov = coverage(result)
     used = {x.name: x.use for x in s.sensors}
+    locks = {x.name: (x.lock_time_offset, x.time_offset_s) for x in s.sensors}
+    clocks = (getattr(result, "sync", None) or {}).get("clocks", {})
     s.sensors.clear()
     for c, cam in enumerate(take.cameras):
         it = s.sensors.add()
@@ -142,6 +144,12 @@ def write_settings(ob, take, result, paths, frame_start, *, method, keep_params=
         else:
             it.coverage = 0.0
             it.palette = ""
+        # the clock in use (estimated, given or recorded); a locked value stays the user's
+        lock, value = locks.get(cam.name, (False, 0.0))
+        k = clocks.get(cam.name, {})
+        it.lock_time_offset = lock
+        it.time_offset_s = value if lock else float(k.get("time_offset_s", 0.0))
+        it.clock_source = k.get("source", "")
     if not keep_params:
         p = result.params
         s.method = method

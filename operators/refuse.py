@@ -59,11 +59,15 @@ def params_from_settings(s):
         from ..fusion.errors import TakeError
         raise TakeError("no sensor is enabled: enable at least one in the Mocap panel")
     sensors = () if len(used) == len(s.sensors) else tuple(used)
+    # locked clocks are used as given; the others are estimated again
+    offsets = tuple((x.name, float(x.time_offset_s)) for x in s.sensors
+                    if getattr(x, "lock_time_offset", False))
     return IF.fusion_params(
         s.method, s.sigma, s.rho, sensors, overrides_from_settings(s),
         min_motion_m=s.min_motion_m, occlusion_tol_m=s.occlusion_tol_m,
         face_gap_frames=s.face_gap_frames, face_max_dist=s.face_max_dist,
-        registration_min_s1=s.registration_min_s1, tie_eps=s.tie_eps)
+        registration_min_s1=s.registration_min_s1, tie_eps=s.tie_eps,
+        time_offsets=offsets)
 
 
 def refuse_armature(context, ob):
@@ -78,7 +82,12 @@ def refuse_armature(context, ob):
     entry = IF.CACHE.get(key)
     how = "cache"
     ev = entry["result"].evidence if entry else None
-    if ev is None or (params.sensors and not set(params.sensors) <= set(ev.sensor_names)):
+    sync = getattr(ev, "sync", None) or {}
+    # other clocks put the sensors on another timeline: the evidence must be gathered again
+    clocks_moved = ev is not None and sync.get("time_offsets", []) != [
+        list(t) for t in params.time_offsets]
+    if ev is None or clocks_moved or (params.sensors and
+                                      not set(params.sensors) <= set(ev.sensor_names)):
         take = load_take(paths)
         result = fuse(take, params)
         how = "files"

@@ -48,6 +48,16 @@ class SKELETON_FUSION_PT_take(_MocapPanel, Panel):
                        f"from frame {s.frame_start}")
         layout.template_list("SKELETON_FUSION_UL_sensors", "", s, "sensors", s,
                              "sensors_index", rows=2)
+        if 0 <= s.sensors_index < len(s.sensors):
+            # the active sensor's clock: the estimate, or the user's locked value
+            it = s.sensors[s.sensors_index]
+            row = layout.row(align=True)
+            row.label(text=f"{it.name} clock ({it.clock_source or 'recorded'})", icon='TIME')
+            sub = row.row(align=True)
+            sub.enabled = it.lock_time_offset
+            sub.prop(it, "time_offset_s", text="")
+            row.prop(it, "lock_time_offset", text="", icon='LOCKED' if it.lock_time_offset
+                     else 'UNLOCKED')
         box = layout.box()
         box.label(text=f"Registration: {s.residuals_text}")
         if s.last_fuse:

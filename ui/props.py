@@ -94,6 +94,20 @@ class SF_Sensor(PropertyGroup):
     coverage: FloatProperty(name="Faced", default=0.0, subtype='FACTOR', min=0.0, max=1.0,
                             description="Fraction of frames in which the actor faced this "
                                         "sensor (a fusion candidate)")
+    time_offset_s: FloatProperty(
+        name="Time Offset", default=0.0, soft_min=-10.0, soft_max=10.0, precision=3,
+        step=1, unit='TIME_ABSOLUTE',
+        description="Seconds added to this sensor's timestamps to put it on the take's "
+                    "clock: the fusion's estimate, or your value when locked (Re-fuse to "
+                    "apply)")
+    lock_time_offset: BoolProperty(
+        name="Lock", default=False,
+        description="Use the time offset as given instead of estimating it from the "
+                    "skeletons (Re-fuse to apply)")
+    clock_source: StringProperty(
+        name="Clock", default="",
+        description="Where the time offset came from: recorded (shared clock), file "
+                    "(take.json), user (locked), estimated (from the skeletons), unused")
 
 
 def _apply_preset(self, context):
