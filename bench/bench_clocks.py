@@ -165,6 +165,14 @@ def main(argv=None):
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print("| " + " | ".join(str(x) for x in r) + " |")
+    worst = {}
+    for r in rows:
+        if len(r) == 10:
+            worst[r[1]] = max(worst.get(r[1], 0.0), float(r[7]))
+    out = ROOT / "bench" / "results"
+    out.mkdir(exist_ok=True)
+    (out / "clocks.json").write_text(json.dumps(dict(
+        worst_error_frames=worst, rows=[list(map(str, r)) for r in rows]), indent=1))
 
 
 if __name__ == "__main__":

@@ -410,6 +410,9 @@ def estimate_pair(Pa, ta, Pb, tb, js, fps, a=0, b=1, refine=True, drift=True,
     return est
 
 
+# each frame takes the better of both labelings under the one rig pose (a back view swaps
+# left and right); False: one labeling for the whole take
+PER_FRAME_LABELS = True
 COARSE_STEP_FRAMES = 3           # the residual's coarse scan steps this many frames
 QUICK_FRAMES = 120               # frames the coarse scan fits on
 
@@ -432,29 +435,34 @@ class _ResidualScan:
 
     def quick(self, off):
         Q = self._on_a(off)
+        sw = self.mirror if PER_FRAME_LABELS else None
         return np.nanmin([rigid_loss(self.Pa, Q, None, frames=QUICK_FRAMES,
-                                     expected_b=self.nb)[0],
+                                     expected_b=self.nb, swap=sw)[0],
                           rigid_loss(self.Pa, Q, self.mirror, frames=QUICK_FRAMES,
-                                     expected_b=self.nb)[0], np.inf])
+                                     expected_b=self.nb, swap=sw)[0], np.inf])
 
     def loss_free(self, off, drift=0.0, ref=0.0):
         """Best of both label hypotheses, each refitted."""
         Q = self._on_a(off, drift, ref)
-        v = np.nanmin([rigid_loss(self.Pa, Q, expected_b=self.nb)[0],
-                       rigid_loss(self.Pa, Q, self.mirror, expected_b=self.nb)[0], np.inf])
+        sw = self.mirror if PER_FRAME_LABELS else None
+        v = np.nanmin([rigid_loss(self.Pa, Q, expected_b=self.nb, swap=sw)[0],
+                       rigid_loss(self.Pa, Q, self.mirror, expected_b=self.nb, swap=sw)[0],
+                       np.inf])
         return v if np.isfinite(v) else np.nan
 
     def loss(self, off, drift=0.0, ref=0.0):
         """Full fit under the better hypothesis (fixed at the first call)."""
         Q = self._on_a(off, drift, ref)
         if self.pose is None:
-            l1, p1 = rigid_loss(self.Pa, Q, expected_b=self.nb)
-            l2, p2 = rigid_loss(self.Pa, Q, self.mirror, expected_b=self.nb)
+            sw = self.mirror if PER_FRAME_LABELS else None
+            l1, p1 = rigid_loss(self.Pa, Q, expected_b=self.nb, swap=sw)
+            l2, p2 = rigid_loss(self.Pa, Q, self.mirror, expected_b=self.nb, swap=sw)
             self.mirrored = bool(np.isfinite(l2) and not l1 <= l2)
             self.pose = p2 if self.mirrored else p1
             return l2 if self.mirrored else l1
         return rigid_loss(self.Pa, Q, self.mirror if self.mirrored else None,
-                          expected_b=self.nb)[0]
+                          expected_b=self.nb,
+                          swap=self.mirror if PER_FRAME_LABELS else None)[0]
 
     def window_loss(self, off, sel):
         """Residual over a's rows ``sel`` under the take's rigid pose (no refit)."""
@@ -464,11 +472,10 @@ class _ResidualScan:
         Q = _b_on_a(self.Pb, self.tb, self.ta[sel], off, 0.0, 0.0, self.gap)
         if self.mirrored:
             Q = Q[:, self.mirror]
-        d = np.linalg.norm(Q @ R.T + t - self.Pa[sel], axis=-1)
-        d = d[np.isfinite(d)]
-        # capped: glitches and the frames of the other label hypothesis weigh a bounded
-        # amount (a truncated square was measured noisier)
-        return float(np.mean(np.minimum(d, RESIDUAL_CAP_M))) if d.size >= 20 else np.nan
+        # capped: glitches weigh a bounded amount (a truncated square was measured noisier)
+        m, n = _frame_loss(self.Pa[sel], Q, R, t, self.mirror if PER_FRAME_LABELS else None)
+        f = np.isfinite(m) & (n > 0)
+        return float(np.sum(m[f] * n[f]) / n[f].sum()) if n[f].sum() >= 20 else np.nan
 
 
 def _estimate_drift(est, fit, ta, tb, period):
@@ -606,8 +613,27 @@ def consensus_fit(src, dst, fid, n_frames, hypotheses=CONSENSUS_HYPOTHESES,
     return fit
 
 
+def _frame_loss(Pa, Q, R, t, swap=None):
+    """Per frame the mean capped joint distance of Q (posed by R, t) to Pa, the better of
+    the two labelings when ``swap`` is given (a back view swaps left and right under the
+    same rig pose). Returns (loss (F,), joints (F,)) with NaN/0 for frames without data."""
+    X = Q @ R.T + t
+    d = np.minimum(np.linalg.norm(X - Pa, axis=-1), RESIDUAL_CAP_M)
+    ok = np.isfinite(d)
+    n = ok.sum(1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        m = np.where(ok, d, 0.0).sum(1) / n
+    if swap is not None:
+        d2 = np.minimum(np.linalg.norm(X[:, swap] - Pa, axis=-1), RESIDUAL_CAP_M)
+        ok2 = np.isfinite(d2)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            m2 = np.where(ok2, d2, 0.0).sum(1) / ok2.sum(1)
+        m = np.fmin(m, m2)
+    return m, n
+
+
 def rigid_loss(Pa, Pb_on_a, mirror=None, min_joints=6, frames=MAX_REFINE_FRAMES,
-               expected_b=None):
+               expected_b=None, swap=None):
     """Robust registration residual (m) of b's skeleton (already on a's times) against a's:
     consensus rigid fit, then the mean of per-joint distances capped at RESIDUAL_CAP_M.
     ``mirror``: joint permutation applied to b (left/right swapped). NaN: too little data.
@@ -632,8 +658,14 @@ def rigid_loss(Pa, Pb_on_a, mirror=None, min_joints=6, frames=MAX_REFINE_FRAMES,
     if fit is None:
         return np.nan, None
     R, t = fit
-    d = np.linalg.norm(src @ R.T + t - dst, axis=1)
-    loss = float(np.mean(np.minimum(d, RESIDUAL_CAP_M)))
+    if swap is None:
+        d = np.linalg.norm(src @ R.T + t - dst, axis=1)
+        loss = float(np.mean(np.minimum(d, RESIDUAL_CAP_M)))
+    else:
+        # per frame the better labeling under the one pose, weighted by its joints
+        m, n = _frame_loss(Pa[rows], Q[rows], R, t, swap)
+        f = np.isfinite(m) & (n > 0)
+        loss = float(np.sum(m[f] * n[f]) / max(n[f].sum(), 1))
     return loss * (1 - missing) + RESIDUAL_CAP_M * missing, (R, t)
 
 
