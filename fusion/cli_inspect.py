@@ -45,6 +45,8 @@ def summary(take) -> dict:
             "start_offset_us": int(t.start_offset_us),
             "actor_body_id": int(s.body_ids[s.actor]) if len(s.body_ids) else None,
             "calibrated": cam.extrinsics is not None,
+            # take.json time_offset_s (None: the clocks are taken as shared)
+            "time_offset_s": cam.time_offset_s,
         })
     span = (tl.n_frames - 1) / take.fps if tl.n_frames else 0.0
     return {"name": take.name, "source": take.source, "joint_set": take.joint_set.name,
@@ -68,7 +70,9 @@ def _text(s: dict) -> str:
                    + (f" (actor {c['actor_body_id']})" if c['bodies'] > 1 else "")
                    + f", states 0/1/2 = {f0:.3f}/{f1:.3f}/{f2:.3f}, streams "
                    f"{', '.join(c['streams'])}"
-                   + (", extrinsics given" if c["calibrated"] else ""))
+                   + (", extrinsics given" if c["calibrated"] else "")
+                   + (f", clock {c['time_offset_s']:+.3f} s (take.json)"
+                      if c.get("time_offset_s") is not None else ""))
     for w in s["warnings"]:
         out.append(f"warning: {w}")
     return "\n".join(out)

@@ -320,12 +320,14 @@ def _peaks(z, k, sep):
 
 
 def estimate_pair(Pa, ta, Pb, tb, js, fps, a=0, b=1, refine=True, drift=True,
-                  max_offset_s=None) -> PairEstimate:
+                  max_offset_s=None, near_us=None, near_s=1.0) -> PairEstimate:
     """Offset (and drift) of b's clock against a's from the actor's skeletons.
 
     Pa (Fa, J, 3), ta (Fa,) us: sensor a; Pb, tb: sensor b (each at its own timestamps).
     ``refine`` False: the correlation stages only (cheap; used to choose the pairs).
-    ``max_offset_s``: the largest |offset| considered (None: any with enough overlap)."""
+    ``max_offset_s``: the largest |offset| considered (None: any with enough overlap).
+    ``near_us``: only offsets within ``near_s`` of it are scanned (a pair whose offset the
+    sensor graph already implies: the scan checks it, and costs a tenth)."""
     est = PairEstimate(a, b)
     ta = np.asarray(ta, np.float64)
     tb = np.asarray(tb, np.float64)
@@ -341,6 +343,8 @@ def estimate_pair(Pa, ta, Pb, tb, js, fps, a=0, b=1, refine=True, drift=True,
     offs = ga - gb + lags * period
     if max_offset_s is not None:
         r = np.where(np.abs(offs) <= max_offset_s * 1e6, r, np.nan)
+    if near_us is not None:
+        r = np.where(np.abs(offs - near_us) <= near_s * 1e6, r, np.nan)
     with np.errstate(invalid="ignore"):
         z = np.arctanh(np.clip(r, -0.999, 0.999)) * np.sqrt(np.maximum(n - 3, 0))
     z = np.where(np.isfinite(z), z, -np.inf)
@@ -380,7 +384,7 @@ def estimate_pair(Pa, ta, Pb, tb, js, fps, a=0, b=1, refine=True, drift=True,
         est.ambiguity = float(np.nanmin(loss[far]) / max(loss[ib], 1e-9))
         est.second_us = float(cands[far][int(np.nanargmin(loss[far]))])
     fine = off + np.arange(-COARSE_STEP_FRAMES, COARSE_STEP_FRAMES + 1) * period
-    lf = np.array([fit.quick(o) for o in fine])
+    lf = np.array([fit.loss_free(o) for o in fine])
     off = float(fine[int(np.nanargmin(lf))])
     d = np.linspace(-REFINE_SPAN_FRAMES, REFINE_SPAN_FRAMES, 13) * period
     lf = np.array([fit.loss(off + x) for x in d])
@@ -414,7 +418,8 @@ def estimate_pair(Pa, ta, Pb, tb, js, fps, a=0, b=1, refine=True, drift=True,
 # left and right); False: one labeling for the whole take
 PER_FRAME_LABELS = True
 COARSE_STEP_FRAMES = 3           # the residual's coarse scan steps this many frames
-QUICK_FRAMES = 120               # frames the coarse scan fits on
+QUICK_FRAMES = 60                # frames the coarse scan fits on (evenly spread) ...
+QUICK_HYPOTHESES = 12            # ... and the frame proposals its consensus tries
 
 
 class _ResidualScan:
@@ -436,10 +441,10 @@ class _ResidualScan:
     def quick(self, off):
         Q = self._on_a(off)
         sw = self.mirror if PER_FRAME_LABELS else None
-        return np.nanmin([rigid_loss(self.Pa, Q, None, frames=QUICK_FRAMES,
-                                     expected_b=self.nb, swap=sw)[0],
-                          rigid_loss(self.Pa, Q, self.mirror, frames=QUICK_FRAMES,
-                                     expected_b=self.nb, swap=sw)[0], np.inf])
+        kw = dict(frames=QUICK_FRAMES, expected_b=self.nb, swap=sw,
+                  hypotheses=QUICK_HYPOTHESES)
+        return np.nanmin([rigid_loss(self.Pa, Q, None, **kw)[0],
+                          rigid_loss(self.Pa, Q, self.mirror, **kw)[0], np.inf])
 
     def loss_free(self, off, drift=0.0, ref=0.0):
         """Best of both label hypotheses, each refitted."""
@@ -633,7 +638,7 @@ def _frame_loss(Pa, Q, R, t, swap=None):
 
 
 def rigid_loss(Pa, Pb_on_a, mirror=None, min_joints=6, frames=MAX_REFINE_FRAMES,
-               expected_b=None, swap=None):
+               expected_b=None, swap=None, hypotheses=CONSENSUS_HYPOTHESES):
     """Robust registration residual (m) of b's skeleton (already on a's times) against a's:
     consensus rigid fit, then the mean of per-joint distances capped at RESIDUAL_CAP_M.
     ``mirror``: joint permutation applied to b (left/right swapped). NaN: too little data.
@@ -654,7 +659,7 @@ def rigid_loss(Pa, Pb_on_a, mirror=None, min_joints=6, frames=MAX_REFINE_FRAMES,
     m = both[rows]
     src, dst = Q[rows][m], Pa[rows][m]
     fid = np.broadcast_to(np.arange(rows.size)[:, None], m.shape)[m]
-    fit = consensus_fit(src, dst, fid, rows.size)
+    fit = consensus_fit(src, dst, fid, rows.size, hypotheses)
     if fit is None:
         return np.nan, None
     R, t = fit
@@ -736,14 +741,25 @@ def estimate_clocks(take, locked=None, mode: str = "auto", exclude=(), refine=Tr
     arrays = {c: _actor_arrays(cams[c]) for c in usable}
     roots = [c for c in usable if c in locked] or [usable[0]]
     free = [c for c in free if c not in roots]
+    # the pairs with the first root scan every offset; the others only near the offset
+    # those imply (they check it, loops average it, and they cost a tenth)
+    first = roots[0]
+    star = {}
     for i, a in enumerate(usable):
         for b in usable[i + 1:]:
             if a in roots and b in roots:
                 continue
+            near = None
+            if first not in (a, b) and a in star and b in star:
+                near = star[b] - star[a]
             e = estimate_pair(*arrays[a], *arrays[b], js, fps, a, b, refine=refine,
-                              drift=drift, max_offset_s=max_offset_s)
+                              drift=drift, max_offset_s=max_offset_s, near_us=near)
             if e.ok:
                 res.pairs[(a, b)] = e
+                if first == a:
+                    star[b] = e.offset_us
+                elif first == b:
+                    star[a] = -e.offset_us
     # the common time where every offset is expressed (drifts turn about it)
     tstar = float(np.median(np.concatenate([arrays[c][1] for c in usable])))
     fixed = {c: (locked.get(c, 0.0) * 1e6, 0.0) for c in roots}

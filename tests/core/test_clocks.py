@@ -310,3 +310,13 @@ def test_refuse_refuses_a_clock_change(shifted_take):
     assert refuse(res, p.with_(sigma=1.5)).sync is res.sync
     with pytest.raises(TakeError, match="run fuse"):
         refuse(res, p.with_(time_offsets=(("cam2", 0.0),)))
+
+
+def test_inspect_shows_the_given_offset(tmp_path, capsys):
+    from fusion.cli import main
+    folder = _tiny_take(tmp_path, {"time_offset_s": 0.5})
+    assert main(["inspect", str(folder), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert [c["time_offset_s"] for c in d["camera_details"]] == [None, 0.5]
+    assert main(["inspect", str(folder)]) == 0
+    assert "clock +0.500 s (take.json)" in capsys.readouterr().out
