@@ -694,8 +694,8 @@ class ClockResult:
                 d["against"] = names[p]
                 if e is not None:
                     d["correlation"] = _r(e.correlation)
-                    d["residual_mm"] = _r(e.residual_m * 1000)
-                    d["residual_recorded_mm"] = _r(e.residual_recorded_m * 1000)
+                    d["cost_mm"] = _r(e.residual_m * 1000)
+                    d["cost_recorded_mm"] = _r(e.residual_recorded_m * 1000)
             out[name] = d
         return out
 

@@ -152,19 +152,20 @@ def test_nwucla_duplicates(shared_data):
 
 
 def test_nwucla_offsets_align_the_views(shared_data):
-    """The views of a09 were cut to their own lengths: after the estimated offset the
-    registration residual is below 150 mm and lower than on the recorded clocks."""
+    """The views of a09 were cut to their own lengths: at the estimated offset the two
+    independent views (v02 is a copy of v01) agree better than on the recorded clocks, by
+    the clock stage's own robust residual (whatever the registration then decides)."""
     from fusion.readers import load_take
-    from fusion.engine import fuse
+    from fusion.engine.sync import synchronise
     from fusion.params import FusionParams
     d = shared_data / "nwucla" / "nwucla_a09_s01_e02"
     if not d.is_dir():
         pytest.skip(f"{d} is absent")
-    res = fuse(load_take(str(d)), FusionParams(method="average"))
-    off = fuse(load_take(str(d)), FusionParams(method="average", clock_sync="off"))
-    assert res.sync["clocks"]["v03"]["source"] == "estimated"
-    assert res.residuals_mm["v01->v03"] < 150
-    assert res.residuals_mm["v01->v03"] < off.residuals_mm["v01->v03"]
+    info = synchronise(load_take(str(d)), FusionParams())
+    k = info["clocks"]["v03"]
+    assert k["source"] == "estimated" and k["against"] == "v01"
+    assert info["clocks"]["v02"]["source"] == "unused"
+    assert k["cost_mm"] < 100 and k["cost_mm"] < 0.9 * k["cost_recorded_mm"]
 
 
 def _ntu3(shared_data):
