@@ -690,7 +690,7 @@ class ClockResult:
             d = k.as_dict()
             p = self.parent[c]
             if p >= 0:
-                e = self.pairs.get((p, c))
+                e = self.pairs.get((p, c)) or self.pairs.get((c, p))
                 d["against"] = names[p]
                 if e is not None:
                     d["correlation"] = _r(e.correlation)
