@@ -874,3 +874,61 @@ def operators_report_internal_errors(ctx):
             fn = getattr(cls, name, None)
             if fn is not None and fn.__module__.startswith(ctx.mod("operators").__name__):
                 assert hasattr(fn, "__wrapped__"), f"{cls.__name__}.{name} is not guarded"
+
+
+@scenario
+def fused_sensor_clocks(ctx):
+    """A sensor whose clock runs 0.37 s ahead: the import shows its estimated offset in the
+    panel's sensor list; locking another value and Re-fusing reads the take again and uses
+    that value as given; unlocking estimates it again."""
+    bpy = ctx.bpy
+    out = ctx.work / "fused_clock"
+    ctx.mod("fusion.sim").simulate(out, "boxing", sensors=2, frames=150, seed=21, depth=False,
+                                   color=False, force=True, turn360=True, difficulty="easy")
+    ctx.mod("fusion.sim.clock").shift_clocks(str(out), {"cam2": 0.37})
+    top, ob = _fused_import(ctx, [out / "take.json"])
+    s = ob.skeleton_fusion
+    cam2 = s.sensors["cam2"]
+    assert s.sensors["cam1"].clock_source == "recorded", s.sensors["cam1"].clock_source
+    assert cam2.clock_source == "estimated" and not cam2.lock_time_offset
+    assert abs(cam2.time_offset_s + 0.37) < 0.5 / 30, cam2.time_offset_s
+    s.sensors_index = 1
+    bpy.context.view_layer.objects.active = ob
+    cam2.lock_time_offset = True
+    cam2.time_offset_s = -0.25
+    assert bpy.ops.skeleton_fusion.refuse() == {'FINISHED'}
+    res = _entry(ctx, ob)["result"]
+    k = res.sync["clocks"]["cam2"]
+    assert k["source"] == "user" and abs(k["time_offset_s"] + 0.25) < 1e-6, k
+    assert "clocks changed" in s.last_fuse, s.last_fuse
+    cam2 = s.sensors["cam2"]
+    assert cam2.lock_time_offset and abs(cam2.time_offset_s + 0.25) < 1e-6
+    cam2.lock_time_offset = False
+    assert bpy.ops.skeleton_fusion.refuse() == {'FINISHED'}
+    assert s.sensors["cam2"].clock_source == "estimated"
+    assert abs(s.sensors["cam2"].time_offset_s + 0.37) < 0.5 / 30
+
+
+@scenario
+def fused_batch_ntu_folder(ctx):
+    """tools/batch.py fuses a folder of one take's NTU files (no take.json), as inspect and
+    fuse read it."""
+    import io
+    import contextlib
+    import importlib.util
+    import shutil
+    src = NTU_DATA.parent / "ntu3" / "S001P007R001A027"
+    if not src.is_dir():
+        raise Skip(f"real NTU data {src} is absent")
+    folder = ctx.work / "ntu3_folder"
+    folder.mkdir(parents=True, exist_ok=True)
+    for f in src.glob("*.skeleton"):            # a copy in the scratch folder, never the repo
+        shutil.copy(f, folder / f.name)
+    spec = importlib.util.spec_from_file_location("sf_batch2", ROOT / "tools" / "batch.py")
+    batch = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(batch)
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = batch.main([str(folder), "--out", str(ctx.work / "ntu3_out")])
+    text = buf.getvalue()
+    assert code == 0 and "OK" in text and "3 sensors" in text, text
