@@ -320,3 +320,27 @@ def test_inspect_shows_the_given_offset(tmp_path, capsys):
     assert [c["time_offset_s"] for c in d["camera_details"]] == [None, 0.5]
     assert main(["inspect", str(folder)]) == 0
     assert "clock +0.500 s (take.json)" in capsys.readouterr().out
+
+
+def test_fuse_recovers_a_drift_end_to_end(tmp_path):
+    """A 24 s take whose second camera stamps 30 fps but ran at 29.97 (-1000 ppm) and starts
+    -1.2 s off: the estimated clock puts every one of its frames within half a frame."""
+    from fusion.cli import main
+    from fusion.sim.clock import true_times_us
+    take = tmp_path / "drift"
+    assert main(["simulate", "--builtin", "boxing", "-o", str(take), "--sensors", "2",
+                 "--frames", "720", "--no-depth", "--no-color", "--quiet", "--turn360",
+                 "--seed", "31", "--difficulty", "easy",
+                 "--clock-offset", "cam2=-1.2", "--clock-drift", "cam2=-1000"]) == 0
+    rep = tmp_path / "r.json"
+    assert main(["fuse", str(take), "-o", str(tmp_path / "f.csv"), "--report", str(rep),
+                 "--quiet", "--method", "average"]) == 0
+    s = json.loads(rep.read_text())["sensors"]["cam2"]
+    assert s["clock_source"] == "estimated"
+    assert abs(s["clock_drift_ppm"] - 1000) < 250, s
+    from fusion.readers import load_take
+    stamps = load_take(str(take)).camera("cam2").skeleton.timestamps_us
+    clk = Clock(offset_s=s["time_offset_s"], drift=s["clock_drift_ppm"] * 1e-6,
+                ref_us=int(stamps[0]))
+    err = clk.to_take_us(stamps) - true_times_us(stamps, -1.2, -1000, 1_000_000)
+    assert np.abs(err).max() < 0.5 * PERIOD, np.abs(err).max() / PERIOD
