@@ -1,29 +1,26 @@
 """Camera clocks from the skeletons: each sensor's time offset (and drift) against the take.
 
 Streams recorded on different PCs start at different times and their clocks drift. The
-skeletons themselves say when: the same motion seen by two sensors produces the same
-*pose-invariant* signals, whatever the unknown rigid pose between the sensors and whether
-one of them sees the actor's back (left and right swapped). Per sensor we use
+skeletons themselves say when. Per pair of sensors (docs/method.md, section 0):
 
-- joint speed magnitudes (left + right summed: invariant to the label swap),
-- distances between joints (hand-hand, foot-foot, hands-head, ..., left/right summed),
+1. *pose-invariant signals* (joint speeds, turn rates of the shoulder and hip lines, joint
+   heights along the body's own up axis, inter-joint distances; left + right summed, so a
+   back view gives the same signals) and a masked normalised cross-correlation over every
+   integer lag: candidate lags, cheap;
+2. *the rigid-fit residual decides*: b's skeleton resampled onto a's times at a trial
+   offset, a frame-consensus rigid fit, each frame under the better of both left/right
+   labelings, the mean joint distance capped at ``RESIDUAL_CAP_M``; a coarse grid over
+   ``max_offset_s`` plus the correlation's peaks, then finer steps, a least-squares parabola,
+   and a last pass with the rigid pose held fixed;
+3. on long overlaps (``DRIFT_MIN_SPAN_S``) the local offset in windows and a robust line
+   through them: a linear drift (30 vs 29.97 fps is 1000 ppm, a frame every 33 s).
 
-all invariant to rotation, translation and the left/right relabelling. The estimate is
-
-1. a coarse integer-frame lag by masked normalised cross-correlation (FFT) of the two
-   sensors' signals, the lag with the most evidence (Fisher z times sqrt(overlap)) wins;
-2. a sub-frame refinement of the same correlation on the continuous offset;
-3. on long overlaps (``DRIFT_MIN_SPAN_S``), the local offset in windows and a robust line
-   through them: a linear drift (30 vs 29.97 fps is 1000 ppm, a frame every 33 s);
-4. a joint refinement with the rigid fit: the offset that minimises the registration
-   residual (a robust rigid fit of one skeleton resampled onto the other's times, under
-   both left/right label hypotheses).
-
-Sensors are placed through a tree over the pairs (best correlated first) rooted at the
-sensors whose offset is given (take.json ``time_offset_s`` or the user), else at the first
-sensor, whose clock is the take's. An estimate is used only where it is better than the
-recorded clock; below half a frame (and without drift) the recorded clock is kept, so
-hardware-synchronised takes are not resampled for nothing.
+Over the take (``estimate_clocks``) every pair is estimated and the offsets and drifts come
+from a weighted least-squares solution over the sensor graph, rooted at the sensors whose
+offset is given (take.json ``time_offset_s`` or the user), else at the first sensor, whose
+clock is the take's; pairs that disagree with it by more than a frame are dropped and named.
+An estimate below half a frame (and without drift), or no better than the recorded clocks,
+keeps the recorded clock, so hardware-synchronised takes are not resampled for nothing.
 """
 from __future__ import annotations
 
@@ -32,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import TakeError
+from ..rigid import kabsch
 from ..take import Clock
 from . import registration as G_
 
@@ -545,33 +543,14 @@ def _b_on_a(Pb, tb, ta, offset_us, drift, ref_us, max_gap):
     return _interp_rows(Pb.reshape(F, -1), tb, tq, max_gap).reshape(len(ta), J, 3)
 
 
-def _batch_kabsch(A, B, w):
-    """Rigid fits of many point sets at once: A, B (H, N, 3), weights w (H, N) ->
-    R (H, 3, 3), t (H, 3) mapping A onto B (det +1)."""
-    ws = np.maximum(w.sum(1, keepdims=True), 1e-12)
-    ca = (w[..., None] * A).sum(1) / ws
-    cb = (w[..., None] * B).sum(1) / ws
-    a, b = A - ca[:, None], B - cb[:, None]
-    Hm = np.matmul((a * w[..., None]).transpose(0, 2, 1), b)
-    U, _, Vt = np.linalg.svd(Hm)
-    V = Vt.transpose(0, 2, 1)
-    dfix = np.sign(np.linalg.det(np.matmul(V, U.transpose(0, 2, 1))))
-    dfix[dfix == 0] = 1.0
-    D = np.zeros_like(Hm)
-    D[:, 0, 0] = D[:, 1, 1] = 1.0
-    D[:, 2, 2] = dfix
-    R = np.matmul(np.matmul(V, D), U.transpose(0, 2, 1))
-    t = cb - np.matmul(R, ca[..., None])[..., 0]
-    return R, t
-
-
 CONSENSUS_HYPOTHESES = 40
 CONSENSUS_INLIER_M = 0.1
 
 
 def consensus_fit(src, dst, fid, n_frames, hypotheses=CONSENSUS_HYPOTHESES,
                   inlier_m=CONSENSUS_INLIER_M):
-    """Frame-level consensus rigid fit (as registration.consensus_kabsch, vectorised):
+    """Frame-level consensus rigid fit (as registration.consensus_kabsch, the scoring
+    vectorised over the proposals):
     each of up to ``hypotheses`` frames proposes its own fit, the one most frames agree
     with (median joint within inlier_m) wins, and a fit on those frames, trimmed once, is
     returned as (R, t); None when degenerate."""
@@ -592,7 +571,7 @@ def consensus_fit(src, dst, fid, n_frames, hypotheses=CONSENSUS_HYPOTHESES,
     for h, f in enumerate(cand):
         sel = order[start[f]:start[f + 1]]
         A[h, :sel.size], B[h, :sel.size], w[h, :sel.size] = src[sel], dst[sel], 1.0
-    R, t = _batch_kabsch(A, B, w)
+    R, t, _ = kabsch(A, B, w)                  # one fit per proposal frame
     diff = np.matmul(src[None], R.transpose(0, 2, 1)) + t[:, None] - dst
     near = np.einsum("hni,hni->hn", diff, diff) < inlier_m ** 2
     # per hypothesis and frame: joints within inlier_m (one bincount over all hypotheses)
@@ -679,8 +658,8 @@ def rigid_loss(Pa, Pb_on_a, mirror=None, min_joints=6, frames=MAX_REFINE_FRAMES,
 @dataclass
 class ClockResult:
     clocks: list                      # Clock per camera
-    pairs: dict                       # (a, b) -> PairEstimate (tree edges refined)
-    parent: list                      # camera the clock was estimated against (-1: root)
+    pairs: dict                       # (a, b), a < b -> PairEstimate of b against a
+    parent: list                      # camera the clock was placed from (-1: root/none)
     warnings: list = field(default_factory=list)
 
     def report(self, names) -> dict:
