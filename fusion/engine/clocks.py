@@ -726,6 +726,18 @@ def estimate_clocks(take, locked=None, mode: str = "auto", exclude=(), refine=Tr
     star = {}
     for i, a in enumerate(usable):
         for b in usable[i + 1:]:
+            if a in roots and b in roots and len(roots) > 1 and mode == "auto":
+                # two given offsets: checked against the skeletons, never changed
+                e = estimate_pair(*arrays[a], *arrays[b], js, fps, a, b, refine=refine,
+                                  drift=False, max_offset_s=max_offset_s,
+                                  near_us=(locked[b] - locked[a]) * 1e6)
+                given = (locked[b] - locked[a]) * 1e6
+                if e.ok and abs(e.offset_us - given) > 2 * period:
+                    res.warnings.append(
+                        f"clocks: the given time offsets of {names[a]} and {names[b]} differ "
+                        f"by {given / 1e6:+.3f} s, their skeletons by "
+                        f"{e.offset_us / 1e6:+.3f} s; used as given (check them)")
+                continue
             if a in roots and b in roots:
                 continue
             near = None

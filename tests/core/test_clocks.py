@@ -344,3 +344,18 @@ def test_fuse_recovers_a_drift_end_to_end(tmp_path):
                 ref_us=int(stamps[0]))
     err = clk.to_take_us(stamps) - true_times_us(stamps, -1.2, -1000, 1_000_000)
     assert np.abs(err).max() < 0.5 * PERIOD, np.abs(err).max() / PERIOD
+
+
+def test_given_offsets_the_skeletons_contradict_are_named():
+    f = actor_motion(10, seed=7)
+    t = np.arange(240) / FPS
+    take = take_of([sensor_view(f, t, 1e6 + t * 1e6, 1),
+                    sensor_view(f, t, 1e6 + (t + 0.37) * 1e6, 2),
+                    sensor_view(f, t, 1e6 + t * 1e6, 3)])
+    # c1 really needs -0.37 s: given right, nothing to say; given 0.3 s wrong, named
+    ok = K.estimate_clocks(take, locked={0: 0.0, 1: -0.37}, max_offset_s=2)
+    assert not any("given time offsets" in w for w in ok.warnings), ok.warnings
+    assert abs(ok.clocks[2].offset_s) < 0.25 / FPS
+    bad = K.estimate_clocks(take, locked={0: 0.0, 1: -0.07}, max_offset_s=2)
+    assert any("given time offsets of c0 and c1" in w for w in bad.warnings), bad.warnings
+    assert bad.clocks[1].offset_s == -0.07 and bad.clocks[1].source == "user"
