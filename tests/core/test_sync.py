@@ -208,3 +208,52 @@ def test_folder_without_take_json(tmp_path):
     os.mkdir(tmp_path / "sub.skeleton")                # a folder is not a take file
     with pytest.raises(TakeError, match="no take.json"):
         folder_files(str(tmp_path))
+
+
+def test_azure_two_people_and_an_id_change(tmp_path):
+    """Two Azure Kinect devices, two people: device 1 loses the actor and finds them again
+    under a new id, device 2 tracks the passer-by longest. fuse follows the actor in both."""
+    from fusion.cli import main
+    from fusion.joints import AZURE_KINECT
+    J = len(AZURE_KINECT)
+    n = 150
+    rng = np.random.default_rng(4)
+
+    def body(seed, where):
+        r = np.random.default_rng(seed)
+        rest = r.normal(0, 0.25, (J, 3)) + np.array([0, 1.0, 0]) + where
+        t = np.arange(n)[:, None, None, None] / FPS
+        f, ph = r.uniform(0.2, 1.7, (J, 3, 4)), r.uniform(0, 2 * np.pi, (J, 3, 4))
+        a = r.uniform(0.02, 0.12, (J, 3, 4))
+        return rest + (a * np.sin(2 * np.pi * f * t + ph)).sum(-1)
+
+    actor, other = body(1, np.zeros(3)), body(2, np.array([1.4, 0, 0.6]))
+    # device: list of (world body, id, first frame, last frame + 1)
+    devices = {"dev1": [(actor, 11, 0, 70), (actor, 12, 73, n), (other, 13, 100, n)],
+               "dev2": [(actor, 21, 40, n), (other, 22, 0, n)]}
+    paths = []
+    for k, (name, seen) in enumerate(devices.items()):
+        R, t = pose(10 + k)
+        frames = []
+        for f in range(n):
+            bl = []
+            for W, bid, a, b in seen:
+                if a <= f < b:
+                    P = (W[f] @ R.T + t + np.array([0, 0, 4.0])) * 1000.0
+                    P += rng.normal(0, 4.0, P.shape)
+                    bl.append({"body_id": bid, "joint_positions": P.tolist(),
+                               "joint_orientations": [[1, 0, 0, 0]] * J})
+            frames.append({"timestamp_usec": 1_000_000 + f * 33333, "frame_id": f,
+                           "num_bodies": len(bl), "bodies": bl})
+        doc = {"k4abt_sdk_version": "1.1.2", "source_file": f"{name}.mkv",
+               "joint_names": list(AZURE_KINECT.names), "bone_list": [], "frames": frames}
+        p = tmp_path / f"{name}.json"
+        p.write_text(json.dumps(doc))
+        paths.append(str(p))
+    rep = tmp_path / "r.json"
+    assert main(["fuse", *paths, "-o", str(tmp_path / "f.csv"), "--report", str(rep),
+                 "--quiet", "--method", "average"]) == 0
+    r = json.loads(rep.read_text())
+    assert r["sensors"]["dev1"]["actor_body_ids"] == [11, 12]
+    assert r["sensors"]["dev2"]["actor_body_ids"] == [21]
+    assert max(r["registration"]["residuals_mm"].values()) < 40
