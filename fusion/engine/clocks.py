@@ -720,37 +720,8 @@ def estimate_clocks(take, locked=None, mode: str = "auto", exclude=(), refine=Tr
     arrays = {c: _actor_arrays(cams[c]) for c in usable}
     roots = [c for c in usable if c in locked] or [usable[0]]
     free = [c for c in free if c not in roots]
-    # the pairs with the first root scan every offset; the others only near the offset
-    # those imply (they check it, loops average it, and they cost a tenth)
-    first = roots[0]
-    star = {}
-    for i, a in enumerate(usable):
-        for b in usable[i + 1:]:
-            if a in roots and b in roots and len(roots) > 1 and mode == "auto":
-                # two given offsets: checked against the skeletons, never changed
-                e = estimate_pair(*arrays[a], *arrays[b], js, fps, a, b, refine=refine,
-                                  drift=False, max_offset_s=max_offset_s,
-                                  near_us=(locked[b] - locked[a]) * 1e6)
-                given = (locked[b] - locked[a]) * 1e6
-                if e.ok and abs(e.offset_us - given) > 2 * period:
-                    res.warnings.append(
-                        f"clocks: the given time offsets of {names[a]} and {names[b]} differ "
-                        f"by {given / 1e6:+.3f} s, their skeletons by "
-                        f"{e.offset_us / 1e6:+.3f} s; used as given (check them)")
-                continue
-            if a in roots and b in roots:
-                continue
-            near = None
-            if first not in (a, b) and a in star and b in star:
-                near = star[b] - star[a]
-            e = estimate_pair(*arrays[a], *arrays[b], js, fps, a, b, refine=refine,
-                              drift=drift, max_offset_s=max_offset_s, near_us=near)
-            if e.ok:
-                res.pairs[(a, b)] = e
-                if first == a:
-                    star[b] = e.offset_us
-                elif first == b:
-                    star[a] = -e.offset_us
+    _estimate_pairs(res, arrays, usable, roots, locked, names, js, fps, mode,
+                    dict(refine=refine, drift=drift, max_offset_s=max_offset_s))
     # the common time where every offset is expressed (drifts turn about it)
     tstar = float(np.median(np.concatenate([arrays[c][1] for c in usable])))
     fixed = {c: (locked.get(c, 0.0) * 1e6, 0.0) for c in roots}
@@ -801,6 +772,40 @@ def estimate_clocks(take, locked=None, mode: str = "auto", exclude=(), refine=Tr
         clocks[b] = Clock(offset_s=(o[b] + d[b] * (tb0 - tstar)) / 1e6, drift=float(d[b]),
                           ref_us=int(round(tb0)), source="estimated")
     return res
+
+
+def _estimate_pairs(res, arrays, usable, roots, locked, names, js, fps, mode, kw):
+    """Every pair of usable sensors into ``res.pairs`` (two given offsets: only checked)."""
+    # the pairs with the first root scan every offset; the others only near the offset
+    # those imply (they check it, loops average it, and they cost a tenth)
+    first = roots[0]
+    star = {}
+    for i, a in enumerate(usable):
+        for b in usable[i + 1:]:
+            if a in roots and b in roots and len(roots) > 1 and mode == "auto":
+                # two given offsets: checked against the skeletons, never changed
+                e = estimate_pair(*arrays[a], *arrays[b], js, fps, a, b,
+                                  **dict(kw, drift=False),
+                                  near_us=(locked[b] - locked[a]) * 1e6)
+                given = (locked[b] - locked[a]) * 1e6
+                if e.ok and abs(e.offset_us - given) > 2 * (1e6 / fps):
+                    res.warnings.append(
+                        f"clocks: the given time offsets of {names[a]} and {names[b]} differ "
+                        f"by {given / 1e6:+.3f} s, their skeletons by "
+                        f"{e.offset_us / 1e6:+.3f} s; used as given (check them)")
+                continue
+            if a in roots and b in roots:
+                continue
+            near = None
+            if first not in (a, b) and a in star and b in star:
+                near = star[b] - star[a]
+            e = estimate_pair(*arrays[a], *arrays[b], js, fps, a, b, **kw, near_us=near)
+            if e.ok:
+                res.pairs[(a, b)] = e
+                if first == a:
+                    star[b] = e.offset_us
+                elif first == b:
+                    star[a] = -e.offset_us
 
 
 AMBIGUOUS_RATIO = 1.03
