@@ -15,6 +15,8 @@ import numpy as np
 
 from .errors import TakeError
 from .joints import JointSet
+from .files import open_regular       # a FIFO or a device is refused, not read
+from .outpath import atomic_output
 
 HEADER = ["frame", "timestamp_us", "joint", "x", "y", "z", "source"]
 
@@ -25,8 +27,8 @@ def write_fused_csv(path, joint_set: JointSet, timestamps_us, positions, sources
     T, J = positions.shape[:2]
     if J != len(joint_set):
         raise TakeError(f"{J} joints given for joint set {joint_set.name} ({len(joint_set)})")
-    tmp = f"{os.fspath(path)}.part"
-    with open(tmp, "w", newline="", encoding="utf-8") as f:
+    # never a half-written file under the real name, never through a link (outpath)
+    with atomic_output(path, "w", newline="") as f:
         w = csv.writer(f, lineterminator="\n")
         w.writerow(HEADER)
         for t in range(T):
@@ -38,16 +40,12 @@ def write_fused_csv(path, joint_set: JointSet, timestamps_us, positions, sources
                                 f"{p[2]:.5f}", sources[t][j]])
                 else:
                     w.writerow([t, ts, joint_set.names[j], "", "", "", "none"])
-    os.replace(tmp, path)  # never leave a half-written file under the real name
 
 
 def read_fused_csv(path, joint_set: JointSet):
     """-> (timestamps_us (T,), positions (T, J, 3) with NaN, sources (T, J) object array)."""
     path = os.fspath(path)
-    try:
-        f = open(path, newline="", encoding="utf-8")
-    except OSError as e:
-        raise TakeError(f"cannot read fused output: {e.strerror}", path) from None
+    f = io.TextIOWrapper(open_regular(path, "fused output"), encoding="utf-8", newline="")
     rows = {}
     with f:
         r = csv.reader(f)

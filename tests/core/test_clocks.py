@@ -276,7 +276,7 @@ def test_fuse_recovers_simulated_offsets(shifted_take, tmp_path):
     from fusion.cli import main
     rep = tmp_path / "r.json"
     assert main(["fuse", str(shifted_take), "-o", str(tmp_path / "f.csv"), "--report",
-                 str(rep), "--quiet"]) == 0
+                 str(rep), "--quiet", "--force"]) == 0
     r = json.loads(rep.read_text())
     truth = json.loads((shifted_take / "ground_truth" / "clock.json").read_text())["cameras"]
     for name in ("cam2", "cam3"):
@@ -288,14 +288,14 @@ def test_fuse_recovers_simulated_offsets(shifted_take, tmp_path):
     assert all(s["registered"] for s in r["sensors"].values())
     # locked by the user: used as given, and the others estimated against it
     assert main(["fuse", str(shifted_take), "-o", str(tmp_path / "f.csv"), "--report",
-                 str(rep), "--quiet", "--time-offset", "cam2=-0.37",
+                 str(rep), "--quiet", "--force", "--time-offset", "cam2=-0.37",
                  "--time-offset", "cam3=1.2"]) == 0
     r = json.loads(rep.read_text())
     assert r["sensors"]["cam2"]["time_offset_s"] == -0.37
     assert r["sensors"]["cam2"]["clock_source"] == "user"
     # off: the recorded clocks
     assert main(["fuse", str(shifted_take), "-o", str(tmp_path / "f.csv"), "--report",
-                 str(rep), "--quiet", "--clock-sync", "off"]) == 0
+                 str(rep), "--quiet", "--force", "--clock-sync", "off"]) == 0
     r = json.loads(rep.read_text())
     assert all(s["clock_source"] == "recorded" for s in r["sensors"].values())
 

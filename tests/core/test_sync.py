@@ -183,7 +183,8 @@ def test_fuse_cli_takes_several_files_and_a_folder(shared_data, tmp_path):
     for inputs in (files, [str(d)]):
         rep = tmp_path / "r.json"
         out = tmp_path / "f.csv"
-        assert main(["fuse", *inputs, "-o", str(out), "--report", str(rep), "--quiet"]) == 0
+        assert main(["fuse", *inputs, "-o", str(out), "--report", str(rep), "--quiet",
+                     "--force"]) == 0
         r = json.loads(rep.read_text())
         assert sorted(r["sensors"]) == ["C001", "C002", "C003"]
         assert all(s["registered"] for s in r["sensors"].values())
