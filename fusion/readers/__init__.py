@@ -39,7 +39,9 @@ def load_take(paths, *, fps=None):
         if not os.path.exists(p):
             raise TakeError("no such file or folder", p)
     if len(paths) == 1 and os.path.isdir(paths[0]):
-        if os.path.isfile(os.path.join(paths[0], "take.json")):
+        # any entry named take.json (even a pipe or a link) makes it a take folder: its
+        # reader says what is wrong with it
+        if os.path.lexists(os.path.join(paths[0], "take.json")):
             return load_take_v1(paths[0])
         paths = folder_files(paths[0])
     kinds = set()
