@@ -97,6 +97,12 @@ class SF_Sensor(PropertyGroup):
         name="Clock", default="",
         description="Where the time offset came from: recorded (shared clock), file "
                     "(take.json), user (locked), estimated (from the skeletons), unused")
+    reg_state: StringProperty(name="Registration", default="",
+                              description="reference, registered, refused (excluded from the "
+                                          "fusion) or unreachable")
+    reg_text: StringProperty(name="Registration Figures", default="",
+                             description="Residual, inlier frames, depth bias and time offset "
+                                         "of this sensor's registration, or why it was refused")
 
 
 def _apply_preset(self, context):

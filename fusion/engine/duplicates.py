@@ -30,10 +30,10 @@ class Duplicate:
         when = ("at the same frames" if self.shift_frames == 0 else
                 f"{abs(self.shift_frames)} frame{'s' if abs(self.shift_frames) != 1 else ''} "
                 f"{'later' if self.shift_frames > 0 else 'earlier'}")
-        return (f"{d} carries the same stream as {o} ({100 * self.fraction:.0f} % of its "
-                f"skeleton rows identical to the millimetre, {when}): a copy, not a second "
-                f"view. {d} is refused (not used as independent evidence); check the "
-                "recording's files")
+        return (f"{d}: refused, it carries the same stream as {o} "
+                f"({100 * self.fraction:.0f} % of its skeleton rows identical to the "
+                f"millimetre, {when}): a copy, not a second view, so it is not used as "
+                "independent evidence. Check the recording's files")
 
 
 def _keys(P: np.ndarray):

@@ -492,6 +492,13 @@ def fused_panel_draws(ctx):
                 assert "label:Sensors at this frame:" in log, log
                 assert len(rows) == len(ob["sf_sensors"]), rows
                 assert all("(" in r and ("candidate" in r or "not used" in r) for r in rows)
+            if cls.bl_idname == "SKELETON_FUSION_PT_registration":
+                # each sensor's registration state (this take has extrinsics: every sensor
+                # is placed by them, none is the reference of a fit)
+                rows = [x for x in log if x.startswith("label:cam") and ": " in x]
+                assert len(rows) == len(ob["sf_sensors"]), rows
+                assert all(r.split(": ")[1] in ("reference", "registered", "refused",
+                                                "unreachable") for r in rows), rows
     props = ctx.mod("ui.props")
     for cls in props.classes:
         for pr in cls.bl_rna.properties:
@@ -551,6 +558,10 @@ def fused_batch(ctx):
     js = ctx.mod("fusion.joints").KINECT_V1
     assert set(b.name for b in arm.data.bones) == set(js.names)
     assert batch.main([str(good), "--out", str(out)]) == 0
+    # the registration mode reaches the import
+    assert batch.main([str(good), "--out", str(out), "--registration", "frame"]) == 0
+    ob = bpy.context.view_layer.objects.active
+    assert ob.skeleton_fusion.registration == "frame"
 
 
 @scenario

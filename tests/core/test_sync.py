@@ -130,7 +130,7 @@ def test_fuse_refuses_a_duplicate_stream(tmp_path):
     assert rep["sensors"]["c"]["registered"] is False
     assert rep["sensors"]["c"]["state"] == "refused"
     assert rep["clocks"]["duplicates"][0]["duplicate"] == "c"
-    assert any("c carries the same stream as b" in w for w in res.warnings)
+    assert any(w.startswith("c: refused, it carries the same stream as b") for w in res.warnings)
 
 
 # ------------------------------------------------------------------ real data
