@@ -253,7 +253,20 @@ SPEC: tuple = (
     Param("registration_frame_smooth", 15, "Frame Smoothing", "'Frame' mode: running median "
           "of each sensor's per-frame corrections over this many fitted frames (1: raw fits)",
           group="Registration", unit="frames", min=1, soft_max=60),
+    # Clocks (fusion/engine/clocks.py): sensors recorded on different PCs. A change puts the
+    # sensors on another timeline, so Re-fuse reads the take again (engine.refuse refuses).
+    Param("clock_sync", "auto", "Clock Sync", "Estimate each sensor's time offset (and "
+          "drift on long takes) from the skeletons where the take does not give it, or keep "
+          "the recorded timestamps", group="Clocks",
+          choices=(("auto", "Auto", "Estimate the offsets the take and the locked sensors "
+                                    "do not give"),
+                   ("off", "Off", "The timestamps as recorded (plus the given offsets)"))),
+    Param("clock_max_offset_s", 10.0, "Max Clock Offset", "Largest time offset (seconds) "
+          "searched for between two sensors' clocks", group="Clocks", gt=0.0, max=3600.0,
+          soft_max=60.0, cli="--clock-max-offset"),
 )
+# Parameters of the clocks: a change needs the evidence gathered again on a new timeline.
+CLOCK_PARAMS = ("clock_sync", "clock_max_offset_s", "time_offsets")
 
 BY_NAME = {p.name: p for p in SPEC}
 DEFAULTS = {p.name: p.default for p in SPEC}
@@ -292,6 +305,7 @@ class _Methods:
     def as_dict(self) -> dict:
         d = asdict(self)
         d["overrides"] = [asdict(o) for o in self.overrides]
+        d["time_offsets"] = [list(t) for t in self.time_offsets]
         return d
 
 
@@ -299,12 +313,15 @@ FusionParams = make_dataclass(
     "FusionParams",
     [(p.name, p.type, field(default=p.default)) for p in SPEC]
     + [("sensors", tuple, field(default=())),              # camera names to use; empty: all
-       ("overrides", tuple, field(default_factory=tuple))],
+       ("overrides", tuple, field(default_factory=tuple)),
+       # ((camera name, seconds added to its timestamps), ...): used as given, not estimated
+       ("time_offsets", tuple, field(default=()))],
     bases=(_Methods,), frozen=True)
 FusionParams.__module__ = __name__
 FusionParams.__doc__ = ("The fusion's parameters: one field per :data:`SPEC` entry, then "
-                        "``sensors`` (camera names to use; empty: all) and ``overrides`` "
-                        "(:class:`Override` rules).")
+                        "``sensors`` (camera names to use; empty: all), ``overrides`` "
+                        "(:class:`Override` rules) and ``time_offsets`` ((camera name, "
+                        "seconds) pairs used as given).")
 
 # Named starting points offered in the panel. Motion-dependent, as the paper says of sigma/rho.
 PRESETS = {

@@ -39,7 +39,7 @@ def _other_value(p):
 
 def test_dataclass_follows_the_spec():
     names = [f.name for f in fields(P.FusionParams)]
-    assert names == [p.name for p in P.SPEC] + ["sensors", "overrides"]
+    assert names == [p.name for p in P.SPEC] + ["sensors", "overrides", "time_offsets"]
     d = P.FusionParams()
     for p in P.SPEC:
         assert getattr(d, p.name) == p.default and type(p.default) is p.type

@@ -125,10 +125,16 @@ def test_duplicate_stream_is_not_registered_as_a_second_view(shared_data, take):
     if not (d / "take.json").exists():
         pytest.skip(f"{d} is absent")
     res = fuse(load_take(str(d)), FusionParams())
+    assert any("same stream" in w for w in res.warnings)
+    refused = (res.sync or {}).get("refused", {})
+    if refused:
+        # refused before registration (fusion.engine.duplicates): never in the evidence
+        assert all(n not in res.sensor_names for n in refused)
+        assert all(r.startswith("duplicate of ") for r in refused.values())
+        return
     info = res.registration_info
     assert "refused" in info["state"] or "unreachable" in info["state"]
     assert any("same stream" in r for r in info["reason"])
-    assert any("same stream" in w for w in res.warnings)
 
 
 def test_fuse_strict_exits_3_when_a_sensor_is_refused(tmp_path):
