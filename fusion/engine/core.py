@@ -27,7 +27,7 @@ from ..result import FusionResult
 from . import gating as gt
 from . import scores as sc
 from . import select as sel
-from .evidence import Evidence, collect
+from .evidence import Evidence, collect, used_cameras
 from .faces import FALLBACK
 from .geometry import Geometry, geometry
 from .registration import Registration, disagreement, register, usable_joints
@@ -43,13 +43,24 @@ def _check(params: FusionParams) -> FusionParams:
 def fuse(take, params: FusionParams = FusionParams(), progress=None, cancel=None) -> FusionResult:
     """Fuse a take: one streaming pass over its frames, then the method on the evidence."""
     params = _check(params)
+    # duplicates, the actor in every sensor and the clocks, from the skeletons alone; a
+    # duplicate stream is refused: the evidence pass never reads it
+    sync = prepare(take, params)
+    run = params
+    if sync["refused"]:
+        run = params.with_(sensors=tuple(
+            take.cameras[i].name for i in used_cameras(take, params)
+            if take.cameras[i].name not in sync["refused"]))
     # faces are searched for the paper and average methods (the average baseline uses the
     # same face-gated registration as the paper method, so the two differ only in how joints
     # are chosen); the robust method needs no faces (its orientation cues are
     # label-independent) and skips the search unless robust_faces asks for it
     faces = params.method != "robust" or params.robust_faces
-    ev = collect(take, params, progress=progress, cancel=cancel, faces=faces)
-    res = compute(ev, params)
+    ev = collect(take, run, progress=progress, cancel=cancel, faces=faces)
+    ev.sync = sync
+    ev.warnings = list(ev.warnings) + list(sync["warnings"])
+    res = compute(ev, params.with_(sensors=run.sensors) if sync["refused"] else params)
+    res.sync = sync
     if progress is not None:
         progress(1.0, "done")
     return res
@@ -70,11 +81,26 @@ def refuse(result: FusionResult, params: FusionParams) -> FusionResult:
         if getattr(params, name) != old:
             raise TakeError(f"changing {name} ({old!r} -> {getattr(params, name)!r}) needs the "
                             "depth/colour images again: run fuse, not refuse")
+    sync = getattr(ev, "sync", None)
+    if sync is not None and (
+            sync.get("mode") != params.clock_sync
+            or sync.get("time_offsets") != [list(t) for t in params.time_offsets]
+            or sync.get("max_offset_s") != params.clock_max_offset_s):
+        raise TakeError("changing the clocks (clock_sync, time offsets) puts the sensors on "
+                        "another timeline: run fuse, not refuse")
     if needs_face_search(params, ev):
         raise TakeError("this result's evidence was gathered without the face search; run "
                         f"fuse for the {params.method!r} method"
                         + (" with robust_faces" if params.method == "robust" else ""))
-    return compute(ev, params)
+    res = compute(ev, params)
+    res.sync = getattr(ev, "sync", None)
+    return res
+
+
+def prepare(take, params) -> dict:
+    """Duplicates, actors and clocks of ``take`` (see fusion.engine.sync); in place."""
+    from .sync import synchronise
+    return synchronise(take, params, used=used_cameras(take, params))
 
 
 def needs_face_search(params, ev) -> bool:

@@ -58,6 +58,8 @@ class Evidence:
     # (C, T) int64 the timestamp of the camera frame in each output slot, -1: none (the
     # robust method interpolates each sensor to the output frame's exact time)
     sample_us: Optional[np.ndarray] = None
+    # what fusion.engine.sync found before the pass (clocks, duplicates, actors); None: not run
+    sync: Optional[dict] = None
 
     @property
     def nbytes(self) -> int:
