@@ -123,8 +123,13 @@ class Param:
 
 
 SPEC: tuple = (
-    Param("method", "paper", "Method", "Fusion method", group="Method", on_import=True,
-          choices=(("paper", "Paper", "The paper's method: face gating, scores R+O+D+F, "
+    Param("method", "robust", "Method", "Fusion method", group="Method", on_import=True,
+          panel=True,
+          choices=(("robust", "Robust", "Every view (mirrored ones swapped back), a weighted "
+                                        "robust average per joint, every joint in every "
+                                        "frame, zero-phase filtering, constant bones, feet "
+                                        "held on the floor"),
+                   ("paper", "Paper", "The paper's method: face gating, scores R+O+D+F, "
                                       "per-joint choice of the best faced sensor"),
                    ("average", "Average", "Baseline: the average of every sensor that "
                                           "tracked the joint"))),
@@ -264,6 +269,71 @@ SPEC: tuple = (
     Param("clock_max_offset_s", 10.0, "Max Clock Offset", "Largest time offset (seconds) "
           "searched for between two sensors' clocks", group="Clocks", gt=0.0, max=3600.0,
           soft_max=60.0, cli="--clock-max-offset"),
+    # The robust method (docs/method.md, "The robust method"): every stage switchable.
+    Param("robust_resample", True, "Sub-frame Resampling", "Robust: interpolate each sensor "
+          "to the output frame's exact time (the cameras are not synchronised)",
+          group="Robust"),
+    Param("robust_relabel", True, "Use Mirrored Views", "Robust: swap the left/right labels "
+          "of back-facing (mirrored) skeletons back and use them, found from "
+          "label-independent cues (feet, knees, walking direction, faces, the other sensors)",
+          group="Robust", cli="--no-relabel"),
+    Param("robust_faces", False, "Search Faces", "Robust: also search the colour frames for "
+          "faces (an extra orientation cue and face-gated registration; slower). The paper "
+          "method always searches; evidence without the search makes Re-fuse read the "
+          "files again (engine.core.needs_face_search)", group="Robust"),
+    Param("robust_mirrored_weight", 0.5, "Mirrored Weight", "Robust: weight factor of a "
+          "swapped-back (back-facing) view", group="Robust", min=0.0, max=1.0),
+    Param("robust_inferred_weight", 0.2, "Inferred Weight", "Robust: weight of an INFERRED "
+          "joint (a TRACKED one weighs 1)", group="Robust", min=0.0, max=1.0),
+    Param("robust_crossfade_frames", 5, "Cross-fade", "Robust: a sensor's weight ramps in and "
+          "out over this many frames where its data starts or stops (no pops)",
+          group="Robust", unit="frames", min=0, soft_max=30),
+    Param("robust_scale_m", 0.05, "Agreement Scale", "Robust: distance from the consensus "
+          "at which a sensor's weight halves (Cauchy kernel)", group="Robust", unit="m",
+          gt=0.0, soft_max=0.3),
+    Param("robust_reject_m", 0.15, "Outlier Distance", "Robust: a sensor farther than this "
+          "from the others' consensus is rejected for that joint", group="Robust", unit="m",
+          gt=0.0, soft_max=1.0),
+    Param("gap_fill", True, "Fill Gaps", "Robust: every joint in every frame (short gaps "
+          "interpolated, long ones rebuilt from the parent at the bone's length; marked "
+          "filled)", group="Cleanup"),
+    Param("gap_interp_frames", 10, "Interpolated Gap", "Robust: gaps up to this long are "
+          "interpolated; longer ones are rebuilt from the parent joint", group="Cleanup",
+          unit="frames", min=0, soft_max=60),
+    Param("filter", "butterworth", "Filter", "Robust: temporal filter of the fused motion",
+          group="Cleanup", panel=True,
+          choices=(("butterworth", "Butterworth", "Zero-phase low-pass (forward-backward), "
+                                                  "cutoffs per joint group"),
+                   ("one_euro", "One Euro", "Adaptive low-pass (causal: it lags a little)"),
+                   ("none", "None", "No temporal filter"))),
+    Param("filter_order", 2, "Filter Order", "Butterworth order (the forward-backward pass "
+          "doubles it)", group="Cleanup", min=1, max=8),
+    Param("filter_torso_hz", 4.0, "Torso Cutoff", "Butterworth cutoff of the torso joints",
+          group="Cleanup", unit="Hz", gt=0.0, soft_max=15.0, panel=True),
+    Param("filter_head_hz", 4.0, "Head Cutoff", "Butterworth cutoff of the head joints",
+          group="Cleanup", unit="Hz", gt=0.0, soft_max=15.0),
+    Param("filter_arms_hz", 6.0, "Arms Cutoff", "Butterworth cutoff of the arm joints",
+          group="Cleanup", unit="Hz", gt=0.0, soft_max=15.0, panel=True),
+    Param("filter_legs_hz", 6.0, "Legs Cutoff", "Butterworth cutoff of the leg joints",
+          group="Cleanup", unit="Hz", gt=0.0, soft_max=15.0, panel=True),
+    Param("one_euro_min_cutoff", 1.0, "One Euro Cutoff", "One Euro: cutoff at rest",
+          group="Cleanup", unit="Hz", gt=0.0, soft_max=10.0),
+    Param("one_euro_beta", 0.5, "One Euro Beta", "One Euro: cutoff increase per m/s of speed",
+          group="Cleanup", min=0.0, soft_max=10.0),
+    Param("bone_lengths", True, "Constant Bones", "Robust: constant bone lengths over the "
+          "take (a least-squares fit keeping the bone directions)", group="Cleanup",
+          panel=True),
+    Param("foot_lock", True, "Foot Lock", "Robust: foot contacts detected and held still on "
+          "the floor (no skate, no floor penetration)", group="Cleanup", panel=True),
+    Param("foot_speed_mps", 0.25, "Contact Speed", "A foot slower than this near the floor is "
+          "in contact", group="Cleanup", unit="m/s", gt=0.0, soft_max=1.0),
+    Param("foot_height_m", 0.08, "Contact Height", "... within this of the floor",
+          group="Cleanup", unit="m", gt=0.0, soft_max=0.3),
+    Param("foot_blend_frames", 3, "Contact Blend", "The hold fades in and out over this many "
+          "frames", group="Cleanup", unit="frames", min=0, soft_max=15),
+    Param("foot_lock_radius_m", 0.03, "Contact Drift", "A held foot whose measured position "
+          "drifts farther than this gets a new anchor (a pivot or shuffle)", group="Cleanup",
+          unit="m", gt=0.0, soft_max=0.2),
 )
 # Parameters of the clocks: a change needs the evidence gathered again on a new timeline.
 CLOCK_PARAMS = ("clock_sync", "clock_max_offset_s", "time_offsets")
@@ -324,10 +394,16 @@ FusionParams.__doc__ = ("The fusion's parameters: one field per :data:`SPEC` ent
                         "seconds) pairs used as given).")
 
 # Named starting points offered in the panel. Motion-dependent, as the paper says of sigma/rho.
+# The filter cutoffs follow the motion's speed: walking limbs move below 4-6 Hz, running legs
+# and arms faster, a boxer's hands fastest.
 PRESETS = {
     "default": {},
-    "walking": dict(sigma=1.2, rho=2.0),
-    "boxing": dict(sigma=1.6, rho=3.0, min_motion_m=0.01),
+    "walking": dict(sigma=1.2, rho=2.0, filter_torso_hz=4.0, filter_head_hz=4.0,
+                    filter_arms_hz=6.0, filter_legs_hz=6.0),
+    "running": dict(sigma=1.4, rho=2.5, filter_torso_hz=6.0, filter_head_hz=6.0,
+                    filter_arms_hz=8.0, filter_legs_hz=10.0, foot_speed_mps=0.3),
+    "boxing": dict(sigma=1.6, rho=3.0, min_motion_m=0.01, filter_torso_hz=5.0,
+                   filter_head_hz=5.0, filter_arms_hz=10.0, filter_legs_hz=6.0),
 }
 for _name, _values in PRESETS.items():
     for _k in _values:

@@ -240,6 +240,9 @@ def _needs_files(entry, params) -> str:
     changed = [n for n in IMAGE_PARAMS if getattr(params, n) != getattr(ev, n)]
     if changed:
         return f"{', '.join(changed)} changed (needs the images)"
+    from ..fusion.engine.core import needs_face_search
+    if needs_face_search(params, ev):
+        return f"the {params.method} method needs the face search (the images)"
     sync = getattr(ev, "sync", None) or {}
     if sync and (sync.get("mode") != params.clock_sync
                  or sync.get("max_offset_s") != params.clock_max_offset_s

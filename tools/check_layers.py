@@ -26,8 +26,9 @@ LAYERS = (
      "fusion.bvh", "fusion.fused_csv", "fusion.files", "fusion.outpath"),
     # reading takes and other formats
     ("fusion.readers",),
-    # the fusion stages, on the evidence of a read take
-    ("fusion.result", "fusion.engine"),
+    # the fusion stages, on the evidence of a read take (cleanup: the robust method's
+    # temporal stages on the fused motion)
+    ("fusion.result", "fusion.engine", "fusion.cleanup"),
     # what uses a fused result: writing takes, baking maths, grading
     ("fusion.writer", "fusion.armature", "fusion.evaluate", "fusion.retarget",
      "fusion.bvh_axes"),

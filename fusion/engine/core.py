@@ -12,7 +12,10 @@ The spec leaves the circularity between faces, registration and normals open; th
 6. the mirror check                                     gating.check_mirrors -> Mirroring
 7. F and S = S1 + F                                                  scores.final_terms
 8. the fusion method (selection, or the average)           select.FUSION_METHODS -> Fused
-See docs/architecture.md.
+   or the robust method's stages                          robust.method.robust -> Fused
+The robust method adds a stage 0: mirrored skeletons swapped back in each camera's own
+space (``_relabel_cameras``), so registration pairs correctly labelled skeletons.
+See docs/architecture.md and docs/method.md.
 """
 from __future__ import annotations
 
@@ -28,6 +31,7 @@ from .evidence import Evidence, collect, used_cameras
 from .faces import FALLBACK
 from .geometry import Geometry, geometry
 from .registration import Registration, disagreement, register, usable_joints
+from .robust import method as rb
 
 
 def _check(params: FusionParams) -> FusionParams:
@@ -47,9 +51,12 @@ def fuse(take, params: FusionParams = FusionParams(), progress=None, cancel=None
         run = params.with_(sensors=tuple(
             take.cameras[i].name for i in used_cameras(take, params)
             if take.cameras[i].name not in sync["refused"]))
-    # faces are searched for both methods: the average baseline uses the same face-gated
-    # registration as the paper method, so the two differ only in how joints are chosen
-    ev = collect(take, run, progress=progress, cancel=cancel, faces=True)
+    # faces are searched for the paper and average methods (the average baseline uses the
+    # same face-gated registration as the paper method, so the two differ only in how joints
+    # are chosen); the robust method needs no faces (its orientation cues are
+    # label-independent) and skips the search unless robust_faces asks for it
+    faces = params.method != "robust" or params.robust_faces
+    ev = collect(take, run, progress=progress, cancel=cancel, faces=faces)
     ev.sync = sync
     ev.warnings = list(ev.warnings) + list(sync["warnings"])
     res = compute(ev, params.with_(sensors=run.sensors) if sync["refused"] else params)
@@ -81,9 +88,10 @@ def refuse(result: FusionResult, params: FusionParams) -> FusionResult:
             or sync.get("max_offset_s") != params.clock_max_offset_s):
         raise TakeError("changing the clocks (clock_sync, time offsets) puts the sensors on "
                         "another timeline: run fuse, not refuse")
-    if params.method == "paper" and not ev.faces_searched and ev.has_color.any():
+    if needs_face_search(params, ev):
         raise TakeError("this result's evidence was gathered without the face search; run "
-                        "fuse for the 'paper' method")
+                        f"fuse for the {params.method!r} method"
+                        + (" with robust_faces" if params.method == "robust" else ""))
     res = compute(ev, params)
     res.sync = getattr(ev, "sync", None)
     return res
@@ -93,6 +101,13 @@ def prepare(take, params) -> dict:
     """Duplicates, actors and clocks of ``take`` (see fusion.engine.sync); in place."""
     from .sync import synchronise
     return synchronise(take, params, used=used_cameras(take, params))
+
+
+def needs_face_search(params, ev) -> bool:
+    """The evidence lacks a face search that these parameters need (the paper method, or the
+    robust one with robust_faces, on a take with colour): re-fuse from the files."""
+    wants = params.method == "paper" or (params.method == "robust" and params.robust_faces)
+    return bool(wants and not ev.faces_searched and np.asarray(ev.has_color).any())
 
 
 def _subset(ev: Evidence, params) -> Evidence:
@@ -115,6 +130,8 @@ def _subset(ev: Evidence, params) -> Evidence:
         setattr(sub, k, getattr(ev, k)[idx])
     if ev.extrinsics is not None:
         sub.extrinsics = ev.extrinsics[idx]
+    if getattr(ev, "sample_us", None) is not None:
+        sub.sample_us = ev.sample_us[idx]
     return sub
 
 
@@ -122,6 +139,14 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
     """The stages in order on the evidence (see the module docstring)."""
     full_ev = ev
     ev = _subset(ev, params)
+    pre_mirrored = None
+    # stage 0 only for the pairwise chain: the sensor graph ('all') tries both label
+    # hypotheses per frame itself, and measured on second_model/walk_ring4 registers worse
+    # from relabelled skeletons (82 mm worst pair against 60); the world-frame orientation
+    # stage then relabels with the registered sensors' consensus
+    if (params.method == "robust" and params.robust_relabel
+            and getattr(params, "registration_frames", "faced") != "all"):
+        ev, pre_mirrored = _relabel_cameras(ev)
     names = list(ev.sensor_names)
     P, js = ev.positions, ev.joint_set
     scores = sc.measure(P, ev.states, ev.surface_z, ev.has_depth, ev.depth_done, ev.fps,
@@ -137,20 +162,69 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
     score_warnings, scores = scores.warnings, None
 
     force, exclude = sel.override_masks(params.overrides, names, js, P.shape[1])
-    fused = sel.FUSION_METHODS[params.method](terms, geo, mirror.faced, ev.states, force,
-                                              exclude, params)
+    rob = None
+    if params.method == "robust":
+        fused, rob = rb.robust(ev, terms, geo, gating, reg, force, exclude, params,
+                               pre_mirrored, _robust_cache(full_ev))
+    else:
+        fused = sel.FUSION_METHODS[params.method](terms, geo, mirror.faced, ev.states, force,
+                                                  exclude, params)
     warnings = (list(ev.warnings) + score_warnings + gating.warnings
                 + reg.warnings
                 + (_unreachable_warnings(reg, names) if reg.info is None else [])
                 + mirror.warnings
-                + swap_warnings + gt.face_coverage_warnings(gating, geo, ev.has_color, params))
-    return FusionResult(
+                + swap_warnings + gt.face_coverage_warnings(gating, geo, ev.has_color, params)
+                + (rob.warnings if rob is not None else []))
+    res = FusionResult(
         joint_set=js, sensor_names=names, positions=fused.positions,
         timestamps_us=np.asarray(ev.timestamps_us), source=fused.source, terms=terms,
         faced=mirror.faced, face_reason=gating.reasons, world_from_camera=reg.world_from_camera,
         residuals_mm=reg.residuals_mm, params=params, warnings=warnings, evidence=full_ev,
         fps=ev.fps, world_from_camera_t=reg.world_from_camera_t, front=gating.front,
         unmirrored=mirror.unmirrored, world=reg.world, registration_info=reg.info)
+    if rob is not None:
+        rob.attach(res)
+    return res
+
+
+def _robust_cache(ev) -> dict:
+    """A dict kept on the evidence for the robust method's position-only results."""
+    c = getattr(ev, "_robust_cache", None)
+    if c is None:
+        c = {}
+        try:
+            ev._robust_cache = c
+        except AttributeError:
+            return {}
+    return c
+
+
+def _relabel_cameras(ev: Evidence):
+    """The robust method's stage 0: per camera, in its own space (no registration needed),
+    the frames whose skeleton is mirrored (a back-facing fit) found from label-independent
+    cues (robust.orientation) and swapped back, with every per-joint array. Registration
+    then pairs correctly labelled skeletons. Returns (evidence, (C, T) bool)."""
+    import copy
+    from .robust.orientation import orientation, relabel
+    C, T = ev.positions.shape[:2]
+    # depends on the positions alone: cached on the evidence, so a re-fuse skips it
+    cache = _robust_cache(ev)
+    flags = cache.get("camera_mirrored")
+    if flags is None or flags.shape != (C, T) or cache.get("camera_names") != ev.sensor_names:
+        flags = np.zeros((C, T), bool)
+        valid = np.isfinite(ev.positions).all(axis=-1)
+        for c in range(C):
+            if valid[c].any():
+                o = orientation(ev.positions[c:c + 1], valid[c:c + 1], ev.joint_set,
+                                fps=ev.fps)
+                flags[c] = o["mirrored"][0]
+        cache["camera_mirrored"], cache["camera_names"] = flags, list(ev.sensor_names)
+    if not flags.any():
+        return ev, flags
+    out = copy.copy(ev)
+    out.positions, out.states, out.surface_z, out.moments = relabel(
+        ev.positions, flags, ev.joint_set.mirror, ev.states, ev.surface_z, ev.moments)
+    return out, flags
 
 
 def _register(ev: Evidence, params, scores: sc.Scores, gating: gt.Gating):
@@ -163,8 +237,7 @@ def _register(ev: Evidence, params, scores: sc.Scores, gating: gt.Gating):
     P, names = ev.positions, list(ev.sensor_names)
 
     def reg_from(faced) -> Registration:
-        return register(faced, P, scores.S1, scores.valid, ev.extrinsics, params, names,
-                        mirror=ev.joint_set.mirror)
+        return _register_cached(ev, faced, P, scores, params, names)
 
     def geo_of(reg) -> Geometry:
         # the skeletons with each sensor's depth bias removed, where it was estimated
@@ -211,6 +284,38 @@ def _register(ev: Evidence, params, scores: sc.Scores, gating: gt.Gating):
     if params.method != "paper":
         gating.faced = geo.available.copy()
     return reg, geo, gating
+
+
+def _register_cached(ev, faced, P, scores, params, names) -> Registration:
+    """registration.register, reused from the evidence's cache when its inputs are the same
+    (the usable joints, the positions, the extrinsics and every registration parameter):
+    a Re-fuse that changes only how the joints are fused (weights, filter, bones, feet)
+    does not register again. Registration is most of a re-fuse's time on long takes."""
+    import copy
+    import hashlib
+    # (registering from R and O alone, D taken as 1, would make the registration independent
+    # of sigma/rho; measured on second_model it costs the sensor graph 8-10 mm of
+    # translation, so every method registers from S1 as the spec says)
+    S1 = scores.S1
+    usable = usable_joints(S1, faced, params.registration_min_s1) & scores.valid
+    h = hashlib.blake2b(digest_size=16)
+    for a in (usable, P, ev.extrinsics):
+        h.update(b"-" if a is None else np.ascontiguousarray(a).tobytes())
+    h.update(repr(sorted((k, v) for k, v in params.as_dict().items()
+                         if k.startswith("registration"))).encode())
+    h.update(repr(list(names)).encode())
+    key = h.hexdigest()
+    cache = _robust_cache(ev).setdefault("registration", {})
+    hit = cache.get(key)
+    if hit is None:
+        hit = register(faced, P, S1, scores.valid, ev.extrinsics, params, names,
+                       mirror=ev.joint_set.mirror)
+        if len(cache) >= 4:
+            cache.clear()
+        cache[key] = hit
+    out = copy.copy(hit)
+    out.warnings = list(hit.warnings)
+    return out
 
 
 def _unreachable_warnings(reg: Registration, names) -> list:

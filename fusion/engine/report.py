@@ -55,6 +55,14 @@ def build_report(result) -> dict:
         warnings=list(result.warnings),
         params=result.params.as_dict(),
     )
+    from ..result import SOURCE_BLEND, SOURCE_FILLED, SOURCE_NONE
+    src = result.source
+    rep["provenance"] = dict(
+        single_sensor=int((src >= 0).sum()), blend=int((src == SOURCE_BLEND).sum()),
+        filled=int((src == SOURCE_FILLED).sum()), none=int((src == SOURCE_NONE).sum()))
+    if getattr(result, "quality_summary", None) is not None:
+        # the robust method's figures without ground truth (fusion.cleanup.quality)
+        rep["quality"] = result.quality_summary
     sync = getattr(result, "sync", None)
     if sync:
         add_sync(rep, sync)

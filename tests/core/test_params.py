@@ -49,7 +49,7 @@ def test_dataclass_follows_the_spec():
 
 
 def test_engine_constants_come_from_the_spec():
-    assert METHODS == ("paper", "average") and REGISTRATION_MODES == ("take", "frame")
+    assert METHODS == ("robust", "paper", "average") and REGISTRATION_MODES == ("take", "frame")
     assert set(IMAGE_PARAMS) == {"normal_radius_m", "occlusion_window_px",
                                  "face_region_scale", "face_min_neighbors"}
     ev_defaults = {f.name: f.default for f in fields(Evidence) if f.name in IMAGE_PARAMS}
@@ -98,7 +98,7 @@ def test_other_validation_errors():
         P.FusionParams(sigma=2.0, rho=1.0).validate()
     with pytest.raises(TakeError, match="sigma is NaN"):
         P.FusionParams(sigma=math.nan).validate()
-    with pytest.raises(TakeError, match="method must be one of: paper, average"):
+    with pytest.raises(TakeError, match="method must be one of: robust, paper, average"):
         P.FusionParams(method="best").validate()
     with pytest.raises(TakeError, match="registration must be one of"):
         P.FusionParams(registration="sometimes").validate()
