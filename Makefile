@@ -1,25 +1,46 @@
 # Skeleton Fusion — every set-up step lives here, so a fresh machine needs only
 #   make demo    (the main job on a generated sample take)
-#   make test    (core tests + Blender tests on Blender 5.0 and 4.2 LTS)
+#   make test    (core tests + Blender tests on Blender 4.2 LTS, 4.5 LTS and 5.3)
 # `make test BLENDER=4.2` runs the Blender suite on one version only.
 
 PYTHON  ?= python3
-BLENDER ?= 5.0 4.2
-# The version used for core tests, the demo, benchmarks and building the extension.
-MAIN    := 5.0
-BPY_5.0 := bpy==5.0.1
+# Every supported Blender: the oldest LTS (blender_version_min), the current LTS, the newest.
+BLENDER ?= 4.2 4.5 5.3
+# The version used for core tests, the demo, benchmarks and building the extension: the
+# current LTS (what most users run).
+MAIN    := 4.5
 BPY_4.2 := bpy==4.2.*
+BPY_4.5 := bpy==4.5.*
+BPY_5.3 := bpy==5.3.*
+BPY_5.0 := bpy==5.0.1
+# The Python each bpy wheel is built for, and the test requirements for that Python
+# (Blender 5.x bundles numpy 2, 4.x numpy 1).
+PYV_4.2 := 3.11
+PYV_4.5 := 3.11
+PYV_5.0 := 3.11
+PYV_5.3 := 3.13
+REQ_3.11 := requirements/dev.txt
+REQ_3.13 := requirements/dev-py313.txt
+
+# pythonX.Y, through pyenv when it is there (its shims need PYENV_VERSION for a version that
+# is not the global one); PYTHON_3.13=/path/to/python3.13 overrides.
+pyenv_ver = $(shell pyenv versions --bare 2>/dev/null | grep -E '^$(subst .,\.,$(1))\.[0-9]+$$' | tail -1)
+py_for    = $(or $(PYTHON_$(1)),$(if $(call pyenv_ver,$(1)),PYENV_VERSION=$(call pyenv_ver,$(1)) )python$(1))
 
 venv_py = .venv/$(1)/bin/python
 VPY     := $(call venv_py,$(MAIN))
 
 .PHONY: test test-core test-blender venv extension wheels demo bench clean
 
-.venv/%/.ready: requirements/dev.txt Makefile
-	@echo "== setting up .venv/$* (bpy $(BPY_$*))"
-	$(PYTHON) -m venv .venv/$*
+.SECONDEXPANSION:
+# Depends on its requirements file only (not the Makefile: an edit here must not rebuild the
+# shared venvs).
+.venv/%/.ready: $$(REQ_$$(PYV_$$*))
+	@test -n "$(BPY_$*)" || { echo "no bpy pin for Blender $* (BPY_$* in the Makefile)"; exit 2; }
+	@echo "== setting up .venv/$* (bpy $(BPY_$*), Python $(PYV_$*))"
+	$(call py_for,$(PYV_$*)) -m venv .venv/$*
 	.venv/$*/bin/python -m pip install -q --disable-pip-version-check \
-	    "$(BPY_$*)" -r requirements/dev.txt
+	    "$(BPY_$*)" -r $(REQ_$(PYV_$*))
 	@touch $@
 
 venv: $(foreach v,$(sort $(BLENDER) $(MAIN)),.venv/$(v)/.ready)

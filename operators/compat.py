@@ -1,9 +1,12 @@
-"""The one place that hides Blender-version differences in animation data (4.2 .. 5.0).
+"""The one place that hides Blender-version differences in animation data (4.2 LTS .. 5.3).
 
 Blender 4.4 introduced *slotted* (layered) actions: F-curves live in a channelbag of a
 keyframe strip on a layer, per action slot, and an ID picks its slot with
 ``anim_data.action_slot``. Blender 5.0 removed the legacy ``action.fcurves`` API that 4.2/4.3
-only have. Callers use these functions and never touch either API directly::
+only have. ``channelbag.fcurves.new`` takes a ``group_name`` from 5.0 on (4.4/4.5: the group
+is set afterwards). Bone selection moved from ``Bone.select`` to ``PoseBone.select`` in 5.0
+(:func:`bone_select_owner`). Tested on 4.2, 4.5 and 5.3 (``make test``); 5.1-5.3 changed
+nothing used here. Callers use these functions and never touch either API directly::
 
     act = compat.ensure_action(obj, "Take.north.Head")
     for axis in range(3):
@@ -21,6 +24,10 @@ import numpy as np
 
 # 4.4+ has slotted actions (and 5.0 has nothing else).
 SLOTTED = bpy.app.version >= (4, 4, 0)
+
+# 5.0+: fcurves.new(..., group_name=...); 4.4/4.5 have no such argument.
+_NEW_HAS_GROUP = SLOTTED and "group_name" in \
+    bpy.types.ActionChannelbagFCurves.bl_rna.functions["new"].parameters
 
 _INTERP = {k: v.value for k, v in
            bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items.items()}
@@ -111,14 +118,13 @@ def fcurve(action, id_, data_path: str, index: int = 0, group: "str | None" = No
     fc = cb.fcurves.find(data_path, index=index)
     if fc is not None:
         return fc
-    try:
+    if _NEW_HAS_GROUP:
         return cb.fcurves.new(data_path, index=index, group_name=group or "")
-    except TypeError:  # 4.4: no group_name argument yet
-        fc = cb.fcurves.new(data_path, index=index)
-        if group:
-            grp = cb.groups.get(group) if hasattr(cb.groups, "get") else None
-            fc.group = grp or cb.groups.new(group)
-        return fc
+    fc = cb.fcurves.new(data_path, index=index)
+    if group:
+        grp = cb.groups.get(group) if hasattr(cb.groups, "get") else None
+        fc.group = grp or cb.groups.new(group)
+    return fc
 
 
 def write_keys(fc, frames, values, interpolation: str = 'LINEAR') -> int:
@@ -164,3 +170,10 @@ def read_keys(fc):
 def remove_action(action) -> None:
     """Delete ``action`` from ``bpy.data`` (unassigning it from every user)."""
     bpy.data.actions.remove(action, do_unlink=True)
+
+
+def bone_select_owner(ob):
+    """What carries bone selection: the pose bones (5.0+) or the armature's bones (4.x)."""
+    if ob.pose is not None and "select" in bpy.types.PoseBone.bl_rna.properties:
+        return ob.pose.bones
+    return ob.data.bones

@@ -774,4 +774,10 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    rc = main()
+    # The results are written: leave without bpy's own shutdown. After a Reload Scripts,
+    # the bpy module of Blender 4.5 never finishes exiting (a Blender bug, reproduced with
+    # nothing but ``bpy.utils.load_scripts(reload_scripts=True)``), which would hang the run.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
