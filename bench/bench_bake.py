@@ -1,4 +1,4 @@
-"""Baking benchmark (issue 5), with the bpy module (.venv/5.0/bin/python bench/bench_bake.py):
+"""Baking benchmark (issue 5), with the bpy module (.venv/4.5/bin/python bench/bench_bake.py):
 
 1. Bake 20 joints x 9,000 frames (5 minutes at 30 fps) onto an armature: the numpy rig and
    rotations (fusion.armature.bake) plus building the armature and writing the keys through

@@ -7,7 +7,7 @@ so the first run only creates an isolated user folder in a temporary directory a
 the same command again with every BLENDER_USER_* variable pointing there; the developer's own
 Blender configuration is never touched. That second Blender builds the extension with
 ``blender --command extension build`` (its own builder), installs it with its own installer,
-and runs the scenarios. Also works as ``.venv/5.0/bin/python tests/blender_run.py`` (the
+and runs the scenarios. Also works as ``.venv/4.5/bin/python tests/blender_run.py`` (the
 bpy module: the zip is built with the bpy package's blender_ext.py and the scenarios run in
 a subprocess, exactly as the pytest suite does).
 """
@@ -67,7 +67,7 @@ def _run_here(names) -> int:
     work = pathlib.Path(os.environ["SKELETON_FUSION_WORK"])
     os.environ["BLENDER_BIN"] = _binary()
     _fetch_wheels()
-    (zip_path,) = build_extension.build(ROOT, work / "dist")
+    zip_path = build_extension.for_platform(build_extension.build(ROOT, work / "dist"))
     print(f"== Blender {bpy.app.version_string}: scenarios on {zip_path.name}", flush=True)
     results = scenarios.run(zip_path, work / "scratch", names or None)
     return 0 if scenarios.report(results) else 1
@@ -76,7 +76,8 @@ def _run_here(names) -> int:
 def _run_bpy_module(names) -> int:
     _fetch_wheels()
     with tempfile.TemporaryDirectory(prefix="skeleton_fusion_bpy_") as tmp:
-        (zip_path,) = build_extension.build(ROOT, pathlib.Path(tmp) / "dist")
+        zip_path = build_extension.for_platform(
+            build_extension.build(ROOT, pathlib.Path(tmp) / "dist"))
         env = {k: v for k, v in os.environ.items() if not k.startswith("BLENDER_USER_")}
         return subprocess.run([sys.executable, str(HERE / "blender" / "scenarios.py"),
                                "--zip", str(zip_path), "--work", tmp, *names],

@@ -1,8 +1,8 @@
 """`make demo`: simulate a take, import and fuse it in headless Blender, write a report.
 
-    python tools/demo.py [--zip dist/skeleton_fusion-0.1.0.zip] [--out demo/out] [TAKE ...]
+    python tools/demo.py [--zip dist/skeleton_fusion-0.1.0-linux_x64.zip] [--out demo/out] [TAKE ...]
 
-With a Python that has the ``bpy`` module (.venv/5.0). Unless TAKE paths are given (a
+With a Python that has the ``bpy`` module (.venv/4.5). Unless TAKE paths are given (a
 take.json, NTU .skeleton files, ...), the simulator (``fusion.sim``) writes a sample take:
 its built-in 360-degree walk seen by 4 Kinect v1 sensors with depth and colour, ground truth
 beside it. The extension zip is installed with Blender's own installer into a throw-away
@@ -466,7 +466,8 @@ def draw_panel_schematic(bpy, panel_mod, path):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("takes", nargs="*", help="take(s) to import instead of the simulated one")
-    p.add_argument("--zip", default=str(ROOT / "dist" / "skeleton_fusion-0.1.0.zip"))
+    p.add_argument("--zip", default=None,
+                   help="the extension zip (default: this platform's zip in dist/)")
     p.add_argument("--out", default=str(ROOT / "demo" / "out"))
     p.add_argument("--frames", type=int, default=120, help="simulated take length")
     p.add_argument("--motion", default="walk360", help="simulator motion (walk360, boxing, "
@@ -479,6 +480,10 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     out = pathlib.Path(a.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
+    if a.zip is None:
+        import build_extension
+        plat = build_extension.current_platform()
+        a.zip = str(ROOT / "dist" / f"skeleton_fusion-0.1.0-{plat.replace('-', '_')}.zip")
     zip_path = pathlib.Path(a.zip)
     if not zip_path.is_file():
         print(f"demo: {zip_path} not found; run `make extension` first", file=sys.stderr)

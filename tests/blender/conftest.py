@@ -24,8 +24,8 @@ def _have_bpy() -> bool:
 
 
 @pytest.fixture(scope="session")
-def extension_zip(tmp_path_factory):
-    """The extension zip, built from this checkout into a fresh folder."""
+def extension_zips(tmp_path_factory):
+    """The per-platform extension zips, built from this checkout into a fresh folder."""
     if not _have_bpy():
         pytest.skip(f"no bpy module for {sys.executable}; use .venv/<version>/bin/python")
     if fetch_wheels.fetch(list(fetch_wheels.PIP_PLATFORM), ROOT / "wheels"):
@@ -35,8 +35,13 @@ def extension_zip(tmp_path_factory):
         made = build_extension.build(ROOT, out)
     except SystemExit as e:  # the builder's own one-line reason
         pytest.fail(str(e))
-    assert len(made) == 1, made
-    return made[0]
+    return made
+
+
+@pytest.fixture(scope="session")
+def extension_zip(extension_zips):
+    """This machine's platform zip (what a user here installs)."""
+    return build_extension.for_platform(extension_zips)
 
 
 @pytest.fixture(scope="session")

@@ -6,22 +6,33 @@ import zipfile
 import pytest
 
 HERE = pathlib.Path(__file__).resolve().parent
+ROOT = HERE.parent.parent
 _spec = importlib.util.spec_from_file_location("sf_scenarios", HERE / "scenarios.py")
 scenarios = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(scenarios)  # no bpy import at module level
 
 
-def test_zip_contents(extension_zip):
-    """The package has the add-on, the licence and all four wheels, and nothing else."""
-    import build_extension  # noqa: F401  (conftest put tools/ on the path at import)
-    names = zipfile.ZipFile(extension_zip).namelist()
-    top = {n.split("/")[0] for n in names}
-    assert top == {"__init__.py", "blender_manifest.toml", "LICENSE", "fusion", "operators",
-                   "ui", "wheels"} | ({"README.md"} & top), sorted(top)
-    wheels = sorted(n for n in names if n.startswith("wheels/"))
-    assert len(wheels) == 4 and all("opencv_python_headless-4.11.0.86" in w for w in wheels)
-    assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
-    assert extension_zip.name == "skeleton_fusion-0.1.0.zip"
+def test_zip_contents(extension_zips):
+    """One zip per platform: each has the add-on, the licence and its own platform's OpenCV
+    wheel only (and a manifest narrowed to that platform), nothing else."""
+    import build_extension
+    import fetch_wheels
+    wheels = fetch_wheels.manifest_wheels()
+    plats = {build_extension.zip_platform(z): z for z in extension_zips}
+    assert set(plats) == set(wheels), sorted(z.name for z in extension_zips)
+    for plat, z in plats.items():
+        names = zipfile.ZipFile(z).namelist()
+        top = {n.split("/")[0] for n in names}
+        assert top == {"__init__.py", "blender_manifest.toml", "LICENSE", "fusion", "operators",
+                       "ui", "wheels"} | ({"README.md"} & top), (z.name, sorted(top))
+        assert sorted(n for n in names if n.startswith("wheels/")) == [f"wheels/{wheels[plat]}"]
+        assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
+        assert z.name == f"skeleton_fusion-0.1.0-{plat.replace('-', '_')}.zip"
+        man = zipfile.ZipFile(z).read("blender_manifest.toml").decode()
+        assert f'platforms = ["{plat}"]' in man, man[-400:]
+        # the OpenCV wheel is most of it: the whole zip is at most 2 MB more than the wheel
+        assert z.stat().st_size < (ROOT / "wheels" / wheels[plat]).stat().st_size + 2_000_000
+    assert build_extension.for_platform(extension_zips, "linux-x64") == plats["linux-x64"]
 
 
 def _check(blender_results, name):
