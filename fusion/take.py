@@ -16,6 +16,7 @@ import numpy as np
 
 from .errors import TakeError
 from .joints import JointSet
+from .opencv import need_cv2
 
 NOT_TRACKED, INFERRED, TRACKED = 0, 1, 2
 
@@ -147,7 +148,7 @@ class Camera:
             raise TakeError("this camera has no colour stream", self.source or self.name)
         if getattr(self.color_reader, "supports_gray", False):
             return self.color_reader(int(frame), gray=True)
-        import cv2
+        cv2 = need_cv2()
         img = self.color_reader(int(frame))
         return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
 

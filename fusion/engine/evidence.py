@@ -23,6 +23,7 @@ from typing import Optional
 import numpy as np
 
 from ..errors import TakeError, Cancelled
+from ..opencv import need_cv2
 from . import faces as _faces
 from . import normals as _normals
 
@@ -95,6 +96,8 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
     pos[~np.isfinite(pos).all(axis=-1)] = np.nan
     has_depth = np.array([c.depth_reader is not None for c in cams])
     has_color = np.array([c.color_reader is not None for c in cams])
+    if (has_depth | has_color).any():
+        need_cv2()      # a missing OpenCV fails here, once, before any frame is decoded
     search = has_color & bool(faces)
     surface = np.full((C, T, J), np.nan, np.float32)
     mom = np.zeros((C, T, J, _normals.MOMENTS), np.float32)

@@ -14,6 +14,9 @@ import os
 
 import numpy as np
 
+from ..errors import TakeError
+from ..opencv import MESSAGE, need_cv2
+
 REASONS = ("none", "face", "gap_filled", "continuity", "fallback", "no_color")
 NONE, FACE, GAP_FILLED, CONTINUITY, FALLBACK, NO_COLOR = range(len(REASONS))
 
@@ -41,13 +44,13 @@ class FaceDetector:
     """The three OpenCV Haar cascades, loaded once."""
 
     def __init__(self, frontal: str = "haarcascade_frontalface_default.xml"):
-        import cv2
+        cv2 = need_cv2()
         self.cv2 = cv2
         base = cv2.data.haarcascades
         self.frontal = cv2.CascadeClassifier(os.path.join(base, frontal))
         self.profile = cv2.CascadeClassifier(os.path.join(base, "haarcascade_profileface.xml"))
-        if self.frontal.empty() or self.profile.empty():
-            raise RuntimeError(f"OpenCV Haar cascades not found in {base}")
+        if self.frontal.empty() or self.profile.empty():   # a damaged OpenCV install
+            raise TakeError(f"{MESSAGE}; OpenCV's face cascades are missing from {base}")
 
     def _run(self, gray, min_px, max_px, neighbours):
         out = []

@@ -15,6 +15,7 @@ import numpy as np
 from ..errors import TakeError
 from .checks import MAX_IMAGE_PIXELS, resolve_inside
 from ..take import Intrinsics
+from ..opencv import need_cv2
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 VIDEO_EXTS = (".mp4", ".avi")
@@ -106,7 +107,7 @@ def decode_depth(path: str, K: Intrinsics) -> np.ndarray:
     if bit_depth != 16 or colour_type != 0:
         raise TakeError(f"depth PNG has bit depth {bit_depth}, colour type {colour_type}; "
                         f"expected a 16-bit single-channel (greyscale) PNG", path)
-    import cv2
+    cv2 = need_cv2()
 
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None or img.dtype != np.uint16 or img.shape != (K.height, K.width):
@@ -126,7 +127,7 @@ def decode_color(path: str, K: Intrinsics, gray: bool = False) -> np.ndarray:
         w, h, _ = jpeg_header(data, path)
         kind = "colour JPEG"
     _check_size(w, h, K, path, kind)
-    import cv2
+    cv2 = need_cv2()
 
     img = cv2.imdecode(np.frombuffer(data, np.uint8),
                        cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR)
@@ -171,7 +172,7 @@ class VideoReader:
         self._count = None
 
     def _open(self):
-        import cv2
+        cv2 = need_cv2()
 
         if not os.path.isfile(self.path):
             raise TakeError("colour video file is missing", self.path)
@@ -192,7 +193,7 @@ class VideoReader:
     supports_gray = True
 
     def __call__(self, frame: int, gray: bool = False) -> np.ndarray:
-        import cv2
+        cv2 = need_cv2()
 
         frame = int(frame)
         if frame < 0:
