@@ -24,6 +24,7 @@ import numpy as np
 
 from ..errors import TakeError, Cancelled
 from ..opencv import need_cv2
+from ..params import DEFAULTS
 from . import faces as _faces
 from . import normals as _normals
 
@@ -48,10 +49,10 @@ class Evidence:
     faces: np.ndarray                # (C, T, K, 4) float32
     extrinsics: Optional[np.ndarray]  # (C, 4, 4) when every used camera has them
     # image-dependent parameters the evidence was gathered with
-    normal_radius_m: float = 0.08
-    occlusion_window_px: int = 5
-    face_region_scale: float = 2.5
-    face_min_neighbors: int = 3
+    normal_radius_m: float = DEFAULTS["normal_radius_m"]
+    occlusion_window_px: int = DEFAULTS["occlusion_window_px"]
+    face_region_scale: float = DEFAULTS["face_region_scale"]
+    face_min_neighbors: int = DEFAULTS["face_min_neighbors"]
     faces_searched: bool = True      # False: collect(faces=False) skipped the face search
     timing_s: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
@@ -82,7 +83,11 @@ def used_cameras(take, params) -> list:
 def collect(take, params, progress=None, cancel=None, faces=True, workers=None) -> Evidence:
     """Decode every needed depth and colour frame once. ``workers``: threads of the pool
     that runs the blocks of BLOCK frames of one camera (default: the CPU count, at most the
-    cameras); 1 runs the blocks one after another on the calling thread."""
+    cameras); 1 runs the blocks one after another on the calling thread.
+
+    Why long: ``work`` and ``run_block`` are closures over the preallocated take-long arrays
+    they fill slice by slice from the worker threads; split out, they would pass a dozen
+    arrays around per frame."""
     cams_idx = used_cameras(take, params)
     cams = [take.cameras[i] for i in cams_idx]
     js = take.joint_set
@@ -173,36 +178,13 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
     # queued, so a cancel or an error stops the pass quickly.
     n_workers = max(1, min(C, int(workers if workers is not None else (os.cpu_count() or 1))))
     blocks = [(c, a, min(T, a + BLOCK)) for a in range(0, T, BLOCK) for c in range(C)]
-    done = 0
     total = max(len(blocks), 1)
 
-    def report():
+    def report(done):
         if progress is not None:
             progress(0.95 * done / total, f"frame {min(T, (done // max(C, 1)) * BLOCK)}/{T}")
 
-    if n_workers == 1 or C == 1:
-        for blk in blocks:
-            run_block(*blk)
-            done += 1
-            report()
-    else:
-        pool = ThreadPoolExecutor(n_workers)
-        pending = []
-        try:
-            for blk in blocks:
-                pending.append(pool.submit(run_block, *blk))
-                while len(pending) >= 2 * n_workers:
-                    pending.pop(0).result()       # re-raises a TakeError / Cancelled
-                    done += 1
-                    report()
-            for fut in pending:
-                fut.result()
-                done += 1
-                report()
-        finally:
-            for fut in pending:
-                fut.cancel()
-            pool.shutdown(wait=True)
+    _run_blocks(run_block, blocks, 1 if C == 1 else n_workers, report)
     t_depth, t_color, t_faces = timing.sum(axis=0)
     ext = None
     if all(c.extrinsics is not None for c in cams):
@@ -216,3 +198,34 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
         face_min_neighbors=neighbours, faces_searched=bool(faces),
         timing_s=dict(depth_decode=t_depth, color_decode=t_color, faces=t_faces),
         warnings=list(getattr(take, "warnings", []) or []))
+
+
+def _run_blocks(run_block, blocks, n_workers: int, report) -> None:
+    """Run ``run_block(c, a, b)`` for every block, on a pool of n_workers threads (1: one
+    after another on the calling thread); ``report(done)`` after each finished block. At
+    most 2 blocks per thread are queued, so a cancel or an error stops the pass quickly;
+    the first error (TakeError, Cancelled) is re-raised."""
+    done = 0
+    if n_workers == 1:
+        for blk in blocks:
+            run_block(*blk)
+            done += 1
+            report(done)
+        return
+    pool = ThreadPoolExecutor(n_workers)
+    pending = []
+    try:
+        for blk in blocks:
+            pending.append(pool.submit(run_block, *blk))
+            while len(pending) >= 2 * n_workers:
+                pending.pop(0).result()       # re-raises a TakeError / Cancelled
+                done += 1
+                report(done)
+        for fut in pending:
+            fut.result()
+            done += 1
+            report(done)
+    finally:
+        for fut in pending:
+            fut.cancel()
+        pool.shutdown(wait=True)
