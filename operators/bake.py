@@ -22,6 +22,7 @@ from . import compat
 
 OWNER = "skeleton_fusion"
 MARKER_PREFIX = "SF:"
+MARKER_MIN_S = 0.5       # a sensor range shorter than this gets no marker of its own
 # Blender 4.0+ bone colour theme sets, one per sensor (blend and none get the last ones)
 PALETTES = ["THEME01", "THEME03", "THEME04", "THEME09", "THEME07", "THEME12", "THEME11",
             "THEME06", "THEME02", "THEME05", "THEME08", "THEME10", "THEME13", "THEME14",
@@ -115,8 +116,9 @@ def is_own_unedited(action, ob) -> bool:
             and action.get("sf_hash") == action_hash(action, ob))
 
 
-def write_action(ob, b, take_name: str, frame_start: int):
+def write_action(ob, b, take_name: str, frame_start: int, plan=None):
     """Bake ``b`` onto armature ``ob``: reuse its own unedited action, else a new one.
+    With ``plan`` (a ``fusion.keyreduce.KeyPlan``) only its frames are keyed (Lean Keys).
 
     Returns (action, reused: bool)."""
     ad = ob.animation_data
@@ -136,14 +138,19 @@ def write_action(ob, b, take_name: str, frame_start: int):
     else:
         action = compat.ensure_action(ob, take_name)
     frames = frame_start + np.arange(b.n_frames, dtype=np.float64)
-    unselected = np.zeros(b.n_frames, dtype=bool)
+    index = {n: j for j, n in enumerate(b.rig.names)}
     for path, idx, group, values in _channels(b):
         fc = compat.fcurve(action, ob, path, idx, group=group)
-        n = compat.write_keys(fc, frames, values, 'LINEAR')
-        if n == b.n_frames:    # new keys come selected; the panel's "selected keys" needs none
-            kp = fc.keyframe_points
+        if plan is None:
+            n = compat.write_keys(fc, frames, values, 'LINEAR')
+        else:
+            keep = (plan.location if path.endswith(".location") else plan.rotation)[index[group]]
+            n = compat.write_keys(fc, frames[keep], values[keep], 'LINEAR')
+        # new keys come selected; the panel's "selected keys" needs none
+        kp = fc.keyframe_points
+        if n == len(kp):
             for attr in ("select_control_point", "select_left_handle", "select_right_handle"):
-                kp.foreach_set(attr, unselected)
+                kp.foreach_set(attr, np.zeros(n, dtype=bool))
     # curves of bones no longer keyed (residuals turned off) must not keep stale keys
     wanted = {(p, i) for p, i, _g, _v in _channels(b)}
     for fc in compat.action_fcurves(action, ob):
@@ -156,10 +163,11 @@ def write_action(ob, b, take_name: str, frame_start: int):
     return action, reused
 
 
-def store_provenance(ob, result, frame_start: int):
+def store_provenance(ob, result, frame_start: int, source=None):
     """Keep what the panel shows per frame in the .blend (small: one int per joint-frame):
-    the source sensor per joint and frame, the sensor names, the first frame."""
-    src = np.asarray(result.source, dtype=np.int32)
+    the source sensor per joint and scene frame (``source``, the result's resampled to the
+    scene's rate; the result's own by default), the sensor names, the first frame."""
+    src = np.asarray(result.source if source is None else source, dtype=np.int32)
     ob["sf_source"] = src.ravel().tolist()
     ob["sf_source_shape"] = list(src.shape)
     ob["sf_sensors"] = list(result.sensor_names)
@@ -201,14 +209,27 @@ def colour_bones(ob, scene_frame: int) -> bool:
     return True
 
 
-def set_markers(scene, switches, sensor_names, frame_start: int):
-    """Replace the add-on's timeline markers by one per sensor switch."""
+def marker_prefix(ob) -> str:
+    """The timeline markers of one take are named ``SF:<take collection>:...``: each import
+    has its own (the collection name is unique), so a second take never touches the first's."""
+    return f"{MARKER_PREFIX}{ob.get('sf_marker_ns', ob.name)}:"
+
+
+def set_markers(scene, ob, source, sensor_names, frame_start: int, mode="RANGES",
+                min_frames=1):
+    """Replace this take's timeline markers: one per range of frames in which one sensor
+    provides most joints (``fusion.scene_time.source_ranges``, ranges shorter than
+    ``min_frames`` merged), or none (``mode`` 'NONE'). Other markers are left alone."""
+    from ..fusion.scene_time import source_ranges
+    prefix = marker_prefix(ob)
     for m in list(scene.timeline_markers):
-        if m.name.startswith(MARKER_PREFIX):
+        if m.name.startswith(prefix):
             scene.timeline_markers.remove(m)
-    for t, code in switches:
+    if mode == 'NONE':
+        return
+    for first, _last, code in source_ranges(source, min_frames):
         label = sensor_names[code] if code >= 0 else ("blend" if code == -2 else "none")
-        scene.timeline_markers.new(f"{MARKER_PREFIX}{label}", frame=int(frame_start + t))
+        scene.timeline_markers.new(f"{prefix}{label}", frame=int(frame_start + first))
 
 
 @bpy.app.handlers.persistent      # survive File > Open (handlers are cleared on load)

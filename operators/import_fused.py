@@ -62,19 +62,30 @@ def registered_take(take, result):
 
 def build_fused_take(context, take, result, paths, *, frame_start=1, up_axis="Y",
                      scale=1.0, floor=True, residuals=True, raw=True, hide_raw=True,
-                     progress=None):
+                     progress=None, scene_rate='KEEP', markers='RANGES', lean_keys=False,
+                     key_tolerance_m=0.001):
     """Write the fused take into the scene (see the module docstring). On any error every
-    datablock and scene setting it changed is restored before the error propagates."""
+    datablock and scene setting it changed is restored before the error propagates.
+
+    The scene's frame rate stays (``scene_rate`` 'KEEP': the take is resampled to it) unless
+    'TAKE'; its frame range only grows; the take's markers are its own."""
     from ..fusion import armature as A
-    # all computation before the first datablock exists
-    b0 = A.bake(result.positions, take.joint_set, up_axis=up_axis, scale=scale, floor=floor,
-                residuals=residuals)
+    from ..fusion import scene_time
     scene = context.scene
+    # all computation before the first datablock exists
+    ratio, set_rate, rate_warning = session.plan_rate(scene, take.fps, scene_rate)
+    positions, _src = session.scene_rate_arrays(result, ratio)
+    b0 = A.bake(positions, take.joint_set, up_axis=up_axis, scale=scale, floor=floor,
+                residuals=residuals)
+    n_scene = scene_time.scene_frame_count(result.n_frames, ratio)
     rollback = session.Rollback(scene)
     try:
+        if set_rate:
+            session.set_scene_rate(scene, take.fps)
         if raw:
             summary = import_raw.build_raw_take(context, registered_take(take, result),
-                                                frame_start=frame_start, progress=progress)
+                                                frame_start=frame_start, progress=progress,
+                                                ratio=ratio, set_frame_range=False)
             top = bpy.data.collections[summary["collection"]]
             # the raw skeletons live in the registration's world (Kinect axes rotated to
             # Blender by import_raw); add this take's scale and floor shift on top
@@ -92,15 +103,17 @@ def build_fused_take(context, take, result, paths, *, frame_start=1, up_axis="Y"
         else:
             top = bpy.data.collections.new(take.name or "Take")
             scene.collection.children.link(top)
-            scene.frame_start = frame_start
-            scene.frame_end = frame_start + max(result.n_frames, 1) - 1
-            scene.render.fps = max(1, int(round(take.fps)))
-            scene.render.fps_base = scene.render.fps / float(take.fps)
+        session.extend_range(scene, frame_start, frame_start + max(n_scene, 1) - 1)
         ob = B.build_armature(context, top, f"{take.name}.Fused", b0.rig)
         ob["sf_lengths"] = [float(x) for x in b0.rig.lengths]
         ob["sf_world"] = [float(x) for x in b0.world.ravel()]
         ob["sf_residuals"] = bool(residuals)
+        ob["sf_frame_ratio"] = float(ratio)
+        ob["sf_scene_fps"] = float(session.scene_fps(scene))
+        ob["sf_marker_ns"] = top.name
         session.write_settings(ob, take, result, paths, frame_start)
+        s = ob.skeleton_fusion
+        s.markers, s.lean_keys, s.key_tolerance_m = markers, bool(lean_keys), key_tolerance_m
         _b, action, _reused = session.bake_result(context, ob, result, take.name, frame_start)
         top["sf_fused"] = ob.name
         for o in context.view_layer.objects:
@@ -110,9 +123,10 @@ def build_fused_take(context, take, result, paths, *, frame_start=1, up_axis="Y"
     except BaseException:
         rollback.restore()
         raise
-    session.CACHE[session.cache_key(paths)] = {"take": take, "result": result}
+    session.remember(paths, take, result)
     return {"collection": top.name, "armature": ob.name, "action": action.name,
-            "frames": result.n_frames, "bake": b0, "take": take, "result": result}
+            "frames": result.n_frames, "bake": b0, "take": take, "result": result,
+            "warnings": [rate_warning] if rate_warning else []}
 
 
 def import_take(context, paths, *, params, progress=None, cancel=None, fuse_progress=None,
@@ -197,6 +211,25 @@ class IMPORT_SCENE_OT_multikinect_fused(Operator, import_raw.TakeImportHelper):
     frame_start: IntProperty(
         name="Start Frame", default=1,
         description="Scene frame of the take's first timeline frame")
+    scene_rate: EnumProperty(
+        name="Frame Rate", default='KEEP', items=import_raw.SCENE_RATE_ITEMS,
+        description="Keep the scene's frame rate (the take is resampled to it) or set the "
+                    "scene to the take's")
+    markers: EnumProperty(
+        name="Markers", default='RANGES',
+        items=[('RANGES', "Sensor Ranges", "One timeline marker per range of frames in "
+                                           "which one sensor provides most joints"),
+               ('NONE', "None", "No timeline markers")],
+        description="Timeline markers of this take (named after it)")
+    lean_keys: BoolProperty(
+        name="Lean Keys", default=False,
+        description="Key only what changed: drop every key the motion does not need, "
+                    "keeping every bone within the tolerance of the full bake")
+    key_tolerance_m: FloatProperty(
+        name="Key Tolerance", default=0.001, min=1e-5, soft_max=0.02, precision=4,
+        subtype='DISTANCE', unit='LENGTH',
+        description="Lean Keys: the farthest any bone head or tail may move from the full "
+                    "bake")
     spacing: FloatProperty(
         name="Sensor Spacing", default=3.0, min=0.0, soft_max=20.0, unit='LENGTH',
         subtype='DISTANCE',
@@ -222,7 +255,14 @@ class IMPORT_SCENE_OT_multikinect_fused(Operator, import_raw.TakeImportHelper):
         col.prop(self, "floor")
         col.prop(self, "residuals")
         col.prop(self, "hide_raw")
-        layout.prop(self, "frame_start")
+        col.prop(self, "lean_keys")
+        sub = col.column()
+        sub.active = self.lean_keys
+        sub.prop(self, "key_tolerance_m")
+        col = layout.column(heading="Scene")
+        col.prop(self, "frame_start")
+        col.prop(self, "scene_rate")
+        col.prop(self, "markers")
         sub = layout.column()
         sub.active = self.raw_only
         sub.prop(self, "spacing")
@@ -240,13 +280,15 @@ class IMPORT_SCENE_OT_multikinect_fused(Operator, import_raw.TakeImportHelper):
                 context, take, result, paths, frame_start=self.frame_start,
                 up_axis=self.up_axis, scale=self.scale, floor=self.floor,
                 residuals=self.residuals, hide_raw=self.hide_raw,
-                progress=wm.progress_update)
+                progress=wm.progress_update, scene_rate=self.scene_rate,
+                markers=self.markers, lean_keys=self.lean_keys,
+                key_tolerance_m=self.key_tolerance_m)
         finally:
             wm.progress_end()
 
     def _report_done(self, summary, seconds):
         take, result = summary["take"], summary["result"]
-        for w in result.warnings:
+        for w in [*result.warnings, *summary.get("warnings", ())]:
             self.report({'WARNING'}, str(w))
         self.report({'INFO'}, f"Fused take {take.name}: {len(result.sensor_names)} sensors, "
                               f"{result.n_frames} frames in {seconds:.1f} s -> "
@@ -263,7 +305,8 @@ class IMPORT_SCENE_OT_multikinect_fused(Operator, import_raw.TakeImportHelper):
         if self.raw_only:
             return import_raw.import_raw_take(context, paths, report=self.report,
                                               spacing=self.spacing,
-                                              frame_start=self.frame_start)
+                                              frame_start=self.frame_start,
+                                              scene_rate=self.scene_rate)
         params = self._params()
         if not bpy.app.background and context.window is not None:
             return self._start_modal(context, paths, params)

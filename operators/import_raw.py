@@ -36,8 +36,8 @@ import os
 
 import bpy
 import numpy as np
-from bpy.props import (BoolProperty, CollectionProperty, FloatProperty, IntProperty,
-                       StringProperty)
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
+                       IntProperty, StringProperty)
 from bpy.types import Operator, OperatorFileListElement
 from bpy_extras.io_utils import ImportHelper
 from mathutils import Matrix
@@ -93,17 +93,37 @@ def _new_empty(name, collection, display, size, parent=None):
     return ob
 
 
+SCENE_RATE_ITEMS = [
+    ('KEEP', "Keep Scene's", "Keep the scene's frame rate: the take is resampled so its keys "
+                             "play at the take's real times (as Blender's BVH import does)"),
+    ('TAKE', "Take's", "Set the scene's frame rate to the take's (left as it is when another "
+                       "take in the scene was placed at the current rate)")]
+
+
+def _scene_samples(take, ratio):
+    """([(positions, states, rows)] per camera at the scene's frames, scene frame count)."""
+    from ..fusion import scene_time
+    out = []
+    for c in range(len(take.cameras)):
+        pos, states, rows = take.aligned(c)
+        out.append((scene_time.resample_linear(pos, ratio),
+                    scene_time.resample_nearest(states, ratio), rows))
+    return out, scene_time.scene_frame_count(take.timeline.n_frames, ratio)
+
+
 def build_raw_take(context, take, *, spacing=3.0, frame_start=1, set_frame_range=True,
-                   progress=None) -> dict:
+                   progress=None, ratio=1.0, fps=None) -> dict:
     """Write ``take``'s raw per-camera skeletons into the scene. Returns a summary dict
     (collection name, per camera object names and key counts). On any exception every
     datablock made so far is removed and the scene's frame range and rate restored before the
-    exception propagates."""
+    exception propagates.
+
+    ``ratio`` (take fps / scene fps) resamples the keys to the scene's frames;
+    ``set_frame_range`` grows the scene's range to hold the take (it never shrinks);
+    ``fps`` (None: unchanged) sets the scene's frame rate."""
     js = take.joint_set
-    tl = take.timeline
-    T = tl.n_frames
     # Everything computed before the first datablock exists.
-    aligned = [take.aligned(c) for c in range(len(take.cameras))]
+    aligned, T = _scene_samples(take, ratio)
     mats = sensor_matrices(take, spacing)
     frames = frame_start + np.arange(T, dtype=np.float64)
     edges = [(i, p) for i, p in enumerate(js.parents) if p >= 0]
@@ -177,13 +197,10 @@ def build_raw_take(context, take, *, spacing=3.0, frame_start=1, set_frame_range
                 "sensor": cam_ob.name, "bones": sticks.name,
                 "joints": [ob.name for ob in joints], "location_keys": n_keys})
 
+        if fps is not None:
+            session.set_scene_rate(context.scene, fps)
         if set_frame_range and T > 0:
-            scene = context.scene
-            scene.frame_start = frame_start
-            scene.frame_end = frame_start + T - 1
-            fps = float(take.fps)
-            scene.render.fps = max(1, int(round(fps)))
-            scene.render.fps_base = scene.render.fps / fps
+            session.extend_range(context.scene, frame_start, frame_start + T - 1)
     except BaseException:
         rollback.restore()
         raise
@@ -244,8 +261,12 @@ class IMPORT_SCENE_OT_multikinect_take(Operator, TakeImportHelper):
         name="Start Frame", default=1,
         description="Scene frame of the take's first timeline frame")
     set_frame_range: BoolProperty(
-        name="Set Scene Range", default=True,
-        description="Set the scene's frame range and frame rate to the take's")
+        name="Extend Scene Range", default=True,
+        description="Grow the scene's frame range to hold the take (it never shrinks)")
+    scene_rate: EnumProperty(
+        name="Frame Rate", default='KEEP', items=SCENE_RATE_ITEMS,
+        description="Keep the scene's frame rate (the take is resampled to it) or set the "
+                    "scene to the take's")
 
     def draw(self, context):
         layout = self.layout
@@ -254,6 +275,7 @@ class IMPORT_SCENE_OT_multikinect_take(Operator, TakeImportHelper):
         layout.prop(self, "spacing")
         layout.prop(self, "frame_start")
         layout.prop(self, "set_frame_range")
+        layout.prop(self, "scene_rate")
 
     @session.guarded
     def execute(self, context):
@@ -263,11 +285,12 @@ class IMPORT_SCENE_OT_multikinect_take(Operator, TakeImportHelper):
             return {'CANCELLED'}
         return import_raw_take(context, paths, report=self.report, spacing=self.spacing,
                                frame_start=self.frame_start,
-                               set_frame_range=self.set_frame_range)
+                               set_frame_range=self.set_frame_range,
+                               scene_rate=self.scene_rate)
 
 
 def import_raw_take(context, paths, *, report, status=None, spacing=3.0, frame_start=1,
-                    set_frame_range=True) -> set:
+                    set_frame_range=True, scene_rate='KEEP') -> set:
     """Read the take at ``paths`` and build its raw skeletons (the raw import operator, and the
     fused one's "Raw Skeletons Only"). Errors raise (the operator's ``guarded`` reports them); ``report`` gets the
     warnings and the summary. Returns ``{'FINISHED'}``."""
@@ -286,9 +309,13 @@ def import_raw_take(context, paths, *, report, status=None, spacing=3.0, frame_s
         try:
             status.set(f"Importing take {take.name}: {len(take.cameras)} cameras, "
                        f"{n_frames} frames")
+            ratio, set_rate, why = session.plan_rate(context.scene, take.fps, scene_rate)
+            if why:
+                report({'WARNING'}, why)
             summary = build_raw_take(context, take, spacing=spacing, frame_start=frame_start,
                                      set_frame_range=set_frame_range,
-                                     progress=wm.progress_update)
+                                     progress=wm.progress_update, ratio=ratio,
+                                     fps=float(take.fps) if set_rate else None)
         finally:
             wm.progress_end()
     finally:

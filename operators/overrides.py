@@ -1,5 +1,6 @@
-"""Per-frame override rules of the Mocap panel: add (for the current frame or the selected
-keyframe range, for the selected bones or all joints) and remove. The rules live on the
+"""Per-frame override rules of the Mocap panel: add (for the current frame, the selected
+keyframe range or the timeline's preview range, for the selected bones or all joints) and
+remove; a rule reaching outside the take is reported. The rules live on the
 armature (``Object.skeleton_fusion.overrides``) and apply on the next Re-fuse."""
 from __future__ import annotations
 
@@ -53,6 +54,39 @@ def selected_key_range(ob):
     return int(round(lo)), int(round(hi))
 
 
+def take_span(ob):
+    """(first, last) scene frames the take's bake covers."""
+    s = ob.skeleton_fusion
+    return s.frame_start, s.frame_start + max(1, s.n_frames_scene or s.n_frames) - 1
+
+
+def outside_take(ob, first, last) -> str:
+    """A warning when frames first..last reach outside the take ('' when inside)."""
+    lo, hi = take_span(ob)
+    first, last = sorted((int(first), int(last)))
+    if last < lo or first > hi:
+        return (f"frames {first}-{last} are outside the take (frames {lo}-{hi}): the rule "
+                f"does nothing")
+    if first < lo or last > hi:
+        return f"frames {first}-{last} reach outside the take (frames {lo}-{hi})"
+    return ""
+
+
+def rule_spans(ob) -> list:
+    """[(first, last, mode, label, outside the take?)] of the enabled rules, for the spans
+    drawn over the timeline (ui/spans.py)."""
+    out = []
+    for r in ob.skeleton_fusion.overrides:
+        if not r.enabled:
+            continue
+        first, last = sorted((int(r.first), int(r.last)))
+        who = {"ALL": "all", "GROUP": r.group, "JOINT": r.joint}.get(r.scope, r.joint)
+        lo, hi = take_span(ob)
+        out.append((first, last, r.mode, f"{r.mode} {r.sensor}: {who}",
+                    last < lo or first > hi))
+    return out
+
+
 def add_rule(ob, first, last, sensor, mode="force", bones=()):
     s = ob.skeleton_fusion
     r = s.overrides.add()
@@ -88,7 +122,8 @@ class SKELETON_FUSION_OT_override_add(Operator):
         name="Frames", default='FRAME',
         items=[('FRAME', "Current Frame", "The rule covers the current frame"),
                ('KEYS', "Selected Keys", "The rule covers the frame range of the selected "
-                                         "keyframes of the fused action")],
+                                         "keyframes of the fused action"),
+               ('PREVIEW', "Preview Range", "The rule covers the timeline's preview range")],
         description="Which frames the new rule covers")
     sensor: EnumProperty(name="Sensor", items=_sensor_items,
                          description="The sensor to force or exclude")
@@ -117,6 +152,13 @@ class SKELETON_FUSION_OT_override_add(Operator):
             if rng is None:
                 self.report({'ERROR'}, "No keyframes of the fused action are selected")
                 return {'CANCELLED'}
+        elif self.range == 'PREVIEW':
+            sc = context.scene
+            if not sc.use_preview_range:
+                self.report({'ERROR'}, "The timeline has no preview range (Ctrl P in the "
+                                       "timeline sets one)")
+                return {'CANCELLED'}
+            rng = (sc.frame_preview_start, sc.frame_preview_end)
         else:
             f = context.scene.frame_current
             rng = (f, f)
@@ -128,6 +170,9 @@ class SKELETON_FUSION_OT_override_add(Operator):
         what = r.joint if bones else "all joints"
         self.report({'INFO'}, f"Rule: {self.mode} {self.sensor} for {what}, frames "
                               f"{r.first}-{r.last} (Re-fuse to apply)")
+        outside = outside_take(ob, r.first, r.last)
+        if outside:
+            self.report({'WARNING'}, outside)
         return {'FINISHED'}
 
 

@@ -49,14 +49,16 @@ def bpy_property(p, **extra):
     return FloatProperty(default=p.default, **kw)
 
 
-def annotate(cls, params=SPEC):
-    """Add a property per parameter to ``cls`` (before it is registered)."""
+def annotate(cls, params=SPEC, update=None):
+    """Add a property per parameter to ``cls`` (before it is registered); ``update`` is
+    every property's update callback (the panel's live Re-fuse)."""
     ann = cls.__dict__.get("__annotations__")
     if ann is None:
         ann = {}
         cls.__annotations__ = ann
+    extra = {"update": update} if update is not None else {}
     for p in params:
-        ann[p.name] = bpy_property(p)
+        ann[p.name] = bpy_property(p, **extra)
     return cls
 
 

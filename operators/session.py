@@ -27,8 +27,13 @@ import numpy as np
 from . import bake as B
 from . import param_props
 
-# take key -> {"take": Take, "result": FusionResult}
+# fusion hash -> {"take": Take, "result": FusionResult, "key": take key}. Keyed by the hash
+# of (take, parameters) that every bake stores on its armature (``sf_fusion_hash``): an undo
+# or redo brings back the armature's hash together with its keys and parameters, so the
+# panel's terms always describe the fusion that was baked. A few fusions per take are kept
+# (what undo typically goes back to); older ones are dropped.
 CACHE: dict = {}
+CACHE_PER_TAKE = 6
 ID_KINDS = ("objects", "meshes", "actions", "collections", "cameras", "armatures")
 
 
@@ -36,9 +41,115 @@ def cache_key(paths) -> str:
     return json.dumps(sorted(os.path.abspath(os.fspath(p)) for p in paths))
 
 
+def fusion_hash(paths, params) -> str:
+    """Identity of one fusion: the take's files and every parameter (result = f(both))."""
+    import hashlib
+    blob = json.dumps([cache_key(paths), repr(params)], sort_keys=True)
+    return hashlib.sha1(blob.encode("utf-8")).hexdigest()[:16]
+
+
+def remember(paths, take, result) -> str:
+    """Cache ``result`` under its fusion hash (and forget the take's oldest fusions)."""
+    key = cache_key(paths)
+    h = fusion_hash(paths, result.params)
+    CACHE.pop(h, None)
+    CACHE[h] = {"take": take, "result": result, "key": key}
+    same = [k for k, v in CACHE.items() if v["key"] == key]
+    for old in same[:-CACHE_PER_TAKE]:
+        del CACHE[old]
+    return h
+
+
+def latest(paths):
+    """The take's most recent cache entry (any parameters: its evidence serves Re-fuse)."""
+    key = cache_key(paths)
+    hits = [v for v in CACHE.values() if v["key"] == key]
+    return hits[-1] if hits else None
+
+
 def cached(ob):
-    """The cache entry of fused armature ``ob``'s take, or None."""
-    return CACHE.get(cache_key(json.loads(ob.skeleton_fusion.source or "[]")))
+    """The cache entry of the fusion baked on armature ``ob`` (its ``sf_fusion_hash``), or
+    None when that fusion is not in memory (after a reload, or an undo past the cache)."""
+    return CACHE.get(ob.get("sf_fusion_hash", ""))
+
+
+# -- the take on the scene's timeline ------------------------------------------------------------
+def frame_ratio(ob) -> float:
+    """Take frames per scene frame of fused armature ``ob`` (1.0: the scene runs at the
+    take's rate). Fixed when the take is imported: its keys were placed with it."""
+    return float(ob.get("sf_frame_ratio", 1.0))
+
+
+def take_frame_at(ob, scene_frame) -> int:
+    """The take frame shown at ``scene_frame`` on ``ob``'s timeline."""
+    from ..fusion import scene_time
+    return int(scene_time.take_frame(int(scene_frame) - ob.skeleton_fusion.frame_start,
+                                     frame_ratio(ob)))
+
+
+def scene_frame_of(ob, take_frame) -> int:
+    from ..fusion import scene_time
+    return ob.skeleton_fusion.frame_start + int(scene_time.scene_offset(take_frame,
+                                                                        frame_ratio(ob)))
+
+
+def source_strip(ob) -> list:
+    """[(first scene frame, last scene frame, sensor name)]: the baked take's ranges in which
+    one sensor provides most joints (what the markers mark), short ranges merged."""
+    from ..fusion.scene_time import source_ranges
+    shape = ob.get("sf_source_shape")
+    if not shape or len(shape) != 2 or not shape[0]:
+        return []
+    src = np.asarray(ob["sf_source"], dtype=np.int64).reshape(shape)
+    sensors = list(ob.get("sf_sensors", []))
+    fps = float(ob.get("sf_scene_fps", 0.0) or ob.skeleton_fusion.fps)
+    start = ob.skeleton_fusion.frame_start
+    out = []
+    for first, last, code in source_ranges(src, max(1, int(round(fps * B.MARKER_MIN_S)))):
+        name = sensors[code] if 0 <= code < len(sensors) else ("blend" if code == -2 else "none")
+        out.append((start + first, start + last, name))
+    return out
+
+
+def scene_fps(scene) -> float:
+    return scene.render.fps / scene.render.fps_base
+
+
+def rate_conflict(scene, fps: float) -> str:
+    """Why the scene must not be set to ``fps`` ('' if it may): another take in it was placed
+    at another rate, and its keys would then play at the wrong speed."""
+    for o in scene.objects:
+        s = getattr(o, "skeleton_fusion", None)
+        other = o.get("sf_scene_fps")
+        if s is not None and s.is_take and other is not None and abs(other - fps) > 1e-6:
+            return (f"kept the scene at {scene_fps(scene):g} fps (take {s.take_name} in it "
+                    f"was placed at {other:g} fps); this take is resampled to it")
+    return ""
+
+
+def set_scene_rate(scene, fps: float) -> None:
+    scene.render.fps = max(1, int(round(fps)))
+    scene.render.fps_base = scene.render.fps / float(fps)
+
+
+def plan_rate(scene, take_fps: float, rate: str):
+    """(ratio take/scene frames, set the scene's rate?, warning) for import option ``rate``:
+    'KEEP' the scene's rate (keys resampled) or 'TAKE' (the scene gets the take's rate,
+    unless another take already depends on the current one)."""
+    if rate == 'TAKE':
+        why = rate_conflict(scene, take_fps)
+        if not why:
+            return 1.0, True, ""
+        return float(take_fps) / scene_fps(scene), False, why
+    return float(take_fps) / scene_fps(scene), False, ""
+
+
+def extend_range(scene, first: int, last: int) -> None:
+    """Grow the scene's frame range to include first..last; never shrink it."""
+    if first < scene.frame_start:
+        scene.frame_start = int(first)
+    if last > scene.frame_end:
+        scene.frame_end = int(last)
 
 
 def fused_armature(context):
@@ -74,9 +185,18 @@ def overrides_from_settings(s) -> tuple:
             if not joints:
                 raise TakeError(f"override rule {k + 1} lists no joints")
         first, last = sorted((int(r.first), int(r.last)))
-        out.append(Override(first=first - s.frame_start, last=last - s.frame_start,
+        ob = s.id_data
+        out.append(Override(first=take_frame_at(ob, first), last=take_frame_at(ob, last),
                             sensor=r.sensor, mode=r.mode, joints=joints))
     return tuple(out)
+
+
+def rules_outside_take(s) -> list:
+    """1-based numbers of the enabled rules with no frame inside the take (they would do
+    nothing: the panel warns about them)."""
+    last = s.frame_start + (s.n_frames_scene or s.n_frames) - 1
+    return [k + 1 for k, r in enumerate(s.overrides)
+            if r.enabled and (max(r.first, r.last) < s.frame_start or min(r.first, r.last) > last)]
 
 
 def params_from_settings(s):
@@ -178,18 +298,37 @@ def read_and_fuse(paths, params, progress=None, cancel=None, joint_set="AUTO"):
     return take, fuse(take, params, progress=progress, cancel=cancel)
 
 
+def scene_rate_arrays(result, ratio: float):
+    """(positions, source) of ``result`` at the scene's frames (resampled when ratio != 1)."""
+    from ..fusion import scene_time
+    return (scene_time.resample_linear(result.positions, ratio),
+            scene_time.resample_nearest(result.source, ratio))
+
+
 def bake_result(context, ob, result, take_name, frame_start):
-    """(Re-)bake ``result`` onto fused armature ``ob`` keeping its rest pose and floor."""
+    """(Re-)bake ``result`` onto fused armature ``ob`` keeping its rest pose and floor, at
+    the scene's frames (``frame_ratio``), every frame or only the keys the motion needs
+    (Lean Keys), and mark it with its fusion hash."""
     from ..fusion import armature as A
+    from ..fusion import keyreduce
+    s = ob.skeleton_fusion
     lengths = np.asarray(ob["sf_lengths"], dtype=np.float64)
     world = np.asarray(ob["sf_world"], dtype=np.float64).reshape(4, 4)
-    b = A.bake(result.positions, result.joint_set, lengths=lengths, world=world,
+    positions, source = scene_rate_arrays(result, frame_ratio(ob))
+    b = A.bake(positions, result.joint_set, lengths=lengths, world=world,
                residuals=bool(ob.get("sf_residuals", True)))
-    action, reused = B.write_action(ob, b, take_name, frame_start)
-    B.store_provenance(ob, result, frame_start)
-    B.set_markers(context.scene, A.source_switches(result.source), list(result.sensor_names),
-                  frame_start)
+    plan = keyreduce.reduce_keys(b, s.key_tolerance_m) if s.lean_keys else None
+    action, reused = B.write_action(ob, b, take_name, frame_start, plan=plan)
+    s.n_frames_scene = int(b.n_frames)
+    s.keys_text = (f"{plan.n_keys} of {plan.n_keys_full(b)} keys "
+                   f"(within {plan.max_error * 1000:.2f} mm)" if plan is not None else
+                   f"{b.n_frames} frames keyed")
+    B.store_provenance(ob, result, frame_start, source=source)
+    B.set_markers(context.scene, ob, source, list(result.sensor_names), frame_start,
+                  mode=s.markers, min_frames=max(1, int(round(scene_fps(context.scene)
+                                                             * B.MARKER_MIN_S))))
     B.colour_bones(ob, context.scene.frame_current)
+    ob["sf_fusion_hash"] = fusion_hash(json.loads(s.source or "[]"), result.params)
     return b, action, reused
 
 
@@ -215,16 +354,15 @@ def refuse_armature(context, ob):
     t0 = time.perf_counter()
     params = params_from_settings(s)          # bad parameters: TakeError before any change
     paths = json.loads(s.source or "[]")
-    key = cache_key(paths)
-    entry = CACHE.get(key)
+    entry = CACHE.get(fusion_hash(paths, params)) or latest(paths)
     why = _needs_files(entry, params)
     if why:
         take, result = read_and_fuse(paths, params)
     else:
         take, result = entry["take"], refuse(entry["result"], params)
-    CACHE[key] = {"take": take, "result": result}
-    bake_result(context, ob, result, s.take_name, s.frame_start)
+    remember(paths, take, result)
     write_settings(ob, take, result, paths, s.frame_start, keep_params=True)
+    bake_result(context, ob, result, s.take_name, s.frame_start)
     dt = time.perf_counter() - t0
     s.last_fuse = (f"re-fused from the cached evidence in {dt:.2f} s" if not why else
                    f"{why}: re-read and fused the take files in {dt:.1f} s")

@@ -23,7 +23,7 @@ PACKAGE = "fusion"
 LAYERS = (
     # the vocabulary every stage shares
     ("fusion.errors", "fusion.joints", "fusion.take", "fusion.rigid", "fusion.params",
-     "fusion.bvh", "fusion.fused_csv", "fusion.opencv"),
+     "fusion.bvh", "fusion.fused_csv", "fusion.opencv", "fusion.scene_time"),
     # reading takes and other formats
     ("fusion.readers",),
     # the fusion stages, on the evidence of a read take

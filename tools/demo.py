@@ -498,7 +498,7 @@ def main(argv=None) -> int:
         ob = bpy.context.view_layer.objects.active
         s = ob.skeleton_fusion
         IF = sys.modules[f"{blender_env.PKG}.operators.session"]
-        entry = IF.CACHE[IF.cache_key(json.loads(s.source))]
+        entry = IF.cached(ob)
         blend, bvh, png = out / "demo.blend", out / "demo.bvh", out / "report.png"
         for o in bpy.context.view_layer.objects:
             o.select_set(False)

@@ -5,7 +5,7 @@ remove the RNA properties the panels use, so an unregister leaves nothing behind
 """
 import bpy
 
-from . import props, lists, panel
+from . import props, lists, panel, spans
 
 classes = (*props.classes, *lists.classes, *panel.classes)
 
@@ -19,9 +19,13 @@ def register():
     for owner, attr, make in PROPERTIES:
         setattr(owner, attr, make())
     props.register_handlers()
+    spans.register()
 
 
 def unregister():
+    from ..operators import live
+    live.unregister()
+    spans.unregister()
     props.unregister_handlers()
     for owner, attr, _make in reversed(PROPERTIES):
         if hasattr(owner, attr):

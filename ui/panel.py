@@ -116,7 +116,12 @@ class SKELETON_FUSION_PT_overrides(_TakeChildPanel, Panel):
         op.range = 'FRAME'
         op = col.operator("skeleton_fusion.override_add", text="", icon='KEYFRAME')
         op.range = 'KEYS'
+        op = col.operator("skeleton_fusion.override_add", text="", icon='PREVIEW_RANGE')
+        op.range = 'PREVIEW'
         col.operator("skeleton_fusion.override_remove", text="", icon='REMOVE')
+        from ..operators import session
+        for k in session.rules_outside_take(s):
+            layout.label(text=f"Rule {k} lies outside the take: it does nothing", icon='ERROR')
         if 0 <= s.overrides_index < len(s.overrides):
             r = s.overrides[s.overrides_index]
             box = layout.box()
@@ -148,7 +153,7 @@ class SKELETON_FUSION_PT_frame(_TakeChildPanel, Panel):
         if src is None:
             layout.label(text=f"Frame {frame} is outside the take", icon='INFO')
             return
-        t = frame - s.frame_start
+        t = session.take_frame_at(ob, frame)      # the scene may run at another rate
         sensors = list(ob.get("sf_sensors", []))
         names = list(ob.get("sf_joint_names", []))
         entry = session.cached(ob)
@@ -159,8 +164,8 @@ class SKELETON_FUSION_PT_frame(_TakeChildPanel, Panel):
         layout.prop(s, "show_all_terms")
         show = names if s.show_all_terms or active is None else [active.name]
         if result is None:
-            layout.label(text="Score terms: Re-fuse to rebuild the evidence cache",
-                         icon='INFO')
+            layout.label(text="Score terms: not in memory (file reopened, or undone past "
+                              "the cache): Re-fuse to rebuild them", icon='INFO')
         for n in show:
             if n not in names:
                 continue
@@ -205,6 +210,43 @@ class SKELETON_FUSION_PT_frame(_TakeChildPanel, Panel):
                                             ("blend" if code == -2 else "none")))
 
 
+class SKELETON_FUSION_PT_scene(_TakeChildPanel, Panel):
+    """How the take sits in the scene: keys, markers, live Re-fuse, and the source strip
+    (which sensor provides most joints, range by range)."""
+    bl_idname = "SKELETON_FUSION_PT_scene"
+    bl_label = "Keys and Timeline"
+
+    def draw(self, context):
+        from ..operators import session
+        layout = self.layout
+        ob = _take(context)
+        s = ob.skeleton_fusion
+        ratio = session.frame_ratio(ob)
+        col = layout.column(align=True)
+        if abs(ratio - 1.0) > 1e-9:
+            col.label(text=f"Take at {s.fps:g} fps resampled to the scene's "
+                           f"{ob.get('sf_scene_fps', 0):g} fps", icon='TIME')
+        if s.keys_text:
+            col.label(text=s.keys_text, icon='KEYFRAME')
+        col = layout.column()
+        col.use_property_split = True
+        col.prop(s, "lean_keys")
+        sub = col.column()
+        sub.active = s.lean_keys
+        sub.prop(s, "key_tolerance_m")
+        col.prop(s, "markers")
+        col.prop(s, "live_refuse")
+        ranges = session.source_strip(ob)
+        if ranges:
+            box = layout.box()
+            box.label(text="Source strip (frames: sensor)")
+            flow = box.grid_flow(columns=2, align=True)
+            for first, last, name in ranges[:16]:
+                flow.label(text=f"{first}-{last}: {name}")
+            if len(ranges) > 16:
+                box.label(text=f"... {len(ranges) - 16} more ranges")
+
+
 classes = (SKELETON_FUSION_PT_take, SKELETON_FUSION_PT_params,
            SKELETON_FUSION_PT_params_advanced, SKELETON_FUSION_PT_overrides,
-           SKELETON_FUSION_PT_frame)
+           SKELETON_FUSION_PT_frame, SKELETON_FUSION_PT_scene)

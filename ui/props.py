@@ -85,6 +85,12 @@ class SF_Sensor(PropertyGroup):
                                         "sensor (a fusion candidate)")
 
 
+def _live_update(self, context):
+    # a changed parameter re-fuses by itself when Live Re-fuse is on (debounced)
+    from ..operators import live
+    live.changed(self, context)
+
+
 def _apply_preset(self, context):
     # every parameter but the method: a preset is a whole starting point, not a patch
     for name, value in preset_values(self.preset).items():
@@ -129,9 +135,34 @@ class SF_TakeSettings(PropertyGroup):
     show_all_terms: BoolProperty(name="All Joints", default=False,
                                  description="Show the score terms of every joint, not only "
                                              "the active bone's")
+    # the scene side: keys, markers, live Re-fuse
+    n_frames_scene: IntProperty(name="Scene Frames", default=0,
+                                description="Scene frames the baked action spans (the take "
+                                            "resampled to the scene's frame rate)")
+    keys_text: StringProperty(name="Keys", description="How many keys the last bake wrote")
+    lean_keys: BoolProperty(name="Lean Keys", default=False, update=_live_update,
+                            description="Key only what changed: drop every key the motion "
+                                        "does not need, keeping every bone within the "
+                                        "tolerance of the full bake (for editing by hand)")
+    key_tolerance_m: FloatProperty(name="Key Tolerance", default=0.001, min=1e-5,
+                                   soft_max=0.02, precision=4, subtype='DISTANCE',
+                                   unit='LENGTH', update=_live_update,
+                                   description="Lean Keys: the farthest any bone head or tail "
+                                               "may move from the full bake")
+    markers: EnumProperty(name="Markers", default='RANGES', update=_live_update, items=[
+        ('RANGES', "Sensor Ranges", "One timeline marker per range of frames in which one "
+                                    "sensor provides most joints (short ranges merged)"),
+        ('NONE', "None", "No timeline markers (the panel's source strip still shows them)")],
+        description="Timeline markers of this take (named after it; other takes' markers "
+                    "are never touched)")
+    live_refuse: BoolProperty(name="Live Re-fuse", default=False,
+                              description="Re-fuse by itself shortly after sigma, rho or a "
+                                          "tolerance changes (from the cached evidence; "
+                                          "parameters that need the images still need the "
+                                          "button)")
 
 
-param_props.annotate(SF_TakeSettings, SPEC)
+param_props.annotate(SF_TakeSettings, SPEC, update=_live_update)
 
 
 def settings_pointer():

@@ -24,9 +24,10 @@ def _fused_import(ctx, paths, **kw):
 
 
 def _entry(ctx, ob):
-    import json
-    S = ctx.mod("operators.session")
-    return S.CACHE[S.cache_key(json.loads(ob.skeleton_fusion.source))]
+    """The cached fusion baked on ``ob`` (by its fusion hash)."""
+    entry = ctx.mod("operators.session").cached(ob)
+    assert entry is not None, f"{ob.name}: its fusion {ob.get('sf_fusion_hash')} is not cached"
+    return entry
 
 
 def _expected_targets(ctx, ob, result):

@@ -105,9 +105,13 @@ def _objects(collection, camera) -> dict:
 
 def _import(ctx, paths, operator="multikinect_take", label="import", **kw):
     """Run an import_scene take operator on one path or several files of one folder (as
-    the file browser passes them); return the one new top-level collection it made."""
+    the file browser passes them); return the one new top-level collection it made.
+
+    The scene is set to the take's rate (keys on every take frame, as these checks expect)
+    unless ``scene_rate`` says otherwise; tests/blender/fused_scene.py checks the default."""
     bpy = ctx.bpy
     op = getattr(bpy.ops.import_scene, operator)
+    kw.setdefault("scene_rate", "TAKE")
     before = set(c.name for c in bpy.data.collections)
     if len(paths) == 1:
         res = op(filepath=os.fspath(paths[0]), **kw)
@@ -302,7 +306,8 @@ def import_sample(ctx):
     top = _import(ctx, [take_json])
     world = _check_raw_import(ctx, top, take)
     scene = bpy.context.scene
-    assert (scene.frame_start, scene.frame_end) == (1, take.timeline.n_frames)
+    # the range grew to hold the take (it never shrinks), the rate is the take's
+    assert scene.frame_start <= 1 and scene.frame_end >= take.timeline.n_frames
     assert scene.render.fps == 30
     # All cameras saw the same actor: their world positions must agree, and equal the
     # sample's own motion turned into Blender axes (frame k of every camera is motion row k).
