@@ -67,6 +67,8 @@ def _empty_file(bpy):
     if ids:
         bpy.data.batch_remove(ids)
     bpy.context.scene.timeline_markers.clear()
+    # an import only grows the range: start each take's file from a one-frame range
+    bpy.context.scene.frame_start = bpy.context.scene.frame_end = 1
 
 
 def run_take(bpy, spec: str, out: pathlib.Path, args) -> tuple:
@@ -74,7 +76,8 @@ def run_take(bpy, spec: str, out: pathlib.Path, args) -> tuple:
     paths = [os.path.abspath(p) for p in spec.split(",") if p]
     t0 = time.perf_counter()
     _empty_file(bpy)
-    kw = dict(method=args.method, residuals=not args.rigid)
+    # each take gets a file of its own: run it at the take's rate (no resampling)
+    kw = dict(method=args.method, residuals=not args.rigid, scene_rate='TAKE')
     if args.sigma is not None:
         kw["sigma"] = args.sigma
     if args.rho is not None:
@@ -103,8 +106,9 @@ def run_take(bpy, spec: str, out: pathlib.Path, args) -> tuple:
     bpy.context.view_layer.objects.active = ob
     sc = bpy.context.scene
     try:
-        bpy.ops.export_anim.bvh(filepath=str(bvh), frame_start=sc.frame_start,
-                                frame_end=sc.frame_end, rotate_mode='NATIVE',
+        bpy.ops.export_anim.bvh(filepath=str(bvh), frame_start=s.frame_start,
+                                frame_end=s.frame_start + s.n_frames_scene - 1,
+                                rotate_mode='NATIVE',
                                 root_transform_only=False)
         bpy.ops.export_scene.fbx(filepath=str(fbx), use_selection=True,
                                  object_types={'ARMATURE'}, add_leaf_bones=False,

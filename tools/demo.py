@@ -485,11 +485,12 @@ def main(argv=None) -> int:
             if bpy.data.objects.get(name) is not None:
                 bpy.data.objects.remove(bpy.data.objects[name])
         t1 = time.perf_counter()
+        # the demo's file is the take's own: the scene runs at the take's rate
         if len(takes) == 1:
-            res = bpy.ops.import_scene.multikinect_fused(filepath=takes[0])
+            res = bpy.ops.import_scene.multikinect_fused(filepath=takes[0], scene_rate='TAKE')
         else:
             res = bpy.ops.import_scene.multikinect_fused(
-                directory=os.path.dirname(takes[0]),
+                directory=os.path.dirname(takes[0]), scene_rate='TAKE',
                 files=[{"name": os.path.basename(t)} for t in takes])
         t_import = time.perf_counter() - t1
         if res != {'FINISHED'}:
@@ -506,8 +507,8 @@ def main(argv=None) -> int:
         import addon_utils
         addon_utils.enable("io_anim_bvh", default_set=False)
         sc = bpy.context.scene
-        bpy.ops.export_anim.bvh(filepath=str(bvh), frame_start=sc.frame_start,
-                                frame_end=sc.frame_end)
+        bpy.ops.export_anim.bvh(filepath=str(bvh), frame_start=s.frame_start,
+                                frame_end=s.frame_start + s.n_frames_scene - 1)
         sc.frame_set(sc.frame_start + s.n_frames // 2)
         bpy.ops.wm.save_as_mainfile(filepath=str(blend), check_existing=False)
         act = ob.animation_data.action
