@@ -269,13 +269,12 @@ def override_spans_and_warnings(ctx):
                                                 mode='exclude') == {'FINISHED'}
     r = s.overrides[-1]
     assert (r.first, r.last, r.scope, r.joint) == (30, 41, 'JOINT', names[2])
-    assert O.rule_spans(ob) == [(12, 25, "force", f"force {sensor}: {r.joint and ', '.join(names[4:7])}", False),
+    bones = ", ".join(names[4:7])
+    assert O.rule_spans(ob) == [(12, 25, "force", f"force {sensor}: {bones}", False),
                                 (30, 41, "exclude", f"exclude {sensor}: {names[2]}", False)]
     assert spans._handles, "no draw handler on the timeline / dope sheet"
     # a rule at frames 5000-5010 of a 67-frame take: a warning, and the panel says so
     sc.frame_preview_start, sc.frame_preview_end = 5000, 5010
-    import io
-    import contextlib
     assert bpy.ops.skeleton_fusion.override_add(range='PREVIEW', sensor=sensor,
                                                 mode='force') == {'FINISHED'}
     assert "does nothing" in O.outside_take(ob, 5000, 5010)
