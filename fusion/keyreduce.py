@@ -40,6 +40,7 @@ DEFAULT_TOLERANCE_M = 0.001
 # keyed channels, but their errors rarely add up in the same direction; step 2 repairs the
 # frames where they do. Chosen on the tuning take (docs/blender.md, "Lean keys").
 DEFAULT_SHARE = 0.5
+LONG_SEGMENT = 256
 
 
 @dataclass
@@ -162,7 +163,10 @@ def _rdp(v: np.ndarray, kind: str, lever: float, tol: float) -> np.ndarray:
         hit = np.flatnonzero(e >= worst[seg])
         np.minimum.at(first, seg[hit], hit)
         split = worst > tol
-        m = t[first[split]]
+        # a long segment that must split splits in the middle: smooth periodic motion
+        # otherwise splits near an end again and again, a hundred levels deep on a long take
+        # (any split point keeps the bound; this costs at most one key per LONG_SEGMENT frames)
+        m = np.where(n > LONG_SEGMENT, (a + b) // 2, t[np.minimum(first, len(t) - 1)])[split]
         keep[m] = True
         a, b = np.concatenate([a[split], m]), np.concatenate([m, b[split]])
     return np.flatnonzero(keep)
