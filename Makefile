@@ -1,6 +1,6 @@
 # Skeleton Fusion — every set-up step lives here, so a fresh machine needs only
 #   make demo    (the main job on a generated sample take)
-#   make test    (core tests + Blender tests on Blender 4.2 LTS, 4.5 LTS and 5.3)
+#   make test    (core tests on numpy 1 and 2, Blender tests on Blender 4.2 LTS, 4.5 LTS, 5.3)
 # `make test BLENDER=4.2` runs the Blender suite on one version only.
 
 PYTHON  ?= python3
@@ -30,7 +30,7 @@ py_for    = $(or $(PYTHON_$(1)),$(if $(call pyenv_ver,$(1)),PYENV_VERSION=$(call
 venv_py = .venv/$(1)/bin/python
 VPY     := $(call venv_py,$(MAIN))
 
-.PHONY: test test-core test-blender venv extension wheels demo bench clean
+.PHONY: test test-core test-core-numpy2 test-blender venv extension wheels demo bench clean
 
 .SECONDEXPANSION:
 # Depends on its requirements file only (not the Makefile: an edit here must not rebuild the
@@ -45,7 +45,17 @@ VPY     := $(call venv_py,$(MAIN))
 
 venv: $(foreach v,$(sort $(BLENDER) $(MAIN)),.venv/$(v)/.ready)
 
-test: test-core test-blender
+# The engine also runs inside Blender 5.x on numpy 2: the core tests run there too
+# (`make test NUMPY2=` skips that).
+NUMPY2  ?= 5.3
+
+test: test-core test-core-numpy2 test-blender
+
+test-core-numpy2: $(foreach v,$(NUMPY2),.venv/$(v)/.ready)
+	@set -e; for v in $(NUMPY2); do \
+	    echo "== core tests on the Python and numpy of bpy $$v"; \
+	    .venv/$$v/bin/python -m pytest tests/core -q; \
+	done
 
 test-core: .venv/$(MAIN)/.ready
 	$(VPY) -m tools.check_layers
