@@ -41,6 +41,10 @@ class SKELETON_FUSION_OT_refuse(Operator):
                                      f"{s.last_fuse.split(':')[0]}")
         else:
             self.report({'INFO'}, f"Re-fused {s.take_name} in {dt:.2f} s")
+        for k in session.rules_outside_take(s):
+            self.report({'WARNING'}, f"Override rule {k} lies outside the take (frames "
+                                     f"{s.frame_start}-{s.frame_start + (s.n_frames_scene or s.n_frames) - 1}): "
+                                     f"it did nothing")
         return {'FINISHED'}
 
 
