@@ -14,20 +14,14 @@ from .session import fused_armature
 
 
 def selected_bones(ob) -> list:
-    """Names of the selected bones (Blender 5.0 keeps selection on pose bones, 4.x on bones)."""
-    if ob.pose is not None and "select" in bpy.types.PoseBone.bl_rna.properties:
-        return [pb.name for pb in ob.pose.bones if pb.select]
-    return [b.name for b in ob.data.bones if b.select]
+    """Names of the selected bones (pose bones on 5.0+, bones on 4.x: compat)."""
+    return [b.name for b in compat.bone_select_owner(ob) if b.select]
 
 
 def select_bones(ob, names) -> None:
     names = set(names)
-    if ob.pose is not None and "select" in bpy.types.PoseBone.bl_rna.properties:
-        for pb in ob.pose.bones:
-            pb.select = pb.name in names
-    else:
-        for b in ob.data.bones:
-            b.select = b.name in names
+    for b in compat.bone_select_owner(ob):
+        b.select = b.name in names
 
 
 def selected_key_range(ob):
