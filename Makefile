@@ -22,10 +22,9 @@ PYV_5.3 := 3.13
 REQ_3.11 := requirements/dev.txt
 REQ_3.13 := requirements/dev-py313.txt
 
-# pythonX.Y, through pyenv when it is there (its shims need PYENV_VERSION for a version that
-# is not the global one); PYTHON_3.13=/path/to/python3.13 overrides.
-pyenv_ver = $(shell pyenv versions --bare 2>/dev/null | grep -E '^$(subst .,\.,$(1))\.[0-9]+$$' | tail -1)
-py_for    = $(or $(PYTHON_$(1)),$(if $(call pyenv_ver,$(1)),PYENV_VERSION=$(call pyenv_ver,$(1)) )python$(1))
+# pythonX.Y: PYTHON_X.Y when set, else pyenv's build of that version (its binary directly, so
+# neither the shims nor PYENV_VERSION are needed), else pythonX.Y on the PATH.
+py_for = $(or $(PYTHON_$(1)),$(lastword $(sort $(wildcard $(HOME)/.pyenv/versions/$(1).*/bin/python$(1)))),python$(1))
 
 venv_py = .venv/$(1)/bin/python
 VPY     := $(call venv_py,$(MAIN))
