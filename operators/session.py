@@ -87,12 +87,6 @@ def take_frame_at(ob, scene_frame) -> int:
                                      frame_ratio(ob)))
 
 
-def scene_frame_of(ob, take_frame) -> int:
-    from ..fusion import scene_time
-    return ob.skeleton_fusion.frame_start + int(scene_time.scene_offset(take_frame,
-                                                                        frame_ratio(ob)))
-
-
 def source_strip(ob) -> list:
     """[(first scene frame, last scene frame, sensor name)]: the baked take's ranges in which
     one sensor provides most joints (what the markers mark), short ranges merged."""
