@@ -699,6 +699,19 @@ SCENARIOS["register_cycle"] = SCENARIOS.pop("register_cycle")
 
 # --- running ------------------------------------------------------------------------------
 
+def _clear_data(bpy) -> None:
+    """Remove what earlier scenarios left (objects, their data, actions, markers): no
+    scenario depends on another's, and every frame change and undo step of a later one
+    would otherwise evaluate or copy all of it (a Rigify retarget ran 10x slower)."""
+    kinds = ("objects", "armatures", "meshes", "cameras", "actions", "materials")
+    ids = [i for k in kinds for i in getattr(bpy.data, k)]
+    ids += [c for c in bpy.data.collections]
+    if ids:
+        bpy.data.batch_remove(ids)
+    for sc in bpy.data.scenes:
+        sc.timeline_markers.clear()
+
+
 def run(zip_path, work, names=None) -> list:
     """Install ``zip_path`` and run the named scenarios (all by default), in order."""
     ctx = Ctx(work)
@@ -715,6 +728,7 @@ def run(zip_path, work, names=None) -> list:
     for name in names or list(SCENARIOS):
         t = time.perf_counter()
         try:
+            _clear_data(ctx.bpy)
             SCENARIOS[name](ctx)
             status, msg = "pass", ""
         except Skip as e:
