@@ -29,7 +29,7 @@ py_for = $(or $(PYTHON_$(1)),$(lastword $(sort $(wildcard $(HOME)/.pyenv/version
 venv_py = .venv/$(1)/bin/python
 VPY     := $(call venv_py,$(MAIN))
 
-.PHONY: test test-core test-core-numpy2 test-blender venv extension wheels demo bench clean
+.PHONY: test test-core test-core-numpy2 test-blender venv extension wheels demo bench fuzz clean
 
 .SECONDEXPANSION:
 # Depends on its requirements file only (not the Makefile: an edit here must not rebuild the
@@ -81,5 +81,10 @@ demo: .venv/$(MAIN)/.ready extension
 bench: .venv/$(MAIN)/.ready
 	$(VPY) bench/run_all.py
 
+# Mutational fuzzing of every reader and of fuse end to end (not part of make test):
+# FUZZ_N inputs per reader (default 10000), summary and reproducers in fuzz_out/.
+fuzz: .venv/$(MAIN)/.ready
+	$(VPY) tools/fuzz.py
+
 clean:
-	rm -rf dist wheels demo/out bench/results .pytest_cache
+	rm -rf dist wheels demo/out bench/results fuzz_out .pytest_cache

@@ -162,8 +162,9 @@ SPEC: tuple = (
     Param("registration_min_s1", 2.0, "Registration S1", "Joints with S1 = R+O+D above this "
           "are used to register the sensors", group="Registration", min=0.0, max=3.0,
           panel=True),
-    Param("registration_min_joints", 3, "Registration Joints", "Fewest joints of a frame for "
-          "its registration fit", group="Registration", min=3, soft_max=25,
+    Param("registration_min_joints", 6, "Registration Joints", "Fewest joints two sensors "
+          "share in a frame for the frame to count in their registration fit",
+          group="Registration", min=3, soft_max=25,
           why="(a rigid fit needs 3 non-collinear joints)"),
     # Selection (spec 4)
     Param("tie_eps", 1e-6, "Tie Tolerance", "Scores closer than this count as a tie (the "
@@ -205,7 +206,7 @@ SPEC: tuple = (
           "mirrored, use them with left and right swapped back (needs Mirror Check)",
           group="Gating", cli="--no-unmirror"),
     Param("registration", "take", "Registration Mode", "One transform per sensor for the "
-          "take, or one per frame", group="Registration",
+          "take, or one per frame", group="Registration", on_import=True,
           choices=(("take", "Take", "One rigid transform per sensor for the whole take"),
                    ("frame", "Frame", "A transform per sensor and frame (moving sensors)"))),
     Param("registration_iterations", 3, "Registration Iterations", "Robust fit: fit, drop "
@@ -216,6 +217,42 @@ SPEC: tuple = (
     Param("registration_frame_max_rms_m", 0.03, "Frame Fit RMS", "'Frame' mode: per-frame "
           "fits worse than this are not used", group="Registration", unit="m", min=0.0,
           soft_max=0.2),
+    # Registration from every frame two sensors track, faces or not (docs/method.md, 3).
+    Param("registration_frames", "all", "Registration Frames", "Which frames register the "
+          "sensors", group="Registration", on_import=True,
+          choices=(("all", "All", "Every frame two sensors track: both left/right label "
+                                  "hypotheses per frame, the sensor graph, no faces needed"),
+                   ("faced", "Faced", "Only face-gated frames, in two passes (the earlier "
+                                      "method; sensors never faced together stay apart)"))),
+    Param("registration_label_swap", True, "Label Swap", "Also try each frame with one "
+          "sensor's left and right swapped (a back view reports a mirrored skeleton)",
+          group="Registration", cli="--no-label-swap"),
+    Param("registration_bias", True, "Depth Bias", "Estimate and remove each sensor's depth "
+          "bias along its viewing rays (Kinect joints sit towards the sensor)",
+          group="Registration", cli="--no-bias"),
+    Param("registration_bias_prior_m", 0.02, "Bias Prior", "The depth bias assumed where the "
+          "data cannot tell (an actor in place: the common part of all sensors' biases)",
+          group="Registration", unit="m", min=-0.25, max=0.25, soft_min=-0.05,
+          soft_max=0.1, precision=4),
+    Param("registration_bias_ridge", 0.1, "Bias Ridge", "Pull of each bias towards the prior, "
+          "per correspondence (0: the data alone)", group="Registration", min=0.0,
+          soft_max=1.0, precision=4),
+    Param("registration_max_residual_mm", 100.0, "Max Disagreement", "A link whose sensors "
+          "disagree by more (median over their shared frames) is refused",
+          group="Registration", unit="mm", min=0.0, soft_max=300.0),
+    Param("registration_min_inlier_frames", 10, "Min Agreeing Frames", "A link needs at least "
+          "this many frames agreeing with it", group="Registration", unit="frames", min=1,
+          soft_max=100),
+    Param("registration_min_inlier_fraction", 0.5, "Min Agreeing Fraction", "... and at least "
+          "this fraction of the frames the two sensors share", group="Registration", min=0.0,
+          max=1.0),
+    Param("registration_loop_max_deg", 3.0, "Loop Rotation", "Independent chains must agree "
+          "within this rotation", group="Registration", unit="deg", min=0.0, soft_max=20.0),
+    Param("registration_loop_max_mm", 100.0, "Loop Translation", "... and within this "
+          "translation", group="Registration", unit="mm", min=0.0, soft_max=500.0),
+    Param("registration_frame_smooth", 15, "Frame Smoothing", "'Frame' mode: running median "
+          "of each sensor's per-frame corrections over this many fitted frames (1: raw fits)",
+          group="Registration", unit="frames", min=1, soft_max=60),
 )
 
 BY_NAME = {p.name: p for p in SPEC}

@@ -228,6 +228,26 @@ def summary_texts(result) -> dict:
             "warnings": "\n".join(str(w) for w in result.warnings)}
 
 
+def registration_texts(result) -> list:
+    """Per sensor of result: (state, one line of figures or the reason it was refused)."""
+    info = getattr(result, "registration_info", None) or {}
+    clocks = (getattr(result, "sync", None) or {}).get("clocks", {})
+    out = []
+    for c, name in enumerate(result.sensor_names):
+        pick = lambda k, d: (info.get(k) or [d] * (c + 1))[c]
+        st = pick("state", "") or "registered"
+        if st in ("refused", "unreachable"):
+            out.append((st, pick("reason", "")))
+            continue
+        res = pick("residual_mm", float("nan"))
+        r = f"{res:.0f} mm" if res == res else "-"
+        off = clocks.get(name, {}).get("time_offset_s")
+        o = f", offset {float(off):+.3f} s" if off is not None else ""
+        out.append((st, f"{r}, {pick('inlier_frames', 0)} frames, bias "
+                        f"{1000 * pick('bias_m', 0.0):.0f} mm{o}"))
+    return out
+
+
 def coverage(result) -> list:
     faced = np.asarray(result.faced, dtype=bool)
     if faced.size == 0:
@@ -251,6 +271,7 @@ def write_settings(ob, take, result, paths, frame_start, *, keep_params=False):
     s.residuals_text = txt["residuals"]
     s.warnings_text = txt["warnings"]
     cov = coverage(result)
+    regs = registration_texts(result)
     used = {x.name: x.use for x in s.sensors}
     s.sensors.clear()
     for cam in take.cameras:
@@ -261,9 +282,11 @@ def write_settings(ob, take, result, paths, frame_start, *, keep_params=False):
             k = list(result.sensor_names).index(cam.name)
             it.coverage = cov[k]
             it.palette = B.palette_for(k)
+            it.reg_state, it.reg_text = regs[k]
         else:
             it.coverage = 0.0
             it.palette = ""
+            it.reg_state, it.reg_text = "not used", ""
     p = result.params
     # the exact values, so float32 fields map back to them (param_props.exact)
     ob["sf_params"] = json.dumps({q.name: getattr(p, q.name) for q in SPEC})

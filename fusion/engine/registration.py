@@ -225,7 +225,7 @@ FRAME_MAX_TURN_DEG = 10.0
 
 
 def per_frame(positions, usable, W_take, min_joints: int, reference: int,
-              max_rms_m: float = 0.03):
+              max_rms_m: float = 0.03, mirror=None, smooth_frames: int = 1):
     """The paper's per-frame registration, kept in one fixed world frame.
 
     For each frame, each sensor usable in it is registered by a Kabsch fit of that frame's
@@ -234,17 +234,25 @@ def per_frame(positions, usable, W_take, min_joints: int, reference: int,
     such a fit (or whose robust fit leaves an RMS residual above max_rms_m) keeps its last
     pose. So the world frame never jumps when the faced set changes:
     every per-frame pose is one Kabsch fit away from a take-level pose tied to the reference.
-    Returns (C, T, 4, 4).
+    With ``mirror`` (the joint set's left/right counterparts) each frame's fit is also tried
+    with the sensor's labels swapped (a back view), and the hypothesis closer to the
+    take-level pose is kept: a mirrored frame then still gives a pose instead of a
+    mirrored-twin fit that is thrown away. ``smooth_frames`` > 1: each sensor's per-frame
+    corrections are replaced by their running median over that many fitted frames
+    (_smooth_poses). Returns (C, T, 4, 4).
     """
     C, T = positions.shape[:2]
     Wt = np.repeat(W_take[:, None], T, axis=1)
     last = W_take.copy()
+    fitted = np.zeros((C, T), bool)
     for t in range(T):
+        anchors = set()
         here = [c for c in range(C) if usable[c, t].sum() >= min_joints
                 and np.isfinite(W_take[c]).all()]
         placed = {}
         if reference in here:
             placed[reference] = last[reference] = W_take[reference]
+            anchors.add(reference)
         todo = [c for c in here if c not in placed]
         if not placed and todo:
             # anchor: the sensor with the most usable joints, at its take-level pose (which
@@ -252,6 +260,7 @@ def per_frame(positions, usable, W_take, min_joints: int, reference: int,
             # accumulate into a drift of the world frame over a 360-degree turn
             a = max(todo, key=lambda c: usable[c, t].sum())
             placed[a] = last[a] = W_take[a]
+            anchors.add(a)
             todo.remove(a)
         progress = True
         while todo and progress:
@@ -265,24 +274,93 @@ def per_frame(positions, usable, W_take, min_joints: int, reference: int,
                 if best is None:
                     continue
                 a, _, both = best
-                fit = robust_kabsch(positions[c, t][both], positions[a, t][both], 2)
-                # one frame's fit on few, possibly mislabelled joints can be far off: such a
-                # fit is not used and the sensor keeps its last pose
-                if fit is None or fit[3] > max_rms_m:
+                hyps = [(positions[c, t], both)]
+                if mirror is not None:
+                    sw = usable[c, t][mirror] & usable[a, t]
+                    if sw.sum() >= min_joints:
+                        hyps.append((positions[c, t][mirror], sw))
+                pick = None
+                for pc, m in hyps:
+                    fit = robust_kabsch(pc[m], positions[a, t][m], 2)
+                    # one frame's fit on few, possibly mislabelled joints can be far off:
+                    # such a fit is not used and the sensor keeps its last pose
+                    if fit is None or fit[3] > max_rms_m:
+                        continue
+                    pose = placed[a] @ to_matrix(fit[0], fit[1])
+                    # a back-facing (mirrored) skeleton fits its front-facing twin turned by
+                    # 180 degrees with a small residual: per-frame poses far from the
+                    # take-level one are such fits, not a moving sensor
+                    shift = np.linalg.norm(pose[:3, 3] - W_take[c][:3, 3])
+                    turn = rotation_angle_deg(pose[:3, :3] @ W_take[c][:3, :3].T)
+                    if shift > FRAME_MAX_SHIFT_M or turn > FRAME_MAX_TURN_DEG:
+                        continue
+                    score = shift + turn / FRAME_MAX_TURN_DEG * FRAME_MAX_SHIFT_M
+                    if pick is None or score < pick[0]:
+                        pick = (score, pose)
+                if pick is None:
                     continue
-                pose = placed[a] @ to_matrix(fit[0], fit[1])
-                # a back-facing (mirrored) skeleton fits its front-facing twin turned by
-                # 180 degrees with a small residual: per-frame poses far from the take-level
-                # one are such fits, not a moving sensor
-                if (np.linalg.norm(pose[:3, 3] - W_take[c][:3, 3]) > FRAME_MAX_SHIFT_M or
-                        rotation_angle_deg(pose[:3, :3] @ W_take[c][:3, :3].T) > FRAME_MAX_TURN_DEG):
-                    continue
+                pose = pick[1]
                 placed[c] = last[c] = pose
                 todo.remove(c)
                 progress = True
         for c in range(C):
             Wt[c, t] = last[c]
+            fitted[c, t] = c in placed and c not in anchors
+    if smooth_frames > 1:
+        Wt = _smooth_poses(Wt, W_take, fitted, smooth_frames)
     return Wt
+
+
+def _rotvec(R):
+    """Rotation vectors of rotation matrices (N, 3, 3) (small angles are what we need)."""
+    ang = np.radians(rotation_angle_deg(R))
+    w = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], -1)
+    s = np.where(ang > 1e-9, ang / np.maximum(2 * np.sin(ang), 1e-12), 0.5)
+    return w * s[:, None]
+
+
+def _rotmat(v):
+    """Rotation matrices of rotation vectors (N, 3) (Rodrigues)."""
+    a = np.linalg.norm(v, axis=-1)
+    k = v / np.maximum(a, 1e-12)[:, None]
+    K = np.zeros((len(v), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s, c = np.sin(a)[:, None, None], np.cos(a)[:, None, None]
+    return np.eye(3)[None] + s * K + (1 - c) * (K @ K)
+
+
+def _smooth_poses(Wt, W_take, fitted, n):
+    """Per sensor, the per-frame corrections to the take-level pose (rotation vector and
+    translation) replaced by their running median over the ``n`` nearest fitted frames:
+    one frame's fit on a dozen noisy joints scatters by centimetres, the median of a few
+    follows a real change of pose and drops the scatter. Frames without a fit keep the
+    last smoothed pose."""
+    C, T = fitted.shape
+    out = Wt.copy()
+    for c in range(C):
+        idx = np.flatnonzero(fitted[c])
+        if idx.size == 0 or not np.isfinite(W_take[c]).all():
+            continue
+        inv = np.linalg.inv(W_take[c])
+        D = inv[None] @ Wt[c, idx]                          # corrections, camera side
+        rv, tr = _rotvec(D[:, :3, :3]), D[:, :3, 3]
+        h = n // 2
+        rs = np.empty_like(rv)
+        ts = np.empty_like(tr)
+        for i in range(idx.size):
+            lo, hi = max(0, i - h), min(idx.size, i + h + 1)
+            rs[i] = np.median(rv[lo:hi], axis=0)
+            ts[i] = np.median(tr[lo:hi], axis=0)
+        M = np.repeat(np.eye(4)[None], idx.size, axis=0)
+        M[:, :3, :3] = _rotmat(rs)
+        M[:, :3, 3] = ts
+        sm = W_take[c][None] @ M
+        k = np.searchsorted(idx, np.arange(T), side="right") - 1    # last fitted frame
+        have = k >= 0
+        out[c, have] = sm[k[have]]
+        out[c, ~have] = W_take[c]
+    return out
 
 
 def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
@@ -311,19 +389,42 @@ class Registration:
     state: list                              # (C,) one of STATES per sensor
     time_offset_us: np.ndarray               # (C,) int64 clock offsets (0: the take's clock)
     warnings: list = field(default_factory=list)
+    # the sensor graph's per-sensor figures (state, reason, residual_mm, inlier_frames,
+    # bias_m, parent, loops) for the report and the panel; None for the 'faced' method
+    info: Optional[dict] = None
+    # the skeletons with each sensor's depth bias removed (what the later stages use), or
+    # None when no bias was estimated
+    positions: Optional[np.ndarray] = None
 
 
-def register(faced, positions, S1, valid, extrinsics, params, sensor_names) -> Registration:
+def register(faced, positions, S1, valid, extrinsics, params, sensor_names,
+             mirror=None) -> Registration:
     """Registration from the joints with S1 > registration_min_s1 in the given faced (C, T)
-    frames (spec 3); the take's extrinsics when it has them."""
+    frames (spec 3); the take's extrinsics when it has them. ``registration_frames='all'``:
+    the sensor graph (fusion.engine.graph: label hypotheses, depth bias, gates, loops);
+    'faced': the earlier pairwise chain. ``mirror``: the joint set's left/right counterpart
+    of each joint (without it no label hypothesis is tried)."""
     P = positions
     C = P.shape[0]
     usable = usable_joints(S1, faced, params.registration_min_s1) & valid
     ref = 0
     warnings = []
+    info = None
+    bias = np.zeros(C)
+    graph = params.registration_frames == "all"
+    mirror = None if mirror is None else np.asarray(mirror, int)
     if extrinsics is not None:
         W = extrinsics.copy()
         world = "the take's extrinsics"
+    elif graph:
+        g = _graph(P, usable, params, sensor_names, mirror)
+        W, ref, bias, warnings = g.world_from_camera, g.reference, g.bias_m, list(g.warnings)
+        world = f"{sensor_names[ref]}'s camera space"
+        info = dict(state=list(g.state), reason=list(g.reason),
+                    residual_mm=g.residual_mm.tolist(), inlier_frames=g.inlier_frames.tolist(),
+                    bias_m=g.bias_m.tolist(), parent=g.parent.tolist(),
+                    loops=[dict(a=sensor_names[a], b=sensor_names[b], rotation_deg=r,
+                                translation_mm=t, ok=bool(ok)) for a, b, r, t, ok in g.loops])
     else:
         counts = usable.sum(axis=(1, 2))
         ref = 0 if counts[0] > 0 or not counts.any() else int(np.argmax(counts > 0))
@@ -334,19 +435,52 @@ def register(faced, positions, S1, valid, extrinsics, params, sensor_names) -> R
                                     params.registration_iterations), C, ref)
         world = f"{sensor_names[ref]}'s camera space"
     reach = np.isfinite(W).all(axis=(1, 2))
+    corrected = None
+    if bias.any():
+        from .pairwise import unbias
+        corrected = P.copy()
+        for c in np.flatnonzero(bias):
+            corrected[c] = unbias(P[c], float(bias[c]))
+        P = corrected
     Wt = None
     if params.registration == "frame" and extrinsics is None:
         Wt = per_frame(P, usable, W, params.registration_min_joints, ref,
-                       params.registration_frame_max_rms_m)
-    res_mm = residuals_mm(P, usable, np.where(reach[:, None, None], W, np.eye(4)),
-                          params.registration_min_joints)
+                       params.registration_frame_max_rms_m,
+                       mirror=mirror if params.registration_label_swap else None,
+                       smooth_frames=params.registration_frame_smooth)
+    Wsafe = np.where(reach[:, None, None], W, np.eye(4))
+    if graph and extrinsics is None:
+        from . import graph as gr
+        res_mm = gr.pair_residuals(P, usable, Wsafe, mirror if params.registration_label_swap
+                                   else None, params.registration_min_joints)
+    else:
+        res_mm = residuals_mm(P, usable, Wsafe, params.registration_min_joints)
     residuals = {f"{sensor_names[a]}->{sensor_names[b]}": v for (a, b), v in res_mm.items()
                  if reach[a] and reach[b]}
-    state = ["reference" if c == ref and extrinsics is None else
-             "registered" if reach[c] else "unreachable" for c in range(C)]
+    state = (list(info["state"]) if info is not None else
+             ["reference" if c == ref and extrinsics is None else
+              "registered" if reach[c] else "unreachable" for c in range(C)])
     return Registration(world_from_camera=W, world_from_camera_t=Wt, reach=reach,
                         residuals_mm=residuals, world=world, reference=ref, state=state,
-                        time_offset_us=np.zeros(C, np.int64), warnings=warnings)
+                        time_offset_us=np.zeros(C, np.int64), warnings=warnings, info=info,
+                        positions=corrected)
+
+
+def _graph(P, usable, params, sensor_names, mirror):
+    """The sensor graph (fusion.engine.graph) with the parameters' gates."""
+    from . import graph as gr
+    gates = gr.GraphGates(
+        max_residual_mm=params.registration_max_residual_mm,
+        min_inlier_frames=params.registration_min_inlier_frames,
+        min_inlier_fraction=params.registration_min_inlier_fraction,
+        loop_max_deg=params.registration_loop_max_deg,
+        loop_max_mm=params.registration_loop_max_mm)
+    return gr.register_graph(P, usable, mirror, sensor_names, 0, gates=gates,
+                             allow_swap=params.registration_label_swap and mirror is not None,
+                             bias=params.registration_bias,
+                             bias_prior_m=params.registration_bias_prior_m,
+                             bias_ridge=params.registration_bias_ridge,
+                             min_joints=params.registration_min_joints)
 
 
 def disagreement(positions, usable, reg: Registration) -> float:

@@ -1,0 +1,425 @@
+"""Pairwise registration of two sensors from their skeletons, faces or no faces.
+
+A sensor that sees the actor's back reports a mirrored skeleton: joint *positions* are about
+right, left/right *labels* are swapped. As point sets the two views still agree, so for every
+frame two label hypotheses are tried: b's skeleton as reported, and b's skeleton with left and
+right swapped. Under the right hypothesis every frame gives the same rigid transform (the rig
+is static); under the wrong one a frame gives a "mirrored twin" transform, which moves as the
+actor turns. So: each sampled frame proposes a transform per hypothesis, the proposal most
+frames agree with (under either hypothesis, decided per frame) wins, and the fit is refined
+on the agreeing frames with each frame's own hypothesis.
+
+Depth bias: Kinect joints sit a few centimetres towards the sensor along its viewing ray. The
+fit models ``p_true = p + b * p / |p|`` per sensor (camera space) and estimates b_a and b_b
+with (t) in one linear least-squares step between Kabsch steps, with a ridge pull towards
+``bias_prior_m`` (see docs/method.md: only some combinations are identifiable).
+
+Plain arrays in and out; no fusion types. ``fit_pair`` is also what a time-offset search
+minimises (``PairFit.residual_mm`` / ``evaluate_pair``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import warnings
+
+import numpy as np
+
+# A frame agrees with a transform when more than half its joints are within this distance.
+INLIER_M = 0.10
+
+
+@dataclass
+class PairFit:
+    """b's camera space -> a's camera space, after bias correction of both.
+
+    ``a_from_b`` maps ``pb + bias_b * pb/|pb|`` onto ``pa + bias_a * pa/|pa|``.
+    ``swapped`` (T,) int8: 1 where b's labels had to be left/right swapped to match a's in
+    that frame, 0 where as reported, -1 where the frame was not used (no data / outlier).
+    """
+    R: np.ndarray
+    t: np.ndarray
+    bias_a: float
+    bias_b: float
+    residual_mm: float          # median joint distance over the inlier frames
+    rms_mm: float               # RMS over the inlier joints (after trimming)
+    inlier_frames: int          # frames agreeing with the fit
+    frames: int                 # frames with enough joints in both sensors
+    support: int                # inlier joint correspondences
+    swapped: np.ndarray         # (T,) int8
+    inliers: np.ndarray         # (T,) bool
+    twin_ratio: float = float("inf")  # cost of the best far-away (mirrored-twin) proposal
+                                       # over the chosen one's: near 1 = ambiguous
+    all_frames_mm: float = float("nan")  # median over *all* overlapping frames of the
+                                         # frame's median distance (honest: no inlier choice)
+    notes: list = field(default_factory=list)
+
+    @property
+    def a_from_b(self) -> np.ndarray:
+        m = np.eye(4)
+        m[:3, :3] = self.R
+        m[:3, 3] = self.t
+        return m
+
+    @property
+    def inlier_fraction(self) -> float:
+        return self.inlier_frames / self.frames if self.frames else 0.0
+
+    def inverse(self) -> "PairFit":
+        """The same fit seen from b (a's space -> b's space, biases swapped)."""
+        Ri = self.R.T
+        return PairFit(Ri, -Ri @ self.t, self.bias_b, self.bias_a, self.residual_mm,
+                       self.rms_mm, self.inlier_frames, self.frames, self.support,
+                       self.swapped.copy(), self.inliers.copy(), self.twin_ratio,
+                       self.all_frames_mm, list(self.notes))
+
+
+def unbias(P: np.ndarray, bias: float) -> np.ndarray:
+    """Move camera-space points (..., 3) by ``bias`` metres away from the sensor along their
+    ray: the inverse of the Kinect's pull towards the sensor."""
+    if not bias:
+        return P
+    n = np.linalg.norm(P, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return P + bias * P / np.where(n > 1e-9, n, np.nan)
+
+
+def _kabsch_batch(A, B, M):
+    """Per-frame rigid fits mapping A onto B. A, B (F, J, 3) (NaN-free where M), M (F, J)
+    bool. Returns R (F,3,3), t (F,3), ok (F,)."""
+    w = M.astype(np.float64)
+    n = w.sum(1)
+    ok = n >= 3
+    n = np.maximum(n, 1)
+    A0 = np.where(M[..., None], A, 0.0)
+    B0 = np.where(M[..., None], B, 0.0)
+    ma = A0.sum(1) / n[:, None]
+    mb = B0.sum(1) / n[:, None]
+    a = (A0 - ma[:, None]) * w[..., None]
+    b = (B0 - mb[:, None]) * w[..., None]
+    H = np.einsum("fji,fjk->fik", a, b)
+    U, S, Vt = np.linalg.svd(H)
+    ok &= S[:, 1] > 1e-6 * np.maximum(S[:, 0], 1e-12)
+    d = np.sign(np.linalg.det(np.einsum("fij,fjk->fik", np.swapaxes(Vt, 1, 2),
+                                        np.swapaxes(U, 1, 2))))
+    d[d == 0] = 1.0
+    D = np.zeros((len(d), 3, 3))
+    D[:, 0, 0] = D[:, 1, 1] = 1.0
+    D[:, 2, 2] = d
+    R = np.swapaxes(Vt, 1, 2) @ D @ np.swapaxes(U, 1, 2)
+    t = mb - np.einsum("fij,fj->fi", R, ma)
+    return R, t, ok
+
+
+def _kabsch(src, dst):
+    """One rigid fit of src onto dst (N, 3); None when degenerate."""
+    if len(src) < 3:
+        return None
+    ms, md = src.mean(0), dst.mean(0)
+    H = (src - ms).T @ (dst - md)
+    U, S, Vt = np.linalg.svd(H)
+    if S[1] <= 1e-6 * max(S[0], 1e-12):
+        return None
+    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    return R, md - R @ ms
+
+
+def _frame_medians(R, t, Pa, Pb_h, M_h):
+    """Median joint distance per frame and hypothesis: (H, F); inf where no joints."""
+    d = np.linalg.norm(Pb_h @ R.T + t - Pa[None], axis=-1)
+    d = np.where(M_h, d, np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        med = np.nanmedian(d, axis=-1)
+    return np.where(np.isfinite(med), med, np.inf), d
+
+
+def _hypotheses(Pa, Pb, va, vb, mirror, allow_swap):
+    """b's joints under each label hypothesis and the joints usable in both: (H, T, J, 3),
+    (H, T, J)."""
+    Pb_h = [Pb]
+    M_h = [va & vb]
+    if allow_swap:
+        Pb_h.append(Pb[:, mirror])
+        M_h.append(va & vb[:, mirror])
+    return np.stack(Pb_h), np.stack(M_h)
+
+
+def _solve_bias(R, Pa, Pb, ua, ub, prior, ridge, fix_a, fix_b):
+    """(t, ba, bb) minimising |R (pb + bb ub) + t - (pa + ba ua)|^2 + ridge n ((ba-p)^2 +
+    (bb-p)^2), R fixed; fixed biases are given as numbers (None: estimated). The normal
+    equations are summed directly (5 x 5), never the (3n x 5) design matrix."""
+    Rub = ub @ R.T
+    n = len(Pa)
+    y = Pa - Pb @ R.T                                   # (n, 3)
+    cols = []                                           # each (n, 3): a bias's direction
+    if fix_a is None:
+        cols.append(-ua)
+    else:
+        y = y + fix_a * ua
+    if fix_b is None:
+        cols.append(Rub)
+    else:
+        y = y - fix_b * Rub
+    k = 3 + len(cols)
+    AtA = np.zeros((k, k))
+    Aty = np.zeros(k)
+    AtA[:3, :3] = n * np.eye(3)
+    Aty[:3] = y.sum(0)
+    for i, c in enumerate(cols):
+        AtA[:3, 3 + i] = AtA[3 + i, :3] = c.sum(0)
+        Aty[3 + i] = float(np.sum(c * y))
+        for j2, c2 in enumerate(cols):
+            AtA[3 + i, 3 + j2] = float(np.sum(c * c2))
+        # per correspondence: the prior's weight grows with the data, so a bias moves off
+        # the prior only where the data constrain it well (see docs/method.md)
+        AtA[3 + i, 3 + i] += ridge * n
+        Aty[3 + i] += ridge * n * prior
+    x = np.linalg.solve(AtA + 1e-12 * np.eye(k), Aty)
+    t = x[:3]
+    it = iter(x[3:])
+    ba = fix_a if fix_a is not None else next(it)
+    bb = fix_b if fix_b is not None else next(it)
+    return t, float(np.clip(ba, -0.15, 0.15)), float(np.clip(bb, -0.15, 0.15))
+
+
+def _fit_rt_bias(Pa, Pb, *, bias, prior, ridge, fix_a, fix_b, ba, bb, rounds=3):
+    """Alternate Kabsch on bias-corrected points and the linear (t, biases) step."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ua = Pa / np.linalg.norm(Pa, axis=-1, keepdims=True)
+        ub = Pb / np.linalg.norm(Pb, axis=-1, keepdims=True)
+    fit = None
+    for _ in range(rounds if bias else 1):
+        fit = _kabsch(Pb + bb * ub, Pa + ba * ua)
+        if fit is None:
+            return None
+        R, t = fit
+        if not bias:
+            break
+        t, ba, bb = _solve_bias(R, Pa, Pb, ua, ub, prior, ridge, fix_a, fix_b)
+    return R, t, ba, bb
+
+
+@dataclass
+class _Pair:
+    """The two sensors' frames under both label hypotheses (NaN set to 0 where masked)."""
+    Pa0: np.ndarray       # (T, J, 3)
+    Pb_h: np.ndarray      # (H, T, J, 3) b as reported (, b swapped)
+    M_h: np.ndarray       # (H, T, J) joints usable in both under each hypothesis
+    cnt: np.ndarray       # (H, T) their counts
+    frames: np.ndarray    # frames with >= min_joints under some hypothesis
+    min_joints: int
+    inlier_m: float
+
+    def corrected(self, ba, bb):
+        return unbias(self.Pa0, ba), unbias(self.Pb_h, bb)
+
+
+def _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m) -> "_Pair | None":
+    Pa = np.asarray(Pa, np.float64)
+    Pb = np.asarray(Pb, np.float64)
+    fa = np.isfinite(Pa).all(-1)
+    fb = np.isfinite(Pb).all(-1)
+    va = fa if va is None else (np.asarray(va, bool) & fa)
+    vb = fb if vb is None else (np.asarray(vb, bool) & fb)
+    if allow_swap:
+        if mirror is None:
+            raise ValueError("fit_pair: allow_swap needs the joint set's mirror indices")
+        mirror = np.asarray(mirror, int)
+    Pa0 = np.where(va[..., None], Pa, 0.0)
+    Pb0 = np.where(vb[..., None], Pb, 0.0)
+    Pb_h, M_h = _hypotheses(Pa0, Pb0, va, vb, mirror, allow_swap)
+    cnt = M_h.sum(-1)
+    frames = np.flatnonzero(cnt.max(0) >= min_joints)
+    if frames.size < 3:
+        return None
+    return _Pair(Pa0, Pb_h, M_h, cnt, frames, min_joints, inlier_m)
+
+
+def _spread(frames, n):
+    return frames if frames.size <= n else frames[np.linspace(0, frames.size - 1, n).astype(int)]
+
+
+def _propose(d: _Pair, Pa_c, Pb_hc, max_candidates, max_score_frames):
+    """The best of every sampled frame's fit under either hypothesis: (R, t, twin ratio) or
+    None. Every proposal is scored on the sampled frames, the better hypothesis per frame,
+    by a truncated cost (the mean of min(frame mean, inlier_m)), so the frames a proposal
+    explains count by how well, and the others by a fixed penalty."""
+    sel = _spread(d.frames, max_candidates)
+    sc = _spread(d.frames, max_score_frames)
+    props = []
+    for h in range(d.Pb_h.shape[0]):
+        f = sel[d.cnt[h, sel] >= d.min_joints]
+        if f.size:
+            R, t, ok = _kabsch_batch(Pb_hc[h, f], Pa_c[f], d.M_h[h, f])
+            props += [(R[i], t[i]) for i in np.flatnonzero(ok)]
+    if not props:
+        return None
+    Rs = np.stack([p[0] for p in props])
+    ts = np.stack([p[1] for p in props])
+    cost = np.zeros(len(props))
+    A = Pa_c[sc]
+    ok_sc = d.cnt[:, sc] >= d.min_joints                                   # (H, F)
+    X = Pb_hc[:, sc]
+    shp = X.shape
+    X = X.reshape(-1, 3)
+    for k0 in range(0, len(props), 16):
+        Rk, tk = Rs[k0:k0 + 16], ts[k0:k0 + 16]
+        # matmul, not einsum: the batched product is several times faster
+        Y = (X @ np.swapaxes(Rk, 1, 2)).reshape((len(Rk),) + shp)
+        Y += tk[:, None, None, None]
+        Y -= A[None, None]
+        dist = np.sqrt(np.einsum("...i,...i->...", Y, Y))
+        # per frame the mean of truncated joint distances, not the median: the twin differs
+        # from the truth on the few joints off the body's coronal plane (feet, hands, head),
+        # which a median would ignore
+        dist = np.where(d.M_h[None, :, sc], np.minimum(dist, d.inlier_m), 0.0)
+        fm = dist.sum(-1) / np.maximum(d.cnt[None, :, sc], 1)             # (k, H, F)
+        fm = np.where(ok_sc[None], fm, np.inf)
+        cost[k0:k0 + 16] = np.minimum(fm.min(1), d.inlier_m).mean(-1)
+    order = np.argsort(cost, kind="stable")
+    best = order[0]
+    R, t = Rs[best], ts[best]
+    # the best proposal clearly elsewhere (> 10 degrees or 0.25 m away): usually the mirrored
+    # twin (the true pose turned 180 degrees about the actor's vertical axis, which fits a
+    # mostly flat skeleton nearly as well). Its cost over ours says how clearly the label
+    # hypotheses were decided.
+    twin = float("inf")
+    for k in order[1:]:
+        dR = np.degrees(np.arccos(np.clip((np.trace(Rs[k] @ R.T) - 1) / 2, -1, 1)))
+        if dR > 10 or np.linalg.norm(ts[k] - t) > 0.25:
+            twin = float(cost[k] / max(cost[best], 1e-9))
+            break
+    return R, t, twin
+
+
+def _best_hypothesis(d: _Pair, R, t, Pa_c, Pb_hc):
+    """Per overlapping frame: the better hypothesis h, its median joint distance m and the
+    joint distances dj (F, J) under it."""
+    med, dist = _frame_medians(R, t, Pa_c[d.frames], Pb_hc[:, d.frames], d.M_h[:, d.frames])
+    h = np.argmin(med, 0)
+    idx = np.arange(d.frames.size)
+    return h, med[h, idx], dist[h, idx]
+
+
+def _refine(d: _Pair, R, t, ba, bb, iterations, fit_kw):
+    """Refit on the agreeing frames, each with its own hypothesis, joints trimmed; the
+    agreement threshold tightens towards the data's own spread. Returns (R, t, ba, bb,
+    (src, dst) of the last refit or None)."""
+    thr = d.inlier_m
+    used = None
+    for _ in range(iterations):
+        Pa_c, Pb_hc = d.corrected(ba, bb)
+        h, m, dj = _best_hypothesis(d, R, t, Pa_c, Pb_hc)
+        good = (m < thr) & (d.cnt[h, d.frames] >= d.min_joints)
+        if good.sum() < 3:
+            break
+        fsel, hsel = d.frames[good], h[good]
+        Mj = d.M_h[hsel, fsel]
+        dd = dj[good]
+        # joint-level trimming inside agreeing frames (glitches, inferred joints)
+        v = dd[Mj]
+        medj = np.median(v)
+        Mj = Mj & (dd <= max(medj + 3.0 * 1.4826 * np.median(np.abs(v - medj)), 0.01))
+        src, dst = d.Pb_h[hsel, fsel][Mj], d.Pa0[fsel][Mj]
+        if src.shape[0] < 3:
+            break
+        out = _fit_rt_bias(dst, src, ba=ba, bb=bb, **fit_kw)
+        if out is None:
+            break
+        R, t, ba, bb = out
+        used = (src, dst)
+        thr = min(d.inlier_m, max(0.04, 3.0 * float(np.median(m[good]))))
+    return R, t, ba, bb, used
+
+
+def _finish(d: _Pair, R, t, ba, bb, used, twin, T) -> PairFit:
+    """The figures of a fit: agreement at the loose threshold (the frames that support it),
+    per-frame hypotheses, residuals."""
+    Pa_c, Pb_hc = d.corrected(ba, bb)
+    h, m, dj = _best_hypothesis(d, R, t, Pa_c, Pb_hc)
+    good = (m < d.inlier_m) & (d.cnt[h, d.frames] >= d.min_joints)
+    inl = np.zeros(T, bool)
+    inl[d.frames[good]] = True
+    hyp = np.full(T, -1, np.int8)
+    hyp[d.frames[good]] = h[good]
+    resid = float(np.nanmedian(dj[good])) * 1000.0 if good.any() else np.inf
+    # no frame agreed even with the best proposal: its (poor) figures still say how far
+    # apart the sensors are
+    src, dst = used if used is not None else (np.zeros((0, 3)), np.zeros((0, 3)))
+    r = np.linalg.norm(unbias(src, bb) @ R.T + t - unbias(dst, ba), axis=-1)
+    return PairFit(R=R, t=t, bias_a=float(ba), bias_b=float(bb), residual_mm=resid,
+                   rms_mm=float(np.sqrt(np.mean(r ** 2)) * 1000.0) if r.size else np.inf,
+                   inlier_frames=int(good.sum()), frames=int(d.frames.size),
+                   support=int(src.shape[0]), swapped=hyp, inliers=inl, twin_ratio=twin,
+                   all_frames_mm=float(np.median(np.minimum(m, 10.0))) * 1000.0)
+
+
+def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
+             bias: bool = True, bias_prior_m: float = 0.0, bias_ridge: float = 1.0,
+             bias_a: "float | None" = None, bias_b: "float | None" = None,
+             min_joints: int = 6, inlier_m: float = INLIER_M, max_candidates: int = 60,
+             max_score_frames: int = 300, iterations: int = 4, init=None) -> "PairFit | None":
+    """Rigid fit (+ depth biases) of sensor b onto sensor a from corresponding frames.
+
+    Pa, Pb: (T, J, 3) camera-space joints of the same output frames, NaN where missing.
+    va, vb: (T, J) bool, joints allowed in the fit (default: the finite ones). mirror (J,):
+    the joint set's left/right counterpart of every joint (needed when allow_swap).
+    bias_a / bias_b: a number fixes that sensor's bias (None: estimated when ``bias``).
+    bias_ridge: the pull towards bias_prior_m per correspondence (docs/method.md, 3).
+    init: a previous PairFit (or (R, t)) to refine instead of searching proposals (fast, for
+    time-offset searches). Returns a PairFit, or None when fewer than 3 frames overlap.
+    """
+    d = _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m)
+    if d is None:
+        return None
+    ba = float(bias_prior_m if bias_a is None else bias_a) if bias else 0.0
+    bb = float(bias_prior_m if bias_b is None else bias_b) if bias else 0.0
+    twin = float("inf")
+    if init is None:
+        prop = _propose(d, *d.corrected(ba, bb), max_candidates, max_score_frames)
+        if prop is None:
+            return None
+        R, t, twin = prop
+    else:
+        R, t = (init.R, init.t) if isinstance(init, PairFit) else init
+        if isinstance(init, PairFit) and bias:
+            ba = init.bias_a if bias_a is None else bias_a
+            bb = init.bias_b if bias_b is None else bias_b
+    fit_kw = dict(bias=bias, prior=bias_prior_m, ridge=bias_ridge, fix_a=bias_a,
+                  fix_b=bias_b)
+    R, t, ba, bb, used = _refine(d, R, t, ba, bb, iterations, fit_kw)
+    return _finish(d, R, t, ba, bb, used, twin, d.Pa0.shape[0])
+
+
+def evaluate_pair(fit, Pa, Pb, va=None, vb=None, mirror=None, *, min_joints: int = 6,
+                  inlier_m: float = INLIER_M) -> dict:
+    """How well a given fit (PairFit) explains other corresponding frames (e.g. b shifted in
+    time), without refitting: per frame the better label hypothesis. Returns dict(
+    residual_mm = median joint distance over agreeing frames, frames = frames with data,
+    inlier_frames, score = mean over frames with data of min(frame median, inlier_m) in mm,
+    a bounded cost that is lowest where the two streams line up)."""
+    Pa = np.asarray(Pa, np.float64)
+    Pb = np.asarray(Pb, np.float64)
+    fa = np.isfinite(Pa).all(-1)
+    fb = np.isfinite(Pb).all(-1)
+    va = fa if va is None else (np.asarray(va, bool) & fa)
+    vb = fb if vb is None else (np.asarray(vb, bool) & fb)
+    allow = mirror is not None
+    Pb_h, M_h = _hypotheses(np.where(va[..., None], Pa, 0.0), np.where(vb[..., None], Pb, 0.0),
+                            va, vb, np.asarray(mirror, int) if allow else None, allow)
+    Pa_c = unbias(np.where(va[..., None], Pa, 0.0), fit.bias_a)
+    Pb_hc = unbias(Pb_h, fit.bias_b)
+    cnt = M_h.sum(-1)
+    frames = np.flatnonzero(cnt.max(0) >= min_joints)
+    if frames.size == 0:
+        return dict(residual_mm=np.inf, frames=0, inlier_frames=0, all_frames_mm=np.inf,
+                    score=inlier_m * 1000.0)
+    med, _ = _frame_medians(fit.R, fit.t, Pa_c[frames], Pb_hc[:, frames], M_h[:, frames])
+    m = med.min(0)
+    good = m < inlier_m
+    return dict(residual_mm=float(np.median(m[good]) * 1000.0) if good.any() else np.inf,
+                frames=int(frames.size), inlier_frames=int(good.sum()),
+                all_frames_mm=float(np.median(m) * 1000.0),
+                score=float(np.mean(np.minimum(m, inlier_m)) * 1000.0))
