@@ -42,14 +42,14 @@ def _cv2():
     """cv2, with its log level at ERROR: its ``[ WARN ... grfmt_png]`` lines about a corrupt
     file would otherwise precede our one-line error (we report every decoding failure)."""
     global _cv2_module
-    if _cv2_module is None:
-        cv2 = need_cv2()       # absent or broken: the one "install the platform's zip" error
+    cv2 = need_cv2()           # absent or broken: the one "install the platform's zip" error
+    if _cv2_module is not cv2:
         try:
             cv2.setLogLevel(2)    # 2 = ERROR (0 silent, 3 warning, 4 info)
         except Exception:         # an OpenCV build without the logging API: keep going
             pass
         _cv2_module = cv2
-    return _cv2_module
+    return cv2
 
 
 # (bit depths allowed) per PNG colour type, and its channels
