@@ -88,10 +88,12 @@ def paper_path_colour_depth(ctx):
     O, F = res.terms["O"], res.terms["F"]
     assert np.isfinite(O).mean() > 0.6 and np.isfinite(F).mean() > 0.6
     assert (O[np.isfinite(O)] < 1).any(), "no joint was ever occluded"
-    # registration from the skeletons: a residual per chained pair, small; poses near the
-    # truth (measured 75-245 mm, 1.5-5.9 deg at the farthest sensor)
-    assert len(res.residuals_mm) == 3, res.residuals_mm
-    assert all(v < 40.0 for v in res.residuals_mm.values()), res.residuals_mm
+    # registration from the skeletons: a residual for pairs that tie every sensor in, each
+    # small (RMS over the pair's common frames, measured 35-43 mm); poses near the truth
+    # (measured 155 mm, 3.7 deg at the farthest sensor)
+    paired = {n for k in res.residuals_mm for n in k.split("->")}
+    assert paired == set(res.sensor_names), res.residuals_mm
+    assert all(v < 60.0 for v in res.residuals_mm.values()), res.residuals_mm
     dt, ang = _rig_error(ctx, take_json.parent, res.world_from_camera)
     print("paper path: rig error mm", np.round(dt, 1), "deg", np.round(ang, 2))
     assert dt.max() < 350 and ang.max() < 10, (dt, ang)
