@@ -30,7 +30,11 @@ def _add_param_flag(p, spec):
 
 
 def add_arguments(p):
-    p.add_argument("path", help="take folder or take.json (or another format the readers know)")
+    p.add_argument("paths", nargs="+", metavar="PATH",
+                   help="take.json or take folder, NTU .skeleton file(s), Azure Kinect body "
+                        "tracking JSON file(s), or a folder of such files (as inspect)")
+    p.add_argument("--fps", type=float, default=None,
+                   help="frame rate for formats without one (NTU, Azure; default 30)")
     p.add_argument("-o", "--output", required=True, help="fused.csv to write")
     p.add_argument("--preset", choices=sorted(PRESETS), default=None,
                    help="start from a named parameter preset")
@@ -40,6 +44,11 @@ def add_arguments(p):
                    help=f"exit {EXIT_REFUSED} when a sensor is refused or cannot be registered "
                    "(the fused file is still written)")
     p.add_argument("--sensors", default=None, help="comma-separated camera names to use")
+    p.add_argument("--time-offset", dest="time_offsets", action="append", default=[],
+                   metavar="NAME=SECONDS",
+                   help="seconds added to camera NAME's timestamps to put it on the take's "
+                        "clock, used as given (repeatable; overrides take.json "
+                        "time_offset_s; the others are estimated unless --clock-sync off)")
     p.add_argument("--report", default=None, help="write the provenance/registration JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--force", action="store_true",
@@ -55,7 +64,15 @@ def params_from_args(args) -> FusionParams:
             kw[spec.name] = v
     if args.sensors:
         kw["sensors"] = tuple(s.strip() for s in args.sensors.split(",") if s.strip())
+    kw.update(clock_params(args))
     return FusionParams(**kw)
+
+
+def clock_params(args) -> dict:
+    """--time-offset NAME=SECONDS (repeatable) as FusionParams.time_offsets."""
+    from .engine.clocks import parse_assignments
+    offs = parse_assignments(getattr(args, "time_offsets", None), "--time-offset", 86400.0)
+    return {"time_offsets": tuple(offs.items())} if offs else {}
 
 
 class _Bar:
@@ -110,7 +127,7 @@ def run(args) -> int:
     if args.report:
         check_output(args.report, force=True, what="report")
     check_distinct(args.output, args.report)
-    take = load_take(args.path)
+    take = load_take(args.paths if len(args.paths) > 1 else args.paths[0], fps=args.fps)
     protect = Protected.of_take(take)
     check_output(args.output, force=force, protect=protect, what="output")
     if args.report:

@@ -45,6 +45,8 @@ class FusionResult:
     # (C, T) bool: the sensor's skeleton was used with left/right swapped back in that frame
     unmirrored: Optional[np.ndarray] = field(default=None, repr=False)
     world: str = ""                # what the world frame is ("cam1's camera space", ...)
+    # clocks, duplicates and actors found before the evidence pass (fusion.engine.sync)
+    sync: Optional[dict] = field(default=None, repr=False)
     # per sensor: registration state (reference | registered | refused | unreachable), why,
     # residual_mm and inlier_frames of the link that placed it, depth bias_m (lists of C)
     registration_info: Optional[dict] = field(default=None, repr=False)

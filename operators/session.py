@@ -206,8 +206,11 @@ def params_from_settings(s):
     kw = {p.name: param_props.exact(p, getattr(s, p.name), *([last[p.name]] if p.name in last
                                                               else []))
           for p in SPEC}
-    return FusionParams(**kw, sensors=sensors,
-                        overrides=overrides_from_settings(s)).validate()
+    # locked clocks are used as given; the others are estimated again
+    offsets = tuple((x.name, float(x.time_offset_s)) for x in s.sensors
+                    if getattr(x, "lock_time_offset", False))
+    return FusionParams(**kw, sensors=sensors, overrides=overrides_from_settings(s),
+                        time_offsets=offsets).validate()
 
 
 def params_from_options(op, names, preset, **extra):
@@ -273,6 +276,9 @@ def write_settings(ob, take, result, paths, frame_start, *, keep_params=False):
     cov = coverage(result)
     regs = registration_texts(result)
     used = {x.name: x.use for x in s.sensors}
+    locks = {x.name: (x.lock_time_offset, x.time_offset_s) for x in s.sensors}
+    clocks = (getattr(result, "sync", None) or {}).get("clocks", {})
+    refused = (getattr(result, "sync", None) or {}).get("refused", {})
     s.sensors.clear()
     for cam in take.cameras:
         it = s.sensors.add()
@@ -286,7 +292,14 @@ def write_settings(ob, take, result, paths, frame_start, *, keep_params=False):
         else:
             it.coverage = 0.0
             it.palette = ""
-            it.reg_state, it.reg_text = "not used", ""
+            it.reg_state, it.reg_text = (("refused", refused[cam.name]) if cam.name in refused
+                                         else ("not used", ""))
+        # the clock in use (estimated, given or recorded); a locked value stays the user's
+        lock, value = locks.get(cam.name, (False, 0.0))
+        k = clocks.get(cam.name, {})
+        it.lock_time_offset = lock
+        it.time_offset_s = value if lock else float(k.get("time_offset_s", 0.0))
+        it.clock_source = k.get("source", "")
     p = result.params
     # the exact values, so float32 fields map back to them (param_props.exact)
     ob["sf_params"] = json.dumps({q.name: getattr(p, q.name) for q in SPEC})
@@ -360,6 +373,11 @@ def _needs_files(entry, params) -> str:
     changed = [n for n in IMAGE_PARAMS if getattr(params, n) != getattr(ev, n)]
     if changed:
         return f"{', '.join(changed)} changed (needs the images)"
+    sync = getattr(ev, "sync", None) or {}
+    if sync and (sync.get("mode") != params.clock_sync
+                 or sync.get("max_offset_s") != params.clock_max_offset_s
+                 or sync.get("time_offsets") != [list(t) for t in params.time_offsets]):
+        return "the clocks changed (another timeline)"
     return ""
 
 

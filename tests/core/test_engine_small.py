@@ -54,5 +54,7 @@ def test_same_skeletons_register_to_identity():
     # the very same stream twice is a copying mistake, not a second sensor
     take = Take("x", js, 30.0, [Camera("a", s, K), Camera("b", _stream(40, 2), K)])
     res = fuse(take)
-    assert res.registration_info["state"][1] in ("refused", "unreachable")
+    # refused before registration (fusion.engine.duplicates) or by it
+    assert "b" not in res.sensor_names or \
+        res.registration_info["state"][1] in ("refused", "unreachable")
     assert any("same stream" in w for w in res.warnings)
