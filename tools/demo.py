@@ -1,8 +1,8 @@
 """`make demo`: simulate a take, import and fuse it in headless Blender, write a report.
 
-    python tools/demo.py [--zip dist/skeleton_fusion-0.1.0.zip] [--out demo/out] [TAKE ...]
+    python tools/demo.py [--zip dist/skeleton_fusion-0.1.0-linux_x64.zip] [--out demo/out] [TAKE ...]
 
-With a Python that has the ``bpy`` module (.venv/5.0). Unless TAKE paths are given (a
+With a Python that has the ``bpy`` module (.venv/4.5). Unless TAKE paths are given (a
 take.json, NTU .skeleton files, ...), the simulator (``fusion.sim``) writes a sample take:
 its built-in 360-degree walk seen by 4 Kinect v1 sensors with depth and colour, ground truth
 beside it. The extension zip is installed with Blender's own installer into a throw-away
@@ -436,7 +436,8 @@ def draw_panel_schematic(bpy, panel_mod, path):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("takes", nargs="*", help="take(s) to import instead of the simulated one")
-    p.add_argument("--zip", default=str(ROOT / "dist" / "skeleton_fusion-0.1.0.zip"))
+    p.add_argument("--zip", default=None,
+                   help="the extension zip (default: this platform's zip in dist/)")
     p.add_argument("--out", default=str(ROOT / "demo" / "out"))
     p.add_argument("--frames", type=int, default=120, help="simulated take length")
     p.add_argument("--motion", default="walk360", help="simulator motion (walk360, boxing, "
@@ -449,6 +450,10 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     out = pathlib.Path(a.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
+    if a.zip is None:
+        import build_extension
+        plat = build_extension.current_platform()
+        a.zip = str(ROOT / "dist" / f"skeleton_fusion-0.1.0-{plat.replace('-', '_')}.zip")
     zip_path = pathlib.Path(a.zip)
     if not zip_path.is_file():
         print(f"demo: {zip_path} not found; run `make extension` first", file=sys.stderr)
@@ -480,11 +485,12 @@ def main(argv=None) -> int:
             if bpy.data.objects.get(name) is not None:
                 bpy.data.objects.remove(bpy.data.objects[name])
         t1 = time.perf_counter()
+        # the demo's file is the take's own: the scene runs at the take's rate
         if len(takes) == 1:
-            res = bpy.ops.import_scene.multikinect_fused(filepath=takes[0])
+            res = bpy.ops.import_scene.multikinect_fused(filepath=takes[0], scene_rate='TAKE')
         else:
             res = bpy.ops.import_scene.multikinect_fused(
-                directory=os.path.dirname(takes[0]),
+                directory=os.path.dirname(takes[0]), scene_rate='TAKE',
                 files=[{"name": os.path.basename(t)} for t in takes])
         t_import = time.perf_counter() - t1
         if res != {'FINISHED'}:
@@ -493,7 +499,7 @@ def main(argv=None) -> int:
         ob = bpy.context.view_layer.objects.active
         s = ob.skeleton_fusion
         IF = sys.modules[f"{blender_env.PKG}.operators.session"]
-        entry = IF.CACHE[IF.cache_key(json.loads(s.source))]
+        entry = IF.cached(ob)
         blend, bvh, png = out / "demo.blend", out / "demo.bvh", out / "report.png"
         for o in bpy.context.view_layer.objects:
             o.select_set(False)
@@ -501,8 +507,8 @@ def main(argv=None) -> int:
         import addon_utils
         addon_utils.enable("io_anim_bvh", default_set=False)
         sc = bpy.context.scene
-        bpy.ops.export_anim.bvh(filepath=str(bvh), frame_start=sc.frame_start,
-                                frame_end=sc.frame_end)
+        bpy.ops.export_anim.bvh(filepath=str(bvh), frame_start=s.frame_start,
+                                frame_end=s.frame_start + s.n_frames_scene - 1)
         sc.frame_set(sc.frame_start + s.n_frames // 2)
         bpy.ops.wm.save_as_mainfile(filepath=str(blend), check_existing=False)
         act = ob.animation_data.action
