@@ -70,7 +70,8 @@ def paper_path_colour_depth(ctx):
     take_json = _paper_take(ctx)
     take = ctx.mod("fusion.readers").load_take([str(take_json)])
     assert not take.calibrated and all(c.depth_reader and c.color_reader for c in take.cameras)
-    top, ob = _fused_import(ctx, [take_json])
+    # the paper method explicitly: robust, the default, skips the face search
+    top, ob = _fused_import(ctx, [take_json], method='paper')
     res = _check_fused(ctx, top, ob, top.name.split(".")[0], 4)
     REASONS = ctx.mod("fusion.engine.faces").REASONS
     frac = {r: float((res.face_reason == i).mean()) for i, r in enumerate(REASONS)}
