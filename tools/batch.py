@@ -42,6 +42,16 @@ import time
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 SOURCE_PKG = "skeleton_fusion_src"
+# the engine is plain Python: its parameter definition gives this script's flags
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+from fusion.cli_fuse import _add_param_flag  # noqa: E402
+from fusion.params import BY_NAME, SPEC  # noqa: E402
+
+
+def import_params() -> list:
+    """The parameters File > Import offers (``on_import`` in fusion/params.py)."""
+    return [s for s in SPEC if s.on_import]
 
 
 def _argv():
@@ -91,18 +101,14 @@ def run_take(bpy, spec: str, out: pathlib.Path, args) -> tuple:
     t0 = time.perf_counter()
     _empty_file(bpy)
     # each take gets a file of its own: run it at the take's rate (no resampling)
-    kw = dict(method=args.method, residuals=not args.rigid, scene_rate='TAKE')
+    kw = dict(method=args.method or BY_NAME["method"].default, residuals=not args.rigid, scene_rate='TAKE')
     if getattr(args, "sensors", None):
         kw["sensors"] = args.sensors
     if getattr(args, "preset", None):
         kw["preset"] = args.preset
-    if args.sigma is not None:
-        kw["sigma"] = args.sigma
-    if args.rho is not None:
-        kw["rho"] = args.rho
-    for name in ("registration", "registration_frames"):
-        if getattr(args, name, None):
-            kw[name] = getattr(args, name)
+    for spec_ in import_params():
+        if spec_.name != "method" and getattr(args, spec_.name, None) is not None:
+            kw[spec_.name] = getattr(args, spec_.name)
     try:
         if len(paths) == 1:
             res = bpy.ops.import_scene.multikinect_fused(filepath=paths[0], **kw)
@@ -247,15 +253,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="tools/batch.py", description=__doc__.splitlines()[0])
     p.add_argument("takes", nargs="+", help="take.json / folder, or comma-joined NTU/Azure files")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--method", default="robust", choices=("robust", "paper", "average"),
-                   help="fusion method (default robust)")
-    p.add_argument("--sigma", type=float, default=None)
-    p.add_argument("--rho", type=float, default=None)
-    p.add_argument("--registration", default=None, choices=("take", "frame"),
-                   help="one transform per sensor for the take (default) or per frame")
-    p.add_argument("--registration-frames", dest="registration_frames", default=None,
-                   choices=("all", "faced"), help="register from every tracked frame with "
-                   "both label hypotheses (all, default) or from face-gated frames only")
+    # the import dialog's parameters, flags generated from the one parameter definition
+    for spec_ in import_params():
+        _add_param_flag(p, spec_)
     p.add_argument("--rigid", action="store_true",
                    help="no per-bone location residuals (rotations + root location only)")
     p.add_argument("--sensors", default=None, help="comma-separated sensors to fuse (default all)")
