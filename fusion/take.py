@@ -337,9 +337,14 @@ class Take:
     def calibrated(self) -> bool:
         return all(c.extrinsics is not None for c in self.cameras)
 
-    def aligned(self, c: int):
+    def aligned(self, c: int, interpolate: bool = True):
         """Camera c's actor on the timeline: positions (T, J, 3) NaN-filled, states (T, J),
-        camera frame index (T,) with -1 where the camera has no frame."""
+        camera frame index (T,) with -1 where the camera has no frame.
+
+        ``interpolate``: the joints at the output times, interpolated between the camera's
+        two frames around each (see ``_interpolate_onto``); False: the nearest frame's
+        joints as they are (what the images of ``frames`` show). The states and the frame
+        index are the nearest frame's either way."""
         tl = self.timeline
         s = self.cameras[c].skeleton
         r = tl.rows[c]
@@ -356,37 +361,46 @@ class Take:
             q[~present] = 0
             pos[ok] = p
             st[ok] = q
-            cam = self.cameras[c]
-            if not cam.clock.identity:
-                # a corrected clock puts the camera's frames at any phase of the output
-                # frames: the skeleton is interpolated onto the output times (the frame index,
-                # which names the images, stays the nearest frame)
-                pos = _interpolate_onto(pos, ok, cam.take_times_us(), s, tl)
+            if interpolate:
+                # Every camera samples at its own phase of the output frames (free-running
+                # clocks, or a corrected clock): the nearest frame is up to half a period
+                # off, and for a turning actor that lag looks like a rotation of the sensor
+                # to registration. The skeleton is interpolated onto the output times; the
+                # frame index, which names the images, stays the nearest frame.
+                pos = _interpolate_onto(pos, ok, self.cameras[c].take_times_us(), s, tl)
         fr[ok] = s.frames[r[ok]]
         return pos, st, fr
 
 
 def _interpolate_onto(pos, ok, times_us, s: SkeletonStream, tl: Timeline) -> np.ndarray:
     """Linear interpolation of the actor's joints between the two camera frames bracketing
-    each output time (both within 1.5 periods, both with the joint); elsewhere the nearest
-    frame's value in ``pos`` is kept."""
-    grid = tl.timestamps_us.astype(np.float64)
-    period = 1e6 / tl.fps
-    P = s.actor_positions()
-    present = s.actor_present()
-    i1 = np.clip(np.searchsorted(times_us, grid, side="right"), 1, len(times_us) - 1)
-    i0 = i1 - 1
+    each output time; elsewhere the nearest frame's value in ``pos`` is kept.
+
+    A joint is interpolated only where both frames are no more than 1.5 periods apart (no
+    dropped frame between them: across a gap the motion is unknown), both have the actor and
+    the joint, and the joint has the *same* tracking state in both. A state change is where
+    the tracker's own guess jumps (tracked to inferred and back), so a blend of the two
+    would be a position neither frame reported; there the nearest frame is kept. The
+    interpolated joint therefore keeps the nearest frame's state, which equals both."""
     if len(times_us) < 2:
         return pos
+    grid = tl.timestamps_us.astype(np.float64)
+    period = 1e6 / tl.fps
+    times_us = np.asarray(times_us, np.float64)
+    i1 = np.clip(np.searchsorted(times_us, grid, side="right"), 1, len(times_us) - 1)
+    i0 = i1 - 1
     gap = times_us[i1] - times_us[i0]
+    present = s.actor_present()
     use = ok & (gap <= 1.5 * period) & present[i0] & present[i1] & \
         (grid >= times_us[i0]) & (grid <= times_us[i1])
     if not use.any():
         return pos
     k = np.flatnonzero(use)
+    P = s.actor_positions()
+    S = s.actor_states()
     w = ((grid[k] - times_us[i0[k]]) / gap[k])[:, None, None]
     lerp = (1.0 - w) * P[i0[k]] + w * P[i1[k]]
-    good = np.isfinite(lerp).all(axis=-1)
+    good = np.isfinite(lerp).all(axis=-1) & (S[i0[k]] == S[i1[k]]) & (S[i0[k]] > 0)
     out = pos.copy()
     sub = out[k]
     sub[good] = lerp[good]

@@ -97,9 +97,15 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
     pos = np.full((C, T, J, 3), np.nan)
     st = np.zeros((C, T, J), np.int8)
     fr = np.full((C, T), -1, np.int64)
+    # pos: the joints at the output times (interpolated between camera frames), what
+    # registration and fusion use; raw: the nearest frame's joints, where that frame's depth
+    # and colour images are sampled (the images show the actor at the frame's own time)
+    raw = np.full((C, T, J, 3), np.nan)
     for k, i in enumerate(cams_idx):
         pos[k], st[k], fr[k] = take.aligned(i)
+        raw[k] = take.aligned(i, interpolate=False)[0]
     pos[~np.isfinite(pos).all(axis=-1)] = np.nan
+    raw[~np.isfinite(raw).all(axis=-1)] = np.nan
     has_depth = np.array([c.depth_reader is not None for c in cams])
     has_color = np.array([c.color_reader is not None for c in cams])
     search = has_color & bool(faces)
@@ -135,11 +141,11 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
                     raise TakeError(f"depth frame {f} is not a single-channel image",
                                     cam.source or cam.name, f"frame {f}")
                 surface[c, t], mom[c, t] = _normals.depth_samples(
-                    depth, cam.depth_intrinsics, pos[c, t], radius, window)
+                    depth, cam.depth_intrinsics, raw[c, t], radius, window)
                 last = (f, surface[c, t].copy(), mom[c, t].copy())
             ddone[c, t] = True
-        if search[c] and np.isfinite(pos[c, t, head]).all():
-            uv, hp = _faces.head_in_color(cam, pos[c, t, head])
+        if search[c] and np.isfinite(raw[c, t, head]).all():
+            uv, hp = _faces.head_in_color(cam, raw[c, t, head])
             if np.isfinite(uv).all() and np.isfinite(hp):
                 det = getattr(local, "det", None)
                 if det is None:
@@ -184,6 +190,12 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
             progress(0.95 * done / total, f"frame {min(T, (done // max(C, 1)) * BLOCK)}/{T}")
 
     _run_blocks(run_block, blocks, 1 if C == 1 else n_workers, report)
+    # The surface was read at the frame's own joint; the occlusion test compares it with the
+    # interpolated joint, so it moves with the joint along the camera axis (the joint's
+    # depth relative to the surface is what the frame measured).
+    dz = (pos[..., 2] - raw[..., 2]).astype(np.float32)
+    moved = np.isfinite(dz) & np.isfinite(surface)
+    surface[moved] += dz[moved]
     t_depth, t_color, t_faces = timing.sum(axis=0)
     ext = None
     if all(c.extrinsics is not None for c in cams):

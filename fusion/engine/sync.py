@@ -6,8 +6,8 @@
 2. the actor's track in every sensor (``actors``): id changes followed, and the body that
    agrees with the other sensors chosen where a sensor tracks several;
 3. the sensors' clocks (``clocks``): offsets (and drift) from the skeletons, or as the
-   take / the user gives them; the take's timeline is rebuilt on them, and the skeletons of
-   a corrected camera are interpolated onto the output times.
+   take / the user gives them; the take's timeline is rebuilt on them (``Take.aligned``
+   then interpolates every camera's skeleton onto the output times).
 
 It changes the take in place (actor, clocks) and returns a JSON-ready dict that the result
 and the report carry (``FusionResult.sync``).

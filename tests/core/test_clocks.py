@@ -183,7 +183,9 @@ def test_aligned_interpolates_a_corrected_camera_onto_the_output_times():
     # its frame k - 0.4, i.e. x = (k - 0.4) cm
     k = np.arange(5, 50)
     np.testing.assert_allclose(pos1[k, 0, 0], (k - 0.4) * 0.01, atol=1e-6)
-    np.testing.assert_allclose(pos0[k, 0, 0], k * 0.01)
+    # camera 0 is on the recorded clock, interpolated too: its whole-microsecond
+    # timestamps are up to 1 us off the output times (0.3 um at 1 cm per frame)
+    np.testing.assert_allclose(pos0[k, 0, 0], k * 0.01, atol=1e-6)
     assert (fr1[k] == k).all()                          # images: the nearest frame
 
 

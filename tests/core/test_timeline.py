@@ -101,9 +101,58 @@ def test_written_take_timeline_and_aligned(tmp_path):
     assert (ta.frames, tb.frames) == (30, 26)
     assert 40_000 - 9000 <= tb.start_offset_us <= 40_000 + 9000
     assert tb.dropped == 4
-    pos, st, fr = take.aligned(1)
+    pos, st, fr = take.aligned(1, interpolate=False)
     # b is 40 ms (1.2 periods) late: slot k holds b's frame k-1 (after rounding)
     ok = fr >= 0
     np.testing.assert_array_equal(pos[ok, 0, 0], fr[ok] + 100.0)
     assert (st[ok] == 1).all() and np.isnan(pos[~ok]).all() and (st[~ok] == 0).all()
     assert set(np.flatnonzero(~ok[:31])) >= {0}
+    # at the output times: interpolated between b's two frames around each, where they are
+    # consecutive (no dropped frame between); the states and frames stay the nearest's
+    ipos, ist, ifr = take.aligned(1)
+    np.testing.assert_array_equal(ifr, fr)
+    np.testing.assert_array_equal(ist, st)
+    assert np.isnan(ipos[~ok]).all()
+    s = take.cameras[1].skeleton
+    tb, vb = s.timestamps_us.astype(float), s.frames.astype(float) + 100.0
+    grid = tl.timestamps_us.astype(float)
+    i1 = np.clip(np.searchsorted(tb, grid, side="right"), 1, len(tb) - 1)
+    inside = ok & (grid >= tb[i1 - 1]) & (grid <= tb[i1]) & (tb[i1] - tb[i1 - 1] <= 1.5 * PERIOD)
+    assert inside.sum() >= 15
+    np.testing.assert_allclose(ipos[inside, 0, 0], np.interp(grid[inside], tb, vb), atol=1e-9)
+    np.testing.assert_array_equal(ipos[ok & ~inside], pos[ok & ~inside])
+
+
+def _take_of(streams, fps=30.0):
+    from fusion.take import Camera, Intrinsics, Take
+    K = Intrinsics(640, 480, 500.0, 500.0, 320.0, 240.0)
+    return Take("t", KINECT_V1, fps, [Camera(f"c{i}", s, K) for i, s in enumerate(streams)])
+
+
+def test_subframe_phase_interpolated_not_across_a_state_change_or_a_gap():
+    """A camera sampling a third of a period after the output times: a joint moving at a
+    constant speed is read at the output time, except across a tracking-state change (the
+    nearest frame's value and state) and across a dropped frame (nearest frame)."""
+    n = 40
+    ts = 1_000_000 + np.round((np.arange(n) + 1 / 3) * PERIOD)
+    ref = stream(1_000_000 + np.round(np.arange(n) * PERIOD))
+    s = stream(ts)                                          # x = row index
+    s.states[20, 0, 3] = 1                                  # joint 3 inferred at row 20
+    keep = np.ones(n, bool)
+    keep[30] = False                                        # row 30 dropped
+    s = SkeletonStream(frames=s.frames[keep], timestamps_us=s.timestamps_us[keep],
+                       body_ids=s.body_ids, positions=s.positions[keep],
+                       states=s.states[keep], present=s.present[keep])
+    take = _take_of([ref, s])
+    pos, st, fr = take.aligned(1)
+    near, nst, _ = take.aligned(1, interpolate=False)
+    grid = take.timeline.timestamps_us.astype(float)
+    k = np.arange(1, 19)                                    # plain stretch: exact
+    np.testing.assert_allclose(pos[k, 0, 0], k - 1 / 3, atol=0.01)
+    assert np.abs(near[k, 0, 0] - (k - 1 / 3)).max() > 0.3     # nearest: a third off
+    # output time 20 lies between rows 19 and 20; joint 3 changes state there: nearest kept
+    assert pos[20, 3, 0] == near[20, 3, 0] and st[20, 3] == nst[20, 3] == 1
+    assert abs(pos[20, 0, 0] - (20 - 1 / 3)) < 0.01          # the other joints interpolated
+    # output time 31 lies between rows 29 and 31 (30 dropped): nearest kept
+    assert pos[31, 0, 0] == near[31, 0, 0]
+    assert np.isfinite(grid).all()
