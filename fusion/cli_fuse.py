@@ -6,6 +6,8 @@ import os
 import sys
 import time
 
+import numpy as np
+
 from .errors import TakeError
 from .params import FusionParams, PRESETS, SPEC
 
@@ -143,7 +145,8 @@ def run(args) -> int:
         with atomic_output(args.report, "w", what="report") as f:
             f.write(rep)
     n = result.n_frames
-    cov = float((result.source >= 0).mean()) if n else 0.0
+    # a joint-frame is covered where it has a position (a blend or filled value too)
+    cov = float(np.isfinite(result.positions).all(axis=-1).mean()) if n else 0.0
     print(f"fused {n} frames x {len(result.joint_set)} joints from "
           f"{len(result.sensor_names)} sensors ({params.method}); coverage {100 * cov:.1f} % "
           f"-> {args.output}", file=sys.stderr)

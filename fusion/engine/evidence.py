@@ -55,6 +55,9 @@ class Evidence:
     faces_searched: bool = True      # False: collect(faces=False) skipped the face search
     timing_s: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
+    # (C, T) int64 the timestamp of the camera frame in each output slot, -1: none (the
+    # robust method interpolates each sensor to the output frame's exact time)
+    sample_us: Optional[np.ndarray] = None
     # what fusion.engine.sync found before the pass (clocks, duplicates, actors); None: not run
     sync: Optional[dict] = None
 
@@ -97,13 +100,20 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
     pos = np.full((C, T, J, 3), np.nan)
     st = np.zeros((C, T, J), np.int8)
     fr = np.full((C, T), -1, np.int64)
-    # pos: the joints at the output times (interpolated between camera frames), what
-    # registration and fusion use; raw: the nearest frame's joints, where that frame's depth
-    # and colour images are sampled (the images show the actor at the frame's own time)
+    # pos: the joints at the output times (interpolated between camera frames, see
+    # Take.aligned), what registration and fusion use; raw: the nearest frame's joints,
+    # where that frame's depth and colour images are sampled (the images show the actor at
+    # the frame's own time)
     raw = np.full((C, T, J, 3), np.nan)
+    # sample_us: the time each slot's joints stand for. They are already at the output
+    # time, so the robust method's own sub-frame resampling finds nothing left to move
+    # (interpolating the interpolated joints again would shift them twice)
+    sample = np.full((C, T), -1, np.int64)
     for k, i in enumerate(cams_idx):
         pos[k], st[k], fr[k] = take.aligned(i)
         raw[k] = take.aligned(i, interpolate=False)[0]
+        r = tl.rows[i]
+        sample[k, r >= 0] = tl.timestamps_us[r >= 0]
     pos[~np.isfinite(pos).all(axis=-1)] = np.nan
     raw[~np.isfinite(raw).all(axis=-1)] = np.nan
     has_depth = np.array([c.depth_reader is not None for c in cams])
@@ -208,7 +218,7 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
         normal_radius_m=radius, occlusion_window_px=window, face_region_scale=scale,
         face_min_neighbors=neighbours, faces_searched=bool(faces),
         timing_s=dict(depth_decode=t_depth, color_decode=t_color, faces=t_faces),
-        warnings=list(getattr(take, "warnings", []) or []))
+        warnings=list(getattr(take, "warnings", []) or []), sample_us=sample)
 
 
 def _run_blocks(run_block, blocks, n_workers: int, report) -> None:

@@ -1,0 +1,79 @@
+"""The robust method as a stage of the engine (core calls it where the paper method selects).
+
+    robust(evidence, terms, geometry, gating, registration, force, exclude, params,
+           pre_mirrored, cache) -> (Fused, RobustExtras)
+
+It takes the registered world positions of every sensor (``Geometry``), the paper's terms,
+the faces found (when searched) and the registration's residuals, and runs the stages of
+``pipeline.run``. Overrides apply as in the other methods: an excluded sensor gives nothing
+for those joints and frames, a forced one is the only one used.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from ..select import Fused
+from . import pipeline
+from .resample import resample
+
+
+@dataclass
+class RobustExtras:
+    """What the robust method adds to the FusionResult."""
+    quality: dict
+    quality_summary: dict
+    contact: np.ndarray                  # (T, 2) detected foot contacts (left, right)
+    mirrored: np.ndarray                 # (C, T) sensor-frames used with left/right swapped
+    front: Optional[np.ndarray]          # (T, 3) the actor's front, None: unknown
+    warnings: list = field(default_factory=list)
+
+    def attach(self, res):
+        res.quality = self.quality
+        res.quality_summary = self.quality_summary
+        res.contact = self.contact
+        res.unmirrored = self.mirrored
+        if self.front is not None:
+            res.front = self.front
+
+
+def sensor_residuals(residuals: dict, names) -> np.ndarray:
+    """(C,) per sensor the median registration residual (mm) of the pairs it is in (NaN:
+    none, e.g. given extrinsics or a single sensor)."""
+    out = np.full(len(names), np.nan)
+    for c, n in enumerate(names):
+        v = [r for k, r in residuals.items()
+             if n in str(k).split("->") and r is not None and np.isfinite(r)]
+        if v:
+            out[c] = float(np.median(v))
+    return out
+
+
+def robust(ev, terms, geo, gating, reg, force, exclude, params, pre_mirrored=None,
+           cache=None):
+    from ...cleanup.quality import summarise
+    names = list(ev.sensor_names)
+    js = ev.joint_set
+    Pw = geo.positions
+    sample = getattr(ev, "sample_us", None)
+    if params.robust_resample and sample is not None:
+        Pw = resample(Pw, sample, ev.timestamps_us, ev.fps)
+    found = (gating.found & geo.available) if gating.gated else None
+    out = pipeline.run(Pw, geo.valid, ev.states, terms, js, ev.fps, params, view=geo.view,
+                       force=force, exclude=exclude,
+                       found=found, registration_mm=sensor_residuals(reg.residuals_mm, names),
+                       pre_mirrored=pre_mirrored, cache=cache)
+    warnings = list(out["warnings"])
+    n = int(out["mirrored"].sum())
+    if n:
+        warnings.append(f"{n} sensor-frames used with left and right swapped back "
+                        "(back-facing, mirrored skeletons)")
+    front = out["front"]
+    extras = RobustExtras(
+        quality=out["quality"],
+        quality_summary=summarise(out["quality"], js, names, out["contact"]),
+        contact=out["contact"], mirrored=out["mirrored"],
+        front=front if np.isfinite(front).all(axis=1).any() else None, warnings=warnings)
+    return Fused(out["positions"], out["source"]), extras
