@@ -367,23 +367,26 @@ class Take:
                 # off, and for a turning actor that lag looks like a rotation of the sensor
                 # to registration. The skeleton is interpolated onto the output times; the
                 # frame index, which names the images, stays the nearest frame.
-                pos = _interpolate_onto(pos, ok, self.cameras[c].take_times_us(), s, tl)
+                pos, st = _interpolate_onto(pos, st, ok, self.cameras[c].take_times_us(), s,
+                                            tl)
         fr[ok] = s.frames[r[ok]]
         return pos, st, fr
 
 
-def _interpolate_onto(pos, ok, times_us, s: SkeletonStream, tl: Timeline) -> np.ndarray:
+def _interpolate_onto(pos, st, ok, times_us, s: SkeletonStream, tl: Timeline):
     """Linear interpolation of the actor's joints between the two camera frames bracketing
-    each output time; elsewhere the nearest frame's value in ``pos`` is kept.
+    each output time; elsewhere the nearest frame's value in ``pos`` is kept. Returns
+    (positions, states); the states are the nearest frame's, unchanged.
 
     A joint is interpolated only where both frames are no more than 1.5 periods apart (no
-    dropped frame between them: across a gap the motion is unknown), both have the actor and
-    the joint, and the joint has the *same* tracking state in both. A state change is where
-    the tracker's own guess jumps (tracked to inferred and back), so a blend of the two
-    would be a position neither frame reported; there the nearest frame is kept. The
-    interpolated joint therefore keeps the nearest frame's state, which equals both."""
+    dropped frame between them: across a gap the motion is unknown) and both have the actor
+    and the joint (tracked or inferred). Across a change of tracking state it is still
+    interpolated and keeps the nearest frame's state: the tracker's inferred joints are
+    still its estimate at their own time, and a glitch is the fusion scores' business (D),
+    not the timeline's. (Keeping the nearest frame at a state change, or giving the blend
+    the lower state, measured no better: see docs/method.md, registration, "Time".)"""
     if len(times_us) < 2:
-        return pos
+        return pos, st
     grid = tl.timestamps_us.astype(np.float64)
     period = 1e6 / tl.fps
     times_us = np.asarray(times_us, np.float64)
@@ -394,15 +397,15 @@ def _interpolate_onto(pos, ok, times_us, s: SkeletonStream, tl: Timeline) -> np.
     use = ok & (gap <= 1.5 * period) & present[i0] & present[i1] & \
         (grid >= times_us[i0]) & (grid <= times_us[i1])
     if not use.any():
-        return pos
+        return pos, st
     k = np.flatnonzero(use)
     P = s.actor_positions()
     S = s.actor_states()
     w = ((grid[k] - times_us[i0[k]]) / gap[k])[:, None, None]
     lerp = (1.0 - w) * P[i0[k]] + w * P[i1[k]]
-    good = np.isfinite(lerp).all(axis=-1) & (S[i0[k]] == S[i1[k]]) & (S[i0[k]] > 0)
+    good = np.isfinite(lerp).all(axis=-1) & (S[i0[k]] > 0) & (S[i1[k]] > 0)
     out = pos.copy()
     sub = out[k]
     sub[good] = lerp[good]
     out[k] = sub
-    return out
+    return out, st

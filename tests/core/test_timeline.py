@@ -129,10 +129,10 @@ def _take_of(streams, fps=30.0):
     return Take("t", KINECT_V1, fps, [Camera(f"c{i}", s, K) for i, s in enumerate(streams)])
 
 
-def test_subframe_phase_interpolated_not_across_a_state_change_or_a_gap():
+def test_subframe_phase_interpolated_states_nearest_not_across_a_gap():
     """A camera sampling a third of a period after the output times: a joint moving at a
-    constant speed is read at the output time, except across a tracking-state change (the
-    nearest frame's value and state) and across a dropped frame (nearest frame)."""
+    constant speed is read at the output time, across a tracking-state change too (the
+    state stays the nearest frame's); across a dropped frame the nearest frame stays."""
     n = 40
     ts = 1_000_000 + np.round((np.arange(n) + 1 / 3) * PERIOD)
     ref = stream(1_000_000 + np.round(np.arange(n) * PERIOD))
@@ -150,9 +150,11 @@ def test_subframe_phase_interpolated_not_across_a_state_change_or_a_gap():
     k = np.arange(1, 19)                                    # plain stretch: exact
     np.testing.assert_allclose(pos[k, 0, 0], k - 1 / 3, atol=0.01)
     assert np.abs(near[k, 0, 0] - (k - 1 / 3)).max() > 0.3     # nearest: a third off
-    # output time 20 lies between rows 19 and 20; joint 3 changes state there: nearest kept
-    assert pos[20, 3, 0] == near[20, 3, 0] and st[20, 3] == nst[20, 3] == 1
-    assert abs(pos[20, 0, 0] - (20 - 1 / 3)) < 0.01          # the other joints interpolated
+    # joint 3 is inferred in row 20 only: output times 20 (rows 19, 20 around it) and 21
+    # (rows 20, 21) are interpolated; the states are the nearest frame's (rows 20 and 21)
+    assert abs(pos[20, 3, 0] - (20 - 1 / 3)) < 0.01 and st[20, 3] == nst[20, 3] == 1
+    assert abs(pos[21, 3, 0] - (21 - 1 / 3)) < 0.01 and st[21, 3] == nst[21, 3] == 2
+    assert st[20, 0] == 2
     # output time 31 lies between rows 29 and 31 (30 dropped): nearest kept
     assert pos[31, 0, 0] == near[31, 0, 0]
     assert np.isfinite(grid).all()
