@@ -1,30 +1,60 @@
 # Skeleton Fusion — every set-up step lives here, so a fresh machine needs only
 #   make demo    (the main job on a generated sample take)
-#   make test    (core tests + Blender tests on Blender 5.0 and 4.2 LTS)
+#   make test    (core tests on numpy 1 and 2, Blender tests on Blender 4.2 LTS, 4.5 LTS, 5.3)
 # `make test BLENDER=4.2` runs the Blender suite on one version only.
 
 PYTHON  ?= python3
-BLENDER ?= 5.0 4.2
-# The version used for core tests, the demo, benchmarks and building the extension.
-MAIN    := 5.0
-BPY_5.0 := bpy==5.0.1
+# Every supported Blender: the oldest LTS (blender_version_min), the current LTS, the newest.
+BLENDER ?= 4.2 4.5 5.3
+# The version used for core tests, the demo, benchmarks and building the extension: the
+# current LTS (what most users run).
+MAIN    := 4.5
 BPY_4.2 := bpy==4.2.*
+BPY_4.5 := bpy==4.5.*
+BPY_5.3 := bpy==5.3.*
+BPY_5.0 := bpy==5.0.1
+# The Python each bpy wheel is built for, and the test requirements for that Python
+# (Blender 5.x bundles numpy 2, 4.x numpy 1).
+PYV_4.2 := 3.11
+PYV_4.5 := 3.11
+PYV_5.0 := 3.11
+PYV_5.3 := 3.13
+REQ_3.11 := requirements/dev.txt
+REQ_3.13 := requirements/dev-py313.txt
+
+# pythonX.Y: PYTHON_X.Y when set, else pyenv's build of that version (its binary directly, so
+# neither the shims nor PYENV_VERSION are needed), else pythonX.Y on the PATH.
+py_for = $(or $(PYTHON_$(1)),$(lastword $(sort $(wildcard $(HOME)/.pyenv/versions/$(1).*/bin/python$(1)))),python$(1))
 
 venv_py = .venv/$(1)/bin/python
 VPY     := $(call venv_py,$(MAIN))
 
-.PHONY: test test-core test-blender venv extension wheels demo bench bench-robust fuzz clean
+.PHONY: test test-core test-core-numpy2 test-blender venv extension wheels demo bench bench-robust fuzz clean
 
-.venv/%/.ready: requirements/dev.txt Makefile
-	@echo "== setting up .venv/$* (bpy $(BPY_$*))"
-	$(PYTHON) -m venv .venv/$*
+.SECONDEXPANSION:
+# Depends on its requirements file only (not the Makefile: an edit here must not rebuild the
+# shared venvs).
+.venv/%/.ready: $$(REQ_$$(PYV_$$*))
+	@test -n "$(BPY_$*)" || { echo "no bpy pin for Blender $* (BPY_$* in the Makefile)"; exit 2; }
+	@echo "== setting up .venv/$* (bpy $(BPY_$*), Python $(PYV_$*))"
+	$(call py_for,$(PYV_$*)) -m venv .venv/$*
 	.venv/$*/bin/python -m pip install -q --disable-pip-version-check \
-	    "$(BPY_$*)" -r requirements/dev.txt
+	    "$(BPY_$*)" -r $(REQ_$(PYV_$*))
 	@touch $@
 
 venv: $(foreach v,$(sort $(BLENDER) $(MAIN)),.venv/$(v)/.ready)
 
-test: test-core test-blender
+# The engine also runs inside Blender 5.x on numpy 2: the core tests run there too
+# (`make test NUMPY2=` skips that).
+NUMPY2  ?= 5.3
+
+test: test-core test-core-numpy2 test-blender
+
+test-core-numpy2: $(foreach v,$(NUMPY2),.venv/$(v)/.ready)
+	@set -e; for v in $(NUMPY2); do \
+	    echo "== core tests on the Python and numpy of bpy $$v"; \
+	    .venv/$$v/bin/python -m pytest tests/core -q; \
+	done
 
 test-core: .venv/$(MAIN)/.ready
 	$(VPY) -m tools.check_layers

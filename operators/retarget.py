@@ -194,10 +194,8 @@ def solve(source, target, options, use_stored=True):
     Ws = np.array(source.matrix_world)
     to_t = np.linalg.inv(Wt) @ Ws
     up = np.linalg.inv(Wt)[:3, :3] @ np.array([0.0, 0.0, 1.0])
-    st = getattr(source, "skeleton_fusion", None)
-    if st is not None and st.is_take and st.fps > 0:
-        fps = float(st.fps)
-    else:
+    fps = keys_fps(source)
+    if fps is None:
         r = bpy.context.scene.render
         fps = r.fps / r.fps_base
     opts = RT.RetargetOptions(in_place=options.get("in_place", False),
@@ -462,9 +460,17 @@ def motion_range(ob):
     if ad is None or ad.action is None:
         raise TakeError(f"{ob.name!r} has no action to export")
     f0, f1 = action_frames(ad.action)
+    return f0, f1, keys_fps(ob)
+
+
+def keys_fps(ob):
+    """The rate a fused take's keys were placed at: the scene's when it was imported (the
+    take is resampled to a scene that keeps its own rate), else the take's; None if ``ob``
+    is no fused take."""
     s = getattr(ob, "skeleton_fusion", None)
-    fps = float(s.fps) if (s is not None and s.is_take and s.fps > 0) else None
-    return f0, f1, fps
+    if s is None or not s.is_take or s.fps <= 0:
+        return None
+    return float(ob.get("sf_scene_fps") or s.fps)
 
 
 class _SceneState:

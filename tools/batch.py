@@ -81,6 +81,8 @@ def _empty_file(bpy):
     if ids:
         bpy.data.batch_remove(ids)
     bpy.context.scene.timeline_markers.clear()
+    # an import only grows the range: start each take's file from a one-frame range
+    bpy.context.scene.frame_start = bpy.context.scene.frame_end = 1
 
 
 def run_take(bpy, spec: str, out: pathlib.Path, args) -> tuple:
@@ -88,7 +90,8 @@ def run_take(bpy, spec: str, out: pathlib.Path, args) -> tuple:
     paths = [os.path.abspath(p) for p in spec.split(",") if p]
     t0 = time.perf_counter()
     _empty_file(bpy)
-    kw = dict(method=args.method, residuals=not args.rigid)
+    # each take gets a file of its own: run it at the take's rate (no resampling)
+    kw = dict(method=args.method, residuals=not args.rigid, scene_rate='TAKE')
     if getattr(args, "sensors", None):
         kw["sensors"] = args.sensors
     if getattr(args, "preset", None):

@@ -23,7 +23,8 @@ PACKAGE = "fusion"
 LAYERS = (
     # the vocabulary every stage shares
     ("fusion.errors", "fusion.joints", "fusion.take", "fusion.rigid", "fusion.params",
-     "fusion.bvh", "fusion.fused_csv", "fusion.files", "fusion.outpath"),
+     "fusion.bvh", "fusion.fused_csv", "fusion.files", "fusion.outpath", "fusion.opencv",
+     "fusion.scene_time"),
     # reading takes and other formats
     ("fusion.readers",),
     # the fusion stages, on the evidence of a read take (cleanup: the robust method's
@@ -31,7 +32,7 @@ LAYERS = (
     ("fusion.result", "fusion.engine", "fusion.cleanup"),
     # what uses a fused result: writing takes, baking maths, grading
     ("fusion.writer", "fusion.armature", "fusion.evaluate", "fusion.retarget",
-     "fusion.bvh_axes"),
+     "fusion.bvh_axes", "fusion.keyreduce"),
     # the simulator (writes takes, grades them)
     ("fusion.sim",),
     # the command line

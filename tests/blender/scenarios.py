@@ -105,9 +105,13 @@ def _objects(collection, camera) -> dict:
 
 def _import(ctx, paths, operator="multikinect_take", label="import", **kw):
     """Run an import_scene take operator on one path or several files of one folder (as
-    the file browser passes them); return the one new top-level collection it made."""
+    the file browser passes them); return the one new top-level collection it made.
+
+    The scene is set to the take's rate (keys on every take frame, as these checks expect)
+    unless ``scene_rate`` says otherwise; tests/blender/fused_scene.py checks the default."""
     bpy = ctx.bpy
     op = getattr(bpy.ops.import_scene, operator)
+    kw.setdefault("scene_rate", "TAKE")
     before = set(c.name for c in bpy.data.collections)
     if len(paths) == 1:
         res = op(filepath=os.fspath(paths[0]), **kw)
@@ -302,7 +306,8 @@ def import_sample(ctx):
     top = _import(ctx, [take_json])
     world = _check_raw_import(ctx, top, take)
     scene = bpy.context.scene
-    assert (scene.frame_start, scene.frame_end) == (1, take.timeline.n_frames)
+    # the range grew to hold the take (it never shrinks), the rate is the take's
+    assert scene.frame_start <= 1 and scene.frame_end >= take.timeline.n_frames
     assert scene.render.fps == 30
     # All cameras saw the same actor: their world positions must agree, and equal the
     # sample's own motion turned into Blender axes (frame k of every camera is motion row k).
@@ -694,6 +699,19 @@ SCENARIOS["register_cycle"] = SCENARIOS.pop("register_cycle")
 
 # --- running ------------------------------------------------------------------------------
 
+def _clear_data(bpy) -> None:
+    """Remove what earlier scenarios left (objects, their data, actions, markers): no
+    scenario depends on another's, and every frame change and undo step of a later one
+    would otherwise evaluate or copy all of it (a Rigify retarget ran 10x slower)."""
+    kinds = ("objects", "armatures", "meshes", "cameras", "actions", "materials")
+    ids = [i for k in kinds for i in getattr(bpy.data, k)]
+    ids += [c for c in bpy.data.collections]
+    if ids:
+        bpy.data.batch_remove(ids)
+    for sc in bpy.data.scenes:
+        sc.timeline_markers.clear()
+
+
 def run(zip_path, work, names=None) -> list:
     """Install ``zip_path`` and run the named scenarios (all by default), in order."""
     ctx = Ctx(work)
@@ -710,6 +728,7 @@ def run(zip_path, work, names=None) -> list:
     for name in names or list(SCENARIOS):
         t = time.perf_counter()
         try:
+            _clear_data(ctx.bpy)
             SCENARIOS[name](ctx)
             status, msg = "pass", ""
         except Skip as e:
@@ -750,4 +769,10 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    rc = main()
+    # The results are written: leave without bpy's own shutdown. After a Reload Scripts,
+    # the bpy module of Blender 4.5 never finishes exiting (a Blender bug, reproduced with
+    # nothing but ``bpy.utils.load_scripts(reload_scripts=True)``), which would hang the run.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
