@@ -105,7 +105,9 @@ def _scene_samples(take, ratio):
     from ..fusion import scene_time
     out = []
     for c in range(len(take.cameras)):
-        pos, states, rows = take.aligned(c)
+        # what the sensor saw: its nearest recorded frame, not a skeleton interpolated
+        # between two of them (the fusion interpolates; the raw import shows the data)
+        pos, states, rows = take.aligned(c, interpolate=False)
         out.append((scene_time.resample_linear(pos, ratio),
                     scene_time.resample_nearest(states, ratio), rows))
     return out, scene_time.scene_frame_count(take.timeline.n_frames, ratio)
