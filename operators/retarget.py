@@ -11,7 +11,6 @@ does) and a failed run removes what it made before the error is reported.
 from __future__ import annotations
 
 import json
-import os
 
 import bpy
 import numpy as np
@@ -376,12 +375,14 @@ class SKELETON_FUSION_OT_bone_map_save(Operator):
         TakeError = _error()
         ob = _armature(self.target or getattr(context.active_object, "name", ""), "target")
         kind, m = bone_map_for(ob, use_stored=True)
+        from ..fusion.outpath import atomic_output, check_output
         path = bpy.path.abspath(self.filepath)
-        tmp = path + ".part"
+        # the file browser already asked about replacing a file; links and folders are
+        # still refused, and a unique temporary never leaves a half-written preset
+        check_output(path, force=True, what="bone map preset")
         try:
-            with open(tmp, "w", encoding="utf-8") as f:
+            with atomic_output(path, what="bone map preset") as f:
                 f.write(RT.map_to_json(kind, m))
-            os.replace(tmp, path)
         except OSError as e:
             raise TakeError(f"cannot write the preset: {e.strerror or e}", path) from None
         self.report({'INFO'}, f"Saved {len(m)} bones to {path}")
@@ -527,10 +528,9 @@ def export_motion(context, ob, filepath, fmt="FBX", bvh_unit="M", y_up=True):
                 text = f.read()
             W = np.array(ob.matrix_world)
             text = (bvh_axes.to_world_y_up(text, W, scale) if y_up else text)
-            tmp = filepath + ".part"
-            with open(tmp, "w", encoding="utf-8", newline="\n") as f:
+            from ..fusion.outpath import atomic_output
+            with atomic_output(filepath, newline="\n", what="BVH export") as f:
                 f.write(text)
-            os.replace(tmp, filepath)
         else:
             raise TakeError(f"unknown export format {fmt!r} (FBX or BVH)")
     except RuntimeError as e:

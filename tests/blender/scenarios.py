@@ -158,7 +158,7 @@ def _check_raw_import(ctx, top, take, frame_start=1, spacing=3.0):
         rig = obs["rig"]
         _close(np.array(rig.matrix_world), mats[c], 1e-5, f"{cam.name} sensor matrix")
         assert obs["sensor"].type == 'CAMERA'
-        pos, states, _ = take.aligned(c)
+        pos, states, _ = take.aligned(c, interpolate=False)   # the raw import: recorded frames
         expect = k2b(pos)
         have = ~np.isnan(pos).any(axis=2)
         for j, jn in enumerate(js.names):
