@@ -58,3 +58,32 @@ def degenerate(P: np.ndarray, w: "np.ndarray | None" = None) -> bool:
     a = P - w @ P
     sv = np.linalg.svd(a * np.sqrt(w)[:, None], compute_uv=False)
     return bool(sv.shape[0] < 2 or sv[1] < 1e-6 * max(sv[0], 1e-12) or sv[0] < 1e-9)
+
+
+def kabsch_frames(A, B, M):
+    """Per-frame rigid fits mapping A onto B, vectorised over frames (the registration fits
+    every frame of a take under two label hypotheses: too many for one-by-one fits).
+    A, B (F, J, 3) (NaN-free where M), M (F, J) bool. Returns R (F,3,3), t (F,3), ok (F,):
+    ok False for fewer than 3 joints or a degenerate (collinear) frame."""
+    w = M.astype(np.float64)
+    n = w.sum(1)
+    ok = n >= 3
+    n = np.maximum(n, 1)
+    A0 = np.where(M[..., None], A, 0.0)
+    B0 = np.where(M[..., None], B, 0.0)
+    ma = A0.sum(1) / n[:, None]
+    mb = B0.sum(1) / n[:, None]
+    a = (A0 - ma[:, None]) * w[..., None]
+    b = (B0 - mb[:, None]) * w[..., None]
+    H = np.einsum("fji,fjk->fik", a, b)
+    U, S, Vt = np.linalg.svd(H)
+    ok &= S[:, 1] > 1e-6 * np.maximum(S[:, 0], 1e-12)
+    d = np.sign(np.linalg.det(np.einsum("fij,fjk->fik", np.swapaxes(Vt, 1, 2),
+                                        np.swapaxes(U, 1, 2))))
+    d[d == 0] = 1.0
+    D = np.zeros((len(d), 3, 3))
+    D[:, 0, 0] = D[:, 1, 1] = 1.0
+    D[:, 2, 2] = d
+    R = np.swapaxes(Vt, 1, 2) @ D @ np.swapaxes(U, 1, 2)
+    t = mb - np.einsum("fij,fj->fi", R, ma)
+    return R, t, ok

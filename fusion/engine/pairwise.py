@@ -25,6 +25,8 @@ import warnings
 
 import numpy as np
 
+from ..rigid import kabsch_frames
+
 # A frame agrees with a transform when more than half its joints are within this distance.
 INLIER_M = 0.10
 
@@ -84,45 +86,12 @@ def unbias(P: np.ndarray, bias: float) -> np.ndarray:
         return P + bias * P / np.where(n > 1e-9, n, np.nan)
 
 
-def _kabsch_batch(A, B, M):
-    """Per-frame rigid fits mapping A onto B. A, B (F, J, 3) (NaN-free where M), M (F, J)
-    bool. Returns R (F,3,3), t (F,3), ok (F,)."""
-    w = M.astype(np.float64)
-    n = w.sum(1)
-    ok = n >= 3
-    n = np.maximum(n, 1)
-    A0 = np.where(M[..., None], A, 0.0)
-    B0 = np.where(M[..., None], B, 0.0)
-    ma = A0.sum(1) / n[:, None]
-    mb = B0.sum(1) / n[:, None]
-    a = (A0 - ma[:, None]) * w[..., None]
-    b = (B0 - mb[:, None]) * w[..., None]
-    H = np.einsum("fji,fjk->fik", a, b)
-    U, S, Vt = np.linalg.svd(H)
-    ok &= S[:, 1] > 1e-6 * np.maximum(S[:, 0], 1e-12)
-    d = np.sign(np.linalg.det(np.einsum("fij,fjk->fik", np.swapaxes(Vt, 1, 2),
-                                        np.swapaxes(U, 1, 2))))
-    d[d == 0] = 1.0
-    D = np.zeros((len(d), 3, 3))
-    D[:, 0, 0] = D[:, 1, 1] = 1.0
-    D[:, 2, 2] = d
-    R = np.swapaxes(Vt, 1, 2) @ D @ np.swapaxes(U, 1, 2)
-    t = mb - np.einsum("fij,fj->fi", R, ma)
-    return R, t, ok
-
-
 def _kabsch(src, dst):
     """One rigid fit of src onto dst (N, 3); None when degenerate."""
     if len(src) < 3:
         return None
-    ms, md = src.mean(0), dst.mean(0)
-    H = (src - ms).T @ (dst - md)
-    U, S, Vt = np.linalg.svd(H)
-    if S[1] <= 1e-6 * max(S[0], 1e-12):
-        return None
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
-    return R, md - R @ ms
+    R, t, ok = kabsch_frames(src[None], dst[None], np.ones((1, len(src)), bool))
+    return (R[0], t[0]) if ok[0] else None
 
 
 def _frame_medians(R, t, Pa, Pb_h, M_h):
@@ -252,7 +221,7 @@ def _propose(d: _Pair, Pa_c, Pb_hc, max_candidates, max_score_frames):
     for h in range(d.Pb_h.shape[0]):
         f = sel[d.cnt[h, sel] >= d.min_joints]
         if f.size:
-            R, t, ok = _kabsch_batch(Pb_hc[h, f], Pa_c[f], d.M_h[h, f])
+            R, t, ok = kabsch_frames(Pb_hc[h, f], Pa_c[f], d.M_h[h, f])
             props += [(R[i], t[i]) for i in np.flatnonzero(ok)]
     if not props:
         return None
