@@ -87,3 +87,52 @@ def kabsch_frames(A, B, M):
     R = np.swapaxes(Vt, 1, 2) @ D @ np.swapaxes(U, 1, 2)
     t = mb - np.einsum("fij,fj->fi", R, ma)
     return R, t, ok
+
+
+
+# the point-pair sums a rigid fit needs (``point_sums``): q p^T (9, row-major q_i p_j),
+# q (3), p (3), q q^T (6: xx yy zz xy xz yz), |p|^2 (1)
+N_SUMS = 22
+
+
+def point_sums(Q, P, out=None):
+    """Per point pair (q -> p) the products whose sums fix a rigid fit and its residuals:
+    Q, P (..., N, 3) -> (..., N_SUMS, N) (layout of ``N_SUMS``; zero rows stay zero),
+    written into ``out`` if given."""
+    qt = np.ascontiguousarray(np.swapaxes(Q, -1, -2))
+    pt = np.ascontiguousarray(np.swapaxes(P, -1, -2))
+    if out is None:
+        out = np.empty(Q.shape[:-2] + (N_SUMS, Q.shape[-2]))
+    for i in range(3):
+        np.multiply(qt[..., i, None, :], pt, out=out[..., 3 * i:3 * i + 3, :])
+    out[..., 9:12, :], out[..., 12:15, :] = qt, pt
+    for k, (i, j) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))):
+        np.multiply(qt[..., i, :], qt[..., j, :], out=out[..., 15 + k, :])
+    np.einsum("...in,...in->...n", pt, pt, out=out[..., 21, :])
+    return out
+
+
+def kabsch_from_sums(S, n):
+    """Rigid fits q -> p from summed ``point_sums`` (the same fit as ``kabsch`` on those
+    points, with unit weights), vectorised: S (K, N_SUMS), n (K,) points. Returns R (K,3,3),
+    t (K,3) (det R = +1) and ok (K,): False where ``degenerate`` would say so (fewer than 3
+    points, collinear or coincident)."""
+    nn = np.maximum(n, 1.0)[:, None]
+    mq, mp = S[:, 9:12] / nn, S[:, 12:15] / nn
+    H = S[:, :9].reshape(-1, 3, 3) / nn[..., None] - mq[:, :, None] * mp[:, None, :]
+    U, _, Vt = np.linalg.svd(H)
+    V, Ut = np.swapaxes(Vt, 1, 2), np.swapaxes(U, 1, 2)
+    d = np.sign(np.linalg.det(np.matmul(V, Ut)))
+    d[d == 0] = 1.0
+    V[:, :, 2] *= d[:, None]                  # V diag(1, 1, d): the reflection fix
+    R = np.matmul(V, Ut)
+    t = mp - np.matmul(R, mq[..., None])[..., 0]
+    # degenerate's test: the singular values of the centred points (sqrt of the
+    # covariance's eigenvalues)
+    qq = S[:, 15:21] / nn
+    C = np.empty((len(S), 3, 3))
+    for k, (i, j) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))):
+        C[:, i, j] = C[:, j, i] = qq[:, k] - mq[:, i] * mq[:, j]
+    sv = np.sqrt(np.maximum(np.linalg.eigvalsh(C)[:, ::-1], 0.0))
+    ok = (n >= 3) & ~(sv[:, 1] < 1e-6 * np.maximum(sv[:, 0], 1e-12)) & ~(sv[:, 0] < 1e-9)
+    return R, t, ok

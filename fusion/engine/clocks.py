@@ -29,9 +29,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import TakeError
-from ..rigid import kabsch
+from ..rigid import N_SUMS, kabsch_from_sums, point_sums
 from ..take import Clock
-from . import registration as G_
 
 MIN_OVERLAP_FRAMES = 12          # the least overlap a lag may rest on
 MIN_CORRELATION = 0.3            # a peak below this is no evidence of a lag
@@ -41,6 +40,9 @@ KEEP_RECORDED_FRAMES = 0.5       # |offset| below this many frames (no drift): c
 REFINE_SPAN_FRAMES = 1.5         # the residual refinement searches +- this around step 2
 RESIDUAL_CAP_M = 0.15            # a joint further off than this counts as this (robust loss)
 MAX_REFINE_FRAMES = 400          # frames the residual refinement fits on (evenly spread)
+# frames the fixed-pose step and the drift windows score (every k-th frame of longer takes:
+# two minutes at 30 fps; a 10-minute take's drift line still rests on 150 windows)
+MAX_POSED_FRAMES = 3600
 
 
 # --------------------------------------------------------------------------- signals
@@ -173,29 +175,48 @@ def _uniform(X: np.ndarray, ts_us: np.ndarray, fps: float):
 
 # ------------------------------------------------------------------- correlation
 
-def _xcorr(a, b, nfft):
-    """c[L] = sum_i a[i + L] b[i] for L in [-(len b - 1), len a - 1], indexed L mod nfft."""
-    return np.fft.irfft(np.fft.rfft(a, nfft, axis=0) * np.conj(np.fft.rfft(b, nfft, axis=0)),
-                        nfft, axis=0)
+def _sensor_signals(P, ts, js, fps, cache):
+    """(signals at the sensor's times, on the uniform grid, grid start) of one sensor."""
+    key = ("signals", id(P), id(ts))
+    if key not in cache:
+        X = invariant_signals(P, ts, js)
+        cache[key] = (X,) + _uniform(X, ts, fps)
+    return cache[key]
 
 
-def lag_scores(Xa: np.ndarray, Xb: np.ndarray, min_overlap: int):
+def _spectra(X, nfft, cache):
+    """rfft (channels along the last axis, so each transform is contiguous) of the mask,
+    the zero-filled signals and their squares of X (N, K), for the masked correlation."""
+    key = ("spectra", id(X), nfft)
+    if key not in cache:
+        m = np.isfinite(X)
+        x0 = np.where(m, X, 0.0).T
+        cache[key] = tuple(np.fft.rfft(v, nfft, axis=-1)
+                           for v in (m.T.astype(float), x0, x0 * x0))
+    return cache[key]
+
+
+def lag_scores(Xa: np.ndarray, Xb: np.ndarray, min_overlap: int, cache=None, within=None):
     """Pooled masked normalised cross-correlation of two (N, K) signal sets for every
-    integer lag L (a's sample i + L against b's sample i). Returns (lags, r, n)."""
+    integer lag L (a's sample i + L against b's sample i). Returns (lags, r, n).
+    ``within`` (lo, hi): only lags lo <= L <= hi are scored (r NaN, n 0 elsewhere)."""
     Na, Nb = Xa.shape[0], Xb.shape[0]
     nfft = 1 << int(np.ceil(np.log2(max(Na + Nb - 1, 2))))
-    ma, mb = np.isfinite(Xa), np.isfinite(Xb)
-    a0, b0 = np.where(ma, Xa, 0.0), np.where(mb, Xb, 0.0)
-    ma, mb = ma.astype(float), mb.astype(float)
-    n = _xcorr(ma, mb, nfft)
-    Sa = _xcorr(a0, mb, nfft)
-    Sb = _xcorr(ma, b0, nfft)
-    Saa = _xcorr(a0 * a0, mb, nfft)
-    Sbb = _xcorr(ma, b0 * b0, nfft)
-    Sab = _xcorr(a0, b0, nfft)
-    lags = np.arange(-(Nb - 1), Na)
+    cache = {} if cache is None else cache
+    fma, fa, faa = _spectra(Xa, nfft, cache)
+    fmb, fb, fbb = _spectra(Xb, nfft, cache)
+    all_lags = np.arange(-(Nb - 1), Na)
+    lags = all_lags
+    if within is not None:
+        lags = all_lags[(all_lags >= within[0]) & (all_lags <= within[1])]
     idx = lags % nfft
-    n, Sa, Sb, Saa, Sbb, Sab = (x[idx] for x in (n, Sa, Sb, Saa, Sbb, Sab))
+
+    def xc(u, v):
+        """c[L] = sum_i u[i + L] v[i] at the lags (L mod nfft), (lags, K)."""
+        return np.fft.irfft(u * np.conj(v), nfft, axis=-1)[:, idx].T
+
+    n, Sa, Sb = xc(fma, fmb), xc(fa, fmb), xc(fma, fb)
+    Saa, Sbb, Sab = xc(faa, fmb), xc(fma, fbb), xc(fa, fb)
     with np.errstate(invalid="ignore", divide="ignore"):
         nn = np.maximum(n, 1.0)
         cov = Sab - Sa * Sb / nn
@@ -208,7 +229,11 @@ def lag_scores(Xa: np.ndarray, Xb: np.ndarray, min_overlap: int):
         r = cov / np.sqrt(va * vb)
     frames = np.round(n.max(axis=1)).astype(int) if n.ndim == 2 else np.round(n).astype(int)
     r = np.where((frames >= min_overlap) & np.isfinite(r), r, np.nan)
-    return lags, r, frames
+    if within is None:
+        return lags, r, frames
+    r_all, n_all = np.full(len(all_lags), np.nan), np.zeros(len(all_lags), int)
+    r_all[lags - all_lags[0]], n_all[lags - all_lags[0]] = r, frames
+    return all_lags, r_all, n_all
 
 
 def _interp_rows(X, ts, t_query, max_gap):
@@ -226,26 +251,30 @@ def _interp_rows(X, ts, t_query, max_gap):
     return (1 - w) * X[i0] + w * X[i1]
 
 
-def continuous_score(Xa, ta, Xb, tb, offset_us, max_gap, min_overlap):
+def continuous_scores(Xa, ta, Xb, tb, offsets_us, max_gap, min_overlap):
     """Pooled correlation of a's signals with b's resampled at ``ta - offset`` (b's time
-    of a's sample if b's clock needs ``offset`` added); (r, overlap)."""
-    Yb = _interp_rows(Xb, tb, np.asarray(ta, np.float64) - offset_us, max_gap)
-    ok = np.isfinite(Xa) & np.isfinite(Yb)
-    n = ok.sum(axis=0)
-    use = n >= min_overlap
-    if not use.any():
-        return np.nan, 0
-    cov = va = vb = 0.0
-    for k in np.flatnonzero(use):
-        x, y = Xa[ok[:, k], k], Yb[ok[:, k], k]
-        x = x - x.mean()
-        y = y - y.mean()
-        cov += float(x @ y)
-        va += float(x @ x)
-        vb += float(y @ y)
-    if not (va > 0 and vb > 0):
-        return np.nan, int(n.max())
-    return cov / np.sqrt(va * vb), int(n.max())
+    of a's sample if b's clock needs ``offset`` added), at each offset; (r, overlap)."""
+    ta = np.asarray(ta, np.float64)
+    fa = np.isfinite(Xa)
+    r = np.full(len(offsets_us), np.nan)
+    over = np.zeros(len(offsets_us), int)
+    for i, o in enumerate(offsets_us):
+        Yb = _interp_rows(Xb, tb, ta - o, max_gap)
+        ok = fa & np.isfinite(Yb)
+        n = ok.sum(axis=0)
+        use = n >= min_overlap
+        if not use.any():
+            continue
+        over[i] = int(n.max())
+        nn = np.maximum(n, 1)
+        x = np.where(ok, Xa, 0.0)
+        y = np.where(ok, Yb, 0.0)
+        x = np.where(ok, x - x.sum(0) / nn, 0.0)[:, use]
+        y = np.where(ok, y - y.sum(0) / nn, 0.0)[:, use]
+        cov, va, vb = float(np.sum(x * y)), float(np.sum(x * x)), float(np.sum(y * y))
+        if va > 0 and vb > 0:
+            r[i] = cov / np.sqrt(va * vb)
+    return r, over
 
 
 def _parabola_peak(x, y):
@@ -318,25 +347,34 @@ def _peaks(z, k, sep):
 
 
 def estimate_pair(Pa, ta, Pb, tb, js, fps, a=0, b=1, refine=True, drift=True,
-                  max_offset_s=None, near_us=None, near_s=1.0) -> PairEstimate:
+                  max_offset_s=None, near_us=None, near_s=1.0, cache=None) -> PairEstimate:
     """Offset (and drift) of b's clock against a's from the actor's skeletons.
 
     Pa (Fa, J, 3), ta (Fa,) us: sensor a; Pb, tb: sensor b (each at its own timestamps).
     ``refine`` False: the correlation stages only (cheap; used to choose the pairs).
     ``max_offset_s``: the largest |offset| considered (None: any with enough overlap).
     ``near_us``: only offsets within ``near_s`` of it are scanned (a pair whose offset the
-    sensor graph already implies: the scan checks it, and costs a tenth)."""
+    sensor graph already implies: the scan checks it, and costs a tenth).
+    ``cache``: a dict shared by the pairs of one take (each sensor's signals and their
+    spectra are computed once; keyed by the arrays' identity, so only for arrays that live
+    as long as the dict)."""
     est = PairEstimate(a, b)
     ta = np.asarray(ta, np.float64)
     tb = np.asarray(tb, np.float64)
     if len(ta) < 3 or len(tb) < 3:
         return est
     period = 1e6 / fps
-    Xa, Xb = invariant_signals(Pa, ta, js), invariant_signals(Pb, tb, js)
-    Ua, ga = _uniform(Xa, ta, fps)
-    Ub, gb = _uniform(Xb, tb, fps)
+    cache = {} if cache is None else cache
+    Xa, Ua, ga = _sensor_signals(Pa, ta, js, fps, cache)
+    Xb, Ub, gb = _sensor_signals(Pb, tb, js, fps, cache)
     mo = _min_overlap(np.isfinite(Ua).any(1).sum(), np.isfinite(Ub).any(1).sum())
-    lags, r, n = lag_scores(Ua, Ub, mo)
+    within = None
+    if max_offset_s is not None:
+        # only the lags the largest offset allows (a lag's offset is ga - gb + L period)
+        m = max_offset_s * 1e6
+        within = (int(np.floor((-m - (ga - gb)) / period)) - 1,
+                  int(np.ceil((m - (ga - gb)) / period)) + 1)
+    lags, r, n = lag_scores(Ua, Ub, mo, cache, within)
     # a sample of a at ga + (i + L) period is b's sample at gb + i period
     offs = ga - gb + lags * period
     if max_offset_s is not None:
@@ -351,14 +389,19 @@ def estimate_pair(Pa, ta, Pb, tb, js, fps, a=0, b=1, refine=True, drift=True,
     k = int(np.argmax(z))
     est.correlation, est.z, est.overlap = float(r[k]), float(z[k]), int(n[k])
     # 2. sub-frame: the continuous correlation around the best lag
-    d = np.linspace(-1.0, 1.0, 21) * period
-    sc = np.array([continuous_score(Xa, ta, Xb, tb, offs[k] + x, 1.6 * period, mo)[0]
-                   for x in d])
-    off_corr = offs[k] + (_parabola_peak(d, sc) if np.isfinite(sc).any() else 0.0)
-    est.stages["correlation"] = off_corr
+
+    def off_corr():
+        """The offset from the continuous correlation around the best lag (the answer
+        without the residual stages; computed only where it is the answer)."""
+        d = np.linspace(-1.0, 1.0, 21) * period
+        sc = continuous_scores(Xa, ta, Xb, tb, offs[k] + d, 1.6 * period, mo)[0]
+        est.stages["correlation"] = offs[k] + (_parabola_peak(d, sc) if np.isfinite(sc).any()
+                                               else 0.0)
+        return est.stages["correlation"]
+
     if not refine:
         if est.correlation >= MIN_CORRELATION:
-            est.offset_us, est.ref_us = off_corr, float(tb[0])
+            est.offset_us, est.ref_us = off_corr(), float(tb[0])
         return est
     # 3. the rigid fit decides: the registration residual over candidate offsets (the
     # correlation's best peaks, and a coarse grid, since on slow or noisy takes the
@@ -367,10 +410,11 @@ def estimate_pair(Pa, ta, Pb, tb, js, fps, a=0, b=1, refine=True, drift=True,
     ok = np.isfinite(r)
     grid = offs[ok][::COARSE_STEP_FRAMES]
     cands = np.concatenate([grid, offs[_peaks(z, 5, 3)]])
-    loss = np.array([fit.quick(o) for o in cands])
+    uniq, back = np.unique(cands, return_inverse=True)     # a peak may lie on the grid
+    loss = fit.quick_many(uniq)[back]
     if not np.isfinite(loss).any():
         if est.correlation >= MIN_CORRELATION:
-            est.offset_us, est.ref_us = off_corr, float(tb[0])
+            est.offset_us, est.ref_us = off_corr(), float(tb[0])
         return est
     ib = int(np.nanargmin(loss))
     off = float(cands[ib])
@@ -382,10 +426,10 @@ def estimate_pair(Pa, ta, Pb, tb, js, fps, a=0, b=1, refine=True, drift=True,
         est.ambiguity = float(np.nanmin(loss[far]) / max(loss[ib], 1e-9))
         est.second_us = float(cands[far][int(np.nanargmin(loss[far]))])
     fine = off + np.arange(-COARSE_STEP_FRAMES, COARSE_STEP_FRAMES + 1) * period
-    lf = np.array([fit.loss_free(o) for o in fine])
+    lf = fit.loss_free_many(fine)
     off = float(fine[int(np.nanargmin(lf))])
     d = np.linspace(-REFINE_SPAN_FRAMES, REFINE_SPAN_FRAMES, 13) * period
-    lf = np.array([fit.loss(off + x) for x in d])
+    lf = fit.loss_many(off + d)
     if np.isfinite(lf).sum() >= 3:
         off = float(off + _quad_min(d, lf))
     est.stages["residual"] = off
@@ -393,8 +437,7 @@ def estimate_pair(Pa, ta, Pb, tb, js, fps, a=0, b=1, refine=True, drift=True,
     # offset absorbs part of a timing error into the pose and flattens the curve
     fit.pose = None
     fit.loss(off)
-    allrows = np.arange(len(ta))
-    lf = np.array([fit.window_loss(off + x, allrows) for x in d])
+    lf = fit.window_losses(off + d, [fit.posed_rows])[0]
     if np.isfinite(lf).sum() >= 4:
         off = float(off + _quad_min(d, lf))
     est.stages["fixed_pose"] = off
@@ -423,62 +466,152 @@ QUICK_HYPOTHESES = 12            # ... and the frame proposals its consensus tri
 class _ResidualScan:
     """The registration residual of b against a as a function of b's clock offset: b's
     skeleton resampled onto a's times, a consensus rigid fit, the capped mean distance.
-    The label hypothesis (as reported, or left/right swapped) is chosen by the fit."""
+    The label hypothesis (as reported, or left/right swapped) is chosen by the fit.
+
+    Every trial offset costs the same as one ``rigid_loss`` on b resampled onto a's times,
+    but only the rows the fit uses are resampled (which rows have both skeletons follows
+    from the bracketing frames' presence), and the offsets of one step are fitted together
+    (``_batch_losses``)."""
 
     def __init__(self, Pa, ta, Pb, tb, js, period):
         self.Pa, self.ta, self.Pb, self.tb = Pa, ta, Pb, tb
         self.gap = 1.6 * period
         self.mirror = np.asarray(js.mirror)
         self.mirrored = False
-        self.pose = None
-        self.nb = int((np.isfinite(Pb).all(-1).sum(1) >= 6).sum())
+        self._pose = None
+        self._frames = {}                  # offset -> per-frame loss under the fixed pose
+        self.fin_a = np.isfinite(Pa).all(-1)
+        self.fin_b = np.isfinite(Pb).all(-1)
+        self.na = int((self.fin_a.sum(1) >= 6).sum())
+        self.nb = int((self.fin_b.sum(1) >= 6).sum())
+        self.swap = self.mirror if PER_FRAME_LABELS else None
+        # which joints each frame has, as bits: the rows a trial offset can use are counted
+        # on these (a long take's offsets would otherwise each cost a pass over every joint)
+        self.bits_a = _joint_bits(self.fin_a)
+        self.bits_b = (_joint_bits(self.fin_b), _joint_bits(self.fin_b[:, self.mirror]))
 
-    def _on_a(self, off, drift=0.0, ref=0.0):
-        return _b_on_a(self.Pb, self.tb, self.ta, off, drift, ref, self.gap)
+    @property
+    def pose(self):
+        return self._pose
+
+    @pose.setter
+    def pose(self, value):
+        self._pose = value
+        self._frames = {}
+
+    def _times(self, off, drift=0.0, ref=0.0):
+        """b's timestamps of a's frames (as _b_on_a), the bracketing rows and whether the
+        time lies between them."""
+        ts = self.tb
+        tq = (self.ta - off + drift * ref) / (1.0 + drift)
+        i1 = np.clip(np.searchsorted(ts, tq, side="right"), 1, len(ts) - 1)
+        i0 = i1 - 1
+        inside = (tq >= ts[i0]) & (tq <= ts[i1]) & (ts[i1] - ts[i0] <= self.gap)
+        return tq, i0, i1, inside
+
+    def _item(self, off, drift, ref, mirrored, frames):
+        """One rigid_loss's input at this offset: (b's rows, a's rows, both present,
+        missing share) or None (too little overlap)."""
+        tq, i0, i1, inside = self._times(off, drift, ref)
+        bb = self.bits_b[1 if mirrored else 0]
+        joint_count = _popcount(np.where(inside, bb[i0] & bb[i1] & self.bits_a, 0))
+        sel = _fit_rows(joint_count, self.na, self.nb, 6, frames)
+        if sel is None:
+            return None
+        rows, missing = sel
+        F, J = self.Pb.shape[:2]
+        Q = _interp_rows(self.Pb.reshape(F, -1), self.tb, tq[rows], self.gap)
+        Q = Q.reshape(rows.size, J, 3)
+        if mirrored:
+            Q = Q[:, self.mirror]
+        both = self.fin_a[rows] & np.isfinite(Q).all(-1)
+        return Q, self.Pa[rows], both, missing
+
+    def quick_many(self, offs):
+        items = [self._item(o, 0.0, 0.0, m, QUICK_FRAMES) for o in offs for m in (False, True)]
+        loss, _ = _batch_losses(items, QUICK_HYPOTHESES, self.swap)
+        loss = loss.reshape(-1, 2)
+        return np.nanmin(np.concatenate([loss, np.full((len(loss), 1), np.inf)], 1), axis=1)
 
     def quick(self, off):
-        Q = self._on_a(off)
-        sw = self.mirror if PER_FRAME_LABELS else None
-        kw = dict(frames=QUICK_FRAMES, expected_b=self.nb, swap=sw,
-                  hypotheses=QUICK_HYPOTHESES)
-        return np.nanmin([rigid_loss(self.Pa, Q, None, **kw)[0],
-                          rigid_loss(self.Pa, Q, self.mirror, **kw)[0], np.inf])
+        return float(self.quick_many([off])[0])
+
+    def loss_free_many(self, offs, drift=0.0, ref=0.0):
+        """Best of both label hypotheses, each refitted."""
+        items = [self._item(o, drift, ref, m, MAX_REFINE_FRAMES) for o in offs
+                 for m in (False, True)]
+        loss, _ = _batch_losses(items, CONSENSUS_HYPOTHESES, self.swap)
+        v = np.nanmin(np.concatenate([loss.reshape(-1, 2), np.full((len(offs), 1), np.inf)],
+                                     1), axis=1)
+        return np.where(np.isfinite(v), v, np.nan)
 
     def loss_free(self, off, drift=0.0, ref=0.0):
-        """Best of both label hypotheses, each refitted."""
-        Q = self._on_a(off, drift, ref)
-        sw = self.mirror if PER_FRAME_LABELS else None
-        v = np.nanmin([rigid_loss(self.Pa, Q, expected_b=self.nb, swap=sw)[0],
-                       rigid_loss(self.Pa, Q, self.mirror, expected_b=self.nb, swap=sw)[0],
-                       np.inf])
-        return v if np.isfinite(v) else np.nan
+        return float(self.loss_free_many([off], drift, ref)[0])
 
     def loss(self, off, drift=0.0, ref=0.0):
         """Full fit under the better hypothesis (fixed at the first call)."""
-        Q = self._on_a(off, drift, ref)
         if self.pose is None:
-            sw = self.mirror if PER_FRAME_LABELS else None
-            l1, p1 = rigid_loss(self.Pa, Q, expected_b=self.nb, swap=sw)
-            l2, p2 = rigid_loss(self.Pa, Q, self.mirror, expected_b=self.nb, swap=sw)
+            items = [self._item(off, drift, ref, m, MAX_REFINE_FRAMES) for m in (False, True)]
+            (l1, l2), (p1, p2) = _batch_losses(items, CONSENSUS_HYPOTHESES, self.swap)
             self.mirrored = bool(np.isfinite(l2) and not l1 <= l2)
             self.pose = p2 if self.mirrored else p1
-            return l2 if self.mirrored else l1
-        return rigid_loss(self.Pa, Q, self.mirror if self.mirrored else None,
-                          expected_b=self.nb,
-                          swap=self.mirror if PER_FRAME_LABELS else None)[0]
+            return float(l2 if self.mirrored else l1)
+        return float(self.loss_many([off], drift, ref)[0])
+
+    def loss_many(self, offs, drift=0.0, ref=0.0):
+        """``loss`` at each offset in turn (the first call fixes the hypothesis)."""
+        offs = list(offs)
+        out = []
+        if self.pose is None and offs:
+            out.append(self.loss(offs.pop(0), drift, ref))
+        items = [self._item(o, drift, ref, self.mirrored, MAX_REFINE_FRAMES) for o in offs]
+        loss, _ = _batch_losses(items, CONSENSUS_HYPOTHESES, self.swap)
+        return np.array(out + list(loss), float)
+
+    @property
+    def posed_rows(self):
+        """a's rows the fixed-pose scores use: every k-th, at most MAX_POSED_FRAMES."""
+        return np.arange(0, len(self.ta), -(-len(self.ta) // MAX_POSED_FRAMES))
+
+    def _frame_losses(self, off):
+        """Per frame of a (loss, joints) of b at this offset under the fixed pose (NaN, 0
+        on the rows ``posed_rows`` leaves out)."""
+        key = float(off)
+        if key not in self._frames:
+            R, t = self.pose
+            rows = self.posed_rows
+            Q = _b_on_a(self.Pb, self.tb, self.ta[rows], off, 0.0, 0.0, self.gap)
+            if self.mirrored:
+                Q = Q[:, self.mirror]
+            m, n = np.full(len(self.ta), np.nan), np.zeros(len(self.ta), int)
+            m[rows], n[rows] = _frame_loss(self.Pa[rows], Q, R, t, self.swap)
+            self._frames[key] = m, n
+        return self._frames[key]
+
+    def window_losses(self, offs, sels):
+        """Residual over each set of a's rows in ``sels`` (rows of ``posed_rows``) under the
+        take's rigid pose (no refit), at each offset: (len(sels), len(offs))."""
+        out = np.full((len(sels), len(offs)), np.nan)
+        if self.pose is None:
+            return out
+        # capped: glitches weigh a bounded amount (a truncated square was measured noisier);
+        # each frame's loss depends on that frame alone, so the windows share one pass
+        mn, nn = [], []
+        for o in offs:
+            m, n = self._frame_losses(o)
+            f = np.isfinite(m) & (n > 0)
+            mn.append(np.where(f, m * n, 0.0))
+            nn.append(np.where(f, n, 0))
+        mn, nn = np.array(mn), np.array(nn)
+        for i, sel in enumerate(sels):
+            num, den = mn[:, sel].sum(1), nn[:, sel].sum(1)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                out[i] = np.where(den >= 20, num / den, np.nan)
+        return out
 
     def window_loss(self, off, sel):
-        """Residual over a's rows ``sel`` under the take's rigid pose (no refit)."""
-        if self.pose is None:
-            return np.nan
-        R, t = self.pose
-        Q = _b_on_a(self.Pb, self.tb, self.ta[sel], off, 0.0, 0.0, self.gap)
-        if self.mirrored:
-            Q = Q[:, self.mirror]
-        # capped: glitches weigh a bounded amount (a truncated square was measured noisier)
-        m, n = _frame_loss(self.Pa[sel], Q, R, t, self.mirror if PER_FRAME_LABELS else None)
-        f = np.isfinite(m) & (n > 0)
-        return float(np.sum(m[f] * n[f]) / n[f].sum()) if n[f].sum() >= 20 else np.nan
+        """``window_losses`` of one offset and one set of rows."""
+        return float(self.window_losses([off], [sel])[0, 0])
 
 
 def _estimate_drift(est, fit, ta, tb, period):
@@ -490,11 +623,12 @@ def _estimate_drift(est, fit, ta, tb, period):
     centres = np.arange(lo + win / 2, hi - win / 2 + 1, win / 2)
     d = np.linspace(-2.0, 2.0, 17) * period
     pts = []
-    for c in centres:
-        sel = np.flatnonzero((ta >= c - win / 2) & (ta < c + win / 2))
-        if sel.size < 30:
-            continue
-        lw = np.array([fit.window_loss(off + x, sel) for x in d])
+    sels = [np.intersect1d(np.flatnonzero((ta >= c - win / 2) & (ta < c + win / 2)),
+                           fit.posed_rows, assume_unique=True) for c in centres]
+    use = [i for i, sel in enumerate(sels) if sel.size >= 30]
+    losses = fit.window_losses(off + d, [sels[i] for i in use])
+    for w, lw in zip(use, losses):
+        c = centres[w]
         if np.isfinite(lw).sum() < 5:
             continue
         i = int(np.nanargmin(lw))
@@ -529,7 +663,7 @@ def _estimate_drift(est, fit, ta, tb, period):
         est.ref_us = float(tb[0])
         # the offset once more, now with the drift
         dd = np.linspace(-1.0, 1.0, 9) * period
-        lf = np.array([fit.loss(est.offset_us + v, est.drift, est.ref_us) for v in dd])
+        lf = fit.loss_many(est.offset_us + dd, est.drift, est.ref_us)
         if np.isfinite(lf).sum() >= 3:
             est.offset_us = float(est.offset_us + _quad_min(dd, lf))
         est.stages["drift"] = est.offset_us
@@ -545,75 +679,195 @@ def _b_on_a(Pb, tb, ta, offset_us, drift, ref_us, max_gap):
 
 CONSENSUS_HYPOTHESES = 40
 CONSENSUS_INLIER_M = 0.1
+BATCH_ELEMENTS = 1_500_000       # joint-proposal pairs scored at once (bounds the memory)
 
 
-def consensus_fit(src, dst, fid, n_frames, hypotheses=CONSENSUS_HYPOTHESES,
-                  inlier_m=CONSENSUS_INLIER_M):
-    """Frame-level consensus rigid fit (as registration.consensus_kabsch, the scoring
-    vectorised over the proposals):
-    each of up to ``hypotheses`` frames proposes its own fit, the one most frames agree
-    with (median joint within inlier_m) wins, and a fit on those frames, trimmed once, is
-    returned as (R, t); None when degenerate."""
-    counts = np.bincount(fid, minlength=n_frames)
-    cand = np.flatnonzero(counts >= 6)
-    if cand.size == 0:
-        fit = G_.kabsch(src, dst)
-        return fit
-    if cand.size > hypotheses:
-        cand = cand[np.linspace(0, cand.size - 1, hypotheses).astype(int)]
-    m = int(counts[cand].max())
-    H = cand.size
-    A = np.zeros((H, m, 3))
-    B = np.zeros((H, m, 3))
-    w = np.zeros((H, m))
-    order = np.argsort(fid, kind="stable")
-    start = np.concatenate([[0], np.cumsum(counts)])
-    for h, f in enumerate(cand):
-        sel = order[start[f]:start[f + 1]]
-        A[h, :sel.size], B[h, :sel.size], w[h, :sel.size] = src[sel], dst[sel], 1.0
-    R, t, _ = kabsch(A, B, w)                  # one fit per proposal frame
-    diff = np.matmul(src[None], R.transpose(0, 2, 1)) + t[:, None] - dst
-    near = np.einsum("hni,hni->hn", diff, diff) < inlier_m ** 2
-    # per hypothesis and frame: joints within inlier_m (one bincount over all hypotheses)
-    key = (np.arange(H)[:, None] * n_frames + fid[None]).ravel()
-    close = np.bincount(key, weights=near.ravel().astype(float),
-                        minlength=H * n_frames).reshape(H, n_frames)
-    agree = close > counts[None] / 2.0
-    best = agree[int(np.argmax(agree.sum(1)))]
-    keep = best[fid]
-    if keep.sum() < 3:
-        keep = np.ones(len(fid), bool)
-    fit = G_.kabsch(src[keep], dst[keep])
-    if fit is None:
-        return None
-    R1, t1 = fit
-    d = np.linalg.norm(src[keep] @ R1.T + t1 - dst[keep], axis=1)
-    med = np.median(d)
-    trim = d <= med + 3 * 1.4826 * np.median(np.abs(d - med)) + 1e-4
-    if trim.sum() >= 3:
-        fit2 = G_.kabsch(src[keep][trim], dst[keep][trim])
-        if fit2 is not None:
-            return fit2
-    return fit
+def _sorted_median(x, valid):
+    """Median along axis 1 of x (B, N) over the entries ``valid``, as np.median of each
+    row's valid entries (mean of the two middle values); NaN for a row without any."""
+    k = valid.sum(1)
+    s = np.sort(np.where(valid, x, np.inf), axis=1)
+    hi = np.clip(k // 2, 0, x.shape[1] - 1)
+    lo = np.clip((k - 1) // 2, 0, x.shape[1] - 1)
+    r = np.arange(x.shape[0])
+    with np.errstate(invalid="ignore"):
+        med = (s[r, lo] + s[r, hi]) / 2.0
+    return np.where(k > 0, med, np.nan)
+
+
+def _consensus_batch(Q, P, M, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M):
+    """The robust residual of many fits at once (each as ``rigid_loss`` alone; the batch
+    only shares the numpy calls). Q, P (B, F, J, 3): b's joints (on a's rows, labelled as
+    fitted; NaN: missing) and a's; M (B, F, J) both present (rows of M all False: padding).
+    Per fit: each of up to ``hypotheses`` frames proposes its own rigid fit, the one most
+    frames agree with (median joint within inlier_m) wins, a fit on those frames, trimmed
+    once; then the mean capped joint distance (per frame the better labeling when ``swap``
+    is given). Returns (loss (B,) NaN where degenerate, R (B,3,3), t (B,3)).
+
+    The fits come from sums of point products (``rigid.point_sums``): per frame once, so a
+    proposal or the consensus fit is a sum over frames, and the distances of all points
+    under all proposals are one matrix product."""
+    B, F, J = M.shape
+    N = F * J
+    counts = M.sum(2)                                   # (B, F) joints per frame
+    Qz, Pz = Q.reshape(B, N, 3).copy(), P.reshape(B, N, 3).copy()
+    Mn = M.reshape(B, N)
+    Qz[~Mn] = 0.0
+    Pz[~Mn] = 0.0
+    # the sums' products, and one more row: a point missing in either skeleton is put
+    # far away in the proposals' distances below
+    Gx = np.empty((B, N_SUMS + 1, N))
+    G = point_sums(Qz, Pz, out=Gx[:, :N_SUMS])          # (B, 22, N), 0 where not M
+    Gx[:, N_SUMS] = np.where(Mn, 0.0, 1e6)
+    Gf = G.reshape(B, N_SUMS, F, J).sum(-1)             # per frame
+    # the proposal frames: up to ``hypotheses`` of the frames with >= 6 joints, evenly
+    # spread (padded with -1)
+    H = hypotheses
+    cand = np.full((B, H), -1)
+    for b in range(B):
+        c = np.flatnonzero(counts[b] >= 6)
+        if c.size > H:
+            c = c[np.linspace(0, c.size - 1, H).astype(int)]
+        cand[b, :c.size] = c
+    hv = cand >= 0
+    ci = np.where(hv, cand, 0)
+    bi = np.arange(B)[:, None]
+    Sh = np.swapaxes(Gf, 1, 2)[bi, ci]                  # (B, H, 22)
+    Rh, th, _ = kabsch_from_sums(Sh.reshape(B * H, N_SUMS),
+                                 np.where(hv, counts[bi, ci], 0).reshape(-1).astype(float))
+    Rh, th = Rh.reshape(B, H, 3, 3), th.reshape(B, H, 3)
+    # |R q + t - p|^2 = |q|^2 + |p|^2 + |t|^2 - 2 p.Rq + 2 t.Rq - 2 t.p, linear in the sums
+    coef = np.zeros((B, H, N_SUMS))
+    coef[..., :9] = -2.0 * np.swapaxes(Rh, -1, -2).reshape(B, H, 9)
+    coef[..., 9:12] = 2.0 * np.matmul(np.swapaxes(Rh, -1, -2), th[..., None])[..., 0]
+    coef[..., 12:15] = -2.0 * th
+    coef[..., 15:18] = 1.0
+    coef[..., 21] = 1.0
+    tt = np.einsum("bhi,bhi->bh", th, th)[..., None]
+    coef = np.concatenate([coef, np.ones((B, H, 1))], axis=2)
+    close = np.zeros((B, H, F))
+    step = max(1, BATCH_ELEMENTS // max(H * N, 1))
+    for s in range(0, B, step):
+        e = slice(s, s + step)
+        d2 = np.matmul(coef[e], Gx[e])
+        d2 += tt[e]
+        close[e] = (d2 < inlier_m ** 2).reshape(d2.shape[0], H, F, J).sum(-1)
+    agree = (close > counts[:, None] / 2.0) & hv[..., None]
+    keep = agree[np.arange(B), np.argmax(agree.sum(2), axis=1)]          # (B, F) frames
+    # fewer than 3 points agreeing, or no proposal frame: one fit on every point (and,
+    # without proposals, untrimmed)
+    consensus = hv.any(1)
+    redo = ((keep * counts).sum(1) < 3) | ~consensus
+    keep[redo] = True
+    n1 = (keep * counts).sum(1).astype(float)
+    R, t, ok = kabsch_from_sums(np.einsum("bkf,bf->bk", Gf, keep.astype(float)), n1)
+    K1 = (keep[..., None] & M).reshape(B, N)
+    d = np.linalg.norm(np.matmul(Qz, np.swapaxes(R, 1, 2)) + t[:, None] - Pz, axis=-1)
+    med = _sorted_median(d, K1)
+    mad = _sorted_median(np.abs(d - med[:, None]), K1)
+    with np.errstate(invalid="ignore"):
+        trim = K1 & (d <= (med + 3 * 1.4826 * mad + 1e-4)[:, None])
+    n2 = trim.sum(1)
+    retry = ok & consensus & (n2 >= 3)
+    if retry.any():
+        S2 = np.matmul(G, trim[..., None].astype(float))[retry, :, 0]
+        R2, t2, ok2 = kabsch_from_sums(S2, n2[retry].astype(float))
+        idx = np.flatnonzero(retry)[ok2]
+        R[idx], t[idx] = R2[ok2], t2[ok2]
+    X = (np.matmul(Q.reshape(B, N, 3), np.swapaxes(R, 1, 2)) + t[:, None]).reshape(Q.shape)
+    if swap is None:
+        dd = np.minimum(np.linalg.norm(X - P, axis=-1), RESIDUAL_CAP_M)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            loss = np.where(M, dd, 0.0).sum((1, 2)) / M.sum((1, 2))
+    else:
+        m, n = _frame_loss_batch(P, X, swap)
+        f = np.isfinite(m) & (n > 0)
+        loss = np.where(f, m * n, 0.0).sum(1) / np.maximum(np.where(f, n, 0).sum(1), 1)
+    return np.where(ok, loss, np.nan), R, t
+
+
+def _frame_loss_batch(Pa, X, swap=None):
+    """_frame_loss of already posed joints X (..., F, J, 3) against Pa: (loss, joints)
+    per frame."""
+    d = np.minimum(np.linalg.norm(X - Pa, axis=-1), RESIDUAL_CAP_M)
+    ok = np.isfinite(d)
+    n = ok.sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        m = np.where(ok, d, 0.0).sum(-1) / n
+    if swap is not None:
+        d2 = np.minimum(np.linalg.norm(X[..., swap, :] - Pa, axis=-1), RESIDUAL_CAP_M)
+        ok2 = np.isfinite(d2)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            m2 = np.where(ok2, d2, 0.0).sum(-1) / ok2.sum(-1)
+        m = np.fmin(m, m2)
+    return m, n
 
 
 def _frame_loss(Pa, Q, R, t, swap=None):
     """Per frame the mean capped joint distance of Q (posed by R, t) to Pa, the better of
     the two labelings when ``swap`` is given (a back view swaps left and right under the
     same rig pose). Returns (loss (F,), joints (F,)) with NaN/0 for frames without data."""
-    X = Q @ R.T + t
-    d = np.minimum(np.linalg.norm(X - Pa, axis=-1), RESIDUAL_CAP_M)
-    ok = np.isfinite(d)
-    n = ok.sum(1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        m = np.where(ok, d, 0.0).sum(1) / n
-    if swap is not None:
-        d2 = np.minimum(np.linalg.norm(X[:, swap] - Pa, axis=-1), RESIDUAL_CAP_M)
-        ok2 = np.isfinite(d2)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            m2 = np.where(ok2, d2, 0.0).sum(1) / ok2.sum(1)
-        m = np.fmin(m, m2)
-    return m, n
+    return _frame_loss_batch(Pa, Q @ R.T + t, swap)
+
+
+def _joint_bits(fin):
+    """(F, J) bool -> (F,) uint64, bit j set where joint j is there (J <= 64)."""
+    J = fin.shape[1]
+    if J > 64:
+        raise ValueError("more than 64 joints")
+    return (fin.astype(np.uint64) << np.arange(J, dtype=np.uint64)).sum(1, dtype=np.uint64)
+
+
+def _popcount(x):
+    """Set bits of each uint64 (the bit-parallel count; uint64 products wrap)."""
+    x = np.asarray(x, np.uint64)
+    u = np.uint64
+    x = x - ((x >> u(1)) & u(0x5555555555555555))
+    x = (x & u(0x3333333333333333)) + ((x >> u(2)) & u(0x3333333333333333))
+    x = (x + (x >> u(4))) & u(0x0F0F0F0F0F0F0F0F)
+    return ((x * u(0x0101010101010101)) >> u(56)).astype(np.int64)
+
+
+def _fit_rows(joint_count, n_a, expected_b, min_joints, frames):
+    """The rows a rigid fit uses (>= min_joints joints in both skeletons, given per row,
+    at most ``frames`` evenly spread) and the share of the shorter stream's frames left
+    without a partner; None for fewer than 3 rows."""
+    rows = np.flatnonzero(joint_count >= min_joints)
+    if rows.size < 3:
+        return None
+    # the shorter stream's frames that find no partner at this offset count as misfits
+    # (the cap): a small overlap cannot win by having little to explain
+    expect = min(n_a, int(expected_b)) if expected_b is not None else rows.size
+    missing = max(expect - rows.size, 0) / max(expect, 1)
+    if rows.size > frames:
+        rows = rows[np.linspace(0, rows.size - 1, frames).astype(int)]
+    return rows, missing
+
+
+def _batch_losses(items, hypotheses, swap):
+    """rigid_loss of each item (None or (b's rows, a's rows, both present, missing share)),
+    fitted together: (loss (n,), [(R, t) or None])."""
+    out = np.full(len(items), np.nan)
+    poses = [None] * len(items)
+    live = [i for i, it in enumerate(items) if it is not None]
+    if not live:
+        return out, poses
+    F = max(items[i][0].shape[0] for i in live)
+    J = items[live[0]][0].shape[1]
+    B = len(live)
+    Q = np.full((B, F, J, 3), np.nan)
+    P = np.full((B, F, J, 3), np.nan)
+    M = np.zeros((B, F, J), bool)
+    miss = np.zeros(B)
+    for k, i in enumerate(live):
+        q, p, m, miss[k] = items[i]
+        Q[k, :len(q)], P[k, :len(q)], M[k, :len(q)] = q, p, m
+    loss, R, t = _consensus_batch(Q, P, M, hypotheses, swap)
+    for k, i in enumerate(live):
+        if np.isfinite(loss[k]):
+            out[i] = loss[k] * (1 - miss[k]) + RESIDUAL_CAP_M * miss[k]
+            poses[i] = (R[k], t[k])
+    return out, poses
 
 
 def rigid_loss(Pa, Pb_on_a, mirror=None, min_joints=6, frames=MAX_REFINE_FRAMES,
@@ -624,33 +878,15 @@ def rigid_loss(Pa, Pb_on_a, mirror=None, min_joints=6, frames=MAX_REFINE_FRAMES,
     ``expected_b``: b's frames with a skeleton (the overlap is judged against the shorter
     stream). Returns (loss, (R, t) or None)."""
     Q = Pb_on_a if mirror is None else Pb_on_a[:, mirror]
-    both = np.isfinite(Pa).all(-1) & np.isfinite(Q).all(-1)
-    rows = np.flatnonzero(both.sum(1) >= min_joints)
-    if rows.size < 3:
+    fin_a = np.isfinite(Pa).all(-1)
+    both = fin_a & np.isfinite(Q).all(-1)
+    sel = _fit_rows(both.sum(1), int((fin_a.sum(1) >= min_joints).sum()), expected_b,
+                    min_joints, frames)
+    if sel is None:
         return np.nan, None
-    # the shorter stream's frames that find no partner at this offset count as misfits
-    # (the cap): a small overlap cannot win by having little to explain
-    expect = min(int((np.isfinite(Pa).all(-1).sum(1) >= min_joints).sum()),
-                 int(expected_b)) if expected_b is not None else rows.size
-    missing = max(expect - rows.size, 0) / max(expect, 1)
-    if rows.size > frames:
-        rows = rows[np.linspace(0, rows.size - 1, frames).astype(int)]
-    m = both[rows]
-    src, dst = Q[rows][m], Pa[rows][m]
-    fid = np.broadcast_to(np.arange(rows.size)[:, None], m.shape)[m]
-    fit = consensus_fit(src, dst, fid, rows.size, hypotheses)
-    if fit is None:
-        return np.nan, None
-    R, t = fit
-    if swap is None:
-        d = np.linalg.norm(src @ R.T + t - dst, axis=1)
-        loss = float(np.mean(np.minimum(d, RESIDUAL_CAP_M)))
-    else:
-        # per frame the better labeling under the one pose, weighted by its joints
-        m, n = _frame_loss(Pa[rows], Q[rows], R, t, swap)
-        f = np.isfinite(m) & (n > 0)
-        loss = float(np.sum(m[f] * n[f]) / max(n[f].sum(), 1))
-    return loss * (1 - missing) + RESIDUAL_CAP_M * missing, (R, t)
+    rows, missing = sel
+    loss, poses = _batch_losses([(Q[rows], Pa[rows], both[rows], missing)], hypotheses, swap)
+    return float(loss[0]), poses[0]
 
 
 # ------------------------------------------------------------------ the whole take
@@ -721,7 +957,7 @@ def estimate_clocks(take, locked=None, mode: str = "auto", exclude=(), refine=Tr
     roots = [c for c in usable if c in locked] or [usable[0]]
     free = [c for c in free if c not in roots]
     _estimate_pairs(res, arrays, usable, roots, locked, names, js, fps, mode,
-                    dict(refine=refine, drift=drift, max_offset_s=max_offset_s))
+                    dict(refine=refine, drift=drift, max_offset_s=max_offset_s, cache={}))
     # the common time where every offset is expressed (drifts turn about it)
     tstar = float(np.median(np.concatenate([arrays[c][1] for c in usable])))
     fixed = {c: (locked.get(c, 0.0) * 1e6, 0.0) for c in roots}
