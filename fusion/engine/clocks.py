@@ -411,7 +411,7 @@ def estimate_pair(Pa, ta, Pb, tb, js, fps, a=0, b=1, refine=True, drift=True,
     grid = offs[ok][::COARSE_STEP_FRAMES]
     cands = np.concatenate([grid, offs[_peaks(z, 5, 3)]])
     uniq, back = np.unique(cands, return_inverse=True)     # a peak may lie on the grid
-    loss = fit.quick_many(uniq)[back]
+    loss = fit.quick_screened(uniq, 2 * COARSE_STEP_FRAMES * period)[back]
     if not np.isfinite(loss).any():
         if est.correlation >= MIN_CORRELATION:
             est.offset_us, est.ref_us = off_corr(), float(tb[0])
@@ -446,9 +446,9 @@ def estimate_pair(Pa, ta, Pb, tb, js, fps, a=0, b=1, refine=True, drift=True,
     # 4. drift on long overlaps: the local offset in windows under the take's rigid fit
     if drift:
         _estimate_drift(est, fit, ta, tb, period)
-    est.residual_m = fit.loss(est.offset_us, est.drift, est.ref_us)
+    # the better of both labelings (the chosen one's loss is one of the two)
+    est.residual_m = fit.loss_free(est.offset_us, est.drift, est.ref_us)
     est.residual_recorded_m = fit.loss_free(0.0)
-    est.residual_m = min(est.residual_m, fit.loss_free(est.offset_us, est.drift, est.ref_us))
     est.span_us = float(max(0.0, min(ta[-1], tb[-1] + est.offset_us)
                             - max(ta[0], tb[0] + est.offset_us)))
     est.scan = fit
@@ -461,6 +461,11 @@ PER_FRAME_LABELS = True
 COARSE_STEP_FRAMES = 3           # the residual's coarse scan steps this many frames
 QUICK_FRAMES = 60                # frames the coarse scan fits on (evenly spread) ...
 QUICK_HYPOTHESES = 12            # ... and the frame proposals its consensus tries
+# the coarse scan screens every candidate on half its frames, then scores on all of them
+# the best few and the best few of another basin (those decide the offset's basin and its
+# ambiguity): measured the same offsets and bench_clocks figures as scoring all in full
+SCREEN_FRAMES = 30
+SCREEN_KEEP = 3
 
 
 class _ResidualScan:
@@ -480,6 +485,7 @@ class _ResidualScan:
         self.mirrored = False
         self._pose = None
         self._frames = {}                  # offset -> per-frame loss under the fixed pose
+        self._free = {}                    # (offset, drift, drift ref) -> loss_free
         self.fin_a = np.isfinite(Pa).all(-1)
         self.fin_b = np.isfinite(Pb).all(-1)
         self.na = int((self.fin_a.sum(1) >= 6).sum())
@@ -510,8 +516,8 @@ class _ResidualScan:
         return tq, i0, i1, inside
 
     def _item(self, off, drift, ref, mirrored, frames):
-        """One rigid_loss's input at this offset: (b's rows, a's rows, both present,
-        missing share) or None (too little overlap)."""
+        """One rigid_loss's input at this offset (see ``_batch_losses``) or None (too
+        little overlap)."""
         tq, i0, i1, inside = self._times(off, drift, ref)
         bb = self.bits_b[1 if mirrored else 0]
         joint_count = _popcount(np.where(inside, bb[i0] & bb[i1] & self.bits_a, 0))
@@ -522,13 +528,14 @@ class _ResidualScan:
         F, J = self.Pb.shape[:2]
         Q = _interp_rows(self.Pb.reshape(F, -1), self.tb, tq[rows], self.gap)
         Q = Q.reshape(rows.size, J, 3)
+        fq = inside[rows, None] & self.fin_b[i0[rows]] & self.fin_b[i1[rows]]
         if mirrored:
-            Q = Q[:, self.mirror]
-        both = self.fin_a[rows] & np.isfinite(Q).all(-1)
-        return Q, self.Pa[rows], both, missing
+            Q, fq = Q[:, self.mirror], fq[:, self.mirror]
+        return Q, self.Pa[rows], fq, self.fin_a[rows], missing
 
-    def quick_many(self, offs):
-        items = [self._item(o, 0.0, 0.0, m, QUICK_FRAMES) for o in offs for m in (False, True)]
+    def quick_many(self, offs, frames=None):
+        frames = QUICK_FRAMES if frames is None else frames
+        items = [self._item(o, 0.0, 0.0, m, frames) for o in offs for m in (False, True)]
         loss, _ = _batch_losses(items, QUICK_HYPOTHESES, self.swap)
         loss = loss.reshape(-1, 2)
         return np.nanmin(np.concatenate([loss, np.full((len(loss), 1), np.inf)], 1), axis=1)
@@ -536,14 +543,38 @@ class _ResidualScan:
     def quick(self, off):
         return float(self.quick_many([off])[0])
 
+    def quick_screened(self, offs, far_us):
+        """``quick_many`` where it matters: every offset screened on SCREEN_FRAMES frames,
+        the SCREEN_KEEP best, and the SCREEN_KEEP best more than ``far_us`` from the best,
+        scored in full; the others +inf (they would neither be the best nor the best other
+        basin)."""
+        offs = np.asarray(offs, float)
+        if len(offs) <= 4 * SCREEN_KEEP or SCREEN_FRAMES >= QUICK_FRAMES:
+            return self.quick_many(offs)
+        sc = self.quick_many(offs, SCREEN_FRAMES)
+        order = np.argsort(sc, kind="stable")
+        order = order[np.isfinite(sc[order])]
+        out = np.full(len(offs), np.inf)
+        if not order.size:
+            return sc
+        far = order[np.abs(offs[order] - offs[order[0]]) > far_us]
+        keep = np.unique(np.concatenate([order[:SCREEN_KEEP], far[:SCREEN_KEEP]]))
+        out[keep] = self.quick_many(offs[keep])
+        return out
+
     def loss_free_many(self, offs, drift=0.0, ref=0.0):
-        """Best of both label hypotheses, each refitted."""
-        items = [self._item(o, drift, ref, m, MAX_REFINE_FRAMES) for o in offs
+        """Best of both label hypotheses, each refitted (remembered: the take's clocks
+        ask again at the pair's own and at the recorded offsets)."""
+        keys = [(float(o), float(drift), float(drift * ref)) for o in offs]
+        todo = [i for i, k in enumerate(keys) if k not in self._free]
+        items = [self._item(offs[i], drift, ref, m, MAX_REFINE_FRAMES) for i in todo
                  for m in (False, True)]
         loss, _ = _batch_losses(items, CONSENSUS_HYPOTHESES, self.swap)
-        v = np.nanmin(np.concatenate([loss.reshape(-1, 2), np.full((len(offs), 1), np.inf)],
+        v = np.nanmin(np.concatenate([loss.reshape(-1, 2), np.full((len(todo), 1), np.inf)],
                                      1), axis=1)
-        return np.where(np.isfinite(v), v, np.nan)
+        for i, x in zip(todo, v):
+            self._free[keys[i]] = x if np.isfinite(x) else np.nan
+        return np.array([self._free[k] for k in keys], float)
 
     def loss_free(self, off, drift=0.0, ref=0.0):
         return float(self.loss_free_many([off], drift, ref)[0])
@@ -695,10 +726,10 @@ def _sorted_median(x, valid):
     return np.where(k > 0, med, np.nan)
 
 
-def _consensus_batch(Q, P, M, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M):
+def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M):
     """The robust residual of many fits at once (each as ``rigid_loss`` alone; the batch
     only shares the numpy calls). Q, P (B, F, J, 3): b's joints (on a's rows, labelled as
-    fitted; NaN: missing) and a's; M (B, F, J) both present (rows of M all False: padding).
+    fitted) and a's, zero where missing; FQ, FP (B, F, J) present (padding rows: none).
     Per fit: each of up to ``hypotheses`` frames proposes its own rigid fit, the one most
     frames agree with (median joint within inlier_m) wins, a fit on those frames, trimmed
     once; then the mean capped joint distance (per frame the better labeling when ``swap``
@@ -707,13 +738,13 @@ def _consensus_batch(Q, P, M, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M):
     The fits come from sums of point products (``rigid.point_sums``): per frame once, so a
     proposal or the consensus fit is a sum over frames, and the distances of all points
     under all proposals are one matrix product."""
+    M = FQ & FP                                         # both present
     B, F, J = M.shape
     N = F * J
     counts = M.sum(2)                                   # (B, F) joints per frame
-    Qz, Pz = Q.reshape(B, N, 3).copy(), P.reshape(B, N, 3).copy()
     Mn = M.reshape(B, N)
-    Qz[~Mn] = 0.0
-    Pz[~Mn] = 0.0
+    Qz = np.where(Mn[..., None], Q.reshape(B, N, 3), 0.0)
+    Pz = np.where(Mn[..., None], P.reshape(B, N, 3), 0.0)
     # the sums' products, and one more row: a point missing in either skeleton is put
     # far away in the proposals' distances below
     Gx = np.empty((B, N_SUMS + 1, N))
@@ -775,14 +806,19 @@ def _consensus_batch(Q, P, M, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M):
         idx = np.flatnonzero(retry)[ok2]
         R[idx], t[idx] = R2[ok2], t2[ok2]
     X = (np.matmul(Q.reshape(B, N, 3), np.swapaxes(R, 1, 2)) + t[:, None]).reshape(Q.shape)
-    if swap is None:
-        dd = np.minimum(np.linalg.norm(X - P, axis=-1), RESIDUAL_CAP_M)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            loss = np.where(M, dd, 0.0).sum((1, 2)) / M.sum((1, 2))
-    else:
-        m, n = _frame_loss_batch(P, X, swap)
-        f = np.isfinite(m) & (n > 0)
-        loss = np.where(f, m * n, 0.0).sum(1) / np.maximum(np.where(f, n, 0).sum(1), 1)
+    dd = np.where(M, np.minimum(np.linalg.norm(X - P, axis=-1), RESIDUAL_CAP_M), 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        if swap is None:
+            loss = dd.sum((1, 2)) / M.sum((1, 2))
+        else:
+            # per frame the better labeling under the one pose (_frame_loss), by masks
+            n = counts
+            m = dd.sum(2) / n
+            M2 = FQ[..., swap] & FP
+            d2 = np.minimum(np.linalg.norm(X[..., swap, :] - P, axis=-1), RESIDUAL_CAP_M)
+            m = np.fmin(m, np.where(M2, d2, 0.0).sum(2) / M2.sum(2))
+            f = np.isfinite(m) & (n > 0)
+            loss = np.where(f, m * n, 0.0).sum(1) / np.maximum(np.where(f, n, 0).sum(1), 1)
     return np.where(ok, loss, np.nan), R, t
 
 
@@ -845,8 +881,9 @@ def _fit_rows(joint_count, n_a, expected_b, min_joints, frames):
 
 
 def _batch_losses(items, hypotheses, swap):
-    """rigid_loss of each item (None or (b's rows, a's rows, both present, missing share)),
-    fitted together: (loss (n,), [(R, t) or None])."""
+    """rigid_loss of each item (None, or (b's rows (n, J, 3), a's rows, b's joints present
+    (n, J), a's joints present, missing share)), fitted together: (loss (n,),
+    [(R, t) or None])."""
     out = np.full(len(items), np.nan)
     poses = [None] * len(items)
     live = [i for i, it in enumerate(items) if it is not None]
@@ -855,14 +892,19 @@ def _batch_losses(items, hypotheses, swap):
     F = max(items[i][0].shape[0] for i in live)
     J = items[live[0]][0].shape[1]
     B = len(live)
-    Q = np.full((B, F, J, 3), np.nan)
-    P = np.full((B, F, J, 3), np.nan)
-    M = np.zeros((B, F, J), bool)
+    Q = np.zeros((B, F, J, 3))
+    P = np.zeros((B, F, J, 3))
+    FQ = np.zeros((B, F, J), bool)
+    FP = np.zeros((B, F, J), bool)
     miss = np.zeros(B)
     for k, i in enumerate(live):
-        q, p, m, miss[k] = items[i]
-        Q[k, :len(q)], P[k, :len(q)], M[k, :len(q)] = q, p, m
-    loss, R, t = _consensus_batch(Q, P, M, hypotheses, swap)
+        q, p, fq, fp, miss[k] = items[i]
+        n = len(q)
+        Q[k, :n], P[k, :n], FQ[k, :n], FP[k, :n] = q, p, fq, fp
+    # missing joints as zeros, told apart by the masks (NaN arithmetic is slow)
+    Q[~FQ] = 0.0
+    P[~FP] = 0.0
+    loss, R, t = _consensus_batch(Q, P, FQ, FP, hypotheses, swap)
     for k, i in enumerate(live):
         if np.isfinite(loss[k]):
             out[i] = loss[k] * (1 - miss[k]) + RESIDUAL_CAP_M * miss[k]
@@ -885,7 +927,8 @@ def rigid_loss(Pa, Pb_on_a, mirror=None, min_joints=6, frames=MAX_REFINE_FRAMES,
     if sel is None:
         return np.nan, None
     rows, missing = sel
-    loss, poses = _batch_losses([(Q[rows], Pa[rows], both[rows], missing)], hypotheses, swap)
+    item = (Q[rows], Pa[rows], np.isfinite(Q[rows]).all(-1), fin_a[rows], missing)
+    loss, poses = _batch_losses([item], hypotheses, swap)
     return float(loss[0]), poses[0]
 
 
