@@ -505,37 +505,60 @@ class _ResidualScan:
         self._pose = value
         self._frames = {}
 
-    def _times(self, off, drift=0.0, ref=0.0):
-        """b's timestamps of a's frames (as _b_on_a), the bracketing rows and whether the
-        time lies between them."""
-        ts = self.tb
-        tq = (self.ta - off + drift * ref) / (1.0 + drift)
-        i1 = np.clip(np.searchsorted(ts, tq, side="right"), 1, len(ts) - 1)
-        i0 = i1 - 1
-        inside = (tq >= ts[i0]) & (tq <= ts[i1]) & (ts[i1] - ts[i0] <= self.gap)
-        return tq, i0, i1, inside
-
     def _item(self, off, drift, ref, mirrored, frames):
         """One rigid_loss's input at this offset (see ``_batch_losses``) or None (too
         little overlap)."""
-        tq, i0, i1, inside = self._times(off, drift, ref)
-        bb = self.bits_b[1 if mirrored else 0]
-        joint_count = _popcount(np.where(inside, bb[i0] & bb[i1] & self.bits_a, 0))
-        sel = _fit_rows(joint_count, self.na, self.nb, 6, frames)
-        if sel is None:
-            return None
-        rows, missing = sel
+        return self._items([off], drift, ref, (mirrored,), frames)[0]
+
+    def _items(self, offs, drift, ref, labelings, frames):
+        """``_item`` for each offset and each labeling (offset-major), the offsets'
+        resampling done together."""
+        offs = np.asarray(offs, np.float64)
+        if offs.size == 0:
+            return []
+        step = max(1, BATCH_ELEMENTS // max(len(self.ta), 1))    # a long take: in chunks
+        if offs.size > step:
+            return [it for s in range(0, offs.size, step)
+                    for it in self._items(offs[s:s + step], drift, ref, labelings, frames)]
+        ts = self.tb
+        tq = (self.ta[None] - offs[:, None] + drift * ref) / (1.0 + drift)      # as _b_on_a
+        i1 = np.clip(np.searchsorted(ts, tq.ravel(), side="right"), 1, len(ts) - 1)
+        i1 = i1.reshape(tq.shape)
+        i0 = i1 - 1
+        inside = (tq >= ts[i0]) & (tq <= ts[i1]) & (ts[i1] - ts[i0] <= self.gap)
+        count = {m: _popcount(np.where(inside, self.bits_b[int(m)][i0]
+                                       & self.bits_b[int(m)][i1] & self.bits_a,
+                                       0).ravel()).reshape(tq.shape)
+                 for m in set(labelings)}
+        picks = []                                   # (offset index, labeling, rows, missing)
+        for k in range(len(offs)):
+            for m in labelings:
+                sel = _fit_rows(count[m][k], self.na, self.nb, 6, frames)
+                picks.append(None if sel is None else (k, m) + sel)
+        live = [p for p in picks if p is not None]
+        if not live:
+            return [None] * len(picks)
+        kk = np.concatenate([np.full(p[2].size, p[0]) for p in live])
+        rr = np.concatenate([p[2] for p in live])
         F, J = self.Pb.shape[:2]
-        Q = _interp_rows(self.Pb.reshape(F, -1), self.tb, tq[rows], self.gap)
-        Q = Q.reshape(rows.size, J, 3)
-        fq = inside[rows, None] & self.fin_b[i0[rows]] & self.fin_b[i1[rows]]
-        if mirrored:
-            Q, fq = Q[:, self.mirror], fq[:, self.mirror]
-        return Q, self.Pa[rows], fq, self.fin_a[rows], missing
+        Q = _interp_rows(self.Pb.reshape(F, -1), ts, tq[kk, rr], self.gap).reshape(-1, J, 3)
+        fq = inside[kk, rr, None] & self.fin_b[i0[kk, rr]] & self.fin_b[i1[kk, rr]]
+        out, at = [], 0
+        for p in picks:
+            if p is None:
+                out.append(None)
+                continue
+            k, m, rows, missing = p
+            q, f = Q[at:at + rows.size], fq[at:at + rows.size]
+            at += rows.size
+            if m:
+                q, f = q[:, self.mirror], f[:, self.mirror]
+            out.append((q, self.Pa[rows], f, self.fin_a[rows], missing))
+        return out
 
     def quick_many(self, offs, frames=None):
         frames = QUICK_FRAMES if frames is None else frames
-        items = [self._item(o, 0.0, 0.0, m, frames) for o in offs for m in (False, True)]
+        items = self._items(offs, 0.0, 0.0, (False, True), frames)
         loss, _ = _batch_losses(items, QUICK_HYPOTHESES, self.swap)
         loss = loss.reshape(-1, 2)
         return np.nanmin(np.concatenate([loss, np.full((len(loss), 1), np.inf)], 1), axis=1)
@@ -567,8 +590,8 @@ class _ResidualScan:
         ask again at the pair's own and at the recorded offsets)."""
         keys = [(float(o), float(drift), float(drift * ref)) for o in offs]
         todo = [i for i, k in enumerate(keys) if k not in self._free]
-        items = [self._item(offs[i], drift, ref, m, MAX_REFINE_FRAMES) for i in todo
-                 for m in (False, True)]
+        items = self._items([offs[i] for i in todo], drift, ref, (False, True),
+                            MAX_REFINE_FRAMES)
         loss, _ = _batch_losses(items, CONSENSUS_HYPOTHESES, self.swap)
         v = np.nanmin(np.concatenate([loss.reshape(-1, 2), np.full((len(todo), 1), np.inf)],
                                      1), axis=1)
@@ -582,7 +605,7 @@ class _ResidualScan:
     def loss(self, off, drift=0.0, ref=0.0):
         """Full fit under the better hypothesis (fixed at the first call)."""
         if self.pose is None:
-            items = [self._item(off, drift, ref, m, MAX_REFINE_FRAMES) for m in (False, True)]
+            items = self._items([off], drift, ref, (False, True), MAX_REFINE_FRAMES)
             (l1, l2), (p1, p2) = _batch_losses(items, CONSENSUS_HYPOTHESES, self.swap)
             self.mirrored = bool(np.isfinite(l2) and not l1 <= l2)
             self.pose = p2 if self.mirrored else p1
@@ -595,7 +618,7 @@ class _ResidualScan:
         out = []
         if self.pose is None and offs:
             out.append(self.loss(offs.pop(0), drift, ref))
-        items = [self._item(o, drift, ref, self.mirrored, MAX_REFINE_FRAMES) for o in offs]
+        items = self._items(offs, drift, ref, (self.mirrored,), MAX_REFINE_FRAMES)
         loss, _ = _batch_losses(items, CONSENSUS_HYPOTHESES, self.swap)
         return np.array(out + list(loss), float)
 
