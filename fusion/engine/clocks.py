@@ -201,6 +201,8 @@ def lag_scores(Xa: np.ndarray, Xb: np.ndarray, min_overlap: int, cache=None, wit
     integer lag L (a's sample i + L against b's sample i). Returns (lags, r, n).
     ``within`` (lo, hi): only lags lo <= L <= hi are scored (r NaN, n 0 elsewhere)."""
     Na, Nb = Xa.shape[0], Xb.shape[0]
+    # (a shorter FFT would do for a bounded range of lags, but its rounding moves overlap
+    # counts that sit on min_overlap, and with them the scan's grid: kept as it was)
     nfft = 1 << int(np.ceil(np.log2(max(Na + Nb - 1, 2))))
     cache = {} if cache is None else cache
     fma, fa, faa = _spectra(Xa, nfft, cache)

@@ -323,3 +323,21 @@ def test_long_take_scores_every_kth_frame_as_accurately(monkeypatch):
         assert abs(e.drift * 1e6 - 1000) < 50
         clk = K.Clock(offset_s=e.offset_us / 1e6, drift=e.drift, ref_us=int(e.ref_us))
         assert np.abs(clk.to_take_us(sb) - (1e6 + tb_true * 1e6)).max() < 0.25 * PERIOD
+
+
+@pytest.mark.parametrize("na,nb,within", [(300, 280, (-20, 35)), (200, 260, (-250, -200)),
+                                          (260, 200, (150, 259)), (50, 60, (-100, 100))])
+def test_lag_scores_within_a_range_are_the_full_ones(na, nb, within):
+    """Scoring only the lags a largest offset allows gives what scoring every lag gives
+    there."""
+    rng = np.random.default_rng(na + nb)
+    Xa, Xb = rng.normal(size=(na, 6)), rng.normal(size=(nb, 6))
+    Xa[rng.random(Xa.shape) < 0.1] = np.nan
+    Xb[rng.random(Xb.shape) < 0.1] = np.nan
+    lags, r, n = K.lag_scores(Xa, Xb, 12)
+    lags2, r2, n2 = K.lag_scores(Xa, Xb, 12, within=within)
+    np.testing.assert_array_equal(lags, lags2)
+    inside = (lags >= within[0]) & (lags <= within[1])
+    np.testing.assert_array_equal(r2[inside], r[inside])
+    np.testing.assert_array_equal(n2[inside], n[inside])
+    assert np.isnan(r2[~inside]).all() and (n2[~inside] == 0).all()
