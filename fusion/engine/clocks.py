@@ -332,6 +332,22 @@ class PairEstimate:
         return bool(np.isfinite(self.offset_us))
 
 
+def _lag_range(g, period, max_offset_s):
+    """(lo, hi) of the integer lags L whose offset g + L period is within the largest
+    offset (with a lag to spare; None: no bound)."""
+    if max_offset_s is None:
+        return None
+    m = max_offset_s * 1e6
+    return int(np.floor((-m - g) / period)) - 1, int(np.ceil((m - g) / period)) + 1
+
+
+def _correlation_offset(Xa, ta, Xb, tb, off, period, mo):
+    """The continuous correlation's peak within a frame of ``off``."""
+    d = np.linspace(-1.0, 1.0, 21) * period
+    sc = continuous_scores(Xa, ta, Xb, tb, off + d, 1.6 * period, mo)[0]
+    return off + (_parabola_peak(d, sc) if np.isfinite(sc).any() else 0.0)
+
+
 def _min_overlap(na, nb):
     return int(min(max(MIN_OVERLAP_FRAMES, 0.25 * min(na, nb)), min(na, nb)))
 
@@ -370,13 +386,7 @@ def estimate_pair(Pa, ta, Pb, tb, js, fps, a=0, b=1, refine=True, drift=True,
     Xa, Ua, ga = _sensor_signals(Pa, ta, js, fps, cache)
     Xb, Ub, gb = _sensor_signals(Pb, tb, js, fps, cache)
     mo = _min_overlap(np.isfinite(Ua).any(1).sum(), np.isfinite(Ub).any(1).sum())
-    within = None
-    if max_offset_s is not None:
-        # only the lags the largest offset allows (a lag's offset is ga - gb + L period)
-        m = max_offset_s * 1e6
-        within = (int(np.floor((-m - (ga - gb)) / period)) - 1,
-                  int(np.ceil((m - (ga - gb)) / period)) + 1)
-    lags, r, n = lag_scores(Ua, Ub, mo, cache, within)
+    lags, r, n = lag_scores(Ua, Ub, mo, cache, _lag_range(ga - gb, period, max_offset_s))
     # a sample of a at ga + (i + L) period is b's sample at gb + i period
     offs = ga - gb + lags * period
     if max_offset_s is not None:
@@ -390,15 +400,11 @@ def estimate_pair(Pa, ta, Pb, tb, js, fps, a=0, b=1, refine=True, drift=True,
         return est
     k = int(np.argmax(z))
     est.correlation, est.z, est.overlap = float(r[k]), float(z[k]), int(n[k])
-    # 2. sub-frame: the continuous correlation around the best lag
 
     def off_corr():
-        """The offset from the continuous correlation around the best lag (the answer
-        without the residual stages; computed only where it is the answer)."""
-        d = np.linspace(-1.0, 1.0, 21) * period
-        sc = continuous_scores(Xa, ta, Xb, tb, offs[k] + d, 1.6 * period, mo)[0]
-        est.stages["correlation"] = offs[k] + (_parabola_peak(d, sc) if np.isfinite(sc).any()
-                                               else 0.0)
+        """2. sub-frame: the continuous correlation around the best lag (the answer
+        without the residual stages, so computed only where it is the answer)."""
+        est.stages["correlation"] = _correlation_offset(Xa, ta, Xb, tb, offs[k], period, mo)
         return est.stages["correlation"]
 
     if not refine:
