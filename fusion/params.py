@@ -334,6 +334,10 @@ SPEC: tuple = (
     Param("foot_lock_radius_m", 0.03, "Contact Drift", "A held foot whose measured position "
           "drifts farther than this gets a new anchor (a pivot or shuffle)", group="Cleanup",
           unit="m", gt=0.0, soft_max=0.2),
+    Param("foot_glide_mps", 0.05, "Glide Speed", "A stretch of contact along which the foot "
+          "moves steadily faster than this is a shuffle, not a plant: it is left as "
+          "measured, not held (0: hold every contact)", group="Cleanup", unit="m/s", min=0.0,
+          soft_max=0.5),
 )
 # Parameters of the clocks: a change needs the evidence gathered again on a new timeline.
 CLOCK_PARAMS = ("clock_sync", "clock_max_offset_s", "time_offsets")

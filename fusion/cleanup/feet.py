@@ -5,8 +5,11 @@ height is a low percentile of the feet's heights over the take, along the body's
 and slow; short flickers are closed and very short contacts dropped.
 
 ``lock_feet``: during each contact the Foot joint is held at the contact's mean position
-(its height not below the floor); the ankle moves with it by the same offset (the foot
-bone keeps its length and direction) and the knee is re-solved by two-bone IK from the
+(weighted by how surely the sensors saw it; its height not below the floor); a stretch of
+contact along which the foot moves steadily (a shuffle: the straight-line fit of its path
+is faster than ``glide_mps``) is left as measured, since holding it would drag the foot.
+The ankle moves with the held foot by the same offset (the foot bone keeps its length and
+direction) and the knee is re-solved by two-bone IK from the
 fixed hip with the thigh and shin lengths, bending the way it bent. The offset fades in and
 out over a few frames around each contact so nothing pops. Outside contacts a foot or ankle
 below the floor is lifted onto it.
@@ -86,34 +89,76 @@ def two_bone_ik(root, target, l1, l2, pole):
     return root + dn * a + side * h, end
 
 
-def _anchored(free, runs, radius, blend):
+def _pieces(free, conf, a0, b0, radius):
+    """Split the contact run [a0, b0) into pieces where a CONFIDENT frame of the free foot
+    lies farther than ``radius`` from the confidence-weighted mean of its current piece.
+    A frame the sensors hardly saw (conf below half the run's median) joins the current
+    piece with its small weight and never starts a new one, nor does a piece made of such
+    frames alone split at the first sure frame: one guessed frame must not move a planted
+    foot. Returns [(start, stop, anchor (3,))]."""
+    fl = free.tolist()          # plain floats: this loop runs once per contact frame
+    cf = conf.tolist()
+    r2 = radius * radius
+    sure = 0.5 * float(np.median(conf[a0:b0]))
+    pieces = []
+    start = a0
+
+    def seed(t):
+        w = max(cf[t], 1e-6)
+        return [fl[t][0] * w, fl[t][1] * w, fl[t][2] * w, w]
+
+    acc = seed(a0)
+    for t in range(a0 + 1, b0 + 1):
+        if t < b0:
+            x, y, z = fl[t]
+            w = max(cf[t], 1e-6)
+            n = acc[3]
+            dx, dy, dz = x - acc[0] / n, y - acc[1] / n, z - acc[2] / n
+            # a guessed frame never splits, and a piece of guesses alone has no mean to
+            # drift from: the first sure frame joins it
+            if cf[t] < sure or n < sure or dx * dx + dy * dy + dz * dz <= r2:
+                acc = [acc[0] + x * w, acc[1] + y * w, acc[2] + z * w, n + w]
+                continue
+        pieces.append((start, t, np.array(acc[:3]) / acc[3]))
+        if t < b0:
+            start = t
+            acc = seed(t)
+    return pieces
+
+
+def _gliding(free, conf, s0, s1, fps, up, glide_mps) -> bool:
+    """A piece along which the foot moves steadily (the confidence-weighted straight-line
+    fit of its horizontal path) faster than ``glide_mps``: a shuffle or a slide the
+    sensors saw, not a plant. Holding it would drag the foot behind the actor."""
+    n = s1 - s0
+    if glide_mps is None or n < 3 or fps is None:
+        return False
+    w = np.maximum(conf[s0:s1], 1e-6)
+    tt = np.arange(n, dtype=np.float64)
+    tt -= (w * tt).sum() / w.sum()
+    seg = free[s0:s1] - (w[:, None] * free[s0:s1]).sum(0) / w.sum()
+    slope = (w[:, None] * tt[:, None] * seg).sum(0) / max((w * tt * tt).sum(), 1e-12) * fps
+    slope = slope - (slope @ up) * up
+    return float(np.linalg.norm(slope)) > glide_mps
+
+
+def _anchored(free, runs, radius, blend, conf=None, fps=None, up=None, glide_mps=None):
     """Lock targets (T, 3) for the contact runs: each run is split where the free foot
-    drifts more than ``radius`` from the mean of its current piece (a foot that shuffles
-    or pivots gets a new anchor instead of being dragged back), the move to a new anchor
-    spread over ``blend`` frames; NaN outside contacts."""
+    drifts more than ``radius`` from the mean of its current piece (a foot that pivots
+    gets a new anchor instead of being dragged back), the move to a new anchor spread over
+    ``blend`` frames; a gliding piece (``_gliding``) is not held. conf (T,) the foot's
+    confidence (the fusion weights; default all 1) weights each anchor and decides which
+    frames may start a new piece. NaN outside the held pieces."""
     T = free.shape[0]
     tgt = np.full((T, 3), np.nan)
-    fl = free.tolist()          # plain floats: this loop runs once per contact frame
-    r2 = radius * radius
+    conf = np.ones(T) if conf is None else np.asarray(conf, np.float64)
+    up = np.array([0.0, 1.0, 0.0]) if up is None else np.asarray(up, np.float64)
     for a0, b0 in runs:
-        pieces = []
-        start = a0
-        ax, ay, az = fl[a0]
-        n = 1
-        for t in range(a0 + 1, b0 + 1):
-            if t < b0:
-                x, y, z = fl[t]
-                dx, dy, dz = x - ax / n, y - ay / n, z - az / n
-                if dx * dx + dy * dy + dz * dz <= r2:
-                    ax, ay, az, n = ax + x, ay + y, az + z, n + 1
-                    continue
-            pieces.append((start, t, np.array([ax, ay, az]) / n))
-            if t < b0:
-                start, n = t, 1
-                ax, ay, az = fl[t]
+        pieces = [p for p in _pieces(free, conf, a0, b0, radius)
+                  if not _gliding(free, conf, p[0], p[1], fps, up, glide_mps)]
         for k, (s0, s1, m) in enumerate(pieces):
             tgt[s0:s1] = m
-            if k > 0:
+            if k > 0 and pieces[k - 1][1] == s0:
                 prev = pieces[k - 1][2]
                 for i in range(min(blend, s1 - s0)):
                     w = (i + 1.0) / (blend + 1.0)
@@ -138,10 +183,13 @@ def _fade(delta, inside, frames):
 
 
 def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: int = 3,
-              radius_m: float = 0.03):
+              radius_m: float = 0.03, *, confidence=None, fps=None, glide_mps=None):
     """pos (T, J, 3) without NaN; contact (T, 2) from detect_contacts; lengths (J,) bone
     lengths (default: the median over the take); radius_m: a contact piece's anchor is
-    renewed when the free foot drifts farther than this. Returns the new positions."""
+    renewed when the free foot drifts farther than this; confidence (T, J) how surely the
+    sensors saw each joint-frame (0: filled; default all 1); glide_mps with fps: a contact
+    piece whose foot moves steadily faster than this is not held. Returns the new
+    positions."""
     pos = np.array(pos, np.float64)
     up = np.asarray(up, np.float64)
     T = pos.shape[0]
@@ -149,7 +197,8 @@ def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: in
         return pos
     for s, (h, k, a, f) in enumerate(_legs(js)):
         runs = _runs(contact[:, s])
-        tgt = _anchored(pos[:, f], runs, radius_m, blend_frames)
+        conf = None if confidence is None else np.asarray(confidence)[:, f]
+        tgt = _anchored(pos[:, f], runs, radius_m, blend_frames, conf, fps, up, glide_mps)
         inside = np.isfinite(tgt).all(axis=1)
         hgt = tgt @ up
         low = inside & (hgt < floor)

@@ -139,8 +139,27 @@ def test_crossfade_keeps_the_fused_joint_continuous():
     assert step(faded) < 0.3 * step(raw)
     assert np.allclose(faded[:40, 0, 0], 0.05, atol=1e-4) and np.allclose(faded[50:, 0, 0], 0.0)
     # the ramp is symmetric (no lag): it rises after a gap as it falls before one
-    r = crossfade(np.ones((1, 21, 1)) * (np.arange(21) != 10)[None, :, None], 3)[0, :, 0]
-    assert np.allclose(r[:10], r[20:10:-1])
+    w2 = np.ones((2, 21, 1))
+    w2[0, 10] = 0
+    r = crossfade(w2, 3)[0, :, 0]
+    assert np.allclose(r[:10], r[20:10:-1]) and r[9] < 0.5 and r[0] == 1
+
+
+def test_crossfade_does_not_fade_in_over_a_poor_estimate():
+    # sensor 0 (sure) starts at frame 10; before it only a weak view (weight 0.3) has the
+    # joint: sensor 0 enters at 0.7 of its weight at once, not from 0
+    w = np.zeros((2, 30, 1))
+    w[0, 10:] = 1.0
+    w[1] = 0.3
+    r = crossfade(w, 5)
+    assert r[0, 10, 0] == pytest.approx(0.7) and r[0, 20, 0] == 1.0
+    # with a sure other sensor it fades in from near 0 (the cross-fade proper)
+    w[1] = 1.0
+    assert crossfade(w, 5)[0, 10, 0] == pytest.approx(1 / 6)
+    # a lone sensor back from a gap is not faded: the gap was filled from its own data
+    lone = np.ones((1, 30, 1))
+    lone[0, 10:12] = 0
+    assert np.array_equal(crossfade(lone, 5), lone)
 
 
 def test_resample_interpolates_to_the_output_time():
@@ -292,6 +311,40 @@ def test_foot_lock_on_a_synthetic_step():
     assert np.allclose(np.linalg.norm(out[c, a] - out[c, k], axis=-1), L[a], atol=1e-6)
     # the held foot stays near where it really was
     assert np.abs(out[:20, fl] - truth[:20, fl]).max() < 0.02
+
+
+def test_a_gliding_foot_is_not_held_and_a_guessed_frame_does_not_move_a_plant():
+    rng = np.random.default_rng(8)
+    T = 60
+    up = np.array([0, 1.0, 0])
+    fl, al = JS.index["FootLeft"], JS.index["AnkleLeft"]
+    pos = np.repeat(BASE[None], T, axis=0).copy()
+    pos[:, [fl, al], 0] += (0.15 / 30.0 * np.arange(T))[:, None]     # left foot: 0.15 m/s
+    pos[:, [fl, al]] += rng.normal(0, 0.003, (T, 2, 3))
+    contact = np.zeros((T, 2), bool)
+    contact[:, 0] = True               # in contact (slow, on the floor) all along
+    held = FT.lock_feet(pos, JS, contact, up, 0.0, radius_m=0.03)
+    kept = FT.lock_feet(pos, JS, contact, up, 0.0, radius_m=0.03, fps=30.0, glide_mps=0.05)
+    # holding the shuffle drags the foot up to the radius behind; not holding it keeps it
+    assert np.abs(held[:, fl] - pos[:, fl]).max() > 0.01
+    assert np.abs(kept[:, fl] - pos[:, fl]).max() < 1e-9
+    # a planted foot whose first frame is a 10 cm guess (confidence 0): held at one spot,
+    # where the sensors saw it, not split at the guess
+    still = np.repeat(BASE[None], T, axis=0).copy()
+    still[:, [fl, al]] += rng.normal(0, 0.003, (T, 2, 3))
+    truth = BASE[fl]
+    still[0, [fl, al], 2] += 0.1
+    conf = np.ones((T, len(JS)))
+    conf[0] = 0.0
+    out = FT.lock_feet(still, JS, contact, up, 0.0, radius_m=0.03, confidence=conf,
+                       fps=30.0, glide_mps=0.05)
+    # (a fraction of a mm is the straight leg's reach clamping the held ankle)
+    assert FT.foot_slide_mm(out, JS, contact, up)[:, 0].max() < 0.5
+    e = np.linalg.norm(out[:, fl] - truth, axis=-1)
+    assert np.median(e) < 0.001 and e.max() < 0.01
+    # without the confidence the guess splits the contact (the foot jumps)
+    out = FT.lock_feet(still, JS, contact, up, 0.0, radius_m=0.03, fps=30.0, glide_mps=0.05)
+    assert FT.foot_slide_mm(out, JS, contact, up)[:, 0].max() > 10
 
 
 def test_floor_penetration_is_lifted():

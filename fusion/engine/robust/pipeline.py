@@ -79,9 +79,10 @@ def _orient(Pw, valid, js, fps, view, found, cache, warnings):
     return ori
 
 
-def _cleanup(pos, measured, js, fps, params, up, warnings):
+def _cleanup(pos, measured, js, fps, params, up, warnings, confidence=None):
     """Filter, bone lengths, foot contacts on a NaN-free motion (skipped, with a warning,
-    where holes are left because gap filling is off). Returns (pos, contact, floor,
+    where holes are left because gap filling is off); confidence (T, J) how surely the
+    sensors saw each joint-frame (weights the foot anchors). Returns (pos, contact, floor,
     lengths)."""
     T = pos.shape[0]
     contact = np.zeros((T, 2), bool)
@@ -101,7 +102,8 @@ def _cleanup(pos, measured, js, fps, params, up, warnings):
                                              height_m=params.foot_height_m)
         pos = FT_.lock_feet(pos, js, contact, up, floor,
                             lengths if params.bone_lengths else None,
-                            params.foot_blend_frames, params.foot_lock_radius_m)
+                            params.foot_blend_frames, params.foot_lock_radius_m,
+                            confidence=confidence, fps=fps, glide_mps=params.foot_glide_mps)
     return pos, contact, floor, lengths
 
 
@@ -161,7 +163,11 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
                             "parent joint (marked filled)")
     source = np.where(filled, SOURCE_FILLED, source)
     up = ori["up"] if ori is not None else np.array([0.0, 1.0, 0.0])
-    pos, contact, floor, lengths = _cleanup(pos, measured, js, fps, params, up, warnings)
+    # how surely the sensors saw each fused joint-frame: the total weight behind it, 1 for
+    # a tracked frontal view, 0 where the value was filled
+    conf = np.where(filled, 0.0, np.minimum(w.sum(axis=0), 1.0))
+    pos, contact, floor, lengths = _cleanup(pos, measured, js, fps, params, up, warnings,
+                                            conf)
     q = Q_.quality(pos, js, fps, disagreement_m=dis, contact=contact, up=up,
                    sensor_positions=Pw, registration_mm=registration_mm, filled=filled)
     return dict(positions=pos, source=source, filled=filled, mirrored=mirrored,

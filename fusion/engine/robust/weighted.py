@@ -60,7 +60,14 @@ def crossfade(w: np.ndarray, frames: int) -> np.ndarray:
 
     The ramp is the distance (in frames) to the nearest frame where the weight is 0, divided
     by frames + 1, capped at 1: symmetric in time, so it adds no lag. The take's ends are not
-    treated as missing data."""
+    treated as missing data.
+
+    The ramp only fades against the other sensors: it starts at 1 minus the weight the
+    other sensors have there (capped to [0, 1]). Fading a sensor in over frames where the
+    others are sure keeps the joint continuous; fading it in where the others hardly saw
+    the joint (a lone mirrored back view, a guessed joint) would keep that poor estimate for
+    the length of the ramp, and where no other sensor has it the value around the gap is
+    this sensor's own (interpolated), so there is nothing to fade against."""
     w = np.asarray(w)
     if frames <= 0 or w.shape[1] == 0:
         return w.copy()
@@ -72,7 +79,8 @@ def crossfade(w: np.ndarray, frames: int) -> np.ndarray:
     nxt = np.minimum.accumulate(np.where(absent, idx, big)[:, ::-1], axis=1)[:, ::-1]
     dist = np.minimum(idx - last, nxt - idx)
     ramp = np.clip(dist / np.float32(frames + 1.0), 0.0, 1.0).astype(w.dtype, copy=False)
-    return w * ramp
+    others = np.clip(w.sum(axis=0, keepdims=True) - w, 0.0, 1.0)
+    return w * np.maximum(ramp, (1.0 - others).astype(w.dtype, copy=False))
 
 
 def robust_average(P, w, *, scale_m: float = 0.05, reject_m: float = 0.15,
