@@ -114,6 +114,29 @@ def fill_long(pos, parents, lengths=None):
     return pos, filled, never
 
 
+def short_guesses(measured, tracked, max_frames: int):
+    """(T, J) bool: the joint-frames to drop in favour of filling. measured (T, J) has a
+    fused value, tracked (T, J) some sensor TRACKED the joint there (not only inferred it).
+    A run of measured but untracked frames of at most ``max_frames`` that touches a tracked
+    frame on either side is a guess the tracked frames around it can do better (a Kinect
+    joint is inferred where it is occluded: a guess from the rest of the body); a longer
+    run is kept, a guess being better than nothing there."""
+    measured = np.asarray(measured, bool)
+    tracked = np.asarray(tracked, bool) & measured
+    T, J = measured.shape
+    out = np.zeros((T, J), bool)
+    if max_frames <= 0:
+        return out
+    guess = measured & ~tracked
+    for j in np.flatnonzero(guess.any(axis=0)):
+        for a, b in _runs(guess[:, j]):
+            if b - a > max_frames:
+                continue
+            if (a > 0 and tracked[a - 1, j]) or (b < T and tracked[b, j]):
+                out[a:b, j] = True
+    return out
+
+
 def fill_gaps(pos, parents, max_interp_frames: int = 10, lengths=None):
     """Both steps. Returns (pos with no NaN, filled (T, J) bool, never_seen (J,) bool)."""
     pos, f1 = interpolate_short(pos, max_interp_frames)

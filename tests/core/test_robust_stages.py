@@ -194,6 +194,45 @@ def test_gap_filling_short_and_long():
     assert np.abs(out[20:50, 13] - truth[20:50, 13]).max() < 1e-6
 
 
+def test_short_guesses_are_filled_from_the_tracked_frames():
+    T, J = 40, 2
+    measured = np.ones((T, J), bool)
+    tracked = np.ones((T, J), bool)
+    tracked[:3, 0] = False          # guessed at the take's start, tracked after: dropped
+    tracked[10:14, 0] = False       # a short guess between tracked frames: dropped
+    tracked[20:35, 0] = False       # longer than the interpolated gap: kept
+    tracked[:, 1] = False           # never tracked: nothing better, kept
+    measured[36, 0] = False         # no value at all: not this function's business
+    drop = G.short_guesses(measured, tracked, 10)
+    assert drop[:3, 0].all() and drop[10:14, 0].all()
+    assert not drop[20:35, 0].any() and not drop[:, 1].any() and not drop[36, 0]
+    assert drop.sum() == 7
+    assert not G.short_guesses(measured, tracked, 0).any()
+
+
+def test_a_guessed_stretch_is_replaced_by_interpolation_end_to_end():
+    # one sensor; the wrist is inferred 15 cm off for 5 frames: the robust result
+    # interpolates over them instead of following the guess
+    from fusion.engine.robust.pipeline import run
+    from fusion.params import FusionParams
+    T = 60
+    truth = walking_turn(T, turn=0.0)
+    Pw = truth[None].copy()
+    w = JS.index["WristLeft"]
+    Pw[0, 20:25, w] += np.array([0.15, 0.0, 0.0])
+    valid = np.ones((1, T, len(JS)), bool)
+    R = np.ones((1, T, len(JS)))
+    R[0, 20:25, w] = 0.5
+    states = np.where(R >= 0.75, 2, 1)
+    terms = dict(R=R, O=np.ones_like(R), D=np.ones_like(R), F=np.full_like(R, np.nan))
+    kw = dict(filter="none", bone_lengths=False, foot_lock=False, robust_relabel=False)
+    out = run(Pw, valid, states, terms, JS, 30.0, FusionParams(**kw))
+    err = np.linalg.norm(out["positions"][20:25, w] - truth[20:25, w], axis=-1)
+    assert err.max() < 0.01 and out["filled"][20:25, w].all()
+    raw = run(Pw, valid, states, terms, JS, 30.0, FusionParams(gap_guesses=False, **kw))
+    assert np.linalg.norm(raw["positions"][20:25, w] - truth[20:25, w], axis=-1).min() > 0.1
+
+
 # ------------------------------------------------------------------ filters
 
 def test_butterworth_zero_phase_and_cutoff():

@@ -153,8 +153,13 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
     w = np.where(valid & (w <= 0), 1e-6, w)
     pos, source, dis, share = robust_average(Pw, w, scale_m=params.robust_scale_m,
                                              reject_m=params.robust_reject_m)
-    measured = np.isfinite(pos).all(axis=-1)
     filled = np.zeros((T, J), bool)
+    if params.gap_fill and params.gap_guesses:
+        tracked = (np.nan_to_num(np.asarray(terms["R"], np.float64), nan=0.0) >= 0.75) & valid
+        drop = G_.short_guesses(np.isfinite(pos).all(axis=-1), tracked.any(axis=0),
+                                params.gap_interp_frames)
+        pos[drop] = np.nan
+    measured = np.isfinite(pos).all(axis=-1)
     if params.gap_fill:
         pos, filled, never = G_.fill_gaps(pos, js.parents, params.gap_interp_frames)
         if never.any():
