@@ -155,7 +155,7 @@ def test_single_sensor_ntu_take_is_reproduced(shared_data):
     take.cameras[0].skeleton.pick_actor()
     raw, states, _ = take.aligned(0)
     res = fuse(take, FusionParams(filter="none", bone_lengths=False, foot_lock=False,
-                                  robust_resample=False))
+                                  gap_guesses=False, robust_resample=False))
     have = np.isfinite(raw).all(-1)
     assert not res.unmirrored.any()          # the actor faces the camera
     W = res.world_from_camera[0]
@@ -167,6 +167,11 @@ def test_single_sensor_ntu_take_is_reproduced(shared_data):
         raw = unbias(raw, float(bias))
     world = raw @ W[:3, :3].T + W[:3, 3]
     assert np.allclose(res.positions[have], world[have], atol=1e-9)
+    # filling over short guesses changes the inferred joint-frames only
+    guess = fuse(take, FusionParams(filter="none", bone_lengths=False, foot_lock=False,
+                                    robust_resample=False))
+    moved = ~np.isclose(guess.positions, world, atol=1e-9).all(-1) & have
+    assert not (moved & (states == 2)).any()
     full = fuse(take)
     d = np.linalg.norm(full.positions - world, axis=-1)[have]
     assert np.median(d) < 0.02 and np.percentile(d, 95) < 0.06
