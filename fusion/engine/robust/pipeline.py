@@ -158,6 +158,8 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
         tracked = (np.nan_to_num(np.asarray(terms["R"], np.float64), nan=0.0) >= 0.75) & valid
         drop = G_.short_guesses(np.isfinite(pos).all(axis=-1), tracked.any(axis=0),
                                 params.gap_interp_frames)
+        if force is not None:
+            drop &= ~force.any(axis=0)      # the user chose that sensor there, guess or not
         pos[drop] = np.nan
     measured = np.isfinite(pos).all(axis=-1)
     if params.gap_fill:
