@@ -183,23 +183,27 @@ def _fade(delta, inside, frames):
 
 
 def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: int = 3,
-              radius_m: float = 0.03, *, confidence=None, fps=None, glide_mps=None):
+              radius_m: float = 0.03, *, confidence=None, fps=None, glide_mps=None,
+              return_held: bool = False):
     """pos (T, J, 3) without NaN; contact (T, 2) from detect_contacts; lengths (J,) bone
     lengths (default: the median over the take); radius_m: a contact piece's anchor is
     renewed when the free foot drifts farther than this; confidence (T, J) how surely the
     sensors saw each joint-frame (0: filled; default all 1); glide_mps with fps: a contact
     piece whose foot moves steadily faster than this is not held. Returns the new
-    positions."""
+    positions, and with ``return_held`` also (T, 2) bool the contact frames actually held
+    (a gliding stretch is not a contact after all)."""
     pos = np.array(pos, np.float64)
     up = np.asarray(up, np.float64)
     T = pos.shape[0]
+    held = np.zeros((T, 2), bool)
     if T == 0:
-        return pos
+        return (pos, held) if return_held else pos
     for s, (h, k, a, f) in enumerate(_legs(js)):
         runs = _runs(contact[:, s])
         conf = None if confidence is None else np.asarray(confidence)[:, f]
         tgt = _anchored(pos[:, f], runs, radius_m, blend_frames, conf, fps, up, glide_mps)
         inside = np.isfinite(tgt).all(axis=1)
+        held[:, s] = inside
         hgt = tgt @ up
         low = inside & (hgt < floor)
         tgt[low] += (floor - hgt[low])[:, None] * up
@@ -228,7 +232,7 @@ def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: in
         pos[sel, k] = knee[sel]
         pos[sel, a] = end[sel]
         pos[sel, f] = end[sel] + off[sel]
-    return pos
+    return (pos, held) if return_held else pos
 
 
 def foot_slide_mm(pos, js, contact, up) -> np.ndarray:

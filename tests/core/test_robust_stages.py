@@ -363,7 +363,9 @@ def test_a_gliding_foot_is_not_held_and_a_guessed_frame_does_not_move_a_plant():
     contact = np.zeros((T, 2), bool)
     contact[:, 0] = True               # in contact (slow, on the floor) all along
     held = FT.lock_feet(pos, JS, contact, up, 0.0, radius_m=0.03)
-    kept = FT.lock_feet(pos, JS, contact, up, 0.0, radius_m=0.03, fps=30.0, glide_mps=0.05)
+    kept, was_held = FT.lock_feet(pos, JS, contact, up, 0.0, radius_m=0.03, fps=30.0,
+                                  glide_mps=0.05, return_held=True)
+    assert not was_held[:, 0].any()
     # holding the shuffle drags the foot up to the radius behind; not holding it keeps it
     assert np.abs(held[:, fl] - pos[:, fl]).max() > 0.01
     assert np.abs(kept[:, fl] - pos[:, fl]).max() < 1e-9

@@ -100,10 +100,12 @@ def _cleanup(pos, measured, js, fps, params, up, warnings, confidence=None):
     if params.foot_lock:
         contact, floor = FT_.detect_contacts(pos, js, fps, up, speed_mps=params.foot_speed_mps,
                                              height_m=params.foot_height_m)
-        pos = FT_.lock_feet(pos, js, contact, up, floor,
-                            lengths if params.bone_lengths else None,
-                            params.foot_blend_frames, params.foot_lock_radius_m,
-                            confidence=confidence, fps=fps, glide_mps=params.foot_glide_mps)
+        # the contacts reported are the ones held: a gliding stretch was not one
+        pos, contact = FT_.lock_feet(pos, js, contact, up, floor,
+                                     lengths if params.bone_lengths else None,
+                                     params.foot_blend_frames, params.foot_lock_radius_m,
+                                     confidence=confidence, fps=fps,
+                                     glide_mps=params.foot_glide_mps, return_held=True)
     return pos, contact, floor, lengths
 
 
