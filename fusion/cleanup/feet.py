@@ -126,10 +126,11 @@ def _pieces(free, conf, a0, b0, radius):
     return pieces
 
 
-def _gliding(free, conf, s0, s1, fps, up, glide_mps) -> bool:
+def _gliding(free, conf, s0, s1, fps, up, glide_mps, radius_m) -> bool:
     """A piece along which the foot moves steadily (the confidence-weighted straight-line
-    fit of its horizontal path) faster than ``glide_mps``: a shuffle or a slide the
-    sensors saw, not a plant. Holding it would drag the foot behind the actor."""
+    fit of its horizontal path) faster than ``glide_mps`` and, over the piece, farther
+    than ``radius_m``: a shuffle or a slide the sensors saw, not a plant. Holding it would
+    drag the foot behind the actor."""
     n = s1 - s0
     if glide_mps is None or n < 3 or fps is None:
         return False
@@ -139,7 +140,10 @@ def _gliding(free, conf, s0, s1, fps, up, glide_mps) -> bool:
     seg = free[s0:s1] - (w[:, None] * free[s0:s1]).sum(0) / w.sum()
     slope = (w[:, None] * tt[:, None] * seg).sum(0) / max((w * tt * tt).sum(), 1e-12) * fps
     slope = slope - (slope @ up) * up
-    return float(np.linalg.norm(slope)) > glide_mps
+    speed = float(np.linalg.norm(slope))
+    # and far enough to have left its anchor: on a short piece, the noise of a planted
+    # foot alone can fit a fast but tiny drift
+    return speed > glide_mps and speed * (n - 1) / fps > radius_m
 
 
 def _anchored(free, runs, radius, blend, conf=None, fps=None, up=None, glide_mps=None):
@@ -155,7 +159,7 @@ def _anchored(free, runs, radius, blend, conf=None, fps=None, up=None, glide_mps
     up = np.array([0.0, 1.0, 0.0]) if up is None else np.asarray(up, np.float64)
     for a0, b0 in runs:
         pieces = [p for p in _pieces(free, conf, a0, b0, radius)
-                  if not _gliding(free, conf, p[0], p[1], fps, up, glide_mps)]
+                  if not _gliding(free, conf, p[0], p[1], fps, up, glide_mps, radius)]
         for k, (s0, s1, m) in enumerate(pieces):
             tgt[s0:s1] = m
             if k > 0 and pieces[k - 1][1] == s0:

@@ -365,10 +365,11 @@ def test_a_gliding_foot_is_not_held_and_a_guessed_frame_does_not_move_a_plant():
     held = FT.lock_feet(pos, JS, contact, up, 0.0, radius_m=0.03)
     kept, was_held = FT.lock_feet(pos, JS, contact, up, 0.0, radius_m=0.03, fps=30.0,
                                   glide_mps=0.05, return_held=True)
-    assert not was_held[:, 0].any()
+    # (only a last piece too short to leave its anchor may be held)
+    assert was_held[:, 0].sum() <= 10 and not was_held[:-10, 0].any()
     # holding the shuffle drags the foot up to the radius behind; not holding it keeps it
     assert np.abs(held[:, fl] - pos[:, fl]).max() > 0.01
-    assert np.abs(kept[:, fl] - pos[:, fl]).max() < 1e-9
+    assert np.abs(kept[:-15, fl] - pos[:-15, fl]).max() < 1e-9
     # a planted foot whose first frame is a 10 cm guess (confidence 0): held at one spot,
     # where the sensors saw it, not split at the guess
     still = np.repeat(BASE[None], T, axis=0).copy()
