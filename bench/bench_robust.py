@@ -7,7 +7,8 @@ foot slide in contact, coverage, seconds) and writes bench/results/robust.json.
 
 Takes (simulated skeleton-only, the fusion registers the sensors itself; the single sensors
 are put in the world with the TRUE rig, i.e. oracle-registered):
-- tuning split, seeds 2-3: the takes the parameters were looked at on;
+- tuning split, seeds 2-3 (and 5-6 on the boxing BVH's frames 1200-2000): the takes the
+  parameters were looked at on;
 - held-out split, seeds 11-12: other seeds, the BVH motions, 3-sensor rings and Kinect v2,
   never looked at while choosing parameters;
 - ../shared/data/second_model (an independent simulator, held out): scored with
@@ -68,6 +69,15 @@ def takes(split):
         out += [(f"walk360-ring4-s{seed}", "tuning", dict(builtin="walk360", sensors=4, seed=seed)),
                 (f"boxing-ring4-s{seed}", "tuning", dict(builtin="boxing", sensors=4, seed=seed)),
                 (f"walk360-pair-s{seed}", "tuning", dict(builtin="walk360", sensors=2, seed=seed))]
+    # the boxing BVH's later part (frames 1200-2000: feet planted between steps, which the
+    # built-in motions never are), so the foot lock had planted feet to be looked at on;
+    # the held-out BVH takes below use its first frames
+    f = BVH / "assimp_Boxing_Toes.bvh"
+    if f.is_file():
+        out += [("bvh-assimp-late-pair-s5", "tuning",
+                 dict(motion=str(f), cut=(1200, 2000), sensors=2, seed=5)),
+                ("bvh-assimp-late-ring4-s6", "tuning",
+                 dict(motion=str(f), cut=(1200, 2000), sensors=4, seed=6))]
     for seed in (11, 12):
         out += [
             (f"walk360-ring4-s{seed}", "heldout", dict(builtin="walk360", sensors=4, seed=seed)),
@@ -90,12 +100,25 @@ def takes(split):
     return [t for t in out if split == "all" or t[1] == split]
 
 
+def _cut_bvh(src, start, stop, dst):
+    """A BVH holding frames [start, stop) of ``src`` (same hierarchy and frame time)."""
+    lines = pathlib.Path(src).read_text().splitlines()
+    i = next(k for k, line in enumerate(lines) if line.strip().upper() == "MOTION")
+    frames = lines[i + 3:][start:stop]
+    dst.write_text("\n".join(lines[:i + 1] + [f"Frames: {len(frames)}", lines[i + 2]] + frames)
+                   + "\n")
+    return str(dst)
+
+
 def _sim(folder, kw):
     kw = dict(kw)
     motion = kw.pop("motion", None)
     builtin = kw.pop("builtin", None)
     preset = kw.pop("preset", None)
     js = kw.pop("joint_set", None)
+    cut = kw.pop("cut", None)
+    if cut:
+        motion = _cut_bvh(motion, *cut, pathlib.Path(str(folder) + ".bvh"))
     cmd = [sys.executable, "-m", "fusion", "simulate", "-o", str(folder), "--quiet", "--force",
            "--no-depth", "--no-color", "--sensors", str(kw.pop("sensors")),
            "--seed", str(kw.pop("seed"))]
