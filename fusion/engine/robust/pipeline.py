@@ -79,9 +79,10 @@ def _orient(Pw, valid, js, fps, view, found, cache, warnings):
     return ori
 
 
-def _cleanup(pos, measured, js, fps, params, up, warnings):
+def _cleanup(pos, measured, js, fps, params, up, warnings, confidence=None):
     """Filter, bone lengths, foot contacts on a NaN-free motion (skipped, with a warning,
-    where holes are left because gap filling is off). Returns (pos, contact, floor,
+    where holes are left because gap filling is off); confidence (T, J) how surely the
+    sensors saw each joint-frame (weights the foot anchors). Returns (pos, contact, floor,
     lengths)."""
     T = pos.shape[0]
     contact = np.zeros((T, 2), bool)
@@ -99,9 +100,12 @@ def _cleanup(pos, measured, js, fps, params, up, warnings):
     if params.foot_lock:
         contact, floor = FT_.detect_contacts(pos, js, fps, up, speed_mps=params.foot_speed_mps,
                                              height_m=params.foot_height_m)
-        pos = FT_.lock_feet(pos, js, contact, up, floor,
-                            lengths if params.bone_lengths else None,
-                            params.foot_blend_frames, params.foot_lock_radius_m)
+        # the contacts reported are the ones held: a gliding stretch was not one
+        pos, contact = FT_.lock_feet(pos, js, contact, up, floor,
+                                     lengths if params.bone_lengths else None,
+                                     params.foot_blend_frames, params.foot_lock_radius_m,
+                                     confidence=confidence, fps=fps,
+                                     glide_mps=params.foot_glide_mps, return_held=True)
     return pos, contact, floor, lengths
 
 
@@ -151,8 +155,15 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
     w = np.where(valid & (w <= 0), 1e-6, w)
     pos, source, dis, share = robust_average(Pw, w, scale_m=params.robust_scale_m,
                                              reject_m=params.robust_reject_m)
-    measured = np.isfinite(pos).all(axis=-1)
     filled = np.zeros((T, J), bool)
+    if params.gap_fill and params.gap_guesses:
+        tracked = (np.nan_to_num(np.asarray(terms["R"], np.float64), nan=0.0) >= 0.75) & valid
+        drop = G_.short_guesses(np.isfinite(pos).all(axis=-1), tracked.any(axis=0),
+                                params.gap_interp_frames)
+        if force is not None:
+            drop &= ~force.any(axis=0)      # the user chose that sensor there, guess or not
+        pos[drop] = np.nan
+    measured = np.isfinite(pos).all(axis=-1)
     if params.gap_fill:
         pos, filled, never = G_.fill_gaps(pos, js.parents, params.gap_interp_frames)
         if never.any():
@@ -161,7 +172,11 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
                             "parent joint (marked filled)")
     source = np.where(filled, SOURCE_FILLED, source)
     up = ori["up"] if ori is not None else np.array([0.0, 1.0, 0.0])
-    pos, contact, floor, lengths = _cleanup(pos, measured, js, fps, params, up, warnings)
+    # how surely the sensors saw each fused joint-frame: the total weight behind it, 1 for
+    # a tracked frontal view, 0 where the value was filled
+    conf = np.where(filled, 0.0, np.minimum(w.sum(axis=0), 1.0))
+    pos, contact, floor, lengths = _cleanup(pos, measured, js, fps, params, up, warnings,
+                                            conf)
     q = Q_.quality(pos, js, fps, disagreement_m=dis, contact=contact, up=up,
                    sensor_positions=Pw, registration_mm=registration_mm, filled=filled)
     return dict(positions=pos, source=source, filled=filled, mirrored=mirrored,
