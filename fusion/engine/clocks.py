@@ -454,9 +454,14 @@ def estimate_pair(Pa, ta, Pb, tb, js, fps, a=0, b=1, refine=True, drift=True,
     # 4. drift on long overlaps: the local offset in windows under the take's rigid fit
     if drift:
         _estimate_drift(est, fit, ta, tb, period)
-    # the better of both labelings (the chosen one's loss is one of the two)
-    est.residual_m = fit.loss_free(est.offset_us, est.drift, est.ref_us)
-    est.residual_recorded_m = fit.loss_free(0.0)
+    # the better of both labelings (the chosen one's loss is one of the two), and at the
+    # recorded clocks (one batch when there is no drift)
+    if est.drift == 0.0:
+        est.residual_m, est.residual_recorded_m = (float(v) for v in
+                                                   fit.loss_free_many([est.offset_us, 0.0]))
+    else:
+        est.residual_m = fit.loss_free(est.offset_us, est.drift, est.ref_us)
+        est.residual_recorded_m = fit.loss_free(0.0)
     est.span_us = float(max(0.0, min(ta[-1], tb[-1] + est.offset_us)
                             - max(ta[0], tb[0] + est.offset_us)))
     est.scan = fit
@@ -808,12 +813,18 @@ def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M
     tt = np.einsum("bhi,bhi->bh", th, th)[..., None]
     coef = np.concatenate([coef, np.ones((B, H, 1))], axis=2)
     close = np.zeros((B, H, F))
-    step = max(1, BATCH_ELEMENTS // max(H * N, 1))
+    # in blocks of frames (a few hundred points: numpy's stacked products of larger blocks
+    # measured over ten times slower) and of fits (bounded memory)
+    fstep = max(1, 512 // J)
+    step = max(1, BATCH_ELEMENTS // max(H * fstep * J, 1))
     for s in range(0, B, step):
         e = slice(s, s + step)
-        d2 = np.matmul(coef[e], Gx[e])
-        d2 += tt[e]
-        close[e] = (d2 < inlier_m ** 2).reshape(d2.shape[0], H, F, J).sum(-1)
+        for f0 in range(0, F, fstep):
+            c = slice(f0 * J, min(F, f0 + fstep) * J)
+            d2 = np.matmul(coef[e], Gx[e, :, c])
+            d2 += tt[e]
+            near = (d2 < inlier_m ** 2).view(np.uint8).reshape(d2.shape[0], H, -1, J)
+            close[e, :, f0:f0 + fstep] = near.sum(-1, dtype=np.uint8)    # J < 256
     agree = (close > counts[:, None] / 2.0) & hv[..., None]
     keep = agree[np.arange(B), np.argmax(agree.sum(2), axis=1)]          # (B, F) frames
     # fewer than 3 points agreeing, or no proposal frame: one fit on every point (and,
