@@ -454,18 +454,22 @@ def estimate_pair(Pa, ta, Pb, tb, js, fps, a=0, b=1, refine=True, drift=True,
     # 4. drift on long overlaps: the local offset in windows under the take's rigid fit
     if drift:
         _estimate_drift(est, fit, ta, tb, period)
-    # the better of both labelings (the chosen one's loss is one of the two), and at the
-    # recorded clocks (one batch when there is no drift)
+    _final_residuals(est, fit)
+    est.span_us = float(max(0.0, min(ta[-1], tb[-1] + est.offset_us)
+                            - max(ta[0], tb[0] + est.offset_us)))
+    est.scan = fit
+    return est
+
+
+def _final_residuals(est, fit):
+    """The pair's residual at its estimate, the better of both labelings (the chosen
+    one's loss is one of the two), and at the recorded clocks (one batch without drift)."""
     if est.drift == 0.0:
         est.residual_m, est.residual_recorded_m = (float(v) for v in
                                                    fit.loss_free_many([est.offset_us, 0.0]))
     else:
         est.residual_m = fit.loss_free(est.offset_us, est.drift, est.ref_us)
         est.residual_recorded_m = fit.loss_free(0.0)
-    est.span_us = float(max(0.0, min(ta[-1], tb[-1] + est.offset_us)
-                            - max(ta[0], tb[0] + est.offset_us)))
-    est.scan = fit
-    return est
 
 
 # each frame takes the better of both labelings under the one rig pose (a back view swaps
