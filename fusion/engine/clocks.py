@@ -547,11 +547,17 @@ class _ResidualScan:
                                        & self.bits_b[int(m)][i1] & self.bits_a,
                                        0).ravel()).reshape(tq.shape)
                  for m in set(labelings)}
+        # the rows each fit uses (as _fit_rows: >= 6 joints in both, at most ``frames``
+        # evenly spread; fewer than 3: no fit) and the shorter stream's unpartnered share
+        expect = min(self.na, self.nb)
+        spread = {m: _spread_pick(count[m] >= 6, frames) for m in count}
         picks = []                                   # (offset index, labeling, rows, missing)
         for k in range(len(offs)):
             for m in labelings:
-                sel = _fit_rows(count[m][k], self.na, self.nb, 6, frames)
-                picks.append(None if sel is None else (k, m) + sel)
+                rows, n = spread[m][0][k], int(spread[m][1][k])
+                picks.append(None if n < 3 else
+                             (k, m, rows[:min(n, frames)],
+                              max(expect - n, 0) / max(expect, 1)))
         live = [p for p in picks if p is not None]
         if not live:
             return [None] * len(picks)
@@ -794,12 +800,7 @@ def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M
     # the proposal frames: up to ``hypotheses`` of the frames with >= 6 joints, evenly
     # spread (padded with -1)
     H = hypotheses
-    cand = np.full((B, H), -1)
-    for b in range(B):
-        c = np.flatnonzero(counts[b] >= 6)
-        if c.size > H:
-            c = c[np.linspace(0, c.size - 1, H).astype(int)]
-        cand[b, :c.size] = c
+    cand, _ = _spread_pick(counts >= 6, H)
     hv = cand >= 0
     ci = np.where(hv, cand, 0)
     bi = np.arange(B)[:, None]
@@ -890,6 +891,24 @@ def _frame_loss(Pa, Q, R, t, swap=None):
     the two labelings when ``swap`` is given (a back view swaps left and right under the
     same rig pose). Returns (loss (F,), joints (F,)) with NaN/0 for frames without data."""
     return _frame_loss_batch(Pa, Q @ R.T + t, swap)
+
+
+def _spread_pick(valid, m):
+    """Per row of valid (B, F) bool the indices of its True entries, at most m of them
+    evenly spread (as flatnonzero(row)[linspace(0, k - 1, m).astype(int)] for k > m);
+    (B, m) padded with -1, and the count k (B,)."""
+    B, F = valid.shape
+    k = valid.sum(1)
+    order = np.argsort(~valid, axis=1, kind="stable")       # each row's True entries first
+    i = np.arange(m)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        step = (k - 1.0) / (m - 1) if m > 1 else np.zeros(B)
+    pos = (i[None] * step[:, None]) if m > 1 else np.zeros((B, 1))
+    if m > 1:
+        pos[:, -1] = k - 1                                    # linspace's exact endpoint
+    pos = np.where((k > m)[:, None], pos.astype(int), i[None])
+    out = np.take_along_axis(order, np.clip(pos, 0, F - 1), axis=1)
+    return np.where(i[None] < np.minimum(k, m)[:, None], out, -1), k
 
 
 def _joint_bits(fin):
