@@ -86,18 +86,20 @@ def fit_lengths(pos, parents, lengths, iterations: int = 4) -> np.ndarray:
     """pos (T, J, 3) -> positions with every bone exactly lengths[j] long, close to pos in
     the least-squares sense (see the module docstring)."""
     pos = np.asarray(pos, np.float64)
-    x = pos.copy()
+    # joint-major (J, T, 3): each step reads and writes two joints' whole tracks, which are
+    # then contiguous (the same arithmetic, several times less memory traffic on long takes)
+    x = np.ascontiguousarray(pos.transpose(1, 0, 2))
     order = [j for j in topological_order(parents) if parents[j] >= 0
              and np.isfinite(lengths[j])]
     for _ in range(max(0, iterations)):
         for j in order:
             p = parents[j]
-            d = x[:, j] - x[:, p]
+            d = x[j] - x[p]
             n = np.linalg.norm(d, axis=-1, keepdims=True)
             corr = np.where(n > 1e-9, (n - lengths[j]) / np.maximum(n, 1e-9), 0.0) * d
-            x[:, j] -= 0.5 * corr
-            x[:, p] += 0.5 * corr
-    x = enforce_lengths(x, parents, lengths)
+            x[j] -= 0.5 * corr
+            x[p] += 0.5 * corr
+    x = enforce_lengths(x.transpose(1, 0, 2), parents, lengths)
     # the translation that best matches the input (mean offset over the joints)
     off = np.nanmean(pos - x, axis=1, keepdims=True)
     return x + np.nan_to_num(off)

@@ -138,7 +138,75 @@ def _subset(ev: Evidence, params) -> Evidence:
 def compute(ev: Evidence, params: FusionParams) -> FusionResult:
     """The stages in order on the evidence (see the module docstring)."""
     full_ev = ev
-    ev = _subset(ev, params)
+    up = _early_cached(full_ev, params)
+    ev, names, js, P = up.ev, up.names, up.ev.joint_set, up.ev.positions
+    terms, geo, gating, reg, mirror = up.terms, up.geo, up.gating, up.reg, up.mirror
+    force, exclude = sel.override_masks(params.overrides, names, js, P.shape[1])
+    rob = None
+    if params.method == "robust":
+        fused, rob = rb.robust(ev, terms, geo, gating, reg, force, exclude, params,
+                               up.pre_mirrored, up.stage)
+    else:
+        fused = sel.FUSION_METHODS[params.method](terms, geo, mirror.faced, ev.states, force,
+                                                  exclude, params)
+    warnings = list(up.warnings) + (rob.warnings if rob is not None else [])
+    res = FusionResult(
+        joint_set=js, sensor_names=names, positions=fused.positions,
+        timestamps_us=np.asarray(ev.timestamps_us), source=fused.source, terms=terms,
+        faced=mirror.faced, face_reason=gating.reasons, world_from_camera=reg.world_from_camera,
+        residuals_mm=reg.residuals_mm, params=params, warnings=warnings, evidence=full_ev,
+        fps=ev.fps, world_from_camera_t=reg.world_from_camera_t, front=gating.front,
+        unmirrored=mirror.unmirrored, world=reg.world, registration_info=reg.info)
+    if rob is not None:
+        rob.attach(res)
+    return res
+
+
+class _Early:
+    """Stages 0-7 of one parameter set (everything before the fusion method)."""
+
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+        # the robust method's own position-only stages of these inputs (orientation,
+        # resampling, the weighted average per weight parameters): see robust.method
+        self.stage = {}
+
+
+# how many parameter sets' early stages the evidence keeps: the current one and the one
+# before (a Re-fuse after a sigma/rho change, then a cleanup change, reuses both). On a
+# 10-minute 4-sensor take one entry is ~0.3 GB: more would hold too much memory.
+EARLY_ENTRIES = 2
+
+
+def _early_key(params) -> str:
+    """Every parameter the early stages may read: all but the robust method's late ones
+    (robust.pipeline.LATE_PARAMS, read only after its orientation stage) and the overrides
+    (applied by the fusion method)."""
+    d = params.as_dict()
+    skip = set(rb.LATE_PARAMS) | {"overrides"}
+    return repr(sorted((k, v) for k, v in d.items() if k not in skip))
+
+
+def _early_cached(full_ev, params) -> _Early:
+    """The early stages, reused from the evidence's cache for the same early parameters
+    (the robust method only: the other methods' selection may edit their inputs). The
+    evidence is read-only once collected; the cache relies on that."""
+    if params.method != "robust":
+        return _early(full_ev, params)
+    cache = _robust_cache(full_ev).setdefault("early", {})
+    key = _early_key(params)
+    hit = cache.pop(key, None)
+    if hit is None:
+        hit = _early(full_ev, params)
+    cache[key] = hit                          # most recent last
+    while len(cache) > EARLY_ENTRIES:
+        cache.pop(next(iter(cache)))
+    return hit
+
+
+def _early(full_ev, params) -> _Early:
+    """Stages 0-7 (see the module docstring) on the used sensors' evidence."""
+    ev = _subset(full_ev, params)
     pre_mirrored = None
     # stage 0 only for the pairwise chain: the sensor graph ('all') tries both label
     # hypotheses per frame itself, and measured on second_model/walk_ring4 registers worse
@@ -159,32 +227,13 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
                            ev.has_depth, gating.front)
     geo.normals = None                        # the largest array: not needed any more
     swap_warnings = gt.swap_back(mirror, geo, terms, js)
-    score_warnings, scores = scores.warnings, None
-
-    force, exclude = sel.override_masks(params.overrides, names, js, P.shape[1])
-    rob = None
-    if params.method == "robust":
-        fused, rob = rb.robust(ev, terms, geo, gating, reg, force, exclude, params,
-                               pre_mirrored, _robust_cache(full_ev))
-    else:
-        fused = sel.FUSION_METHODS[params.method](terms, geo, mirror.faced, ev.states, force,
-                                                  exclude, params)
-    warnings = (list(ev.warnings) + score_warnings + gating.warnings
+    warnings = (list(ev.warnings) + scores.warnings + gating.warnings
                 + reg.warnings
                 + (_unreachable_warnings(reg, names) if reg.info is None else [])
                 + mirror.warnings
-                + swap_warnings + gt.face_coverage_warnings(gating, geo, ev.has_color, params)
-                + (rob.warnings if rob is not None else []))
-    res = FusionResult(
-        joint_set=js, sensor_names=names, positions=fused.positions,
-        timestamps_us=np.asarray(ev.timestamps_us), source=fused.source, terms=terms,
-        faced=mirror.faced, face_reason=gating.reasons, world_from_camera=reg.world_from_camera,
-        residuals_mm=reg.residuals_mm, params=params, warnings=warnings, evidence=full_ev,
-        fps=ev.fps, world_from_camera_t=reg.world_from_camera_t, front=gating.front,
-        unmirrored=mirror.unmirrored, world=reg.world, registration_info=reg.info)
-    if rob is not None:
-        rob.attach(res)
-    return res
+                + swap_warnings + gt.face_coverage_warnings(gating, geo, ev.has_color, params))
+    return _Early(ev=ev, names=names, pre_mirrored=pre_mirrored, terms=terms, geo=geo,
+                  gating=gating, reg=reg, mirror=mirror, warnings=warnings)
 
 
 def _robust_cache(ev) -> dict:

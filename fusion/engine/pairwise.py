@@ -21,14 +21,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import warnings
-
 import numpy as np
 
 from ..rigid import kabsch_frames
 
 # A frame agrees with a transform when more than half its joints are within this distance.
 INLIER_M = 0.10
+# The refinement's least-squares fits use at most this many overlapping frames, evenly
+# spread over the take (every frame of a shorter take). A rig is static: 1,500 frames hold
+# ~30,000 joint correspondences, and the fit's scatter from them is a fraction of a mm
+# (docs/accuracy.md, "Re-fuse"), while a 10-minute take's 18,000 frames would make a
+# sigma/rho Re-fuse register for seconds. The fit's figures (agreeing frames, residuals,
+# support, per-frame hypotheses) are still measured on every frame.
+MAX_FIT_FRAMES = 1500
 
 
 @dataclass
@@ -94,14 +99,24 @@ def _kabsch(src, dst):
     return (R[0], t[0]) if ok[0] else None
 
 
+def masked_median(d, M):
+    """Median over the last axis of d where M (NaN where M has none there): the numbers of
+    np.nanmedian on d masked with NaN, by one sort of the short last axis (nanmedian goes
+    through masked arrays and is several times slower on take-long arrays)."""
+    n = M.sum(-1)
+    s = np.sort(np.where(M, d, np.inf), axis=-1)
+    lo = np.maximum(n - 1, 0) // 2
+    a = np.take_along_axis(s, lo[..., None], -1)[..., 0]
+    b = np.take_along_axis(s, (n // 2)[..., None], -1)[..., 0]
+    with np.errstate(invalid="ignore"):
+        return np.where(n > 0, (a + b) / 2, np.nan)
+
+
 def _frame_medians(R, t, Pa, Pb_h, M_h):
     """Median joint distance per frame and hypothesis: (H, F); inf where no joints."""
     d = np.linalg.norm(Pb_h @ R.T + t - Pa[None], axis=-1)
-    d = np.where(M_h, d, np.nan)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        med = np.nanmedian(d, axis=-1)
-    return np.where(np.isfinite(med), med, np.inf), d
+    med = masked_median(d, M_h)
+    return np.where(np.isfinite(med), med, np.inf), np.where(M_h, d, np.nan)
 
 
 def _hypotheses(Pa, Pb, va, vb, mirror, allow_swap):
@@ -172,17 +187,32 @@ def _fit_rt_bias(Pa, Pb, *, bias, prior, ridge, fix_a, fix_b, ba, bb, rounds=3):
 
 @dataclass
 class _Pair:
-    """The two sensors' frames under both label hypotheses (NaN set to 0 where masked)."""
-    Pa0: np.ndarray       # (T, J, 3)
-    Pb_h: np.ndarray      # (H, T, J, 3) b as reported (, b swapped)
-    M_h: np.ndarray       # (H, T, J) joints usable in both under each hypothesis
-    cnt: np.ndarray       # (H, T) their counts
-    frames: np.ndarray    # frames with >= min_joints under some hypothesis
+    """The two sensors' overlapping frames under both label hypotheses (NaN set to 0 where
+    masked). Only the frames with >= min_joints joints in both (under some hypothesis) are
+    held: ``index`` says which frames of the take they are."""
+    Pa0: np.ndarray       # (F, J, 3)
+    Pb_h: np.ndarray      # (H, F, J, 3) b as reported (, b swapped)
+    M_h: np.ndarray       # (H, F, J) joints usable in both under each hypothesis
+    cnt: np.ndarray       # (H, F) their counts
+    frames: np.ndarray    # (F,) 0..F-1: the frames of these arrays to use
     min_joints: int
     inlier_m: float
+    index: np.ndarray = None   # (F,) frame of the take of each; None: 0..F-1
+    T: int = 0                 # frames of the take
 
     def corrected(self, ba, bb):
         return unbias(self.Pa0, ba), unbias(self.Pb_h, bb)
+
+    corrected_frames = corrected   # every frame held is an overlapping one
+
+    def sub(self, n: int) -> "_Pair | None":
+        """The same pair on at most n of its overlapping frames, evenly spread (None: it
+        has no more than n)."""
+        if self.frames.size <= n:
+            return None
+        f = _spread(self.frames, n)
+        return _Pair(self.Pa0[f], self.Pb_h[:, f], self.M_h[:, f], self.cnt[:, f],
+                     np.arange(f.size), self.min_joints, self.inlier_m)
 
 
 def _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m) -> "_Pair | None":
@@ -196,27 +226,46 @@ def _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m) -> "_Pair |
         if mirror is None:
             raise ValueError("fit_pair: allow_swap needs the joint set's mirror indices")
         mirror = np.asarray(mirror, int)
-    Pa0 = np.where(va[..., None], Pa, 0.0)
-    Pb0 = np.where(vb[..., None], Pb, 0.0)
-    Pb_h, M_h = _hypotheses(Pa0, Pb0, va, vb, mirror, allow_swap)
-    cnt = M_h.sum(-1)
-    frames = np.flatnonzero(cnt.max(0) >= min_joints)
+    # the overlapping frames first, from the masks alone: the positions of only those are
+    # copied (on a long take, most of the pair's work was on frames it never used)
+    M = va & vb
+    cnt = M.sum(-1)
+    if allow_swap:
+        cnt = np.maximum(cnt, (va & vb[:, mirror]).sum(-1))
+    frames = np.flatnonzero(cnt >= min_joints)
     if frames.size < 3:
         return None
-    return _Pair(Pa0, Pb_h, M_h, cnt, frames, min_joints, inlier_m)
+    va, vb = va[frames], vb[frames]
+    Pa0 = np.where(va[..., None], Pa[frames], 0.0)
+    Pb0 = np.where(vb[..., None], Pb[frames], 0.0)
+    Pb_h, M_h = _hypotheses(Pa0, Pb0, va, vb, mirror, allow_swap)
+    return _Pair(Pa0, Pb_h, M_h, M_h.sum(-1), np.arange(frames.size), min_joints, inlier_m,
+                 frames, Pa.shape[0])
 
 
 def _spread(frames, n):
     return frames if frames.size <= n else frames[np.linspace(0, frames.size - 1, n).astype(int)]
 
 
-def _propose(d: _Pair, Pa_c, Pb_hc, max_candidates, max_score_frames):
+def _propose_at(d: _Pair, ba, bb, max_candidates, max_score_frames):
+    """_propose on the bias-corrected frames it reads only (unbias is per point, so the
+    numbers are those of correcting the whole take)."""
+    sel = _spread(d.frames, max_candidates)
+    sc = _spread(d.frames, max_score_frames)
+    f = np.union1d(sel, sc)
+    part = _Pair(d.Pa0[f], d.Pb_h[:, f], d.M_h[:, f], d.cnt[:, f],
+                 np.arange(f.size), d.min_joints, d.inlier_m)
+    return _propose(part, *part.corrected(ba, bb), max_candidates, max_score_frames,
+                    sel=np.searchsorted(f, sel), sc=np.searchsorted(f, sc))
+
+
+def _propose(d: _Pair, Pa_c, Pb_hc, max_candidates, max_score_frames, sel=None, sc=None):
     """The best of every sampled frame's fit under either hypothesis: (R, t, twin ratio) or
     None. Every proposal is scored on the sampled frames, the better hypothesis per frame,
     by a truncated cost (the mean of min(frame mean, inlier_m)), so the frames a proposal
     explains count by how well, and the others by a fixed penalty."""
-    sel = _spread(d.frames, max_candidates)
-    sc = _spread(d.frames, max_score_frames)
+    sel = _spread(d.frames, max_candidates) if sel is None else sel
+    sc = _spread(d.frames, max_score_frames) if sc is None else sc
     props = []
     for h in range(d.Pb_h.shape[0]):
         f = sel[d.cnt[h, sel] >= d.min_joints]
@@ -265,54 +314,68 @@ def _propose(d: _Pair, Pa_c, Pb_hc, max_candidates, max_score_frames):
 
 def _best_hypothesis(d: _Pair, R, t, Pa_c, Pb_hc):
     """Per overlapping frame: the better hypothesis h, its median joint distance m and the
-    joint distances dj (F, J) under it."""
-    med, dist = _frame_medians(R, t, Pa_c[d.frames], Pb_hc[:, d.frames], d.M_h[:, d.frames])
+    joint distances dj (F, J) under it. Pa_c, Pb_hc: d.corrected_frames(...)."""
+    med, dist = _frame_medians(R, t, Pa_c, Pb_hc, d.M_h[:, d.frames])
     h = np.argmin(med, 0)
     idx = np.arange(d.frames.size)
     return h, med[h, idx], dist[h, idx]
 
 
+def _select(d: _Pair, h, m, dj, thr):
+    """The correspondences a refit uses: the frames agreeing below thr, each under its own
+    hypothesis, joints trimmed. Returns (src, dst, good) or None (fewer than 3 frames)."""
+    good = (m < thr) & (d.cnt[h, d.frames] >= d.min_joints)
+    if good.sum() < 3:
+        return None
+    fsel, hsel = d.frames[good], h[good]
+    Mj = d.M_h[hsel, fsel]
+    dd = dj[good]
+    # joint-level trimming inside agreeing frames (glitches, inferred joints)
+    v = dd[Mj]
+    medj = np.median(v)
+    Mj = Mj & (dd <= max(medj + 3.0 * 1.4826 * np.median(np.abs(v - medj)), 0.01))
+    return d.Pb_h[hsel, fsel][Mj], d.Pa0[fsel][Mj], good
+
+
 def _refine(d: _Pair, R, t, ba, bb, iterations, fit_kw):
     """Refit on the agreeing frames, each with its own hypothesis, joints trimmed; the
     agreement threshold tightens towards the data's own spread. Returns (R, t, ba, bb,
-    (src, dst) of the last refit or None)."""
+    (src, dst) of the last refit or None, the threshold of the last selection)."""
     thr = d.inlier_m
-    used = None
+    used, last_thr = None, thr
     for _ in range(iterations):
-        Pa_c, Pb_hc = d.corrected(ba, bb)
+        Pa_c, Pb_hc = d.corrected_frames(ba, bb)
         h, m, dj = _best_hypothesis(d, R, t, Pa_c, Pb_hc)
-        good = (m < thr) & (d.cnt[h, d.frames] >= d.min_joints)
-        if good.sum() < 3:
+        s = _select(d, h, m, dj, thr)
+        if s is None:
             break
-        fsel, hsel = d.frames[good], h[good]
-        Mj = d.M_h[hsel, fsel]
-        dd = dj[good]
-        # joint-level trimming inside agreeing frames (glitches, inferred joints)
-        v = dd[Mj]
-        medj = np.median(v)
-        Mj = Mj & (dd <= max(medj + 3.0 * 1.4826 * np.median(np.abs(v - medj)), 0.01))
-        src, dst = d.Pb_h[hsel, fsel][Mj], d.Pa0[fsel][Mj]
+        src, dst, good = s
         if src.shape[0] < 3:
             break
         out = _fit_rt_bias(dst, src, ba=ba, bb=bb, **fit_kw)
         if out is None:
             break
         R, t, ba, bb = out
-        used = (src, dst)
+        used, last_thr = (src, dst), thr
         thr = min(d.inlier_m, max(0.04, 3.0 * float(np.median(m[good]))))
-    return R, t, ba, bb, used
+    return R, t, ba, bb, used, last_thr
 
 
-def _finish(d: _Pair, R, t, ba, bb, used, twin, T) -> PairFit:
+def _finish(d: _Pair, R, t, ba, bb, used, twin, T, select_thr=None) -> PairFit:
     """The figures of a fit: agreement at the loose threshold (the frames that support it),
-    per-frame hypotheses, residuals."""
-    Pa_c, Pb_hc = d.corrected(ba, bb)
+    per-frame hypotheses, residuals. select_thr (the fit came from a subset of the frames):
+    the support and RMS are of the correspondences the refit's rule selects on every frame
+    at that threshold, not of the subset's."""
+    Pa_c, Pb_hc = d.corrected_frames(ba, bb)
     h, m, dj = _best_hypothesis(d, R, t, Pa_c, Pb_hc)
+    if select_thr is not None and used is not None:
+        s = _select(d, h, m, dj, select_thr)
+        used = s[:2] if s is not None else used
     good = (m < d.inlier_m) & (d.cnt[h, d.frames] >= d.min_joints)
     inl = np.zeros(T, bool)
-    inl[d.frames[good]] = True
+    inl[d.index[d.frames[good]]] = True
     hyp = np.full(T, -1, np.int8)
-    hyp[d.frames[good]] = h[good]
+    hyp[d.index[d.frames[good]]] = h[good]
     resid = float(np.nanmedian(dj[good])) * 1000.0 if good.any() else np.inf
     # no frame agreed even with the best proposal: its (poor) figures still say how far
     # apart the sensors are
@@ -329,7 +392,8 @@ def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
              bias: bool = True, bias_prior_m: float = 0.0, bias_ridge: float = 1.0,
              bias_a: "float | None" = None, bias_b: "float | None" = None,
              min_joints: int = 6, inlier_m: float = INLIER_M, max_candidates: int = 60,
-             max_score_frames: int = 300, iterations: int = 4, init=None) -> "PairFit | None":
+             max_score_frames: int = 300, iterations: int = 4, init=None,
+             max_fit_frames: int = MAX_FIT_FRAMES) -> "PairFit | None":
     """Rigid fit (+ depth biases) of sensor b onto sensor a from corresponding frames.
 
     Pa, Pb: (T, J, 3) camera-space joints of the same output frames, NaN where missing.
@@ -338,7 +402,9 @@ def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
     bias_a / bias_b: a number fixes that sensor's bias (None: estimated when ``bias``).
     bias_ridge: the pull towards bias_prior_m per correspondence (docs/method.md, 3).
     init: a previous PairFit (or (R, t)) to refine instead of searching proposals (fast, for
-    time-offset searches). Returns a PairFit, or None when fewer than 3 frames overlap.
+    time-offset searches). max_fit_frames: the refinement fits on at most this many of the
+    overlapping frames, evenly spread (MAX_FIT_FRAMES). Returns a PairFit, or None when
+    fewer than 3 frames overlap.
     """
     d = _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m)
     if d is None:
@@ -347,7 +413,7 @@ def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
     bb = float(bias_prior_m if bias_b is None else bias_b) if bias else 0.0
     twin = float("inf")
     if init is None:
-        prop = _propose(d, *d.corrected(ba, bb), max_candidates, max_score_frames)
+        prop = _propose_at(d, ba, bb, max_candidates, max_score_frames)
         if prop is None:
             return None
         R, t, twin = prop
@@ -358,8 +424,11 @@ def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
             bb = init.bias_b if bias_b is None else bias_b
     fit_kw = dict(bias=bias, prior=bias_prior_m, ridge=bias_ridge, fix_a=bias_a,
                   fix_b=bias_b)
-    R, t, ba, bb, used = _refine(d, R, t, ba, bb, iterations, fit_kw)
-    return _finish(d, R, t, ba, bb, used, twin, d.Pa0.shape[0])
+    sub = d.sub(max_fit_frames)
+    R, t, ba, bb, used, thr = _refine(d if sub is None else sub, R, t, ba, bb, iterations,
+                                      fit_kw)
+    return _finish(d, R, t, ba, bb, used, twin, d.T,
+                   None if sub is None else thr)
 
 
 def evaluate_pair(fit, Pa, Pb, va=None, vb=None, mirror=None, *, min_joints: int = 6,
@@ -376,16 +445,21 @@ def evaluate_pair(fit, Pa, Pb, va=None, vb=None, mirror=None, *, min_joints: int
     va = fa if va is None else (np.asarray(va, bool) & fa)
     vb = fb if vb is None else (np.asarray(vb, bool) & fb)
     allow = mirror is not None
-    Pb_h, M_h = _hypotheses(np.where(va[..., None], Pa, 0.0), np.where(vb[..., None], Pb, 0.0),
-                            va, vb, np.asarray(mirror, int) if allow else None, allow)
-    Pa_c = unbias(np.where(va[..., None], Pa, 0.0), fit.bias_a)
-    Pb_hc = unbias(Pb_h, fit.bias_b)
-    cnt = M_h.sum(-1)
-    frames = np.flatnonzero(cnt.max(0) >= min_joints)
+    mirror = np.asarray(mirror, int) if allow else None
+    cnt = (va & vb).sum(-1)
+    if allow:
+        cnt = np.maximum(cnt, (va & vb[:, mirror]).sum(-1))
+    frames = np.flatnonzero(cnt >= min_joints)
     if frames.size == 0:
         return dict(residual_mm=np.inf, frames=0, inlier_frames=0, all_frames_mm=np.inf,
                     score=inlier_m * 1000.0)
-    med, _ = _frame_medians(fit.R, fit.t, Pa_c[frames], Pb_hc[:, frames], M_h[:, frames])
+    # the overlapping frames only (every step is per frame: the same numbers)
+    va, vb = va[frames], vb[frames]
+    Pb_h, M_h = _hypotheses(np.where(va[..., None], Pa[frames], 0.0),
+                            np.where(vb[..., None], Pb[frames], 0.0), va, vb, mirror, allow)
+    Pa_c = unbias(np.where(va[..., None], Pa[frames], 0.0), fit.bias_a)
+    Pb_hc = unbias(Pb_h, fit.bias_b)
+    med, _ = _frame_medians(fit.R, fit.t, Pa_c, Pb_hc, M_h)
     m = med.min(0)
     good = m < inlier_m
     return dict(residual_mm=float(np.median(m[good]) * 1000.0) if good.any() else np.inf,

@@ -3,6 +3,12 @@
     robust(evidence, terms, geometry, gating, registration, force, exclude, params,
            pre_mirrored, cache) -> (Fused, RobustExtras)
 
+``cache``: a dict that belongs to these exact inputs (core keeps one per set of the
+parameters read before the robust stages, see core._early_cached); the stages that depend
+on them alone (resampling, orientation, relabelling, the weighted average for the same
+weight parameters) are kept there, so a Re-fuse that changes only the cleanup redoes only
+the cleanup.
+
 It takes the registered world positions of every sensor (``Geometry``), the paper's terms,
 the faces found (when searched) and the registration's residuals, and runs the stages of
 ``pipeline.run``. Overrides apply as in the other methods: an excluded sensor gives nothing
@@ -17,6 +23,7 @@ import numpy as np
 
 from ..select import Fused
 from . import pipeline
+from .pipeline import LATE_PARAMS  # noqa: F401  (core keys its cache on the others)
 from .resample import resample
 
 
@@ -59,7 +66,12 @@ def robust(ev, terms, geo, gating, reg, force, exclude, params, pre_mirrored=Non
     Pw = geo.positions
     sample = getattr(ev, "sample_us", None)
     if params.robust_resample and sample is not None:
-        Pw = resample(Pw, sample, ev.timestamps_us, ev.fps)
+        # cache: belongs to these inputs (core keeps one per set of early parameters)
+        Pw = cache.get("resampled") if cache is not None else None
+        if Pw is None:
+            Pw = resample(geo.positions, sample, ev.timestamps_us, ev.fps)
+            if cache is not None:
+                cache["resampled"] = Pw
     found = (gating.found & geo.available) if gating.gated else None
     out = pipeline.run(Pw, geo.valid, ev.states, terms, js, ev.fps, params, view=geo.view,
                        force=force, exclude=exclude,

@@ -55,21 +55,27 @@ def smooth(pos, js, fps, params):
     return FL_.filtfilt(pos, fc[:, None], fps, order=params.filter_order)
 
 
+# The parameters read only after the orientation stage (weights, average, gaps, cleanup):
+# a change of these alone leaves every earlier stage as it was, so the engine keeps those
+# (core._early_cached keys its cache on every parameter but these and the overrides).
+# tests/core/test_refuse_cache.py checks that no earlier stage reads one of them.
+WEIGHT_PARAMS = ("robust_mirrored_weight", "robust_inferred_weight", "robust_crossfade_frames",
+                 "robust_scale_m", "robust_reject_m")
+LATE_PARAMS = WEIGHT_PARAMS + (
+    "gap_fill", "gap_interp_frames", "filter", "filter_order", "filter_torso_hz",
+    "filter_head_hz", "filter_arms_hz", "filter_legs_hz", "one_euro_min_cutoff",
+    "one_euro_beta", "bone_lengths", "foot_lock", "foot_speed_mps", "foot_height_m",
+    "foot_blend_frames", "foot_lock_radius_m")
+
+
 def _orient(Pw, valid, js, fps, view, found, cache, warnings):
-    """The world-frame orientation stage, reused from the cache for the same positions."""
-    key = None
-    if cache is not None:
-        import hashlib
-        h = hashlib.blake2b(digest_size=16)
-        for a in (Pw, valid, found):
-            h.update(b"-" if a is None else np.ascontiguousarray(a).tobytes())
-        key = h.hexdigest()
-    if key is not None and cache.get("orientation_key") == key:
-        ori = cache["orientation"]
-    else:
+    """The world-frame orientation stage, reused from the cache (which belongs to these
+    inputs, see run)."""
+    ori = cache.get("orientation") if cache is not None else None
+    if ori is None:
         ori = orientation(Pw, valid, js, view=view, found=found, fps=fps)
-        if key is not None:
-            cache["orientation_key"], cache["orientation"] = key, ori
+        if cache is not None:
+            cache["orientation"] = ori
     weak = [s for s in ori["segments"] if s["confidence"] < 0.2]
     if weak:
         warnings.append(f"orientation: the actor's facing is uncertain in {len(weak)} of "
@@ -105,39 +111,9 @@ def _cleanup(pos, measured, js, fps, params, up, warnings):
     return pos, contact, floor, lengths
 
 
-def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
-        registration_mm=None, pre_mirrored=None, cache=None, force=None,
-        exclude=None) -> dict:
-    """Pw (C, T, J, 3) registered world positions as labelled; valid (C, T, J); states
-    (C, T, J); terms dict of (C, T, J) "R", "O", "D", "F" (NaN: no data); view (C, T, 3);
-    found (C, T) faces found; registration_mm (C,) per-sensor registration residual;
-    pre_mirrored (C, T) the sensor-frames already swapped back in camera space (before
-    registration, see core._relabel_cameras): this stage then only catches what that missed,
-    with the registered sensors' consensus, and the weights treat both alike; cache: a dict
-    kept with the evidence, where the orientation of the same world positions is reused (a
-    re-fuse that changes only the weights or the cleanup does not redo it); force, exclude
-    (C, T, J) bool the user's overrides (select.override_masks). They name the actor's
-    joints, so they apply after the relabelling: "force cam2 for ElbowLeft" is the actor's
-    left elbow, whichever label cam2 gave it.
-
-    Returns dict: positions (T, J, 3) (no NaN unless no sensor ever saw anything), source
-    (T, J) int (SOURCE_FILLED where filled), filled (T, J), mirrored (C, T), front (T, 3),
-    up (3,), contact (T, 2), floor, lengths (J,), quality (dict of arrays), orientation,
-    warnings, share (C, T, J) each sensor's share of the weight."""
-    C, T, J = valid.shape
-    warnings = []
-    mirrored = np.zeros((C, T), bool)
-    ori = None
-    if params.robust_relabel and C and T:
-        ori = _orient(Pw, valid, js, fps, view, found, cache, warnings)
-        mirrored = ori["mirrored"]
-    if mirrored.any():
-        mi = js.mirror
-        Pw, valid, states = relabel(Pw, mirrored, mi, valid, states)
-        terms = {k: relabel(np.asarray(terms[k]), mirrored, mi) for k in ("R", "O", "D", "F")}
-    if pre_mirrored is not None:
-        # swapped in camera space and again here: back to as recorded, i.e. not mirrored
-        mirrored = mirrored ^ pre_mirrored
+def _average(Pw, valid, terms, mirrored, registration_mm, force, exclude, params):
+    """Weights, cross-fade and the robust average: (positions, source, disagreement,
+    share)."""
     if exclude is not None:
         valid = valid & ~exclude
     if force is not None:
@@ -149,8 +125,69 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
     w = crossfade(np.where(valid, w, 0.0), params.robust_crossfade_frames)
     # a cross-faded weight can reach 0 at a lone frame; keep the data there
     w = np.where(valid & (w <= 0), 1e-6, w)
-    pos, source, dis, share = robust_average(Pw, w, scale_m=params.robust_scale_m,
-                                             reject_m=params.robust_reject_m)
+    return robust_average(Pw, w, scale_m=params.robust_scale_m,
+                          reject_m=params.robust_reject_m)
+
+
+def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
+        registration_mm=None, pre_mirrored=None, cache=None, force=None,
+        exclude=None) -> dict:
+    """Pw (C, T, J, 3) registered world positions as labelled; valid (C, T, J); states
+    (C, T, J); terms dict of (C, T, J) "R", "O", "D", "F" (NaN: no data); view (C, T, 3);
+    found (C, T) faces found; registration_mm (C,) per-sensor registration residual;
+    pre_mirrored (C, T) the sensor-frames already swapped back in camera space (before
+    registration, see core._relabel_cameras): this stage then only catches what that missed,
+    with the registered sensors' consensus, and the weights treat both alike; cache: a dict
+    that belongs to these exact inputs (the caller keeps one per set of them: core keeps one
+    per set of early parameters), where the orientation, the relabelled arrays and the
+    weighted average (per weight parameters and overrides) are kept, so a re-fuse that
+    changes only the cleanup redoes only the late stages; force, exclude
+    (C, T, J) bool the user's overrides (select.override_masks). They name the actor's
+    joints, so they apply after the relabelling: "force cam2 for ElbowLeft" is the actor's
+    left elbow, whichever label cam2 gave it.
+
+    Returns dict: positions (T, J, 3) (no NaN unless no sensor ever saw anything), source
+    (T, J) int (SOURCE_FILLED where filled), filled (T, J), mirrored (C, T), front (T, 3),
+    up (3,), contact (T, 2), floor, lengths (J,), quality (dict of arrays), orientation,
+    warnings, share (C, T, J) each sensor's share of the weight."""
+    C, T, J = valid.shape
+    warnings = []
+    ori = None
+    if params.robust_relabel and C and T:
+        ori = _orient(Pw, valid, js, fps, view, found, cache, warnings)
+    prep = cache.get("relabelled") if cache is not None else None
+    if prep is None:
+        mirrored = ori["mirrored"] if ori is not None else np.zeros((C, T), bool)
+        terms_r = {k: terms[k] for k in ("R", "O", "D", "F")}
+        if mirrored.any():
+            mi = js.mirror
+            Pw, valid, states = relabel(Pw, mirrored, mi, valid, states)
+            terms_r = {k: relabel(np.asarray(terms[k]), mirrored, mi) for k in terms_r}
+        if pre_mirrored is not None:
+            # swapped in camera space and again here: back to as recorded, i.e. not mirrored
+            mirrored = mirrored ^ pre_mirrored
+        prep = (Pw, valid, states, terms_r, mirrored)
+        if cache is not None:
+            cache["relabelled"] = prep
+    Pw, valid, states, terms, mirrored = prep
+    # the weighted average depends on the weight parameters and the overrides only
+    key = None
+    if cache is not None:
+        import hashlib
+        h = hashlib.blake2b(repr([getattr(params, k) for k in WEIGHT_PARAMS]).encode(),
+                            digest_size=16)
+        for a in (force, exclude):
+            h.update(b"-" if a is None or not a.any() else np.packbits(a).tobytes())
+        key = h.hexdigest()
+    avg = cache.get("average") if cache is not None else None
+    if avg is None or avg[0] != key:
+        avg = (key, _average(Pw, valid, terms, mirrored, registration_mm, force, exclude,
+                             params))
+        if cache is not None:
+            cache["average"] = avg
+    pos, source, dis, share = avg[1]
+    # the late stages edit their inputs' copies only: the cached average stays as it was
+    pos = pos.copy()
     measured = np.isfinite(pos).all(axis=-1)
     filled = np.zeros((T, J), bool)
     if params.gap_fill:
