@@ -218,7 +218,8 @@ def _early(full_ev, params) -> _Early:
     names = list(ev.sensor_names)
     P, js = ev.positions, ev.joint_set
     scores = sc.measure(P, ev.states, ev.surface_z, ev.has_depth, ev.depth_done, ev.fps,
-                        params, names)
+                        params, names, _positions_cached(full_ev, P, "displacements",
+                                                         sc.displacements))
     gating = gt.face_gating(ev.faces, ev.has_color, scores.available, ev.faces_searched,
                             params, names)
     reg, geo, gating = _register(ev, params, scores, gating)
@@ -234,6 +235,19 @@ def _early(full_ev, params) -> _Early:
                 + swap_warnings + gt.face_coverage_warnings(gating, geo, ev.has_color, params))
     return _Early(ev=ev, names=names, pre_mirrored=pre_mirrored, terms=terms, geo=geo,
                   gating=gating, reg=reg, mirror=mirror, warnings=warnings)
+
+
+def _positions_cached(ev, P, name, fn):
+    """fn(P), kept on the evidence's cache for the evidence's own (read-only) positions
+    array: what depends on the positions alone is computed once, not per parameter set.
+    Another array (a subset's or relabelled copy) gets fn(P), computed and not kept."""
+    if P is not getattr(ev, "positions", None):
+        return fn(P)
+    c = _robust_cache(ev)
+    hit = c.get(name)
+    if hit is None or hit[0] is not P:       # the array itself is kept: no reused id()
+        hit = c[name] = (P, fn(P))
+    return hit[1]
 
 
 def _robust_cache(ev) -> dict:
@@ -347,9 +361,15 @@ def _register_cached(ev, faced, P, scores, params, names) -> Registration:
     # translation, so every method registers from S1 as the spec says)
     S1 = scores.S1
     usable = usable_joints(S1, faced, params.registration_min_s1) & scores.valid
-    h = hashlib.blake2b(digest_size=16)
-    for a in (usable, P, ev.extrinsics):
+    def digest(a):
+        h = hashlib.blake2b(digest_size=16)
         h.update(b"-" if a is None else np.ascontiguousarray(a).tobytes())
+        return h.digest()
+    h = hashlib.blake2b(digest_size=16)
+    h.update(digest(usable))
+    # the positions' digest once per evidence (hashing a 10-minute take's takes ~0.1 s)
+    h.update(_positions_cached(ev, P, "positions_digest", digest))
+    h.update(digest(ev.extrinsics))
     h.update(repr(sorted((k, v) for k, v in params.as_dict().items()
                          if k.startswith("registration"))).encode())
     h.update(repr(list(names)).encode())

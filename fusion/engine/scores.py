@@ -42,7 +42,7 @@ def displacements(positions: np.ndarray) -> np.ndarray:
 
 
 def score_d(positions: np.ndarray, sigma: float, rho: float, min_motion_m: float,
-            fps: float, valid: np.ndarray) -> np.ndarray:
+            fps: float, valid: np.ndarray, d=None) -> np.ndarray:
     """D, temporal smoothness, on (..., T, J, 3) positions in the sensor's own space.
 
     floor m = min_motion_m * 30 / fps (the threshold is per frame at 30 fps).
@@ -53,7 +53,9 @@ def score_d(positions: np.ndarray, sigma: float, rho: float, min_motion_m: float
     d_(t-1) is taken as m.
     """
     m = float(min_motion_m) * 30.0 / float(fps)
-    d = displacements(positions)
+    # d: displacements(positions) when the caller has them (they depend on the positions
+    # only: a Re-fuse that changes sigma/rho reuses them)
+    d = displacements(positions) if d is None else d
     prev = np.full_like(d, np.nan)
     prev[..., 1:, :] = d[..., :-1, :]
     ref = np.fmax(prev, m)          # fmax: NaN prev -> m
@@ -101,8 +103,9 @@ class Scores:
 
 
 def measure(positions, states, surface_z, has_depth, depth_done, fps, params,
-            sensor_names) -> Scores:
-    """R, O, D and S1 from the evidence arrays (no registration needed)."""
+            sensor_names, displacement=None) -> Scores:
+    """R, O, D and S1 from the evidence arrays (no registration needed). displacement:
+    displacements(positions) if the caller keeps them."""
     P = positions
     valid = np.isfinite(P).all(axis=-1)
     available = valid.any(axis=2)
@@ -110,7 +113,7 @@ def measure(positions, states, surface_z, has_depth, depth_done, fps, params,
     has_d = has_depth[:, None, None] & depth_done[:, :, None]
     O = np.where(has_d, score_o(P[..., 2], surface_z.astype(np.float64),
                                 params.occlusion_tol_m, valid), np.where(valid, 1.0, np.nan))
-    D = score_d(P, params.sigma, params.rho, params.min_motion_m, fps, valid)
+    D = score_d(P, params.sigma, params.rho, params.min_motion_m, fps, valid, displacement)
     # R, O and D take the values 0, 0.5 and 1 only: float32 holds them (and their sums)
     # exactly, at half the memory of the take-long (C, T, J) arrays
     R, O, D = (a.astype(np.float32) for a in (R, O, D))
