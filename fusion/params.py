@@ -300,6 +300,10 @@ SPEC: tuple = (
     Param("gap_interp_frames", 10, "Interpolated Gap", "Robust: gaps up to this long are "
           "interpolated; longer ones are rebuilt from the parent joint", group="Cleanup",
           unit="frames", min=0, soft_max=60),
+    Param("gap_guesses", True, "Fill Over Guesses", "Robust: a short stretch (up to the "
+          "interpolated gap) where no sensor tracks a joint, only guesses it (inferred), is "
+          "filled from the tracked frames around it instead of using the guess",
+          group="Cleanup"),
     Param("filter", "butterworth", "Filter", "Robust: temporal filter of the fused motion",
           group="Cleanup", panel=True,
           choices=(("butterworth", "Butterworth", "Zero-phase low-pass (forward-backward), "
@@ -334,6 +338,10 @@ SPEC: tuple = (
     Param("foot_lock_radius_m", 0.03, "Contact Drift", "A held foot whose measured position "
           "drifts farther than this gets a new anchor (a pivot or shuffle)", group="Cleanup",
           unit="m", gt=0.0, soft_max=0.2),
+    Param("foot_glide_mps", 0.05, "Glide Speed", "A stretch of contact along which the foot "
+          "moves steadily faster than this is a shuffle, not a plant: it is left as "
+          "measured, not held (0: hold every contact)", group="Cleanup", unit="m/s", min=0.0,
+          soft_max=0.5),
 )
 # Parameters of the clocks: a change needs the evidence gathered again on a new timeline.
 CLOCK_PARAMS = ("clock_sync", "clock_max_offset_s", "time_offsets")

@@ -53,33 +53,40 @@ def _same(a, b):
     assert a.warnings == b.warnings
 
 
-# a chain of re-fuses, each from the previous result, through every kind of parameter: the
-# cleanup, the weights, the overrides, sigma/rho (registration again), and back
-CHAIN = [
-    dict(filter_legs_hz=3.0),
-    dict(filter_legs_hz=3.0, bone_lengths=False, foot_lock=False),
-    dict(robust_reject_m=0.05, robust_inferred_weight=0.6),
-    dict(robust_crossfade_frames=0),
+# a chain of re-fuses, each from the previous result and changing one more parameter (so a
+# cache keyed without that one parameter gives the previous answer): the cleanup, the
+# weights, the overrides, sigma/rho (registration again), and back to the defaults
+CHANGES = [
+    dict(filter_legs_hz=3.0), dict(bone_lengths=False), dict(foot_lock=False),
+    dict(robust_reject_m=0.05), dict(robust_inferred_weight=0.6), dict(robust_scale_m=0.02),
+    dict(robust_mirrored_weight=0.1), dict(robust_crossfade_frames=0),
+    dict(foot_lock=True), dict(foot_height_m=0.3, foot_speed_mps=1.0),
+    dict(foot_glide_mps=0.5), dict(foot_blend_frames=8), dict(foot_lock_radius_m=0.1),
+    dict(gap_interp_frames=2),
+    dict(gap_guesses=False),
     dict(overrides=(Override(10, 60, "cam2", "exclude", "left_arm"),)),
-    dict(sigma=1.05, rho=1.3),
-    dict(sigma=1.05, rho=1.3, filter="one_euro"),
-    dict(min_motion_m=0.02),
-    dict(),
-    dict(robust_relabel=False),
-    dict(gap_fill=False),
+    dict(sigma=1.05), dict(rho=1.3), dict(filter="one_euro"), dict(min_motion_m=0.02),
+    dict(robust_relabel=False), dict(registration_bias=False),
 ]
+
+
+def _chain():
+    kw, out = {}, []
+    for c in CHANGES:
+        kw = dict(kw, **c)
+        out.append(dict(kw))
+    return out + [{}]
 
 
 def test_cached_refuse_equals_a_fresh_fuse(fused):
     res = fused
-    prev = None
-    for kw in CHAIN:
+    prev = fused
+    for step, kw in enumerate(_chain()):
         p = FusionParams(**kw)
         r = refuse(res, p)
         _same(r, _fresh(res, p))
-        if prev is not None:
-            # every step changes the fused motion: the comparison is not trivially true
-            assert not np.array_equal(r.positions, prev.positions, equal_nan=True), kw
+        # every step changes the fused motion: the comparison is not trivially true
+        assert not np.array_equal(r.positions, prev.positions, equal_nan=True), (CHANGES + [{}])[step]
         prev, res = r, r
 
 

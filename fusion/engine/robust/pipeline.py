@@ -62,10 +62,10 @@ def smooth(pos, js, fps, params):
 WEIGHT_PARAMS = ("robust_mirrored_weight", "robust_inferred_weight", "robust_crossfade_frames",
                  "robust_scale_m", "robust_reject_m")
 LATE_PARAMS = WEIGHT_PARAMS + (
-    "gap_fill", "gap_interp_frames", "filter", "filter_order", "filter_torso_hz",
-    "filter_head_hz", "filter_arms_hz", "filter_legs_hz", "one_euro_min_cutoff",
-    "one_euro_beta", "bone_lengths", "foot_lock", "foot_speed_mps", "foot_height_m",
-    "foot_blend_frames", "foot_lock_radius_m")
+    "gap_fill", "gap_interp_frames", "gap_guesses", "filter", "filter_order",
+    "filter_torso_hz", "filter_head_hz", "filter_arms_hz", "filter_legs_hz",
+    "one_euro_min_cutoff", "one_euro_beta", "bone_lengths", "foot_lock", "foot_speed_mps",
+    "foot_height_m", "foot_blend_frames", "foot_lock_radius_m", "foot_glide_mps")
 
 
 def _orient(Pw, valid, js, fps, view, found, cache, warnings):
@@ -85,9 +85,10 @@ def _orient(Pw, valid, js, fps, view, found, cache, warnings):
     return ori
 
 
-def _cleanup(pos, measured, js, fps, params, up, warnings):
+def _cleanup(pos, measured, js, fps, params, up, warnings, confidence=None):
     """Filter, bone lengths, foot contacts on a NaN-free motion (skipped, with a warning,
-    where holes are left because gap filling is off). Returns (pos, contact, floor,
+    where holes are left because gap filling is off); confidence (T, J) how surely the
+    sensors saw each joint-frame (weights the foot anchors). Returns (pos, contact, floor,
     lengths)."""
     T = pos.shape[0]
     contact = np.zeros((T, 2), bool)
@@ -105,15 +106,18 @@ def _cleanup(pos, measured, js, fps, params, up, warnings):
     if params.foot_lock:
         contact, floor = FT_.detect_contacts(pos, js, fps, up, speed_mps=params.foot_speed_mps,
                                              height_m=params.foot_height_m)
-        pos = FT_.lock_feet(pos, js, contact, up, floor,
-                            lengths if params.bone_lengths else None,
-                            params.foot_blend_frames, params.foot_lock_radius_m)
+        # the contacts reported are the ones held: a gliding stretch was not one
+        pos, contact = FT_.lock_feet(pos, js, contact, up, floor,
+                                     lengths if params.bone_lengths else None,
+                                     params.foot_blend_frames, params.foot_lock_radius_m,
+                                     confidence=confidence, fps=fps,
+                                     glide_mps=params.foot_glide_mps, return_held=True)
     return pos, contact, floor, lengths
 
 
 def _average(Pw, valid, terms, mirrored, registration_mm, force, exclude, params):
     """Weights, cross-fade and the robust average: (positions, source, disagreement,
-    share)."""
+    share, tracked (T, J) some sensor tracks the joint-frame, the total weight (T, J))."""
     if exclude is not None:
         valid = valid & ~exclude
     if force is not None:
@@ -125,8 +129,12 @@ def _average(Pw, valid, terms, mirrored, registration_mm, force, exclude, params
     w = crossfade(np.where(valid, w, 0.0), params.robust_crossfade_frames)
     # a cross-faded weight can reach 0 at a lone frame; keep the data there
     w = np.where(valid & (w <= 0), 1e-6, w)
-    return robust_average(Pw, w, scale_m=params.robust_scale_m,
-                          reject_m=params.robust_reject_m)
+    pos, source, dis, share = robust_average(Pw, w, scale_m=params.robust_scale_m,
+                                             reject_m=params.robust_reject_m)
+    # what the late stages read of the weights: the joint-frames some sensor tracks (not
+    # only guesses) and the total weight behind each fused joint-frame
+    tracked = (np.nan_to_num(np.asarray(terms["R"], np.float64), nan=0.0) >= 0.75) & valid
+    return pos, source, dis, share, tracked.any(axis=0), w.sum(axis=0)
 
 
 def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
@@ -185,11 +193,17 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
                              params))
         if cache is not None:
             cache["average"] = avg
-    pos, source, dis, share = avg[1]
+    pos, source, dis, share, tracked_any, wsum = avg[1]
     # the late stages edit their inputs' copies only: the cached average stays as it was
     pos = pos.copy()
-    measured = np.isfinite(pos).all(axis=-1)
     filled = np.zeros((T, J), bool)
+    if params.gap_fill and params.gap_guesses:
+        drop = G_.short_guesses(np.isfinite(pos).all(axis=-1), tracked_any,
+                                params.gap_interp_frames)
+        if force is not None:
+            drop &= ~force.any(axis=0)      # the user chose that sensor there, guess or not
+        pos[drop] = np.nan
+    measured = np.isfinite(pos).all(axis=-1)
     if params.gap_fill:
         pos, filled, never = G_.fill_gaps(pos, js.parents, params.gap_interp_frames)
         if never.any():
@@ -198,7 +212,11 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
                             "parent joint (marked filled)")
     source = np.where(filled, SOURCE_FILLED, source)
     up = ori["up"] if ori is not None else np.array([0.0, 1.0, 0.0])
-    pos, contact, floor, lengths = _cleanup(pos, measured, js, fps, params, up, warnings)
+    # how surely the sensors saw each fused joint-frame: the total weight behind it, 1 for
+    # a tracked frontal view, 0 where the value was filled
+    conf = np.where(filled, 0.0, np.minimum(wsum, 1.0))
+    pos, contact, floor, lengths = _cleanup(pos, measured, js, fps, params, up, warnings,
+                                            conf)
     q = Q_.quality(pos, js, fps, disagreement_m=dis, contact=contact, up=up,
                    sensor_positions=Pw, registration_mm=registration_mm, filled=filled)
     return dict(positions=pos, source=source, filled=filled, mirrored=mirrored,
