@@ -96,27 +96,30 @@ def _pieces(free, conf, a0, b0, radius):
     piece with its small weight and never starts a new one, nor does a piece made of such
     frames alone split at the first sure frame: one guessed frame must not move a planted
     foot. Returns [(start, stop, anchor (3,))]."""
-    fl = free.tolist()          # plain floats: this loop runs once per contact frame
-    cf = conf.tolist()
+    # plain floats: this loop runs once per contact frame. Only the run's own frames are
+    # converted (fl[t - a0]): the whole take's, once per run, cost seconds on a 10-minute
+    # take
+    fl = free[a0:b0].tolist()
+    cf = conf[a0:b0].tolist()
     r2 = radius * radius
     sure = 0.5 * float(np.median(conf[a0:b0]))
     pieces = []
     start = a0
 
     def seed(t):
-        w = max(cf[t], 1e-6)
-        return [fl[t][0] * w, fl[t][1] * w, fl[t][2] * w, w]
+        w = max(cf[t - a0], 1e-6)
+        return [fl[t - a0][0] * w, fl[t - a0][1] * w, fl[t - a0][2] * w, w]
 
     acc = seed(a0)
     for t in range(a0 + 1, b0 + 1):
         if t < b0:
-            x, y, z = fl[t]
-            w = max(cf[t], 1e-6)
+            x, y, z = fl[t - a0]
+            w = max(cf[t - a0], 1e-6)
             n = acc[3]
             dx, dy, dz = x - acc[0] / n, y - acc[1] / n, z - acc[2] / n
             # a guessed frame never splits, and a piece of guesses alone has no mean to
             # drift from: the first sure frame joins it
-            if cf[t] < sure or n < sure or dx * dx + dy * dy + dz * dz <= r2:
+            if cf[t - a0] < sure or n < sure or dx * dx + dy * dy + dz * dz <= r2:
                 acc = [acc[0] + x * w, acc[1] + y * w, acc[2] + z * w, n + w]
                 continue
         pieces.append((start, t, np.array(acc[:3]) / acc[3]))
