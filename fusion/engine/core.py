@@ -15,6 +15,8 @@ The spec leaves the circularity between faces, registration and normals open; th
    or the robust method's stages                          robust.method.robust -> Fused
 The robust method adds a stage 0: mirrored skeletons swapped back in each camera's own
 space (``_relabel_cameras``), so registration pairs correctly labelled skeletons.
+A re-fuse reuses what the changed parameters cannot affect: stages 0-7 per set of early
+parameters (``_early_cached``), the robust method's own stages within (robust.method).
 See docs/architecture.md and docs/method.md.
 """
 from __future__ import annotations
