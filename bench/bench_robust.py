@@ -335,6 +335,12 @@ def run_speed(tmp, quick):
                     "--no-depth", "--no-color", "--quiet", "--force"], check=True, cwd=ROOT,
                    stdout=subprocess.DEVNULL)
     res = fuse(load_take(d), FusionParams(method="robust"))
+    # the take's clocks are all true (offset 0); its walk repeats every 2.2 s, so the clock
+    # stage should keep every recorded clock (and may say the offsets are ambiguous)
+    moved = [n for n, c in ((res.sync or {}).get("clocks") or {}).items()
+             if c.get("source", "recorded") != "recorded"]
+    out["long_take_clocks_moved"] = moved
+    log(f"long take's clocks: {'all kept as recorded' if not moved else 'MOVED: ' + ', '.join(moved)}")
     for label, p in (("sigma/rho", FusionParams(method="robust", sigma=1.3, rho=2.2)),
                      ("leg cutoff", FusionParams(method="robust", filter_legs_hz=5.0))):
         t, c = time.perf_counter(), time.process_time()

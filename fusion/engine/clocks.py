@@ -1104,6 +1104,18 @@ def estimate_clocks(take, locked=None, mode: str = "auto", exclude=(), refine=Tr
             l_rec = e.scan.loss_free(*_relative(o_rec, d_rec, e, tstar))
             if np.isfinite(l_rec) and l_rec <= l_est:
                 keep = True
+            elif (np.isfinite(l_rec) and e.ambiguity < AMBIGUOUS_RATIO
+                  and l_rec <= AMBIGUOUS_RATIO * l_est):
+                # a repeating motion fits several offsets about equally, the recorded one
+                # among them: the recorder's clock breaks the tie (moving a clock by whole
+                # periods of a walk on a near-tie would be a guess)
+                keep = True
+                res.warnings.append(
+                    f"{names[b]}: its time offset is ambiguous: the motion repeats, and "
+                    f"its recorded clock fits almost as well as the best estimate "
+                    f"({(o[b]) / 1e6:+.2f} s; residual ratio {l_rec / max(l_est, 1e-12):.3f})"
+                    f"; the recorded clock is kept. Set it with --time-offset "
+                    f"{names[b]}=SECONDS if the clocks differ")
         if e is not None and e.ambiguity < AMBIGUOUS_RATIO and not keep:
             res.warnings.append(
                 f"{names[b]}: its time offset is ambiguous: the motion repeats, and "
