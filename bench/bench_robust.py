@@ -295,11 +295,15 @@ def run_second_model(tmp):
     return rows
 
 
-def decode_floor(take):
+def decode_floor(take, workers=1):
+    """Seconds to only decode the depth and colour frames the fuse reads. ``workers`` > 1:
+    the cameras decoded on that many threads at once (the fuse's own decode runs on a pool
+    of threads, so the fair floor does too; OpenCV's decoders release the GIL)."""
     tl = take.timeline
-    t0 = time.perf_counter()
-    for t in range(tl.n_frames):
-        for c, cam in enumerate(take.cameras):
+
+    def one(c):
+        cam = take.cameras[c]
+        for t in range(tl.n_frames):
             r = tl.rows[c, t]
             if r < 0:
                 continue
@@ -308,6 +312,14 @@ def decode_floor(take):
                 cam.read_depth(f)
             if cam.color_reader is not None:
                 cam.read_gray(f)
+    t0 = time.perf_counter()
+    if workers <= 1:
+        for c in range(len(take.cameras)):
+            one(c)
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(workers) as ex:
+            list(ex.map(one, range(len(take.cameras))))
     return time.perf_counter() - t0
 
 
@@ -316,14 +328,21 @@ def run_speed(tmp, quick):
     d = tmp / "speed"
     n = 60 if quick else 150
     simulate(str(d), "walk360", sensors=4, seed=5, frames=n, force=True)
-    floor = decode_floor(load_take(d))
+    serial = decode_floor(load_take(d))
+    # the floor on as many threads as the fuse's decode pool (evidence.collect: the CPU
+    # count, at most the cameras)
+    workers = max(1, min(4, os.cpu_count() or 1))
+    floor = min(decode_floor(load_take(d), workers), serial)
+    out["decode_only_serial_s"] = serial
     out["decode_only_s"] = floor
+    out["decode_workers"] = workers
     for m in ("robust", "paper"):
         t = time.perf_counter()
         fuse(load_take(d), FusionParams(method=m))
         out[f"fuse_{m}_s"] = time.perf_counter() - t
         out[f"fuse_{m}_x_decode"] = out[f"fuse_{m}_s"] / floor
-    log(f"speed ({n} frames, 4 sensors, depth + colour): decode only {floor:.2f} s; "
+    log(f"speed ({n} frames, 4 sensors, depth + colour): decode only {floor:.2f} s on "
+        f"{workers} threads ({serial:.2f} s on one); "
         f"robust {out['fuse_robust_s']:.2f} s ({out['fuse_robust_x_decode']:.2f}x), "
         f"paper {out['fuse_paper_s']:.2f} s ({out['fuse_paper_x_decode']:.2f}x)")
     shutil.rmtree(d, ignore_errors=True)
