@@ -10,51 +10,11 @@ from fusion.engine import clocks as K
 from fusion.errors import TakeError
 from fusion.joints import get_joint_set
 from fusion.take import Camera, Clock, SkeletonStream, Take, build_timeline, Intrinsics
+from tests.core.clock_actor import actor_motion, sensor_view
 
 JS = get_joint_set("kinect_v1")
 FPS = 30.0
 PERIOD = 1e6 / FPS
-
-
-def actor_motion(duration_s, seed=0):
-    """A non-periodic synthetic actor: a rest pose whose joints follow smooth random paths
-    (sums of sinusoids at incommensurate frequencies), the body drifting and turning.
-    Returns f(t_s) -> (n, J, 3) world positions."""
-    rng = np.random.default_rng(seed)
-    J = len(JS)
-    rest = rng.normal(0, 0.25, (J, 3)) + np.array([0, 1.0, 0])
-    freqs = rng.uniform(0.2, 1.7, (J, 3, 4))
-    phases = rng.uniform(0, 2 * np.pi, (J, 3, 4))
-    amps = rng.uniform(0.02, 0.12, (J, 3, 4))
-
-    def f(t):
-        t = np.asarray(t, float)[:, None, None, None]
-        local = rest + (amps * np.sin(2 * np.pi * freqs * t + phases)).sum(-1)
-        yaw = 0.6 * np.sin(0.13 * t[:, 0, 0, 0]) + 0.4 * t[:, 0, 0, 0] / duration_s
-        c, s = np.cos(yaw), np.sin(yaw)
-        R = np.zeros((len(yaw), 3, 3))
-        R[:, 0, 0], R[:, 0, 2], R[:, 1, 1], R[:, 2, 0], R[:, 2, 2] = c, s, 1, -s, c
-        root = np.stack([0.3 * np.sin(0.21 * t[:, 0, 0, 0]), 0 * yaw,
-                         0.3 * np.cos(0.17 * t[:, 0, 0, 0])], -1)
-        return np.einsum("nij,nkj->nki", R, local) + root[:, None]
-    return f
-
-
-def random_pose(seed):
-    rng = np.random.default_rng(seed)
-    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-    q *= np.sign(np.linalg.det(q))
-    return q, rng.normal(0, 2.0, 3)
-
-
-def sensor_view(f, times_true_s, stamps_us, seed, noise=0.005, mirror=False):
-    """(positions in that sensor's space (F, J, 3), its timestamps)."""
-    R, t = random_pose(seed)
-    P = f(times_true_s) @ R.T + t
-    P = P + np.random.default_rng(seed + 100).normal(0, noise, P.shape)
-    if mirror:
-        P = P[:, list(JS.mirror)]
-    return P, np.asarray(stamps_us, np.float64)
 
 
 def stream(P, ts):
