@@ -197,10 +197,8 @@ def solve(source, target, options, use_stored=True):
     if fps is None:
         r = bpy.context.scene.render
         fps = r.fps / r.fps_base
-    opts = RT.RetargetOptions(in_place=options.get("in_place", False),
-                              root_motion=options.get("root_motion", False),
-                              floor=options.get("floor", True),
-                              foot_ik=options.get("foot_ik", True),
+    opts = RT.RetargetOptions(**{name: bool(options[name]) for name, *_ in RETARGET_OPTIONS
+                                 if name in options},
                               up=tuple(up / np.linalg.norm(up)), fps=fps)
     res = RT.retarget(sspec, smap, q, l, tspec, tmap, opts, src_to_tgt=to_t)
     return res, tspec, frames, kind, tmap, act
@@ -279,6 +277,32 @@ def _fused_source(context):
     return session.fused_armature(context)
 
 
+# The user's retarget options, once: the operator's properties and the character's stored
+# settings (ui/retarget.py) are both made from this, with the defaults of
+# fusion.retarget.RetargetOptions. (name, label, description)
+RETARGET_OPTIONS = (
+    ("in_place", "In Place", "Remove the horizontal root motion"),
+    ("root_motion", "Root Motion on Root Bone", "Key the horizontal path on the character's "
+     "ground root bone (game engines), not on the hips"),
+    ("floor", "Align Floor", "Shift the motion so the feet stand on the character's rest "
+     "floor"),
+    ("foot_ik", "Keep Foot Plants", "Solve the legs so the ankles follow the scaled source "
+     "ankles: planted feet stay planted (no new skate)"),
+)
+
+
+def annotate_options(cls):
+    """Add a BoolProperty per retarget option to ``cls`` (before it is registered)."""
+    from ..fusion.retarget import RetargetOptions
+    default = RetargetOptions()
+    ann = cls.__dict__.get("__annotations__")
+    if ann is None:
+        ann = cls.__annotations__ = {}
+    for name, label, text in RETARGET_OPTIONS:
+        ann[name] = BoolProperty(name=label, default=getattr(default, name), description=text)
+    return cls
+
+
 class SKELETON_FUSION_OT_retarget(Operator):
     """Retarget the fused motion onto the selected character: a new action with rotations
     on every mapped bone and the root location (bone map from the panel, else detected)"""
@@ -291,17 +315,7 @@ class SKELETON_FUSION_OT_retarget(Operator):
                                        "empty: the scene's fused armature)")
     target: StringProperty(name="Target", default="",
                            description="The character's armature (empty: the active object)")
-    in_place: BoolProperty(name="In Place", default=False,
-                           description="Remove the horizontal root motion")
-    root_motion: BoolProperty(name="Root Motion on Root Bone", default=False,
-                              description="Key the horizontal path on the character's ground "
-                                          "root bone (game engines), not on the hips")
-    floor: BoolProperty(name="Align Floor", default=True,
-                        description="Shift the motion so the feet stand on the character's "
-                                    "rest floor")
-    foot_ik: BoolProperty(name="Keep Foot Plants", default=True,
-                          description="Solve the legs so the ankles follow the scaled source "
-                                      "ankles: planted feet stay planted (no new skate)")
+    # + one property per retarget option (annotate_options, below the class)
     use_panel_map: BoolProperty(name="Use Panel Bone Map", default=True,
                                 description="Use the bone map edited in the panel when the "
                                             "character has one (else detect it from names)")
@@ -327,14 +341,16 @@ class SKELETON_FUSION_OT_retarget(Operator):
     @session.guarded
     def execute(self, context):
         src, tgt = self._names(context)
-        opts = dict(in_place=self.in_place, root_motion=self.root_motion, floor=self.floor,
-                    foot_ik=self.foot_ik)
+        opts = {name: getattr(self, name) for name, *_ in RETARGET_OPTIONS}
         action, res = retarget_objects(context, src, tgt, opts, self.use_panel_map)
         for w in res.warnings[:5]:
             self.report({'WARNING'}, w)
         self.report({'INFO'}, f"Retargeted {src} onto {tgt}: action {action.name} "
                               f"({len(res.quats)} bones, scale {res.scale:.3f})")
         return {'FINISHED'}
+
+
+annotate_options(SKELETON_FUSION_OT_retarget)
 
 
 class SKELETON_FUSION_OT_bone_map_detect(Operator):
@@ -355,12 +371,10 @@ class SKELETON_FUSION_OT_bone_map_detect(Operator):
         return {'FINISHED'}
 
 
-class SKELETON_FUSION_OT_bone_map_save(Operator):
-    """Save the character's bone map as a JSON preset"""
-    bl_idname = "skeleton_fusion.bone_map_save"
-    bl_label = "Save Bone Map"
-
-    filepath: StringProperty(subtype='FILE_PATH', description="JSON file to write")
+class _BoneMapPreset:
+    """What the preset save and load operators share: a JSON file from the file browser
+    and the character (the named armature, else the active object)."""
+    filepath: StringProperty(subtype='FILE_PATH', description="JSON preset file")
     filter_glob: StringProperty(default="*.json", options={'HIDDEN'})
     target: StringProperty(name="Target", default="", description="Armature (empty: active)")
 
@@ -369,11 +383,20 @@ class SKELETON_FUSION_OT_bone_map_save(Operator):
         context.window_manager.fileselect_add(self)
         return {'RUNNING_MODAL'}
 
+    def _target(self, context):
+        return _armature(self.target or getattr(context.active_object, "name", ""), "target")
+
+
+class SKELETON_FUSION_OT_bone_map_save(_BoneMapPreset, Operator):
+    """Save the character's bone map as a JSON preset"""
+    bl_idname = "skeleton_fusion.bone_map_save"
+    bl_label = "Save Bone Map"
+
     @session.guarded
     def execute(self, context):
         from ..fusion import retarget as RT
         TakeError = _error()
-        ob = _armature(self.target or getattr(context.active_object, "name", ""), "target")
+        ob = self._target(context)
         kind, m = bone_map_for(ob, use_stored=True)
         from ..fusion.outpath import atomic_output, check_output
         path = bpy.path.abspath(self.filepath)
@@ -389,27 +412,18 @@ class SKELETON_FUSION_OT_bone_map_save(Operator):
         return {'FINISHED'}
 
 
-class SKELETON_FUSION_OT_bone_map_load(Operator):
+class SKELETON_FUSION_OT_bone_map_load(_BoneMapPreset, Operator):
     """Load a JSON bone-map preset into the character's bone map"""
     bl_idname = "skeleton_fusion.bone_map_load"
     bl_label = "Load Bone Map"
     bl_options = {'REGISTER', 'UNDO'}
-
-    filepath: StringProperty(subtype='FILE_PATH', description="JSON preset to read")
-    filter_glob: StringProperty(default="*.json", options={'HIDDEN'})
-    target: StringProperty(name="Target", default="", description="Armature (empty: active)")
-
-    @session.guarded
-    def invoke(self, context, event):
-        context.window_manager.fileselect_add(self)
-        return {'RUNNING_MODAL'}
 
     @session.guarded
     def execute(self, context):
         from ..fusion import retarget as RT
         TakeError = _error()
         path = bpy.path.abspath(self.filepath)
-        ob = _armature(self.target or getattr(context.active_object, "name", ""), "target")
+        ob = self._target(context)
         try:
             with open(path, encoding="utf-8") as f:
                 text = f.read()

@@ -7,6 +7,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, IntProper
 from bpy.types import Panel, PropertyGroup, UIList
 
 from ..fusion.retarget import SEGMENTS
+from ..operators.retarget import RETARGET_OPTIONS, annotate_options
 
 SEGMENT_ITEMS = [("NONE", "-", "Not mapped: the bone keeps its rest pose")] + [
     (s, s.replace("_", " ").title(),
@@ -42,15 +43,7 @@ class SF_RetargetSettings(PropertyGroup):
     source: StringProperty(name="Source", default="",
                            description="Armature whose motion is retargeted (empty: the "
                                        "scene's fused take)", **_search_kw(_search_armature))
-    in_place: BoolProperty(name="In Place", default=False,
-                           description="Remove the horizontal root motion")
-    root_motion: BoolProperty(name="Root Motion on Root Bone", default=False,
-                              description="Key the horizontal path on the ground root bone "
-                                          "(game engines) instead of the hips")
-    floor: BoolProperty(name="Align Floor", default=True,
-                        description="Feet on the character's rest floor")
-    foot_ik: BoolProperty(name="Keep Foot Plants", default=True,
-                          description="Ankles follow the scaled source ankles (no new skate)")
+    # + one property per retarget option (annotate_options, below the class)
     export_format: EnumProperty(name="Format", default='FBX',
                                 items=[('FBX', "FBX", "Autodesk FBX"),
                                        ('BVH', "BVH", "Biovision BVH, Y up")],
@@ -59,6 +52,9 @@ class SF_RetargetSettings(PropertyGroup):
                            items=[('M', "Metres", ""), ('CM', "Centimetres", ""),
                                   ('MM', "Millimetres", "")],
                            description="Length unit of exported BVH files")
+
+
+annotate_options(SF_RetargetSettings)
 
 
 class SKELETON_FUSION_UL_bone_map(UIList):
@@ -117,15 +113,13 @@ class SKELETON_FUSION_PT_retarget(Panel):
                 layout.label(text="No map yet: detected from bone names on retarget",
                              icon='INFO')
             col = layout.column(align=True)
-            col.prop(st, "in_place")
-            col.prop(st, "root_motion")
-            col.prop(st, "floor")
-            col.prop(st, "foot_ik")
+            for name, *_ in RETARGET_OPTIONS:
+                col.prop(st, name)
             op = layout.operator("skeleton_fusion.retarget", icon='ARMATURE_DATA')
             op.source = st.source
             op.target = ob.name
-            op.in_place, op.root_motion = st.in_place, st.root_motion
-            op.floor, op.foot_ik = st.floor, st.foot_ik
+            for name, *_ in RETARGET_OPTIONS:
+                setattr(op, name, getattr(st, name))
         box = layout.box()
         box.label(text="Export the active action", icon='EXPORT')
         row = box.row(align=True)
