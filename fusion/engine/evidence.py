@@ -85,30 +85,20 @@ def used_cameras(take, params) -> list:
     return out
 
 
-def collect(take, params, progress=None, cancel=None, faces=True, workers=None) -> Evidence:
-    """Decode every needed depth and colour frame once. ``workers``: threads of the pool
-    that runs the blocks of BLOCK frames of one camera (default: the CPU count, at most the
-    cameras); 1 runs the blocks one after another on the calling thread.
-
-    Why long: ``work`` and ``run_block`` are closures over the preallocated take-long arrays
-    they fill slice by slice from the worker threads; split out, they would pass a dozen
-    arrays around per frame."""
-    cams_idx = used_cameras(take, params)
-    cams = [take.cameras[i] for i in cams_idx]
-    js = take.joint_set
+def _aligned(take, cams_idx):
+    """The used cameras' skeletons on the take's timeline: (pos, states, frames, raw,
+    sample_us). pos: the joints at the output times (interpolated between camera frames, see
+    Take.aligned), what registration and fusion use; raw: the nearest frame's joints, where
+    that frame's depth and colour images are sampled (the images show the actor at the
+    frame's own time); sample_us: the time each slot's joints stand for. They are already at
+    the output time, so the robust method's own sub-frame resampling finds nothing left to
+    move (interpolating the interpolated joints again would shift them twice)."""
     tl = take.timeline
-    C, T, J = len(cams), tl.n_frames, len(js)
+    C, T, J = len(cams_idx), tl.n_frames, len(take.joint_set)
     pos = np.full((C, T, J, 3), np.nan)
     st = np.zeros((C, T, J), np.int8)
     fr = np.full((C, T), -1, np.int64)
-    # pos: the joints at the output times (interpolated between camera frames, see
-    # Take.aligned), what registration and fusion use; raw: the nearest frame's joints,
-    # where that frame's depth and colour images are sampled (the images show the actor at
-    # the frame's own time)
     raw = np.full((C, T, J, 3), np.nan)
-    # sample_us: the time each slot's joints stand for. They are already at the output
-    # time, so the robust method's own sub-frame resampling finds nothing left to move
-    # (interpolating the interpolated joints again would shift them twice)
     sample = np.full((C, T), -1, np.int64)
     for k, i in enumerate(cams_idx):
         pos[k], st[k], fr[k] = take.aligned(i)
@@ -117,35 +107,42 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
         sample[k, r >= 0] = tl.timestamps_us[r >= 0]
     pos[~np.isfinite(pos).all(axis=-1)] = np.nan
     raw[~np.isfinite(raw).all(axis=-1)] = np.nan
-    has_depth = np.array([c.depth_reader is not None for c in cams])
-    has_color = np.array([c.color_reader is not None for c in cams])
-    if (has_depth | has_color).any():
-        need_cv2()      # a missing OpenCV fails here, once, before any frame is decoded
-    search = has_color & bool(faces)
-    surface = np.full((C, T, J), np.nan, np.float32)
-    mom = np.zeros((C, T, J, _normals.MOMENTS), np.float32)
-    fc = np.full((C, T, _faces.MAX_CANDIDATES, 4), np.nan, np.float32)
-    ddone = np.zeros((C, T), bool)
-    cdone = np.zeros((C, T), bool)
-    head = js.named("head")
-    radius = float(params.normal_radius_m)
-    window = int(params.occlusion_window_px)
-    scale = float(params.face_region_scale)
-    neighbours = int(params.face_min_neighbors)
-    timing = np.zeros((C, 3))                       # depth decode, colour decode, faces
-    local = threading.local()                       # one set of cascades per thread
+    return pos, st, fr, raw, sample
 
-    def work(c, t, last, tm):
+
+class _ImagePass:
+    """The per-frame image work of ``collect`` and the take-long arrays it fills: each
+    block of frames of one camera writes only that camera's slices, from a worker thread."""
+
+    def __init__(self, cams, fr, raw, params, search, js):
+        C, T, J = raw.shape[:3]
+        self.cams, self.fr, self.raw, self.search = cams, fr, raw, search
+        self.has_depth = np.array([c.depth_reader is not None for c in cams])
+        self.surface = np.full((C, T, J), np.nan, np.float32)
+        self.mom = np.zeros((C, T, J, _normals.MOMENTS), np.float32)
+        self.fc = np.full((C, T, _faces.MAX_CANDIDATES, 4), np.nan, np.float32)
+        self.ddone = np.zeros((C, T), bool)
+        self.cdone = np.zeros((C, T), bool)
+        self.head = js.named("head")
+        self.radius = float(params.normal_radius_m)
+        self.window = int(params.occlusion_window_px)
+        self.scale = float(params.face_region_scale)
+        self.neighbours = int(params.face_min_neighbors)
+        self.timing = np.zeros((C, 3))             # depth decode, colour decode, faces
+        self.local = threading.local()              # one set of cascades per thread
+        self.lock = threading.Lock()
+
+    def work(self, c, t, last, tm):
         """One camera frame; ``last`` is the camera's last decoded depth (frame, samples):
         a camera frame used twice on the timeline is decoded once; ``tm`` (3,) the block's
         own timing (two blocks of one camera may run at once)."""
-        cam = cams[c]
-        f = int(fr[c, t])
+        cam = self.cams[c]
+        f = int(self.fr[c, t])
         if f < 0:
             return last
-        if has_depth[c]:
+        if self.has_depth[c]:
             if last[0] == f:
-                surface[c, t], mom[c, t] = last[1], last[2]
+                self.surface[c, t], self.mom[c, t] = last[1], last[2]
             else:
                 t0 = time.perf_counter()
                 depth = cam.read_depth(f)
@@ -153,38 +150,53 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
                 if depth.ndim != 2:
                     raise TakeError(f"depth frame {f} is not a single-channel image",
                                     cam.source or cam.name, f"frame {f}")
-                surface[c, t], mom[c, t] = _normals.depth_samples(
-                    depth, cam.depth_intrinsics, raw[c, t], radius, window)
-                last = (f, surface[c, t].copy(), mom[c, t].copy())
-            ddone[c, t] = True
-        if search[c] and np.isfinite(raw[c, t, head]).all():
-            uv, hp = _faces.head_in_color(cam, raw[c, t, head])
+                self.surface[c, t], self.mom[c, t] = _normals.depth_samples(
+                    depth, cam.depth_intrinsics, self.raw[c, t], self.radius, self.window)
+                last = (f, self.surface[c, t].copy(), self.mom[c, t].copy())
+            self.ddone[c, t] = True
+        if self.search[c] and np.isfinite(self.raw[c, t, self.head]).all():
+            uv, hp = _faces.head_in_color(cam, self.raw[c, t, self.head])
             if np.isfinite(uv).all() and np.isfinite(hp):
-                det = getattr(local, "det", None)
+                det = getattr(self.local, "det", None)
                 if det is None:
-                    det = local.det = _faces.FaceDetector()
+                    det = self.local.det = _faces.FaceDetector()
                 t0 = time.perf_counter()
                 img = cam.read_gray(f)      # the cascades only look at luminance
                 t1 = time.perf_counter()
-                fc[c, t] = det.detect(img, uv, hp, scale, neighbours)
+                self.fc[c, t] = det.detect(img, uv, hp, self.scale, self.neighbours)
                 tm[2] += time.perf_counter() - t1
                 tm[1] += t1 - t0
-                cdone[c, t] = True
+                self.cdone[c, t] = True
         return last
 
-    lock = threading.Lock()
-
-    def run_block(c, a, b):
+    def run_block(self, c, a, b, cancel=None):
         last = (-1, None, None)
         tm = np.zeros(3)
         try:
             for t in range(a, b):
                 if cancel is not None and cancel():
                     raise Cancelled()
-                last = work(c, t, last, tm)
+                last = self.work(c, t, last, tm)
         finally:
-            with lock:
-                timing[c] += tm
+            with self.lock:
+                self.timing[c] += tm
+
+
+def collect(take, params, progress=None, cancel=None, faces=True, workers=None) -> Evidence:
+    """Decode every needed depth and colour frame once. ``workers``: threads of the pool
+    that runs the blocks of BLOCK frames of one camera (default: the CPU count, at most the
+    cameras); 1 runs the blocks one after another on the calling thread."""
+    cams_idx = used_cameras(take, params)
+    cams = [take.cameras[i] for i in cams_idx]
+    js = take.joint_set
+    tl = take.timeline
+    C, T = len(cams), tl.n_frames
+    pos, st, fr, raw, sample = _aligned(take, cams_idx)
+    has_depth = np.array([c.depth_reader is not None for c in cams])
+    has_color = np.array([c.color_reader is not None for c in cams])
+    if (has_depth | has_color).any():
+        need_cv2()      # a missing OpenCV fails here, once, before any frame is decoded
+    ip = _ImagePass(cams, fr, raw, params, has_color & bool(faces), js)
 
     # Work is cut into blocks of BLOCK frames of one camera, run by a pool of threads
     # (OpenCV's decoders and cascades release the GIL). Within a block frames are decoded
@@ -202,24 +214,26 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
         if progress is not None:
             progress(0.95 * done / total, f"frame {min(T, (done // max(C, 1)) * BLOCK)}/{T}")
 
-    _run_blocks(run_block, blocks, 1 if C == 1 else n_workers, report)
+    _run_blocks(lambda c, a, b: ip.run_block(c, a, b, cancel), blocks,
+                1 if C == 1 else n_workers, report)
+    surface = ip.surface
     # The surface was read at the frame's own joint; the occlusion test compares it with the
     # interpolated joint, so it moves with the joint along the camera axis (the joint's
     # depth relative to the surface is what the frame measured).
     dz = (pos[..., 2] - raw[..., 2]).astype(np.float32)
     moved = np.isfinite(dz) & np.isfinite(surface)
     surface[moved] += dz[moved]
-    t_depth, t_color, t_faces = timing.sum(axis=0)
+    t_depth, t_color, t_faces = ip.timing.sum(axis=0)
     ext = None
     if all(c.extrinsics is not None for c in cams):
         ext = np.stack([np.asarray(c.extrinsics, np.float64) for c in cams])
     return Evidence(
         sensor_names=[c.name for c in cams], joint_set=js, fps=float(take.fps),
         timestamps_us=tl.timestamps_us, positions=pos, states=st, frames=fr,
-        has_depth=has_depth, has_color=has_color, depth_done=ddone, color_done=cdone,
-        surface_z=surface, moments=mom, faces=fc, extrinsics=ext,
-        normal_radius_m=radius, occlusion_window_px=window, face_region_scale=scale,
-        face_min_neighbors=neighbours, faces_searched=bool(faces),
+        has_depth=has_depth, has_color=has_color, depth_done=ip.ddone, color_done=ip.cdone,
+        surface_z=surface, moments=ip.mom, faces=ip.fc, extrinsics=ext,
+        normal_radius_m=ip.radius, occlusion_window_px=ip.window, face_region_scale=ip.scale,
+        face_min_neighbors=ip.neighbours, faces_searched=bool(faces),
         timing_s=dict(depth_decode=t_depth, color_decode=t_color, faces=t_faces),
         warnings=list(getattr(take, "warnings", []) or []), sample_us=sample)
 
