@@ -5,6 +5,22 @@ from __future__ import annotations
 import numpy as np
 
 
+def norm3(v, keepdims: bool = False) -> np.ndarray:
+    """|v| over a last axis of length 3: the same numbers as ``np.linalg.norm(v, axis=-1)``
+    (the three squares summed in the order its reduction sums them; tests/core/test_rigid.py
+    checks the bits), several times faster on take-long arrays, which a reduction over a
+    length-3 axis makes slow. Other shapes or dtypes go to np.linalg.norm."""
+    v = np.asarray(v)
+    if v.ndim < 2 or v.shape[-1] != 3 or v.dtype.kind != "f":
+        return np.linalg.norm(v, axis=-1, keepdims=keepdims)
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    out = x * x
+    out += y * y
+    out += z * z
+    np.sqrt(out, out=out)
+    return out[..., None] if keepdims else out
+
+
 def kabsch(P: np.ndarray, Q: np.ndarray, w: "np.ndarray | None" = None, scale=False):
     """Weighted rigid (optionally similarity) fit of point sets P -> Q.
 

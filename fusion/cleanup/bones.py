@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..rigid import norm3
 from .gaps import topological_order
 
 
@@ -35,7 +36,7 @@ def bone_lengths(pos, parents, weights=None) -> np.ndarray:
         p = parents[j]
         if p < 0:
             continue
-        L = np.linalg.norm(pos[:, j] - pos[:, p], axis=-1)
+        L = norm3(pos[:, j] - pos[:, p])
         w = np.ones(T) if weights is None else np.asarray(weights[:, j], np.float64)
         ok = np.isfinite(L) & (w > 0)
         if ok.any():
@@ -55,7 +56,7 @@ def enforce_lengths(pos, parents, lengths) -> np.ndarray:
         if p < 0 or not np.isfinite(lengths[j]):
             continue
         d = pos[:, j] - pos[:, p]
-        n = np.linalg.norm(d, axis=-1)
+        n = norm3(d)
         bad = ~(n > 1e-9)
         u = d / np.where(bad, 1.0, n)[:, None]
         if bad.any():
@@ -75,7 +76,7 @@ def length_std_mm(pos, parents) -> np.ndarray:
     out = np.full(pos.shape[1], np.nan)
     for j, p in enumerate(parents):
         if p >= 0:
-            L = np.linalg.norm(pos[:, j] - pos[:, p], axis=-1)
+            L = norm3(pos[:, j] - pos[:, p])
             L = L[np.isfinite(L)]
             if L.size:
                 out[j] = float(L.std() * 1000)
@@ -95,7 +96,7 @@ def fit_lengths(pos, parents, lengths, iterations: int = 4) -> np.ndarray:
         for j in order:
             p = parents[j]
             d = x[j] - x[p]
-            n = np.linalg.norm(d, axis=-1, keepdims=True)
+            n = norm3(d, keepdims=True)
             corr = np.where(n > 1e-9, (n - lengths[j]) / np.maximum(n, 1e-9), 0.0) * d
             x[j] -= 0.5 * corr
             x[p] += 0.5 * corr

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..rigid import norm3
+
 
 def _legs(js):
     out = []
@@ -58,7 +60,7 @@ def detect_contacts(pos, js, fps: float, up, *, speed_mps: float = 0.35,
     for s, (_, _, a, f) in enumerate(_legs(js)):
         p = 0.5 * (pos[:, f] + pos[:, a])
         v = np.zeros(T)
-        v[1:-1] = np.linalg.norm(p[2:] - p[:-2], axis=-1) * fps / 2
+        v[1:-1] = norm3(p[2:] - p[:-2]) * fps / 2
         v[0], v[-1] = v[1], v[-2]
         h = pos[:, f] @ up - fl
         c = (h < height_m) & (v < speed_mps)
@@ -77,14 +79,14 @@ def two_bone_ik(root, target, l1, l2, pole):
     """Middle joint of a chain root -> mid -> end reaching for target (clamped to reach),
     bending towards pole (a direction, (N, 3)). Returns (mid, end)."""
     d = target - root
-    dist = np.linalg.norm(d, axis=-1, keepdims=True)
+    dist = norm3(d, keepdims=True)
     dist_c = np.clip(dist, abs(l1 - l2) + 1e-4, l1 + l2 - 1e-4)
     dn = d / np.maximum(dist, 1e-9)
     end = root + dn * dist_c
     a = (l1 ** 2 - l2 ** 2 + dist_c ** 2) / (2 * dist_c)
     h = np.sqrt(np.maximum(l1 ** 2 - a ** 2, 0.0))
     side = pole - (pole * dn).sum(-1, keepdims=True) * dn
-    n = np.linalg.norm(side, axis=-1, keepdims=True)
+    n = norm3(side, keepdims=True)
     side = side / np.maximum(n, 1e-9)
     return root + dn * a + side * h, end
 
@@ -224,12 +226,12 @@ def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: in
             lift = np.maximum(floor - p @ up, 0.0)[:, None] * up
             foot += lift
             ankle += lift
-        changed = np.linalg.norm(ankle - pos[:, a], axis=-1) > 1e-9
+        changed = norm3(ankle - pos[:, a]) > 1e-9
         if not changed.any():
             continue
         if lengths is None:
-            l1 = float(np.median(np.linalg.norm(pos[:, k] - pos[:, h], axis=-1)))
-            l2 = float(np.median(np.linalg.norm(pos[:, a] - pos[:, k], axis=-1)))
+            l1 = float(np.median(norm3(pos[:, k] - pos[:, h])))
+            l2 = float(np.median(norm3(pos[:, a] - pos[:, k])))
         else:
             l1, l2 = float(lengths[k]), float(lengths[a])
         pole = pos[:, k] - 0.5 * (pos[:, h] + pos[:, a])
@@ -255,5 +257,5 @@ def foot_slide_mm(pos, js, contact, up) -> np.ndarray:
         d = pos[1:, f] - pos[:-1, f]
         d = d - (d @ up)[:, None] * up
         both = contact[1:, s] & contact[:-1, s]
-        out[1:, s] = np.where(both, np.linalg.norm(d, axis=-1) * 1000, 0.0)
+        out[1:, s] = np.where(both, norm3(d) * 1000, 0.0)
     return out

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..rigid import norm3
+
 
 def topological_order(parents) -> list:
     """Joint indices with every parent before its children."""
@@ -92,7 +94,7 @@ def fill_long(pos, parents, lengths=None):
         ok = have0[:, j] & np.isfinite(off).all(axis=-1)
         L = lengths[j]
         if not np.isfinite(L):
-            L = float(np.median(np.linalg.norm(off[ok], axis=-1))) if ok.any() else np.nan
+            L = float(np.median(norm3(off[ok]))) if ok.any() else np.nan
         if not ok.any():
             # never seen: hang it below the parent at a token length (stated in the
             # result's warnings by the caller)
@@ -103,11 +105,11 @@ def fill_long(pos, parents, lengths=None):
             continue
         t = np.arange(T)
         with np.errstate(invalid="ignore", divide="ignore"):
-            u = off / np.linalg.norm(off, axis=-1, keepdims=True)
+            u = off / norm3(off, keepdims=True)
         ui = np.empty((T, 3))
         for k in range(3):
             ui[:, k] = np.interp(t, t[ok], u[ok, k])
-        n = np.linalg.norm(ui, axis=-1, keepdims=True)
+        n = norm3(ui, keepdims=True)
         ui = ui / np.maximum(n, 1e-9)
         pos[miss, j] = pos[miss, p] + L * ui[miss]
         filled[miss, j] = True

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..rigid import norm3
 from .filters import filtfilt
 from .feet import foot_slide_mm
 
@@ -35,7 +36,7 @@ def jitter_mps2(pos, fps: float, smooth_hz: float = 2.0) -> np.ndarray:
     r = filled - ref
     acc = np.zeros_like(r)
     acc[1:-1] = r[2:] - 2 * r[1:-1] + r[:-2]
-    out = np.linalg.norm(acc, axis=-1) * fps * fps
+    out = norm3(acc) * fps * fps
     return np.where(np.isfinite(pos).all(-1), out, np.nan)
 
 
@@ -44,7 +45,7 @@ def bone_dev_mm(pos, parents) -> np.ndarray:
     out = np.zeros(pos.shape[:2])
     for j, p in enumerate(parents):
         if p >= 0:
-            L = np.linalg.norm(pos[:, j] - pos[:, p], axis=-1)
+            L = norm3(pos[:, j] - pos[:, p])
             med = np.nanmedian(L) if np.isfinite(L).any() else np.nan
             out[:, j] = np.abs(L - med) * 1000
     return out
@@ -70,7 +71,7 @@ def quality(pos, js, fps: float, *, disagreement_m=None, contact=None, up=None,
     q["skate_mm"] = sk
     q["filled"] = (np.zeros((T, J), bool) if filled is None else np.asarray(filled, bool))
     if sensor_positions is not None:
-        d = np.linalg.norm(np.asarray(sensor_positions) - pos[None], axis=-1) * 1000
+        d = norm3(np.asarray(sensor_positions) - pos[None]) * 1000
         # the mean over the joints (nanmedian is slow on take-long arrays)
         ok = np.isfinite(d)
         n = ok.sum(-1)

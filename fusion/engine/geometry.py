@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..rigid import norm3
 from . import normals as nrm
 from .registration import Registration
 
@@ -77,6 +78,6 @@ def geometry(reg: Registration, positions, valid, has_depth, moments, sensor_has
     sensor_front = np.where(good[..., None], rn, torso)
     with np.errstate(invalid="ignore", divide="ignore"):
         view = centres - Pw[:, :, root]
-        view = view / np.linalg.norm(view, axis=-1, keepdims=True)
+        view = view / norm3(view, keepdims=True)
     return Geometry(positions=Pw, valid=valid, available=valid.any(axis=2), centres=centres,
                     normals=normals, torso=torso, sensor_front=sensor_front, view=view)

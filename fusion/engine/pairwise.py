@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..rigid import kabsch_frames
+from ..rigid import kabsch_frames, norm3
 
 # A frame agrees with a transform when more than half its joints are within this distance.
 INLIER_M = 0.10
@@ -86,7 +86,7 @@ def unbias(P: np.ndarray, bias: float) -> np.ndarray:
     ray: the inverse of the Kinect's pull towards the sensor."""
     if not bias:
         return P
-    n = np.linalg.norm(P, axis=-1, keepdims=True)
+    n = norm3(P, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         return P + bias * P / np.where(n > 1e-9, n, np.nan)
 
@@ -118,7 +118,7 @@ def _frame_medians(R, t, Pa, Pb_h, M_h):
     Y = (Pb_h.reshape(-1, 3) @ R.T).reshape(Pb_h.shape)
     Y += t
     Y -= Pa[None]
-    d = np.linalg.norm(Y, axis=-1)
+    d = norm3(Y)
     med = masked_median(d, M_h)
     return np.where(np.isfinite(med), med, np.inf), np.where(M_h, d, np.nan)
 
@@ -175,8 +175,8 @@ def _solve_bias(R, Pa, Pb, ua, ub, prior, ridge, fix_a, fix_b):
 def _fit_rt_bias(Pa, Pb, *, bias, prior, ridge, fix_a, fix_b, ba, bb, rounds=3):
     """Alternate Kabsch on bias-corrected points and the linear (t, biases) step."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        ua = Pa / np.linalg.norm(Pa, axis=-1, keepdims=True)
-        ub = Pb / np.linalg.norm(Pb, axis=-1, keepdims=True)
+        ua = Pa / norm3(Pa, keepdims=True)
+        ub = Pb / norm3(Pb, keepdims=True)
     fit = None
     for _ in range(rounds if bias else 1):
         fit = _kabsch(Pb + bb * ub, Pa + ba * ua)
@@ -384,7 +384,7 @@ def _finish(d: _Pair, R, t, ba, bb, used, twin, T, select_thr=None) -> PairFit:
     # no frame agreed even with the best proposal: its (poor) figures still say how far
     # apart the sensors are
     src, dst = used if used is not None else (np.zeros((0, 3)), np.zeros((0, 3)))
-    r = np.linalg.norm(unbias(src, bb) @ R.T + t - unbias(dst, ba), axis=-1)
+    r = norm3(unbias(src, bb) @ R.T + t - unbias(dst, ba))
     return PairFit(R=R, t=t, bias_a=float(ba), bias_b=float(bb), residual_mm=resid,
                    rms_mm=float(np.sqrt(np.mean(r ** 2)) * 1000.0) if r.size else np.inf,
                    inlier_frames=int(good.sum()), frames=int(d.frames.size),

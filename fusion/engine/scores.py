@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..rigid import norm3
 from ..take import INFERRED, TRACKED
 
 # F when a joint has no usable neighbourhood in the unified point cloud (spec 2)
@@ -37,7 +38,7 @@ def displacements(positions: np.ndarray) -> np.ndarray:
     """d_t = |p_t - p_(t-1)| along axis -3 (frames) of (..., T, J, 3); NaN at t = 0 or where
     either position is missing."""
     d = np.full(positions.shape[:-1], np.nan)
-    d[..., 1:, :] = np.linalg.norm(positions[..., 1:, :, :] - positions[..., :-1, :, :], axis=-1)
+    d[..., 1:, :] = norm3(positions[..., 1:, :, :] - positions[..., :-1, :, :])
     return d
 
 
@@ -74,7 +75,7 @@ def score_f(normals: np.ndarray, joints_world: np.ndarray, cam_centres: np.ndarr
     No usable normal: F = 0.5."""
     v = cam_centres - joints_world
     with np.errstate(invalid="ignore", divide="ignore"):
-        v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+        v = v / norm3(v, keepdims=True)
         f = np.maximum(0.0, np.einsum("...k,...k->...", normals, v))
     f = np.where(np.isnan(f), F_NO_NORMAL, f)
     return np.where(valid, f, np.nan)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...rigid import norm3
 from ..normals import torso_front
 
 
@@ -233,7 +234,7 @@ def _sign_cues(Pw, valid, js, g, up, fps, view, found) -> dict:
         vel[1:-1] = (rs[2:] - rs[:-2]) * fps / 2
     v = hz(vel)
     with np.errstate(invalid="ignore"):
-        sp = np.linalg.norm(v, axis=-1)
+        sp = norm3(v)
         cues["walk"] = np.where(sp > 0.15, np.clip(np.einsum("tk,tk->t", v, g) / 0.3, -1, 1),
                                 0.0)
     if found is not None and view is not None:
@@ -284,8 +285,8 @@ def _consensus(Pw, valid, js, mirrored, confident):
         p = fixed[c]
         vc = vfix[c]
         ok = vc[:, lat] & vc[:, mi[lat]] & (n[:, lat] > 0) & (n[:, mi[lat]] > 0)
-        d_as = np.where(ok, np.linalg.norm(p[:, lat] - ref[:, lat], axis=-1), 0).sum(1)
-        d_sw = np.where(ok, np.linalg.norm(p[:, mi[lat]] - ref[:, lat], axis=-1), 0).sum(1)
+        d_as = np.where(ok, norm3(p[:, lat] - ref[:, lat]), 0).sum(1)
+        d_sw = np.where(ok, norm3(p[:, mi[lat]] - ref[:, lat]), 0).sum(1)
         judged = ok.sum(1) >= 4
         flip_amb = judged & ~confident[c] & (d_sw < d_as)
         strong = judged & confident[c] & (d_sw < 0.5 * d_as) & (n[:, lat].min(1) >= 1)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...result import SOURCE_BLEND, SOURCE_NONE
+from ...rigid import norm3
 
 
 def _norm(v):
@@ -130,7 +131,7 @@ def robust_average(P, w, *, scale_m: float = 0.05, reject_m: float = 0.15,
     s = eff.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         share = np.where(s > 0, eff / s, 0.0)
-        r = np.linalg.norm(P0 - centre[None], axis=-1)
+        r = norm3(P0 - centre[None])
         dis = np.sqrt((share * r ** 2).sum(axis=0))
     pos = np.where((n > 0)[..., None], centre.astype(np.float64), np.nan)
     dis = np.where(n > 0, dis, np.nan)
