@@ -271,24 +271,29 @@ def _consensus(Pw, valid, js, mirrored, confident):
     C = Pw.shape[0]
     mi = np.asarray(js.mirror)
     lat = np.flatnonzero(mi != np.arange(len(mi)))
-    fixed = relabel(Pw, mirrored, mi)
-    vfix = relabel(valid, mirrored, mi)
+    # only the lateral joints are compared, and a lateral joint's counterpart is lateral:
+    # relabel and average those only (mil: the mirror within them)
+    where = {j: k for k, j in enumerate(lat)}
+    mil = np.array([where[mi[j]] for j in lat], int)
+    fixed = relabel(Pw[:, :, lat], mirrored, mil)
+    vfix = relabel(valid[:, :, lat], mirrored, mil)
+    use_all = confident[..., None] & vfix                             # (C, T, L)
+    held = np.where(use_all[..., None], fixed, 0)                     # (C, T, L, 3)
     out = mirrored.copy()
     for c in range(C):
         others = [o for o in range(C) if o != c]
         if not others:
             continue
-        use = confident[others][..., None] & vfix[others]            # (C-1, T, J)
-        n = use.sum(axis=0)
+        n = use_all[others].sum(axis=0)
         with np.errstate(invalid="ignore"):
-            ref = np.where(use[..., None], fixed[others], 0).sum(0) / n[..., None]   # (T, J, 3)
+            ref = held[others].sum(0) / n[..., None]                 # (T, L, 3)
         p = fixed[c]
         vc = vfix[c]
-        ok = vc[:, lat] & vc[:, mi[lat]] & (n[:, lat] > 0) & (n[:, mi[lat]] > 0)
-        d_as = np.where(ok, norm3(p[:, lat] - ref[:, lat]), 0).sum(1)
-        d_sw = np.where(ok, norm3(p[:, mi[lat]] - ref[:, lat]), 0).sum(1)
+        ok = vc & vc[:, mil] & (n > 0) & (n[:, mil] > 0)
+        d_as = np.where(ok, norm3(p - ref), 0).sum(1)
+        d_sw = np.where(ok, norm3(p[:, mil] - ref), 0).sum(1)
         judged = ok.sum(1) >= 4
         flip_amb = judged & ~confident[c] & (d_sw < d_as)
-        strong = judged & confident[c] & (d_sw < 0.5 * d_as) & (n[:, lat].min(1) >= 1)
+        strong = judged & confident[c] & (d_sw < 0.5 * d_as) & (n.min(1) >= 1)
         out[c] ^= flip_amb | strong
     return out
