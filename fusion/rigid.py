@@ -21,6 +21,18 @@ def norm3(v, keepdims: bool = False) -> np.ndarray:
     return out[..., None] if keepdims else out
 
 
+def finite3(v) -> np.ndarray:
+    """``np.isfinite(v).all(-1)`` for a last axis of length 3, without the slow reduction
+    over it (the same booleans)."""
+    v = np.asarray(v)
+    if v.ndim < 2 or v.shape[-1] != 3:
+        return np.isfinite(v).all(-1)
+    out = np.isfinite(v[..., 0])
+    out &= np.isfinite(v[..., 1])
+    out &= np.isfinite(v[..., 2])
+    return out
+
+
 def kabsch(P: np.ndarray, Q: np.ndarray, w: "np.ndarray | None" = None, scale=False):
     """Weighted rigid (optionally similarity) fit of point sets P -> Q.
 

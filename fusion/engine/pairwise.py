@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..rigid import kabsch_frames, norm3
+from ..rigid import finite3, kabsch_frames, norm3
 
 # A frame agrees with a transform when more than half its joints are within this distance.
 INLIER_M = 0.10
@@ -81,14 +81,22 @@ class PairFit:
                        self.all_frames_mm, list(self.notes))
 
 
-def unbias(P: np.ndarray, bias: float) -> np.ndarray:
+def ray_norms(P: np.ndarray) -> np.ndarray:
+    """(..., 1) the distances unbias divides by (NaN at the origin, where a masked point
+    was zeroed): they depend on the points alone, so a caller correcting the same points
+    for several biases computes them once."""
+    n = norm3(P, keepdims=True)
+    return np.where(n > 1e-9, n, np.nan)
+
+
+def unbias(P: np.ndarray, bias: float, norms=None) -> np.ndarray:
     """Move camera-space points (..., 3) by ``bias`` metres away from the sensor along their
-    ray: the inverse of the Kinect's pull towards the sensor."""
+    ray: the inverse of the Kinect's pull towards the sensor. norms: ray_norms(P) if known."""
     if not bias:
         return P
-    n = norm3(P, keepdims=True)
+    n = ray_norms(P) if norms is None else norms
     with np.errstate(invalid="ignore", divide="ignore"):
-        return P + bias * P / np.where(n > 1e-9, n, np.nan)
+        return P + bias * P / n
 
 
 def _kabsch(src, dst):
@@ -113,25 +121,29 @@ def masked_median(d, M):
 
 
 def _frame_medians(R, t, Pa, Pb_h, M_h):
-    """Median joint distance per frame and hypothesis: (H, F); inf where no joints."""
+    """Median joint distance per frame and hypothesis: (H, F), inf where no joints; and the
+    joint distances (H, F, J) (any value where M_h is False)."""
     # one (N, 3) @ (3, 3) product: the same numbers as the stacked one, 2-3x faster
     Y = (Pb_h.reshape(-1, 3) @ R.T).reshape(Pb_h.shape)
     Y += t
     Y -= Pa[None]
     d = norm3(Y)
     med = masked_median(d, M_h)
-    return np.where(np.isfinite(med), med, np.inf), np.where(M_h, d, np.nan)
+    return np.where(np.isfinite(med), med, np.inf), d
 
 
 def _hypotheses(Pa, Pb, va, vb, mirror, allow_swap):
     """b's joints under each label hypothesis and the joints usable in both: (H, T, J, 3),
-    (H, T, J)."""
-    Pb_h = [Pb]
-    M_h = [va & vb]
+    (H, T, J). Built in place (no stacked copies: the arrays are take-long)."""
+    H = 2 if allow_swap else 1
+    Pb_h = np.empty((H,) + Pb.shape, Pb.dtype)
+    Pb_h[0] = Pb
+    M_h = np.empty((H,) + vb.shape, bool)
+    np.logical_and(va, vb, out=M_h[0])
     if allow_swap:
-        Pb_h.append(Pb[:, mirror])
-        M_h.append(va & vb[:, mirror])
-    return np.stack(Pb_h), np.stack(M_h)
+        np.take(Pb, mirror, axis=1, out=Pb_h[1])
+        np.logical_and(va, np.take(vb, mirror, axis=1), out=M_h[1])
+    return Pb_h, M_h
 
 
 def _solve_bias(R, Pa, Pb, ua, ub, prior, ridge, fix_a, fix_b):
@@ -203,9 +215,18 @@ class _Pair:
     inlier_m: float
     index: np.ndarray = None   # (F,) frame of the take of each; None: 0..F-1
     T: int = 0                 # frames of the take
+    na: np.ndarray = None      # (F, J, 1) ray_norms(Pa0), None: not computed
+    nb_h: np.ndarray = None    # (H, F, J, 1) ray_norms(Pb_h)
 
     def corrected(self, ba, bb):
-        return unbias(self.Pa0, ba), unbias(self.Pb_h, bb)
+        return unbias(self.Pa0, ba, self.na), unbias(self.Pb_h, bb, self.nb_h)
+
+    def _part(self, f) -> "_Pair":
+        """The pair on its frames f (an index array), from 0 again."""
+        cut = lambda a, ax: None if a is None else (a[f] if ax == 0 else a[:, f])  # noqa: E731
+        return _Pair(self.Pa0[f], self.Pb_h[:, f], self.M_h[:, f], self.cnt[:, f],
+                     np.arange(f.size), self.min_joints, self.inlier_m,
+                     na=cut(self.na, 0), nb_h=cut(self.nb_h, 1))
 
     corrected_frames = corrected   # every frame held is an overlapping one
 
@@ -214,16 +235,14 @@ class _Pair:
         has no more than n)."""
         if self.frames.size <= n:
             return None
-        f = _spread(self.frames, n)
-        return _Pair(self.Pa0[f], self.Pb_h[:, f], self.M_h[:, f], self.cnt[:, f],
-                     np.arange(f.size), self.min_joints, self.inlier_m)
+        return self._part(_spread(self.frames, n))
 
 
 def _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m) -> "_Pair | None":
     Pa = np.asarray(Pa, np.float64)
     Pb = np.asarray(Pb, np.float64)
-    fa = np.isfinite(Pa).all(-1)
-    fb = np.isfinite(Pb).all(-1)
+    fa = finite3(Pa)
+    fb = finite3(Pb)
     va = fa if va is None else (np.asarray(va, bool) & fa)
     vb = fb if vb is None else (np.asarray(vb, bool) & fb)
     if allow_swap:
@@ -243,8 +262,12 @@ def _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m) -> "_Pair |
     Pa0 = np.where(va[..., None], Pa[frames], 0.0)
     Pb0 = np.where(vb[..., None], Pb[frames], 0.0)
     Pb_h, M_h = _hypotheses(Pa0, Pb0, va, vb, mirror, allow_swap)
+    # the ray lengths once for every bias the fit tries (a swapped skeleton's are the same
+    # numbers, moved with its joints)
+    nb = ray_norms(Pb0)
+    nb_h = np.stack([nb, nb[:, mirror]]) if allow_swap else nb[None]
     return _Pair(Pa0, Pb_h, M_h, M_h.sum(-1), np.arange(frames.size), min_joints, inlier_m,
-                 frames, Pa.shape[0])
+                 frames, Pa.shape[0], na=ray_norms(Pa0), nb_h=nb_h)
 
 
 def _spread(frames, n):
@@ -257,8 +280,7 @@ def _propose_at(d: _Pair, ba, bb, max_candidates, max_score_frames):
     sel = _spread(d.frames, max_candidates)
     sc = _spread(d.frames, max_score_frames)
     f = np.union1d(sel, sc)
-    part = _Pair(d.Pa0[f], d.Pb_h[:, f], d.M_h[:, f], d.cnt[:, f],
-                 np.arange(f.size), d.min_joints, d.inlier_m)
+    part = d._part(f)
     return _propose(part, *part.corrected(ba, bb), max_candidates, max_score_frames,
                     sel=np.searchsorted(f, sel), sc=np.searchsorted(f, sc))
 
@@ -319,10 +341,11 @@ def _propose(d: _Pair, Pa_c, Pb_hc, max_candidates, max_score_frames, sel=None, 
 def _best_hypothesis(d: _Pair, R, t, Pa_c, Pb_hc):
     """Per overlapping frame: the better hypothesis h, its median joint distance m and the
     joint distances dj (F, J) under it. Pa_c, Pb_hc: d.corrected_frames(...)."""
-    med, dist = _frame_medians(R, t, Pa_c, Pb_hc, d.M_h[:, d.frames])
+    M = d.M_h[:, d.frames]
+    med, dist = _frame_medians(R, t, Pa_c, Pb_hc, M)
     h = np.argmin(med, 0)
     idx = np.arange(d.frames.size)
-    return h, med[h, idx], dist[h, idx]
+    return h, med[h, idx], np.where(M[h, idx], dist[h, idx], np.nan)
 
 
 def _select(d: _Pair, h, m, dj, thr):
@@ -337,8 +360,10 @@ def _select(d: _Pair, h, m, dj, thr):
     # joint-level trimming inside agreeing frames (glitches, inferred joints)
     v = dd[Mj]
     medj = np.median(v)
-    Mj = Mj & (dd <= max(medj + 3.0 * 1.4826 * np.median(np.abs(v - medj)), 0.01))
-    return d.Pb_h[hsel, fsel][Mj], d.Pa0[fsel][Mj], good
+    Mj &= dd <= max(medj + 3.0 * 1.4826 * np.median(np.abs(v - medj)), 0.01)
+    # the chosen joints gathered directly (in the order of the boolean mask's)
+    fi, ji = np.nonzero(Mj)
+    return d.Pb_h[hsel[fi], fsel[fi], ji], d.Pa0[fsel[fi], ji], good
 
 
 def _refine(d: _Pair, R, t, ba, bb, iterations, fit_kw):
@@ -444,8 +469,8 @@ def evaluate_pair(fit, Pa, Pb, va=None, vb=None, mirror=None, *, min_joints: int
     a bounded cost that is lowest where the two streams line up)."""
     Pa = np.asarray(Pa, np.float64)
     Pb = np.asarray(Pb, np.float64)
-    fa = np.isfinite(Pa).all(-1)
-    fb = np.isfinite(Pb).all(-1)
+    fa = finite3(Pa)
+    fb = finite3(Pb)
     va = fa if va is None else (np.asarray(va, bool) & fa)
     vb = fb if vb is None else (np.asarray(vb, bool) & fb)
     allow = mirror is not None
@@ -459,9 +484,10 @@ def evaluate_pair(fit, Pa, Pb, va=None, vb=None, mirror=None, *, min_joints: int
                     score=inlier_m * 1000.0)
     # the overlapping frames only (every step is per frame: the same numbers)
     va, vb = va[frames], vb[frames]
-    Pb_h, M_h = _hypotheses(np.where(va[..., None], Pa[frames], 0.0),
-                            np.where(vb[..., None], Pb[frames], 0.0), va, vb, mirror, allow)
-    Pa_c = unbias(np.where(va[..., None], Pa[frames], 0.0), fit.bias_a)
+    Pa0 = np.where(va[..., None], Pa[frames], 0.0)
+    Pb_h, M_h = _hypotheses(Pa0, np.where(vb[..., None], Pb[frames], 0.0), va, vb, mirror,
+                            allow)
+    Pa_c = unbias(Pa0, fit.bias_a)
     Pb_hc = unbias(Pb_h, fit.bias_b)
     med, _ = _frame_medians(fit.R, fit.t, Pa_c, Pb_hc, M_h)
     m = med.min(0)
