@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...rigid import finite3
+
 
 def resample(P, sample_us, out_us, fps: float, max_gap: float = 1.6):
     """P (C, T, J, 3) positions of the nearest camera frame per output slot (NaN: none);
@@ -33,13 +35,16 @@ def resample(P, sample_us, out_us, fps: float, max_gap: float = 1.6):
         ts, first = np.unique(s[ok], return_index=True)
         if ts.size < 2:
             continue
-        Pc = P[c, np.flatnonzero(ok)[first]]                        # (N, J, 3)
+        frame = np.flatnonzero(ok)[first]                           # (N,) of ts
         k = np.searchsorted(ts, tq, side="right")                   # ts[k-1] <= tq < ts[k]
         kk = np.clip(k, 1, ts.size - 1)
         t0, t1 = ts[kk - 1], ts[kk]
         use = (k > 0) & (k < ts.size) & (t1 - t0 <= max_gap * period)
         w = ((tq - t0) / np.maximum(t1 - t0, 1.0))[:, None, None]
-        v = Pc[kk - 1] * (1 - w) + Pc[kk] * w                       # (T, J, 3)
-        good = use[:, None] & np.isfinite(v).all(-1) & np.isfinite(P[c]).all(-1)
-        out[c][good] = v[good]
+        # P[c, frame][kk - 1] (1 - w) + P[c, frame][kk] w, with fewer take-long temporaries
+        v = P[c, frame[kk - 1]]
+        v *= 1 - w
+        v += P[c, frame[kk]] * w                                    # (T, J, 3)
+        good = use[:, None] & finite3(v) & finite3(P[c])
+        np.copyto(out[c], v, where=good[..., None])
     return out
