@@ -95,8 +95,12 @@ def unbias(P: np.ndarray, bias: float, norms=None) -> np.ndarray:
     if not bias:
         return P
     n = ray_norms(P) if norms is None else norms
+    # P + bias * P / n, in one take-long array instead of three
+    out = np.multiply(P, bias)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return P + bias * P / n
+        out /= n
+    out += P
+    return out
 
 
 def _kabsch(src, dst):
