@@ -62,16 +62,34 @@ def _box(x, k, axis=0):
     return cs[k:] - cs[:-k]
 
 
+def _source_rows(mask, mirror, J: int, cols=None) -> np.ndarray:
+    """(C * T * len(cols),) the row of a (C * T * J, ...) flattened array each relabelled
+    (sensor, frame, joint) is read from: the joint's counterpart where mask (C, T), else
+    itself; cols: only these joints (default all), whose counterparts must be among them."""
+    mi = np.asarray(mirror)
+    cols = np.arange(J) if cols is None else np.asarray(cols)
+    C, T = mask.shape
+    src = np.where(mask[..., None], mi[cols], cols)                  # (C, T, L)
+    src += (np.arange(C * T) * J).reshape(C, T, 1)
+    return src.reshape(-1)
+
+
+def _take_rows(a, rows, C, T, L) -> np.ndarray:
+    """a (C, T, J, ...) read at the flattened rows (_source_rows): (C, T, L, ...)."""
+    flat = a.reshape((-1,) + a.shape[3:])
+    return np.take(flat, rows, axis=0).reshape((C, T, L) + a.shape[3:])
+
+
 def relabel(P, mask, mirror, *arrays):
     """Swap left and right labels of P (C, T, J, ...) where mask (C, T); returns new arrays
-    (P and each extra (C, T, J, ...) array swapped the same way)."""
-    mi = np.asarray(mirror)
-    out = []
-    for a in (P,) + arrays:
-        b = a.copy()
-        if mask.any():
-            b[mask] = a[mask][:, mi]
-        out.append(b)
+    (P and each extra (C, T, J, ...) array swapped the same way). One gather per array
+    (the same values as copying and swapping the masked frames, several times faster)."""
+    if not np.asarray(mask).any():
+        out = [a.copy() for a in (P,) + arrays]
+        return out[0] if not arrays else tuple(out)
+    C, T, J = P.shape[:3]
+    rows = _source_rows(np.asarray(mask, bool), mirror, J)
+    out = [_take_rows(np.asarray(a), rows, C, T, J) for a in (P,) + arrays]
     return out[0] if not arrays else tuple(out)
 
 
@@ -275,8 +293,9 @@ def _consensus(Pw, valid, js, mirrored, confident):
     # relabel and average those only (mil: the mirror within them)
     where = {j: k for k, j in enumerate(lat)}
     mil = np.array([where[mi[j]] for j in lat], int)
-    fixed = relabel(Pw[:, :, lat], mirrored, mil)
-    vfix = relabel(valid[:, :, lat], mirrored, mil)
+    rows = _source_rows(np.asarray(mirrored, bool), mi, Pw.shape[2], lat)
+    fixed = _take_rows(Pw, rows, C, Pw.shape[1], lat.size)             # (C, T, L, 3)
+    vfix = _take_rows(np.asarray(valid), rows, C, Pw.shape[1], lat.size)
     use_all = confident[..., None] & vfix                             # (C, T, L)
     held = np.where(use_all[..., None], fixed, 0)                     # (C, T, L, 3)
     out = mirrored.copy()
