@@ -9,6 +9,7 @@ import numpy as np
 
 from ..rigid import norm3
 from . import normals as nrm
+from .parallel import thread_map
 from .registration import Registration
 
 # The normals work on blocks of frames so their temporaries stay small on long takes.
@@ -30,13 +31,18 @@ class Geometry:
 
 def apply_transforms(W, P):
     """W (C,4,4) or (C,T,4,4); P (C,T,J,3) -> world points."""
-    # the translation is added in place: one take-long temporary fewer
-    if W.ndim == 3:
-        out = np.einsum("cab,ctjb->ctja", W[:, :3, :3], P)
-        out += W[:, None, None, :3, 3]
-    else:
-        out = np.einsum("ctab,ctjb->ctja", W[..., :3, :3], P)
-        out += W[:, :, None, :3, 3]
+    # per sensor into one output, the sensors side by side: the numbers of the one batched
+    # einsum (tests/core/test_engine_small.py), without its take-long temporaries
+    out = np.empty(P.shape, np.result_type(W, P))
+
+    def one(c):
+        if W.ndim == 3:
+            np.einsum("ab,tjb->tja", W[c, :3, :3], P[c], out=out[c])
+            out[c] += W[c, None, None, :3, 3]
+        else:
+            np.einsum("tab,tjb->tja", W[c, :, :3, :3], P[c], out=out[c])
+            out[c] += W[c, :, None, :3, 3]
+    thread_map(one, range(P.shape[0]))
     return out
 
 

@@ -15,13 +15,12 @@ A sensor is
 """
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import pairwise as PW
+from .parallel import thread_map
 
 STATES = ("reference", "registered", "refused", "unreachable")
 # two sensors closer than this, looking the same way, are one stream copied twice
@@ -151,32 +150,16 @@ def register_graph(P, usable, mirror, names=None, reference: int = 0, *,
                        pairs=pairs, links=links, loops=loops, warnings=warnings)
 
 
-# threads for the pairs' fits (None: the CPU count, at most 4; 1: on the calling thread)
-PAIR_WORKERS = None
-
-
-def pair_map(fn, jobs: list, workers: "int | None" = None) -> list:
-    """[fn(job) for job in jobs], on a pool of threads (at most the CPU count, 4): the
-    pairs of sensors are independent and their fits are numpy work on take-long arrays,
-    which runs outside the GIL. Each result is the same as on one thread (nothing is
-    shared between the jobs), in the order of ``jobs``."""
-    n = min(len(jobs), workers or PAIR_WORKERS or min(os.cpu_count() or 1, 4))
-    if n <= 1:
-        return [fn(j) for j in jobs]
-    with ThreadPoolExecutor(n) as pool:
-        return list(pool.map(fn, jobs))
-
-
 def _fit_links(P, usable, fixed, kw, gates):
     """Every pair with data fitted and gated: ({(a, b): PairFit}, {(a, b): "ok" | why})."""
     C = P.shape[0]
     fb = lambda c: None if not np.isfinite(fixed[c]) else float(fixed[c])
     jobs = [(a, b) for a in range(C) for b in range(a + 1, C)
             if usable[a].any() and usable[b].any()]
-    fits = pair_map(lambda ab: PW.fit_pair(P[ab[0]], P[ab[1]], usable[ab[0]], usable[ab[1]],
+    fits = thread_map(lambda ab: PW.fit_pair(P[ab[0]], P[ab[1]], usable[ab[0]], usable[ab[1]],
                                            bias_a=fb(ab[0]), bias_b=fb(ab[1]), **kw), jobs)
     pairs, links = {}, {}
-    for (a, b), f in zip(jobs, fits):
+    for (a, b), f in zip(jobs, fits):                # the pairs fitted side by side
         if f is not None:
             pairs[(a, b)] = f
             links[(a, b)] = _link_ok(f, gates)
@@ -414,4 +397,4 @@ def pair_residuals(P, usable, W, mirror, min_joints: int = 6) -> dict:
         a, b = ab
         return PW.evaluate_pair(_Rel(np.linalg.inv(W[a]) @ W[b]), P[a], P[b], usable[a],
                                 usable[b], mirror, min_joints=min_joints)
-    return {ab: e["all_frames_mm"] for ab, e in zip(jobs, pair_map(one, jobs)) if e["frames"]}
+    return {ab: e["all_frames_mm"] for ab, e in zip(jobs, thread_map(one, jobs)) if e["frames"]}
