@@ -156,3 +156,26 @@ def test_a_pair_fit_is_unchanged_by_its_faster_steps():
     mirror = np.arange(J)
     f = fit_pair(Pa, Pb, mirror=mirror, bias=False)
     assert np.allclose(f.R, R, atol=1e-9) and np.allclose(f.t, t, atol=1e-9)
+
+
+def _crossfade_reference(w, frames):
+    C, T, J = w.shape
+    absent = w <= 0
+    idx = np.arange(T)[None, :, None]
+    big = 10 * (T + frames + 1)
+    last = np.maximum.accumulate(np.where(absent, idx, -big), axis=1)
+    nxt = np.minimum.accumulate(np.where(absent, idx, big)[:, ::-1], axis=1)[:, ::-1]
+    dist = np.minimum(idx - last, nxt - idx)
+    ramp = np.clip(dist / np.float32(frames + 1.0), 0.0, 1.0).astype(w.dtype, copy=False)
+    others = np.clip(w.sum(axis=0, keepdims=True) - w, 0.0, 1.0)
+    return w * np.maximum(ramp, (1.0 - others).astype(w.dtype, copy=False))
+
+
+@pytest.mark.parametrize("frames", [1, 3, 8])
+def test_crossfade_is_the_plain_ramp(frames):
+    from fusion.engine.robust.weighted import crossfade
+    rng = np.random.default_rng(frames)
+    w = (rng.random((4, 300, 5)) * (rng.random((4, 300, 5)) > 0.2)).astype(np.float32)
+    w[1, :, 2] = 0                                          # never seen
+    w[2, :40] = 0                                           # starts late
+    assert _same(crossfade(w, frames), _crossfade_reference(w, frames))

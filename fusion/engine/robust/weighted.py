@@ -74,11 +74,17 @@ def crossfade(w: np.ndarray, frames: int) -> np.ndarray:
         return w.copy()
     C, T, J = w.shape
     absent = w <= 0
-    idx = np.arange(T)[None, :, None]
     big = 10 * (T + frames + 1)
-    last = np.maximum.accumulate(np.where(absent, idx, -big), axis=1)
-    nxt = np.minimum.accumulate(np.where(absent, idx, big)[:, ::-1], axis=1)[:, ::-1]
-    dist = np.minimum(idx - last, nxt - idx)
+    # frame numbers as int32 where they fit: half the memory of the take-long index arrays
+    idx = np.arange(T, dtype=np.int32 if big < 2 ** 31 else np.int64)[None, :, None]
+    last = np.where(absent, idx, -big)
+    np.maximum.accumulate(last, axis=1, out=last)
+    np.subtract(idx, last, out=last)                       # frames since the last absence
+    nxt = np.where(absent, idx, big)[:, ::-1]
+    np.minimum.accumulate(nxt, axis=1, out=nxt)
+    nxt = nxt[:, ::-1]
+    nxt -= idx                                             # frames to the next one
+    dist = np.minimum(last, nxt, out=last)
     ramp = np.clip(dist / np.float32(frames + 1.0), 0.0, 1.0).astype(w.dtype, copy=False)
     others = np.clip(w.sum(axis=0, keepdims=True) - w, 0.0, 1.0)
     return w * np.maximum(ramp, (1.0 - others).astype(w.dtype, copy=False))
