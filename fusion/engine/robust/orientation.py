@@ -303,9 +303,15 @@ def _consensus(Pw, valid, js, mirrored, confident):
         others = [o for o in range(C) if o != c]
         if not others:
             continue
-        n = use_all[others].sum(axis=0)
+        # the others' sums added one sensor after the other (what .sum(0) of their stack
+        # adds, without the stacked copy)
+        n = use_all[others[0]].astype(np.int64)
+        tot = held[others[0]].copy()
+        for o in others[1:]:
+            n += use_all[o]
+            tot += held[o]
         with np.errstate(invalid="ignore"):
-            ref = held[others].sum(0) / n[..., None]                 # (T, L, 3)
+            ref = np.divide(tot, n[..., None], out=tot)              # (T, L, 3)
         p = fixed[c]
         vc = vfix[c]
         ok = vc & vc[:, mil] & (n > 0) & (n[:, mil] > 0)
