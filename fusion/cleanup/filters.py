@@ -140,13 +140,16 @@ def filtfilt(x, cutoff_hz, fs_hz: float, order: int = 2, pad: "int | None" = Non
         # circular convolution is a linear one; a 5-smooth length keeps the FFT fast
         tail = int(np.ceil(8 * fs_hz / max(fc[cols].min(), 1e-6))) + 16
         nfft = _fast_len(n + tail)
-        F = np.fft.rfft(R, nfft, axis=0)
+        # each channel's transform along the last axis of a contiguous (channels, frames)
+        # copy: the same numbers as along axis 0, several times faster (numpy < 2's
+        # inverse transform along a strided axis especially)
+        F = np.fft.rfft(np.ascontiguousarray(R.T), nfft, axis=-1)
         f = np.fft.rfftfreq(nfft, 1.0 / fs_hz)
         for fc_, cs in uniq.items():
             g = sos_gain2(butterworth_sos(fc_, fs_hz, order), f, fs_hz)
             sel = [pos[c] for c in cs]
-            F[:, sel] *= g[:, None]
-        Y = np.fft.irfft(F, nfft, axis=0)[:n] + trend
+            F[sel] *= g[None, :]
+        Y = np.fft.irfft(F, nfft, axis=-1)[:, :n].T + trend
     if pad > 0:
         Y = Y[pad:-pad]
     out[:, cols] = Y

@@ -179,3 +179,17 @@ def test_crossfade_is_the_plain_ramp(frames):
     w[1, :, 2] = 0                                          # never seen
     w[2, :40] = 0                                           # starts late
     assert _same(crossfade(w, frames), _crossfade_reference(w, frames))
+
+
+@pytest.mark.parametrize("n, channels", [(1000, 60), (4097, 7), (18432, 3)])
+def test_fft_along_the_last_axis_of_the_transpose_is_along_axis_0(n, channels):
+    """What filters.filtfilt relies on: each channel's (inverse) transform is the same
+    numbers whichever axis the channels lie along."""
+    rng = np.random.default_rng(n)
+    R = rng.normal(size=(n - 40, channels))
+    a = np.fft.rfft(R, n, axis=0)
+    b = np.fft.rfft(np.ascontiguousarray(R.T), n, axis=-1)
+    assert _same(a, np.ascontiguousarray(b.T))
+    g = rng.random(a.shape[0])
+    assert _same(np.fft.irfft(a * g[:, None], n, axis=0),
+                 np.ascontiguousarray(np.fft.irfft(b * g[None], n, axis=-1).T))
