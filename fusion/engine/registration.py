@@ -438,9 +438,12 @@ def register(faced, positions, S1, valid, extrinsics, params, sensor_names,
     corrected = None
     if bias.any():
         from .pairwise import unbias
+        from .parallel import thread_map
         corrected = P.copy()
-        for c in np.flatnonzero(bias):
+
+        def one(c):
             corrected[c] = unbias(P[c], float(bias[c]))
+        thread_map(one, np.flatnonzero(bias))      # the sensors side by side
         P = corrected
     Wt = None
     if params.registration == "frame" and extrinsics is None:

@@ -193,3 +193,12 @@ def test_fft_along_the_last_axis_of_the_transpose_is_along_axis_0(n, channels):
     g = rng.random(a.shape[0])
     assert _same(np.fft.irfft(a * g[:, None], n, axis=0),
                  np.ascontiguousarray(np.fft.irfft(b * g[None], n, axis=-1).T))
+
+
+def test_the_average_casts_positions_as_nan_to_num_did():
+    rng = np.random.default_rng(9)
+    P = rng.normal(size=(50, 3))
+    P[3, 1], P[5, 0], P[6, 2] = np.nan, np.inf, -np.inf
+    P0 = P.astype(np.float32)
+    np.copyto(P0, np.float32(0), where=np.isnan(P0))
+    assert _same(P0, np.nan_to_num(P).astype(np.float32))

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...result import SOURCE_BLEND, SOURCE_NONE
-from ...rigid import norm3
+from ...rigid import finite3, norm3
 
 
 def _norm(v):
@@ -101,10 +101,13 @@ def robust_average(P, w, *, scale_m: float = 0.05, reject_m: float = 0.15,
     sensors from the result, NaN where none; share (C, T, J) each sensor's final share of
     the weight)."""
     P = np.asarray(P, np.float64)
-    w = np.where(np.isfinite(P).all(axis=-1), np.asarray(w, np.float32), np.float32(0))
+    w = np.where(finite3(P), np.asarray(w, np.float32), np.float32(0))
     C, T, J = w.shape
-    # float32 inside (micrometres are plenty): half the memory traffic on take-long arrays
-    P0 = np.nan_to_num(P).astype(np.float32)
+    # float32 inside (micrometres are plenty): half the memory traffic on take-long arrays.
+    # NaN -> 0 after the cast: the numbers of nan_to_num(P).astype(float32) (an infinity
+    # stays one either way) without the float64 copy
+    P0 = P.astype(np.float32)
+    np.copyto(P0, np.float32(0), where=np.isnan(P0))
     have = w > 0
     n = have.sum(axis=0)
     # weighted medoid: the sensor with the smallest weighted distance to the others
