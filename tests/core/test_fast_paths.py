@@ -201,4 +201,6 @@ def test_the_average_casts_positions_as_nan_to_num_did():
     P[3, 1], P[5, 0], P[6, 2] = np.nan, np.inf, -np.inf
     P0 = P.astype(np.float32)
     np.copyto(P0, np.float32(0), where=np.isnan(P0))
-    assert _same(P0, np.nan_to_num(P).astype(np.float32))
+    with np.errstate(over="ignore"):                        # the old path's cast of 1.8e308
+        ref = np.nan_to_num(P).astype(np.float32)
+    assert _same(P0, ref)
