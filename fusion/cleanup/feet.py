@@ -8,8 +8,9 @@ and slow; short flickers are closed and very short contacts dropped.
 (weighted by how surely the sensors saw it; its height not below the floor); a stretch of
 contact along which the foot moves steadily (a shuffle: the straight-line fit of its path
 is faster than ``glide_mps``) is left as measured, since holding it would drag the foot.
-The ankle moves with the held foot by the same offset (the foot bone keeps its length and
-direction) and the knee is re-solved by two-bone IK from the
+The ankle stays where it was measured, at the foot bone's length from the held Foot joint
+(the heel lifts and rolls about planted toes; shifting it by the foot's correction would
+add the toe's noise to it), and the knee is re-solved by two-bone IK from the
 fixed hip with the thigh and shin lengths, bending the way it bent. The offset fades in and
 out over a few frames around each contact so nothing pops. Outside contacts a foot or ankle
 below the floor is lifted onto it.
@@ -189,6 +190,19 @@ def _fade(delta, inside, frames):
     return np.where(inside[:, None], delta, w[:, None] * delta[near])
 
 
+def _ankle_on_foot(ankle, foot_meas, foot):
+    """The ankle of a moved foot: on the line from the moved Foot joint to where the ankle
+    was measured, at the measured foot-bone length (the bone fit has made it the fitted
+    one). Shifting it rigidly by the foot's own correction would add the Foot joint's
+    measurement noise to the ankle, which moves on its own during a contact (the heel lifts
+    and rolls about the planted toes). Where the foot is not moved it is the ankle as
+    measured, and it follows the foot's faded offset continuously."""
+    length = np.linalg.norm(ankle - foot_meas, axis=-1, keepdims=True)
+    d = ankle - foot
+    n = np.linalg.norm(d, axis=-1, keepdims=True)
+    return np.where(n > 1e-9, foot + d * (length / np.maximum(n, 1e-9)), ankle)
+
+
 def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: int = 3,
               radius_m: float = 0.03, *, confidence=None, fps=None, glide_mps=None,
               return_held: bool = False):
@@ -217,7 +231,7 @@ def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: in
         delta = np.where(inside[:, None], tgt - pos[:, f], 0.0)
         delta = _fade(delta, inside, blend_frames)
         foot = pos[:, f] + delta
-        ankle = pos[:, a] + delta
+        ankle = _ankle_on_foot(pos[:, a], pos[:, f], foot)
         # no penetration: feet and ankles not below the floor (the foot is moved rigidly:
         # lifting one end lifts the other)
         for p in (foot, ankle):

@@ -389,6 +389,43 @@ def test_a_gliding_foot_is_not_held_and_a_guessed_frame_does_not_move_a_plant():
     assert FT.foot_slide_mm(out, JS, contact, up)[:, 0].max() > 10
 
 
+def test_a_held_foot_keeps_the_ankle_it_measured():
+    """A planted toe while the heel lifts (the ankle rolls up about the Foot joint): the
+    hold corrects the Foot joint's noise without adding it to the ankle, which stays where
+    it was measured, at the foot bone's length from the held toe."""
+    rng = np.random.default_rng(11)
+    T = 40
+    up = np.array([0, 1.0, 0])
+    fl, al = JS.index["FootLeft"], JS.index["AnkleLeft"]
+    truth = np.repeat(BASE[None], T, axis=0).copy()
+    bone = BASE[al] - BASE[fl]
+    L = float(np.linalg.norm(bone))
+    # the heel lifts: the ankle turns 40 degrees about the toe's sideways axis
+    ang = np.radians(np.linspace(0.0, 40.0, T))
+    b = np.stack([np.full(T, bone[0]), bone[1] * np.cos(ang) + bone[2] * np.sin(ang),
+                  -bone[1] * np.sin(ang) + bone[2] * np.cos(ang)], axis=1)
+    # the body rises with the ankle (every bone but the foot's keeps its length)
+    rise = (truth[:, fl] + b) - BASE[al]
+    others = [j for j in range(len(JS)) if j != fl]
+    truth[:, others] += rise[:, None]
+    pos = truth.copy()
+    pos[:, [fl, al]] += rng.normal(0, 0.006, (T, 2, 3))
+    contact = np.zeros((T, 2), bool)
+    contact[:, 0] = True
+    out = FT.lock_feet(pos, JS, contact, up, 0.0, radius_m=0.05)
+    e_in = np.linalg.norm(pos[:, al] - truth[:, al], axis=-1).mean()
+    e_out = np.linalg.norm(out[:, al] - truth[:, al], axis=-1).mean()
+    assert np.linalg.norm(out[:, fl] - truth[:, fl], axis=-1).mean() < 0.004   # toe held
+    # shifted with the toe's correction, the ankle's error would grow by about sqrt(2)
+    rigid = pos[:, al] + (out[:, fl] - pos[:, fl])
+    assert np.linalg.norm(rigid - truth[:, al], axis=-1).mean() > 1.2 * e_in
+    assert e_out < 1.05 * e_in
+    # the foot bone keeps its measured length
+    assert np.allclose(np.linalg.norm(out[:, al] - out[:, fl], axis=-1),
+                       np.linalg.norm(pos[:, al] - pos[:, fl], axis=-1), atol=1e-6)
+    assert abs(np.linalg.norm(out[:, al] - out[:, fl], axis=-1).mean() - L) < 0.005
+
+
 def test_floor_penetration_is_lifted():
     pos = np.repeat(BASE[None], 10, axis=0).copy()
     pos[5, JS.index["FootRight"], 1] = -0.05
