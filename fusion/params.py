@@ -283,7 +283,7 @@ SPEC: tuple = (
           "files again (engine.core.needs_face_search)", group="Robust"),
     Param("robust_mirrored_weight", 0.5, "Mirrored Weight", "Robust: weight factor of a "
           "swapped-back (back-facing) view", group="Robust", min=0.0, max=1.0),
-    Param("robust_inferred_weight", 0.2, "Inferred Weight", "Robust: weight of an INFERRED "
+    Param("robust_inferred_weight", 0.1, "Inferred Weight", "Robust: weight of an INFERRED "
           "joint (a TRACKED one weighs 1)", group="Robust", min=0.0, max=1.0),
     Param("robust_crossfade_frames", 5, "Cross-fade", "Robust: a sensor's weight ramps in and "
           "out over this many frames where its data starts or stops (no pops)",

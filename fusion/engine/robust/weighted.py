@@ -26,7 +26,7 @@ def _norm(v):
 
 
 def sensor_weights(R, O, D, F, *, mirrored=None, registration_mm=None,
-                   inferred_weight: float = 0.2, not_tracked_weight: float = 0.02,
+                   inferred_weight: float = 0.1, not_tracked_weight: float = 0.02,
                    occluded_weight: float = 0.3, mirrored_weight: float = 0.5,
                    registration_scale_mm: float = 50.0) -> np.ndarray:
     """(C, T, J) weights >= 0 (0 where there is no data).
