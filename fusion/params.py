@@ -300,10 +300,13 @@ SPEC: tuple = (
     Param("gap_interp_frames", 10, "Interpolated Gap", "Robust: gaps up to this long are "
           "interpolated; longer ones are rebuilt from the parent joint", group="Cleanup",
           unit="frames", min=0, soft_max=60),
-    Param("gap_guesses", True, "Fill Over Guesses", "Robust: a short stretch (up to the "
-          "interpolated gap) where no sensor tracks a joint, only guesses it (inferred), is "
-          "filled from the tracked frames around it instead of using the guess",
-          group="Cleanup"),
+    Param("gap_guesses", True, "Fill Over Guesses", "Robust: a short stretch (up to Guess "
+          "Span) where no sensor tracks a joint, only guesses it (inferred), is filled from "
+          "the tracked frames around it instead of using the guess", group="Cleanup"),
+    Param("gap_guess_s", 1.0, "Guess Span", "Robust: with Fill Over Guesses, guessed "
+          "stretches up to this long are filled from the tracked frames around them; a "
+          "longer one keeps the guess (a limb's pose drifts from the tracked frames' within "
+          "about a second)", group="Cleanup", unit="s", min=0.0, soft_max=5.0),
     Param("filter", "butterworth", "Filter", "Robust: temporal filter of the fused motion",
           group="Cleanup", panel=True,
           choices=(("butterworth", "Butterworth", "Zero-phase low-pass (forward-backward), "

@@ -233,6 +233,32 @@ def test_a_guessed_stretch_is_replaced_by_interpolation_end_to_end():
     assert np.linalg.norm(raw["positions"][20:25, w] - truth[20:25, w], axis=-1).min() > 0.1
 
 
+def test_the_guess_span_is_in_seconds():
+    # the wrist inferred 15 cm off for 0.8 s: filled at 30 and at 60 fps (24 / 48 frames,
+    # both beyond the 10-frame interpolated gap); with a 0.5 s span the guess is kept
+    from fusion.engine.robust.pipeline import run
+    from fusion.params import FusionParams
+    kw = dict(filter="none", bone_lengths=False, foot_lock=False, robust_relabel=False)
+    for fps in (30.0, 60.0):
+        T = int(4 * fps)
+        truth = walking_turn(T, turn=0.0)
+        Pw = truth[None].copy()
+        w = JS.index["WristLeft"]
+        a, b = int(1.5 * fps), int(2.3 * fps)
+        Pw[0, a:b, w] += np.array([0.15, 0.0, 0.0])
+        valid = np.ones((1, T, len(JS)), bool)
+        R = np.ones((1, T, len(JS)))
+        R[0, a:b, w] = 0.5
+        states = np.where(R >= 0.75, 2, 1)
+        terms = dict(R=R, O=np.ones_like(R), D=np.ones_like(R), F=np.full_like(R, np.nan))
+        out = run(Pw, valid, states, terms, JS, fps, FusionParams(**kw))
+        assert out["filled"][a:b, w].all(), fps
+        e = np.linalg.norm(out["positions"][a:b, w] - truth[a:b, w], axis=-1)
+        assert e.max() < 0.1 and e.mean() < 0.05, fps
+        kept = run(Pw, valid, states, terms, JS, fps, FusionParams(gap_guess_s=0.5, **kw))
+        assert not kept["filled"][a:b, w].any(), fps
+
+
 # ------------------------------------------------------------------ filters
 
 def test_butterworth_zero_phase_and_cutoff():

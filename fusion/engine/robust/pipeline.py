@@ -62,7 +62,7 @@ def smooth(pos, js, fps, params):
 WEIGHT_PARAMS = ("robust_mirrored_weight", "robust_inferred_weight", "robust_crossfade_frames",
                  "robust_scale_m", "robust_reject_m")
 LATE_PARAMS = WEIGHT_PARAMS + (
-    "gap_fill", "gap_interp_frames", "gap_guesses", "filter", "filter_order",
+    "gap_fill", "gap_interp_frames", "gap_guesses", "gap_guess_s", "filter", "filter_order",
     "filter_torso_hz", "filter_head_hz", "filter_arms_hz", "filter_legs_hz",
     "one_euro_min_cutoff", "one_euro_beta", "bone_lengths", "foot_lock", "foot_speed_mps",
     "foot_height_m", "foot_blend_frames", "foot_lock_radius_m", "foot_glide_mps")
@@ -198,8 +198,10 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
     pos = pos.copy()
     filled = np.zeros((T, J), bool)
     if params.gap_fill and params.gap_guesses:
+        # in seconds: how fast a limb's pose drifts from the tracked frames' is a matter
+        # of time, not of the frame rate
         drop = G_.short_guesses(np.isfinite(pos).all(axis=-1), tracked_any,
-                                params.gap_interp_frames)
+                                int(round(params.gap_guess_s * fps)))
         if force is not None:
             drop &= ~force.any(axis=0)      # the user chose that sensor there, guess or not
         pos[drop] = np.nan
