@@ -2,7 +2,8 @@
 
 ``detect_contacts``: a foot is in contact where its Foot joint is near the floor (the floor
 height is a low percentile of the feet's heights over the take, along the body's up axis)
-and slow; short flickers are closed and very short contacts dropped.
+and slow over a tenth of a second either side; short flickers are closed and very short
+contacts dropped.
 
 ``lock_feet``: during each contact the Foot joint is held at the contact's mean position
 (weighted by how surely the sensors saw it; its height not below the floor); a stretch of
@@ -44,6 +45,23 @@ def floor_height(pos, js, up, percentile: float = 5.0) -> float:
     return float(np.percentile(h, percentile)) if h.size else 0.0
 
 
+# the foot's speed for the contact test is measured over this span either side of the
+# frame: a planted foot stays put for longer than that, while over one frame a noisy
+# sensor's jitter alone reads as tens of cm/s
+SPEED_SPAN_S = 0.1
+
+
+def _speed(p, fps, span_s):
+    """(T,) speed of the track p (T, 3): the central difference over k = round(span_s * fps)
+    frames either side (at least 1; shorter at the take's ends)."""
+    T = p.shape[0]
+    k = max(1, int(round(span_s * fps)))
+    i = np.arange(T)
+    lo, hi = np.maximum(i - k, 0), np.minimum(i + k, T - 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.linalg.norm(p[hi] - p[lo], axis=-1) * fps / np.maximum(hi - lo, 1)
+
+
 def detect_contacts(pos, js, fps: float, up, *, speed_mps: float = 0.35,
                     height_m: float = 0.08, min_frames: int = 4, close_frames: int = 2,
                     floor=None):
@@ -58,9 +76,7 @@ def detect_contacts(pos, js, fps: float, up, *, speed_mps: float = 0.35,
         return contact, fl
     for s, (_, _, a, f) in enumerate(_legs(js)):
         p = 0.5 * (pos[:, f] + pos[:, a])
-        v = np.zeros(T)
-        v[1:-1] = np.linalg.norm(p[2:] - p[:-2], axis=-1) * fps / 2
-        v[0], v[-1] = v[1], v[-2]
+        v = _speed(p, fps, SPEED_SPAN_S)
         h = pos[:, f] @ up - fl
         c = (h < height_m) & (v < speed_mps)
         # close short breaks, then drop short contacts

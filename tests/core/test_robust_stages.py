@@ -378,6 +378,24 @@ def test_foot_lock_on_a_synthetic_step():
     assert np.abs(out[:20, fl] - truth[:20, fl]).max() < 0.02
 
 
+def test_a_jittery_planted_foot_is_still_a_contact():
+    # a noisy sensor's planted foot: 1 cm of independent jitter per frame reads as about
+    # 0.3 m/s from one frame to the next, above the contact speed; over 0.1 s either side
+    # it is still, so the contact is found; the step in between is still not one
+    truth, _ = _step()
+    rng = np.random.default_rng(3)
+    pos = truth.copy()
+    fl, al = JS.index["FootLeft"], JS.index["AnkleLeft"]
+    pos[:, [fl, al]] += rng.normal(0, 0.01, (len(pos), 2, 3)) * np.array([1.0, 0.2, 1.0])
+    up = np.array([0, 1.0, 0])
+    p = 0.5 * (pos[:, fl] + pos[:, al])
+    one_frame = np.linalg.norm(p[2:] - p[:-2], axis=-1) * 30.0 / 2
+    assert np.mean(one_frame[:25] > 0.25) > 0.2           # frame to frame: often "moving"
+    contact, _ = FT.detect_contacts(pos, JS, 30.0, up, speed_mps=0.25)
+    assert contact[:25, 0].mean() > 0.9 and contact[55:, 0].mean() > 0.9
+    assert not contact[34:42, 0].any()
+
+
 def test_a_gliding_foot_is_not_held_and_a_guessed_frame_does_not_move_a_plant():
     rng = np.random.default_rng(8)
     T = 60
