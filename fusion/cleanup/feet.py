@@ -2,14 +2,16 @@
 
 ``detect_contacts``: a foot is in contact where its Foot joint is near the floor (the floor
 height is a low percentile of the feet's heights over the take, along the body's up axis)
-and slow; short flickers are closed and very short contacts dropped.
+and slow over a tenth of a second either side; short flickers are closed and very short
+contacts dropped.
 
 ``lock_feet``: during each contact the Foot joint is held at the contact's mean position
 (weighted by how surely the sensors saw it; its height not below the floor); a stretch of
 contact along which the foot moves steadily (a shuffle: the straight-line fit of its path
 is faster than ``glide_mps``) is left as measured, since holding it would drag the foot.
-The ankle moves with the held foot by the same offset (the foot bone keeps its length and
-direction) and the knee is re-solved by two-bone IK from the
+The ankle stays where it was measured, at the foot bone's length from the held Foot joint
+(the heel lifts and rolls about planted toes; shifting it by the foot's correction would
+add the toe's noise to it), and the knee is re-solved by two-bone IK from the
 fixed hip with the thigh and shin lengths, bending the way it bent. The offset fades in and
 out over a few frames around each contact so nothing pops. Outside contacts a foot or ankle
 below the floor is lifted onto it.
@@ -45,6 +47,23 @@ def floor_height(pos, js, up, percentile: float = 5.0) -> float:
     return float(np.percentile(h, percentile)) if h.size else 0.0
 
 
+# the foot's speed for the contact test is measured over this span either side of the
+# frame: a planted foot stays put for longer than that, while over one frame a noisy
+# sensor's jitter alone reads as tens of cm/s
+SPEED_SPAN_S = 0.1
+
+
+def _speed(p, fps, span_s):
+    """(T,) speed of the track p (T, 3): the central difference over k = round(span_s * fps)
+    frames either side (at least 1; shorter at the take's ends)."""
+    T = p.shape[0]
+    k = max(1, int(round(span_s * fps)))
+    i = np.arange(T)
+    lo, hi = np.maximum(i - k, 0), np.minimum(i + k, T - 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.linalg.norm(p[hi] - p[lo], axis=-1) * fps / np.maximum(hi - lo, 1)
+
+
 def detect_contacts(pos, js, fps: float, up, *, speed_mps: float = 0.35,
                     height_m: float = 0.08, min_frames: int = 4, close_frames: int = 2,
                     floor=None):
@@ -59,9 +78,7 @@ def detect_contacts(pos, js, fps: float, up, *, speed_mps: float = 0.35,
         return contact, fl
     for s, (_, _, a, f) in enumerate(_legs(js)):
         p = 0.5 * (pos[:, f] + pos[:, a])
-        v = np.zeros(T)
-        v[1:-1] = norm3(p[2:] - p[:-2]) * fps / 2
-        v[0], v[-1] = v[1], v[-2]
+        v = _speed(p, fps, SPEED_SPAN_S)
         h = pos[:, f] @ up - fl
         c = (h < height_m) & (v < speed_mps)
         # close short breaks, then drop short contacts
@@ -191,6 +208,19 @@ def _fade(delta, inside, frames):
     return np.where(inside[:, None], delta, w[:, None] * delta[near])
 
 
+def _ankle_on_foot(ankle, foot_meas, foot):
+    """The ankle of a moved foot: on the line from the moved Foot joint to where the ankle
+    was measured, at the measured foot-bone length (the bone fit has made it the fitted
+    one). Shifting it rigidly by the foot's own correction would add the Foot joint's
+    measurement noise to the ankle, which moves on its own during a contact (the heel lifts
+    and rolls about the planted toes). Where the foot is not moved it is the ankle as
+    measured, and it follows the foot's faded offset continuously."""
+    length = np.linalg.norm(ankle - foot_meas, axis=-1, keepdims=True)
+    d = ankle - foot
+    n = np.linalg.norm(d, axis=-1, keepdims=True)
+    return np.where(n > 1e-9, foot + d * (length / np.maximum(n, 1e-9)), ankle)
+
+
 def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: int = 3,
               radius_m: float = 0.03, *, confidence=None, fps=None, glide_mps=None,
               return_held: bool = False):
@@ -219,7 +249,7 @@ def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: in
         delta = np.where(inside[:, None], tgt - pos[:, f], 0.0)
         delta = _fade(delta, inside, blend_frames)
         foot = pos[:, f] + delta
-        ankle = pos[:, a] + delta
+        ankle = _ankle_on_foot(pos[:, a], pos[:, f], foot)
         # no penetration: feet and ankles not below the floor (the foot is moved rigidly:
         # lifting one end lifts the other)
         for p in (foot, ankle):
