@@ -2,7 +2,7 @@
 
 A re-fuse reuses, from the evidence's cache, every stage the changed parameters cannot
 affect (core._early_cached: scores, registration, geometry and terms per set of early
-parameters; robust.pipeline: resampling, orientation, relabelling and the weighted average).
+parameters; robust.pipeline: orientation, relabelling and the weighted average).
 Each test compares a re-fuse through warm caches with a fresh computation on a copy of the
 evidence without any cache, so a cache keyed on too few parameters fails here."""
 import copy
@@ -100,6 +100,21 @@ def test_the_cleanup_change_reuses_the_early_stages(fused, monkeypatch):
     refuse(fused, FusionParams(sigma=1.4))
     assert len(calls) == 1                                     # sigma: the early stages again
     _same(r, _fresh(fused, FusionParams(filter_legs_hz=5.0, foot_lock=False)))
+
+
+def test_a_cache_entry_drops_the_world_positions_once_its_stages_hold_them(fused):
+    """The world positions (and their resampled copy) are read only by the orientation
+    and the relabelling: once those are cached, the entry keeps neither (a third of its
+    memory on long takes), and every later re-fuse from it, a cleanup or a weight change,
+    still equals a fresh computation."""
+    p = FusionParams(sigma=1.25)
+    refuse(fused, p)
+    entry = fused.evidence._robust_cache["early"][core._early_key(p)]
+    assert entry.geo.positions is None and "resampled" not in entry.stage
+    assert {"orientation", "relabelled", "average"} <= set(entry.stage)
+    for kw in (dict(filter_legs_hz=5.0), dict(robust_mirrored_weight=0.3, foot_lock=False)):
+        q = FusionParams(sigma=1.25, **kw)
+        _same(refuse(fused, q), _fresh(fused, q))
 
 
 def test_the_cache_holds_a_bounded_number_of_parameter_sets(fused):

@@ -5,9 +5,9 @@
 
 ``cache``: a dict that belongs to these exact inputs (core keeps one per set of the
 parameters read before the robust stages, see core._early_cached); the stages that depend
-on them alone (resampling, orientation, relabelling, the weighted average for the same
-weight parameters) are kept there, so a Re-fuse that changes only the cleanup redoes only
-the cleanup.
+on them alone (orientation, relabelling, the weighted average for the same weight
+parameters) are kept there, so a Re-fuse that changes only the cleanup redoes only the
+cleanup; the world positions they were computed from are then dropped.
 
 It takes the registered world positions of every sensor (``Geometry``), the paper's terms,
 the faces found (when searched) and the registration's residuals, and runs the stages of
@@ -63,20 +63,25 @@ def robust(ev, terms, geo, gating, reg, force, exclude, params, pre_mirrored=Non
     from ...cleanup.quality import summarise
     names = list(ev.sensor_names)
     js = ev.joint_set
-    Pw = geo.positions
-    sample = getattr(ev, "sample_us", None)
-    if params.robust_resample and sample is not None:
-        # cache: belongs to these inputs (core keeps one per set of early parameters)
-        Pw = cache.get("resampled") if cache is not None else None
-        if Pw is None:
+    # cache: belongs to these inputs (core keeps one per set of early parameters). Once it
+    # holds the world-frame stages (the orientation, the relabelled arrays), the world
+    # positions are not read again: neither they nor their resampled copy are kept (a third
+    # of a cache entry's memory on long takes)
+    warm = cache is not None and "relabelled" in cache and (
+        "orientation" in cache or not params.robust_relabel)
+    Pw = None
+    if not warm:
+        Pw = geo.positions
+        sample = getattr(ev, "sample_us", None)
+        if params.robust_resample and sample is not None:
             Pw = resample(geo.positions, sample, ev.timestamps_us, ev.fps)
-            if cache is not None:
-                cache["resampled"] = Pw
     found = (gating.found & geo.available) if gating.gated else None
     out = pipeline.run(Pw, geo.valid, ev.states, terms, js, ev.fps, params, view=geo.view,
                        force=force, exclude=exclude,
                        found=found, registration_mm=sensor_residuals(reg.residuals_mm, names),
                        pre_mirrored=pre_mirrored, cache=cache)
+    if cache is not None and "relabelled" in cache:
+        geo.positions = None
     warnings = list(out["warnings"])
     n = int(out["mirrored"].sum())
     if n:
