@@ -32,7 +32,7 @@ from . import select as sel
 from .evidence import Evidence, collect, used_cameras
 from .faces import FALLBACK
 from .geometry import Geometry, geometry
-from .registration import Registration, disagreement, register, usable_joints
+from .registration import Registration, debiased, disagreement, register, usable_joints
 from .robust import method as rb
 
 
@@ -225,6 +225,7 @@ def _early(full_ev, params) -> _Early:
     gating = gt.face_gating(ev.faces, ev.has_color, scores.available, ev.faces_searched,
                             params, names)
     reg, geo, gating = _register(ev, params, scores, gating)
+    reg.positions = None                      # in the geometry now; nothing else reads it
     mirror = gt.check_mirrors(gating, geo, ev.has_color, params)
     terms = sc.final_terms(scores, geo.normals, geo.positions, geo.centres, geo.valid,
                            ev.has_depth, gating.front)
@@ -379,12 +380,19 @@ def _register_cached(ev, faced, P, scores, params, names) -> Registration:
     cache = _robust_cache(ev).setdefault("registration", {})
     hit = cache.get(key)
     if hit is None:
-        hit = register(faced, P, S1, scores.valid, ev.extrinsics, params, names,
+        out = register(faced, P, S1, scores.valid, ev.extrinsics, params, names,
                        mirror=ev.joint_set.mirror)
         if len(cache) >= 4:
             cache.clear()
-        cache[key] = hit
-    out = copy.copy(hit)
+        # kept without the debiased skeletons (take-long, read by the geometry only):
+        # rebuilt from the biases on a hit, the same numbers
+        cache[key] = hit = copy.copy(out)
+        hit.positions = None
+        out = copy.copy(out)
+    else:
+        out = copy.copy(hit)
+        if hit.bias_m is not None:
+            out.positions = debiased(P, hit.bias_m)
     out.warnings = list(hit.warnings)
     return out
 

@@ -393,8 +393,25 @@ class Registration:
     # bias_m, parent, loops) for the report and the panel; None for the 'faced' method
     info: Optional[dict] = None
     # the skeletons with each sensor's depth bias removed (what the later stages use), or
-    # None when no bias was estimated
+    # None when no bias was estimated: debiased(positions, bias_m)
     positions: Optional[np.ndarray] = None
+    bias_m: Optional[np.ndarray] = None      # (C,) each sensor's depth bias (0: none)
+
+
+def debiased(positions, bias) -> Optional[np.ndarray]:
+    """The skeletons (C, T, J, 3) with each sensor's depth bias (C,) removed along its
+    rays (pairwise.unbias), the sensors side by side; None when no bias is set."""
+    bias = np.asarray(bias, np.float64)
+    if not bias.any():
+        return None
+    from .pairwise import unbias
+    from .parallel import thread_map
+    corrected = positions.copy()
+
+    def one(c):
+        corrected[c] = unbias(positions[c], float(bias[c]))
+    thread_map(one, np.flatnonzero(bias))
+    return corrected
 
 
 def register(faced, positions, S1, valid, extrinsics, params, sensor_names,
@@ -435,15 +452,8 @@ def register(faced, positions, S1, valid, extrinsics, params, sensor_names,
                                     params.registration_iterations), C, ref)
         world = f"{sensor_names[ref]}'s camera space"
     reach = np.isfinite(W).all(axis=(1, 2))
-    corrected = None
-    if bias.any():
-        from .pairwise import unbias
-        from .parallel import thread_map
-        corrected = P.copy()
-
-        def one(c):
-            corrected[c] = unbias(P[c], float(bias[c]))
-        thread_map(one, np.flatnonzero(bias))      # the sensors side by side
+    corrected = debiased(P, bias)
+    if corrected is not None:
         P = corrected
     Wt = None
     if params.registration == "frame" and extrinsics is None:
@@ -466,7 +476,7 @@ def register(faced, positions, S1, valid, extrinsics, params, sensor_names,
     return Registration(world_from_camera=W, world_from_camera_t=Wt, reach=reach,
                         residuals_mm=residuals, world=world, reference=ref, state=state,
                         time_offset_us=np.zeros(C, np.int64), warnings=warnings, info=info,
-                        positions=corrected)
+                        positions=corrected, bias_m=bias)
 
 
 def _graph(P, usable, params, sensor_names, mirror):

@@ -117,6 +117,25 @@ def test_a_cache_entry_drops_the_world_positions_once_its_stages_hold_them(fused
         _same(refuse(fused, q), _fresh(fused, q))
 
 
+def test_a_registration_reused_from_the_cache_rebuilds_its_debiased_skeletons(fused,
+                                                                            monkeypatch):
+    """The registration's cache keeps no take-long skeletons: on a hit (an early parameter
+    the registration does not read) the debiased ones are rebuilt from the biases, and the
+    re-fuse equals a fresh computation."""
+    p = FusionParams(robust_relabel=False, filter_legs_hz=4.5)
+    for hit in fused.evidence._robust_cache["registration"].values():
+        assert hit.positions is None
+    calls = []
+    real = core.register
+    monkeypatch.setattr(core, "register", lambda *a, **k: calls.append(1) or real(*a, **k))
+    r = refuse(fused, p)
+    assert calls == []                                  # the registration was reused
+    monkeypatch.setattr(core, "register", real)
+    _same(r, _fresh(fused, p))
+    entry = fused.evidence._robust_cache["early"][core._early_key(p)]
+    assert entry.reg.positions is None and entry.reg.bias_m is not None
+
+
 def test_the_cache_holds_a_bounded_number_of_parameter_sets(fused):
     for s in (1.1, 1.3, 1.5, 1.7):
         refuse(fused, FusionParams(sigma=s))
