@@ -225,6 +225,16 @@ class _Pair:
     def corrected(self, ba, bb):
         return unbias(self.Pa0, ba, self.na), unbias(self.Pb_h, bb, self.nb_h)
 
+    @property
+    def every_frame(self) -> bool:
+        """frames is every frame held (0..F-1): index with it without a copy."""
+        return self.frames.size == self.cnt.shape[1]
+
+    def counts(self, h) -> np.ndarray:
+        """(F,) the usable joints of each frame of ``frames`` under hypothesis h (F,)."""
+        idx = np.arange(self.frames.size) if self.every_frame else self.frames
+        return self.cnt[h, idx]
+
     def _part(self, f) -> "_Pair":
         """The pair on its frames f (an index array), from 0 again."""
         cut = lambda a, ax: None if a is None else (a[f] if ax == 0 else a[:, f])  # noqa: E731
@@ -345,7 +355,7 @@ def _propose(d: _Pair, Pa_c, Pb_hc, max_candidates, max_score_frames, sel=None, 
 def _best_hypothesis(d: _Pair, R, t, Pa_c, Pb_hc):
     """Per overlapping frame: the better hypothesis h, its median joint distance m and the
     joint distances dj (F, J) under it. Pa_c, Pb_hc: d.corrected_frames(...)."""
-    M = d.M_h[:, d.frames]
+    M = d.M_h if d.every_frame else d.M_h[:, d.frames]
     med, dist = _frame_medians(R, t, Pa_c, Pb_hc, M)
     h = np.argmin(med, 0)
     idx = np.arange(d.frames.size)
@@ -355,7 +365,7 @@ def _best_hypothesis(d: _Pair, R, t, Pa_c, Pb_hc):
 def _select(d: _Pair, h, m, dj, thr):
     """The correspondences a refit uses: the frames agreeing below thr, each under its own
     hypothesis, joints trimmed. Returns (src, dst, good) or None (fewer than 3 frames)."""
-    good = (m < thr) & (d.cnt[h, d.frames] >= d.min_joints)
+    good = (m < thr) & (d.counts(h) >= d.min_joints)
     if good.sum() < 3:
         return None
     fsel, hsel = d.frames[good], h[good]
@@ -404,7 +414,7 @@ def _finish(d: _Pair, R, t, ba, bb, used, twin, T, select_thr=None) -> PairFit:
     if select_thr is not None and used is not None:
         s = _select(d, h, m, dj, select_thr)
         used = s[:2] if s is not None else used
-    good = (m < d.inlier_m) & (d.cnt[h, d.frames] >= d.min_joints)
+    good = (m < d.inlier_m) & (d.counts(h) >= d.min_joints)
     inl = np.zeros(T, bool)
     inl[d.index[d.frames[good]]] = True
     hyp = np.full(T, -1, np.int8)
@@ -486,11 +496,11 @@ def evaluate_pair(fit, Pa, Pb, va=None, vb=None, mirror=None, *, min_joints: int
     if frames.size == 0:
         return dict(residual_mm=np.inf, frames=0, inlier_frames=0, all_frames_mm=np.inf,
                     score=inlier_m * 1000.0)
-    # the overlapping frames only (every step is per frame: the same numbers)
+    # the overlapping frames only (every step is per frame: the same numbers); the joints
+    # outside M_h are not zeroed: the per-frame medians leave them out
     va, vb = va[frames], vb[frames]
-    Pa0 = np.where(va[..., None], Pa[frames], 0.0)
-    Pb_h, M_h = _hypotheses(Pa0, np.where(vb[..., None], Pb[frames], 0.0), va, vb, mirror,
-                            allow)
+    Pa0 = Pa[frames]
+    Pb_h, M_h = _hypotheses(Pa0, Pb[frames], va, vb, mirror, allow)
     Pa_c = unbias(Pa0, fit.bias_a)
     Pb_hc = unbias(Pb_h, fit.bias_b)
     med, _ = _frame_medians(fit.R, fit.t, Pa_c, Pb_hc, M_h)
