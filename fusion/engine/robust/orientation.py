@@ -27,6 +27,7 @@ import numpy as np
 
 from ...rigid import norm3
 from ..normals import torso_front
+from ..parallel import thread_map
 
 
 def estimate_up(Pw, valid, js) -> np.ndarray:
@@ -299,10 +300,12 @@ def _consensus(Pw, valid, js, mirrored, confident):
     use_all = confident[..., None] & vfix                             # (C, T, L)
     held = np.where(use_all[..., None], fixed, 0)                     # (C, T, L, 3)
     out = mirrored.copy()
-    for c in range(C):
+
+    def one(c):
+        """Sensor c's frames judged against the others' consensus (sensors side by side)."""
         others = [o for o in range(C) if o != c]
         if not others:
-            continue
+            return
         # the others' sums added one sensor after the other (what .sum(0) of their stack
         # adds, without the stacked copy)
         n = use_all[others[0]].astype(np.int64)
@@ -321,4 +324,5 @@ def _consensus(Pw, valid, js, mirrored, confident):
         flip_amb = judged & ~confident[c] & (d_sw < d_as)
         strong = judged & confident[c] & (d_sw < 0.5 * d_as) & (n.min(1) >= 1)
         out[c] ^= flip_amb | strong
+    thread_map(one, range(C))
     return out
