@@ -85,6 +85,44 @@ def test_orientation_needs_no_labels_single_sensor_facing_away():
     assert o["front"][:, 2].mean() > 0.9          # the actor faces +z (walks forward)
 
 
+def test_a_fast_spin_the_torso_line_lost_does_not_flip_the_front():
+    # walking forward, a 140-degree spin in 8 frames (525 deg/s) during which no sensor
+    # sees the shoulders and hips: the line is picked up again 40 degrees from where it
+    # was lost, the wrong way round. The stretches before and after are each sure of their
+    # own sign (feet, knees, walking forward), so they are signed apart.
+    T, a, b = 96, 40, 48
+    yaw = np.where(np.arange(T) < a, 0.0,
+                   np.where(np.arange(T) < b, (np.arange(T) - a + 1) / (b - a) * 140.0, 140.0))
+    yaw = np.radians(yaw)
+    truth = np.empty((T, len(JS), 3))
+    pos = np.zeros(3)
+    for t in range(T):
+        R = _yaw(yaw[t])
+        pos = pos + R @ np.array([0, 0, 1.0]) * 0.8 / 30
+        truth[t] = BASE @ R.T + pos
+    mi = np.array(JS.mirror)
+    centres = np.array([[0, 1, 5.0], [0, 1, -5.0]])
+    P = np.repeat(truth[None], 2, axis=0).copy()
+    true_mirror = np.zeros((2, T), bool)
+    for c in range(2):
+        for t in range(T):
+            if (_yaw(yaw[t]) @ np.array([0, 0, 1.0])) @ (centres[c] - truth[t, 0]) < 0:
+                true_mirror[c, t] = True
+                P[c, t] = truth[t][mi]
+    P += np.random.default_rng(4).normal(0, 0.01, P.shape)
+    valid = np.ones(P.shape[:3], bool)
+    torso = [JS.named(n) for n in ("shoulder_l", "shoulder_r", "hip_l", "hip_r")]
+    P[:, a:b, torso] = np.nan
+    valid[:, a:b, torso] = False
+    o = orientation(P, valid, JS, fps=30)
+    front = np.stack([np.sin(yaw), np.zeros(T), np.cos(yaw)], axis=1)
+    outside = np.r_[0:a, b + 3:T]
+    assert ((o["front"][outside] * front[outside]).sum(1) > 0.5).mean() > 0.95
+    assert (o["mirrored"][:, outside] == true_mirror[:, outside]).mean() > 0.95
+    assert len(o["segments"]) == 2 and o["segments"][1]["flipped"]
+    assert not o["segments"][0]["flipped"]
+
+
 # ------------------------------------------------------------------ weighted fusion
 
 def test_weighted_fusion_rejects_an_outlier_sensor():

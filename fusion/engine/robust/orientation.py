@@ -74,14 +74,18 @@ def relabel(P, mask, mirror, *arrays):
     return out[0] if not arrays else tuple(out)
 
 
-def _track_line(phi, strength, min_strength, max_turn, gap_frames):
+def _track_line(phi, strength, min_strength, max_turn, gap_frames, hold_frames=4):
     """Unwrap a line angle phi (T,) (mod pi) into a front angle psi (T,), continuous up to
     one sign per segment. Returns psi (NaN before the first measurement), seg (T,) int
-    segment id (-1: no front), measured (T,) bool."""
+    segment id (-1: no front), measured (T,) bool, resumed (T,) bool: the line was picked
+    up again there after at least ``hold_frames`` frames without a measurement, within its
+    segment (an actor turning fast may have turned past the line's 90-degree ambiguity
+    meanwhile, so the front may have flipped there: see _signs)."""
     T = phi.shape[0]
     psi = np.full(T, np.nan)
     seg = np.full(T, -1, np.int64)
     measured = np.isfinite(phi) & (strength >= min_strength)
+    resumed = np.zeros(T, bool)
     prev = np.nan
     sid = -1
     stale = 0
@@ -94,6 +98,7 @@ def _track_line(phi, strength, min_strength, max_turn, gap_frames):
             else:
                 d = (phi[t] - prev + np.pi / 2) % np.pi - np.pi / 2   # in [-pi/2, pi/2)
                 if abs(d) <= max_turn:
+                    resumed[t] = stale >= hold_frames
                     prev = prev + d
                     stale = 0
                 else:
@@ -109,7 +114,7 @@ def _track_line(phi, strength, min_strength, max_turn, gap_frames):
     if first.size:
         psi[:first[0]] = psi[first[0]]
         seg[:first[0]] = seg[first[0]]
-    return psi, seg, measured
+    return psi, seg, measured, resumed
 
 
 def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=None,
@@ -137,24 +142,14 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     if T == 0 or C == 0:
         return out
     tf = torso_front(Pw, js)                                      # (C, T, 3) labelled
-    g, seg = _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg, gap_frames)
+    # a hold of 0.15 s: a fast spin (up to about 300 degrees/s) may pass the line's
+    # 90-degree ambiguity in that time
+    hold = max(2, int(round(HOLD_S * fps)))
+    g, seg, resumed = _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg,
+                                  gap_frames, hold)
     hz = lambda v: v - (v @ up)[..., None] * up                  # noqa: E731
     cues = _sign_cues(Pw, valid, js, g, up, fps, view, found)
-    weights = dict(feet=1.0, knees=0.5, walk=1.0, faces=3.0)
-    sign = np.ones(T)
-    conf = np.zeros(T)
-    for s in range(int(seg.max()) + 1 if (seg >= 0).any() else 0):
-        m = seg == s
-        ev = {n: float(np.nansum(cues[n][m]) * weights[n]) for n in cues}
-        tot = sum(ev.values())
-        mag = sum(float(np.nansum(np.abs(cues[n][m])) * weights[n]) for n in cues)
-        sg = 1.0 if tot >= 0 else -1.0
-        sign[m] = sg
-        c = abs(tot) / mag if mag > 0 else 0.0
-        conf[m] = c
-        idx = np.flatnonzero(m)
-        out["segments"].append(dict(first=int(idx[0]), last=int(idx[-1]), sign=sg,
-                                    confidence=c, evidence=ev))
+    sign, conf, out["segments"] = _signs(seg, resumed, cues)
     front = g * sign[:, None]
     out["front"] = front
     out["confidence"] = conf
@@ -176,10 +171,66 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
 
 
 
-def _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg, gap_frames):
+HOLD_S = 0.15
+SIGN_WEIGHTS = dict(feet=1.0, knees=0.5, walk=1.0, faces=3.0)
+# both sides of a pick-up this sure of opposite signs: the front flipped there
+FLIP_CONFIDENCE = 0.5
+
+
+def _evidence(cues, m):
+    """The weighted sign evidence of the frames m: (per cue, total, confidence)."""
+    ev = {n: float(np.nansum(cues[n][m]) * SIGN_WEIGHTS[n]) for n in cues}
+    tot = sum(ev.values())
+    mag = sum(float(np.nansum(np.abs(cues[n][m])) * SIGN_WEIGHTS[n]) for n in cues)
+    return ev, tot, (abs(tot) / mag if mag > 0 else 0.0)
+
+
+def _signs(seg, resumed, cues):
+    """Step 2: the sign of each tracked segment from its summed cue evidence. Where the
+    line was picked up again after a hold (``resumed``), the tracked front may have flipped
+    by 180 degrees unseen: the pieces on either side are signed apart when each is sure
+    (FLIP_CONFIDENCE) of the opposite sign, else they share one. Returns (sign (T,),
+    confidence (T,), segments: list of dicts first, last, sign, confidence, evidence)."""
+    T = seg.shape[0]
+    sign, conf, segments = np.ones(T), np.zeros(T), []
+    for s in range(int(seg.max()) + 1 if (seg >= 0).any() else 0):
+        idx = np.flatnonzero(seg == s)
+        cuts = [int(i) for i in idx[1:] if resumed[i]]
+        bounds = [int(idx[0])] + cuts + [int(idx[-1]) + 1]
+        groups = []                    # [first, stop) of the stretches signed apart
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            piece = np.zeros(T, bool)
+            piece[a:b] = True
+            if groups:
+                cur = np.zeros(T, bool)
+                cur[groups[-1][0]:groups[-1][1]] = True
+                _, t_cur, c_cur = _evidence(cues, cur & (seg == s))
+                _, t_new, c_new = _evidence(cues, piece & (seg == s))
+                if not (c_cur >= FLIP_CONFIDENCE and c_new >= FLIP_CONFIDENCE
+                        and (t_cur >= 0) != (t_new >= 0)):
+                    groups[-1][1] = b
+                    continue
+            groups.append([a, b])
+        for g, (a, b) in enumerate(groups):
+            m = np.zeros(T, bool)
+            m[a:b] = True
+            m &= seg == s
+            ev, tot, c = _evidence(cues, m)
+            sg = 1.0 if tot >= 0 else -1.0
+            sign[m], conf[m] = sg, c
+            k = np.flatnonzero(m)
+            # flipped: signed apart from the stretch before it (a pick-up after a hold)
+            segments.append(dict(first=int(k[0]), last=int(k[-1]), sign=sg, confidence=c,
+                                 evidence=ev, flipped=g > 0))
+    return sign, conf, segments
+
+
+def _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg, gap_frames,
+                hold_frames=4):
     """Steps 1: the torso line from every sensor's labelled front (doubled angles, so a
     mirrored sensor agrees with an unmirrored one), smoothed and tracked. Returns (g (T, 3)
-    the front up to one sign per segment, NaN where unknown; seg (T,) segment ids)."""
+    the front up to one sign per segment, NaN where unknown; seg (T,) segment ids; resumed
+    (T,) where the line was picked up again after a hold, see _track_line)."""
     x, y = tf @ e1, tf @ e2
     q = np.hypot(x, y)
     ok = np.isfinite(q) & (q > 0.2)
@@ -190,9 +241,9 @@ def _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg, gap_frame
     with np.errstate(invalid="ignore", divide="ignore"):
         strength = np.hypot(zr[:, 0], zr[:, 1]) / zr[:, 2]
     phi = np.where(zr[:, 2] > 0, 0.5 * np.arctan2(zr[:, 1], zr[:, 0]), np.nan)
-    psi, seg, _ = _track_line(phi, np.nan_to_num(strength), min_strength,
-                              np.radians(max_turn_deg), gap_frames)
-    return np.cos(psi)[:, None] * e1 + np.sin(psi)[:, None] * e2, seg
+    psi, seg, _, resumed = _track_line(phi, np.nan_to_num(strength), min_strength,
+                                       np.radians(max_turn_deg), gap_frames, hold_frames)
+    return np.cos(psi)[:, None] * e1 + np.sin(psi)[:, None] * e2, seg, resumed
 
 
 def _sign_cues(Pw, valid, js, g, up, fps, view, found) -> dict:

@@ -76,6 +76,12 @@ def _orient(Pw, valid, js, fps, view, found, cache, warnings):
         ori = orientation(Pw, valid, js, view=view, found=found, fps=fps)
         if cache is not None:
             cache["orientation"] = ori
+    flips = [s for s in ori["segments"] if s.get("flipped")]
+    if flips:
+        warnings.append("orientation: the actor turned faster than the views could follow "
+                        "at output frame" + ("s " if len(flips) > 1 else " ")
+                        + ", ".join(str(s["first"]) for s in flips) + "; the facing was "
+                        "decided again from there (check the left/right labels around it)")
     weak = [s for s in ori["segments"] if s["confidence"] < 0.2]
     if weak:
         warnings.append(f"orientation: the actor's facing is uncertain in {len(weak)} of "
