@@ -123,6 +123,32 @@ def test_a_fast_spin_the_torso_line_lost_does_not_flip_the_front():
     assert not o["segments"][0]["flipped"]
 
 
+def test_a_torso_line_swinging_round_on_guessed_joints_does_not_flip_the_front():
+    # walking forward, facing +z; for half a second every sensor's hips and shoulders are
+    # guesses that swing round the spine by 180 degrees (a smooth turn the tracking
+    # follows); after it the line is the true one again, which the tracking took up the
+    # wrong way round. The turn is too fast for a walk, and the stretches either side are
+    # each sure of their own sign, so they are signed apart.
+    T, a, b = 100, 40, 55
+    truth = walking_turn(T, turn=0.0)
+    mi = np.array(JS.mirror)
+    P = np.repeat(truth[None], 2, axis=0).copy()
+    P[1] = truth[:, mi]                        # sensor 1 behind the actor: mirrored
+    torso = [JS.named(n) for n in ("shoulder_l", "shoulder_r", "hip_l", "hip_r")]
+    root = JS.named("root")
+    for t in range(a, b):
+        R = _yaw(np.pi * (t - a + 1) / (b - a))
+        for c in range(2):
+            centre = P[c, t, root]
+            P[c, t, torso] = (P[c, t, torso] - centre) @ R.T + centre
+    P += np.random.default_rng(6).normal(0, 0.01, P.shape)
+    o = orientation(P, np.ones(P.shape[:3], bool), JS, fps=30)
+    outside = np.r_[0:a, b + 3:T]
+    assert (o["front"][outside, 2] > 0.5).mean() > 0.95
+    assert (~o["mirrored"][0, outside]).mean() > 0.95 and o["mirrored"][1, outside].mean() > 0.95
+    assert any(s["flipped"] for s in o["segments"])
+
+
 # ------------------------------------------------------------------ weighted fusion
 
 def test_weighted_fusion_rejects_an_outlier_sensor():

@@ -146,7 +146,7 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     # 90-degree ambiguity in that time
     hold = max(2, int(round(HOLD_S * fps)))
     g, seg, resumed = _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg,
-                                  gap_frames, hold)
+                                  gap_frames, hold, fps)
     hz = lambda v: v - (v @ up)[..., None] * up                  # noqa: E731
     cues = _sign_cues(Pw, valid, js, g, up, fps, view, found)
     sign, conf, out["segments"] = _signs(seg, resumed, cues)
@@ -187,8 +187,9 @@ def _evidence(cues, m):
 
 def _signs(seg, resumed, cues):
     """Step 2: the sign of each tracked segment from its summed cue evidence. Where the
-    line was picked up again after a hold (``resumed``), the tracked front may have flipped
-    by 180 degrees unseen: the pieces on either side are signed apart when each is sure
+    line was picked up again after a hold, or turned faster than an actor turns
+    (``resumed``, see _track_line and _fast_turns), the tracked front may have flipped by
+    180 degrees: the pieces on either side are signed apart when each is sure
     (FLIP_CONFIDENCE) of the opposite sign, else they share one. Returns (sign (T,),
     confidence (T,), segments: list of dicts first, last, sign, confidence, evidence)."""
     T = seg.shape[0]
@@ -226,7 +227,7 @@ def _signs(seg, resumed, cues):
 
 
 def _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg, gap_frames,
-                hold_frames=4):
+                hold_frames=4, fps=None):
     """Steps 1: the torso line from every sensor's labelled front (doubled angles, so a
     mirrored sensor agrees with an unmirrored one), smoothed and tracked. Returns (g (T, 3)
     the front up to one sign per segment, NaN where unknown; seg (T,) segment ids; resumed
@@ -243,7 +244,37 @@ def _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg, gap_frame
     phi = np.where(zr[:, 2] > 0, 0.5 * np.arctan2(zr[:, 1], zr[:, 0]), np.nan)
     psi, seg, _, resumed = _track_line(phi, np.nan_to_num(strength), min_strength,
                                        np.radians(max_turn_deg), gap_frames, hold_frames)
+    if fps:
+        resumed = resumed | _fast_turns(psi, seg, fps)
     return np.cos(psi)[:, None] * e1 + np.sin(psi)[:, None] * e2, seg, resumed
+
+
+FAST_TURN_DEG = 90.0
+FAST_TURN_S = 0.5
+
+
+def _fast_turns(psi, seg, fps):
+    """(T,) bool: the middle frame of each stretch where the tracked front turns by more
+    than FAST_TURN_DEG within FAST_TURN_S, within a segment. A walk or a spin on the spot
+    rarely turns that fast; a torso line built from guessed hips and shoulders can swing
+    round that fast, and the tracking then follows it through the line's 90-degree
+    ambiguity (the front flips). Such a frame is a place where _signs may sign the two
+    sides apart (only when each side is sure of the opposite sign)."""
+    T = psi.shape[0]
+    out = np.zeros(T, bool)
+    h = max(1, int(round(0.5 * FAST_TURN_S * fps)))
+    if T <= 2 * h:
+        return out
+    i = np.arange(h, T - h)
+    same = (seg[i - h] == seg[i + h]) & (seg[i] >= 0)
+    with np.errstate(invalid="ignore"):
+        fast = same & (np.abs(psi[i + h] - psi[i - h]) > np.radians(FAST_TURN_DEG))
+    m = np.zeros(T, bool)
+    m[i] = fast
+    d = np.diff(np.concatenate([[0], m.astype(np.int8), [0]]))
+    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+        out[(a + b) // 2] = True
+    return out
 
 
 def _sign_cues(Pw, valid, js, g, up, fps, view, found) -> dict:

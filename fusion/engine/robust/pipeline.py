@@ -78,10 +78,11 @@ def _orient(Pw, valid, js, fps, view, found, cache, warnings):
             cache["orientation"] = ori
     flips = [s for s in ori["segments"] if s.get("flipped")]
     if flips:
-        warnings.append("orientation: the actor turned faster than the views could follow "
-                        "at output frame" + ("s " if len(flips) > 1 else " ")
-                        + ", ".join(str(s["first"]) for s in flips) + "; the facing was "
-                        "decided again from there (check the left/right labels around it)")
+        warnings.append("orientation: the actor's facing could not be followed at output "
+                        "frame" + ("s " if len(flips) > 1 else " ")
+                        + ", ".join(str(s["first"]) for s in flips) + " (a turn faster than "
+                        "the views show, or guessed hips and shoulders); it was decided "
+                        "again from there (check the left/right labels around it)")
     weak = [s for s in ori["segments"] if s["confidence"] < 0.2]
     if weak:
         warnings.append(f"orientation: the actor's facing is uncertain in {len(weak)} of "
