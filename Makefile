@@ -29,7 +29,7 @@ py_for = $(or $(PYTHON_$(1)),$(lastword $(sort $(wildcard $(HOME)/.pyenv/version
 venv_py = .venv/$(1)/bin/python
 VPY     := $(call venv_py,$(MAIN))
 
-.PHONY: test test-core test-core-numpy2 test-blender venv extension wheels demo bench bench-robust fuzz clean
+.PHONY: test test-core test-core-numpy2 test-blender venv extension wheels demo bench bench-robust bench-stress fuzz clean
 
 .SECONDEXPANSION:
 # Depends on its requirements file only (not the Makefile: an edit here must not rebuild the
@@ -84,6 +84,10 @@ bench: .venv/$(MAIN)/.ready
 # the robust method's table alone (method x take, held-out split; docs/accuracy.md)
 bench-robust: .venv/$(MAIN)/.ready
 	$(VPY) bench/bench_robust.py
+
+# takes outside the robust table's splits: other sensor models, rigs, seeds (docs/accuracy.md)
+bench-stress: .venv/$(MAIN)/.ready
+	$(VPY) bench/bench_stress.py
 
 # Mutational fuzzing of every reader and of fuse end to end (not part of make test):
 # FUZZ_N inputs per reader (default 10000), summary and reproducers in fuzz_out/.

@@ -129,6 +129,10 @@ def _sim(folder, kw):
         cmd += ["--joint-set", js]
     if kw.pop("turn360", False):
         cmd += ["--turn360"]
+    if "difficulty" in kw:
+        cmd += ["--difficulty", kw.pop("difficulty")]
+    for setting in kw.pop("set", ()):
+        cmd += ["--set", setting]
     if "frames" in kw:
         cmd += ["--frames", str(kw.pop("frames"))]
     subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
