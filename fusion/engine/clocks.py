@@ -848,7 +848,10 @@ def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M
     n2 = trim.sum(1)
     retry = ok & consensus & (n2 >= 3)
     if retry.any():
-        S2 = np.matmul(G, trim[..., None].astype(float))[retry, :, 0]
+        # an elementwise sum, not a matrix-vector product: OpenBLAS runs a product this
+        # size on all its threads, and their spinning takes the decoding threads' cores
+        # (the clock stage overlaps the image pass, see prefetch.py)
+        S2 = np.einsum("bkn,bn->bk", G[retry], trim[retry].astype(float))
         R2, t2, ok2 = kabsch_from_sums(S2, n2[retry].astype(float))
         idx = np.flatnonzero(retry)[ok2]
         R[idx], t[idx] = R2[ok2], t2[ok2]

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import TakeError
+from ..errors import Cancelled, TakeError
 from ..params import FusionParams, IMAGE_PARAMS, METHODS, REGISTRATION_MODES  # noqa: F401
 from ..result import FusionResult
 from . import gating as gt
@@ -32,6 +32,7 @@ from . import select as sel
 from .evidence import Evidence, collect, used_cameras
 from .faces import FALLBACK
 from .geometry import Geometry, geometry
+from .prefetch import EarlyPass
 from .registration import Registration, disagreement, register, usable_joints
 from .robust import method as rb
 
@@ -45,20 +46,29 @@ def _check(params: FusionParams) -> FusionParams:
 def fuse(take, params: FusionParams = FusionParams(), progress=None, cancel=None) -> FusionResult:
     """Fuse a take: one streaming pass over its frames, then the method on the evidence."""
     params = _check(params)
-    # duplicates, the actor in every sensor and the clocks, from the skeletons alone; a
-    # duplicate stream is refused: the evidence pass never reads it
-    sync = prepare(take, params)
-    run = params
-    if sync["refused"]:
-        run = params.with_(sensors=tuple(
-            take.cameras[i].name for i in used_cameras(take, params)
-            if take.cameras[i].name not in sync["refused"]))
     # faces are searched for the paper and average methods (the average baseline uses the
     # same face-gated registration as the paper method, so the two differ only in how joints
     # are chosen); the robust method needs no faces (its orientation cues are
     # label-independent) and skips the search unless robust_faces asks for it
     faces = params.method != "robust" or params.robust_faces
-    ev = collect(take, run, progress=progress, cancel=cancel, faces=faces)
+    # the frames' image work does not depend on the clocks: it starts on a pool of threads
+    # while the clock stage runs here, and collect gathers it into the slots (prefetch.py)
+    early = EarlyPass(take, params, faces=faces, cancel=cancel)
+    try:
+        # duplicates, the actor in every sensor and the clocks, from the skeletons alone; a
+        # duplicate stream is refused: the evidence pass never reads it
+        sync = prepare(take, params)
+        if cancel is not None and cancel():
+            raise Cancelled()
+        early.restrict(take, sync["refused"])
+        run = params
+        if sync["refused"]:
+            run = params.with_(sensors=tuple(
+                take.cameras[i].name for i in used_cameras(take, params)
+                if take.cameras[i].name not in sync["refused"]))
+        ev = collect(take, run, progress=progress, cancel=cancel, faces=faces, early=early)
+    finally:
+        early.close()
     ev.sync = sync
     ev.warnings = list(ev.warnings) + list(sync["warnings"])
     res = compute(ev, params.with_(sensors=run.sensors) if sync["refused"] else params)

@@ -110,6 +110,40 @@ def _aligned(take, cams_idx):
     return pos, st, fr, raw, sample
 
 
+def depth_frame(cam, f: int, joints, radius: float, window: int, tm):
+    """(surface (J,), moments (J, 10)) of camera frame ``f``'s depth image sampled at
+    ``joints`` (J, 3), the frame's own joints; the decode time is added to ``tm[0]``."""
+    t0 = time.perf_counter()
+    depth = cam.read_depth(f)
+    tm[0] += time.perf_counter() - t0
+    if depth.ndim != 2:
+        raise TakeError(f"depth frame {f} is not a single-channel image",
+                        cam.source or cam.name, f"frame {f}")
+    return _normals.depth_samples(depth, cam.depth_intrinsics, joints, radius, window)
+
+
+def face_frame(cam, f: int, head, scale: float, neighbours: int, local, tm):
+    """Face candidates (K, 4) around the projected ``head`` (3,) in camera frame ``f``'s
+    colour image, or None where the head is not in it (nothing searched); ``local`` holds
+    the thread's cascades; the colour decode and search times are added to ``tm[1]``,
+    ``tm[2]``."""
+    if not np.isfinite(head).all():
+        return None
+    uv, hp = _faces.head_in_color(cam, head)
+    if not (np.isfinite(uv).all() and np.isfinite(hp)):
+        return None
+    det = getattr(local, "det", None)
+    if det is None:
+        det = local.det = _faces.FaceDetector()
+    t0 = time.perf_counter()
+    img = cam.read_gray(f)      # the cascades only look at luminance
+    t1 = time.perf_counter()
+    out = det.detect(img, uv, hp, scale, neighbours)
+    tm[2] += time.perf_counter() - t1
+    tm[1] += t1 - t0
+    return out
+
+
 class _ImagePass:
     """The per-frame image work of ``collect`` and the take-long arrays it fills: each
     block of frames of one camera writes only that camera's slices, from a worker thread."""
@@ -131,41 +165,30 @@ class _ImagePass:
         self.timing = np.zeros((C, 3))             # depth decode, colour decode, faces
         self.local = threading.local()              # one set of cascades per thread
         self.lock = threading.Lock()
+        self.todo = None                            # (C, T) bool: the slots to do; None all
 
     def work(self, c, t, last, tm):
         """One camera frame; ``last`` is the camera's last decoded depth (frame, samples):
         a camera frame used twice on the timeline is decoded once; ``tm`` (3,) the block's
-        own timing (two blocks of one camera may run at once)."""
+        own timing (two blocks of one camera may run at once). A slot ``todo`` does not
+        want (served by the early pass, see collect) is skipped."""
         cam = self.cams[c]
         f = int(self.fr[c, t])
-        if f < 0:
+        if f < 0 or (self.todo is not None and not self.todo[c, t]):
             return last
         if self.has_depth[c]:
             if last[0] == f:
                 self.surface[c, t], self.mom[c, t] = last[1], last[2]
             else:
-                t0 = time.perf_counter()
-                depth = cam.read_depth(f)
-                tm[0] += time.perf_counter() - t0
-                if depth.ndim != 2:
-                    raise TakeError(f"depth frame {f} is not a single-channel image",
-                                    cam.source or cam.name, f"frame {f}")
-                self.surface[c, t], self.mom[c, t] = _normals.depth_samples(
-                    depth, cam.depth_intrinsics, self.raw[c, t], self.radius, self.window)
+                self.surface[c, t], self.mom[c, t] = depth_frame(
+                    cam, f, self.raw[c, t], self.radius, self.window, tm)
                 last = (f, self.surface[c, t].copy(), self.mom[c, t].copy())
             self.ddone[c, t] = True
-        if self.search[c] and np.isfinite(self.raw[c, t, self.head]).all():
-            uv, hp = _faces.head_in_color(cam, self.raw[c, t, self.head])
-            if np.isfinite(uv).all() and np.isfinite(hp):
-                det = getattr(self.local, "det", None)
-                if det is None:
-                    det = self.local.det = _faces.FaceDetector()
-                t0 = time.perf_counter()
-                img = cam.read_gray(f)      # the cascades only look at luminance
-                t1 = time.perf_counter()
-                self.fc[c, t] = det.detect(img, uv, hp, self.scale, self.neighbours)
-                tm[2] += time.perf_counter() - t1
-                tm[1] += t1 - t0
+        if self.search[c]:
+            got = face_frame(cam, f, self.raw[c, t, self.head], self.scale, self.neighbours,
+                             self.local, tm)
+            if got is not None:
+                self.fc[c, t] = got
                 self.cdone[c, t] = True
         return last
 
@@ -182,10 +205,13 @@ class _ImagePass:
                 self.timing[c] += tm
 
 
-def collect(take, params, progress=None, cancel=None, faces=True, workers=None) -> Evidence:
+def collect(take, params, progress=None, cancel=None, faces=True, workers=None,
+            early=None) -> Evidence:
     """Decode every needed depth and colour frame once. ``workers``: threads of the pool
     that runs the blocks of BLOCK frames of one camera (default: the CPU count, at most the
-    cameras); 1 runs the blocks one after another on the calling thread."""
+    cameras); 1 runs the blocks one after another on the calling thread. ``early``: a
+    prefetch.EarlyPass started on this take before its clocks were set; its per-frame
+    results are gathered into the slots, and only the slots it did not serve are done here."""
     cams_idx = used_cameras(take, params)
     cams = [take.cameras[i] for i in cams_idx]
     js = take.joint_set
@@ -197,6 +223,14 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
     if (has_depth | has_color).any():
         need_cv2()      # a missing OpenCV fails here, once, before any frame is decoded
     ip = _ImagePass(cams, fr, raw, params, has_color & bool(faces), js)
+    lo, span = 0.0, 0.95
+    if early is not None:
+        # the early pass's rows into their slots (prefetch.py); what it did not serve (a
+        # row whose actor joints sync changed, the rows after a frame that failed or a
+        # cancel) is done below as without it, so errors and Cancelled come from here
+        early.wait(progress, cancel, T, 0.9)
+        ip.todo = ~early.fill(take, cams_idx, raw, ip)
+        lo, span = 0.9, 0.05
 
     # Work is cut into blocks of BLOCK frames of one camera, run by a pool of threads
     # (OpenCV's decoders and cascades release the GIL). Within a block frames are decoded
@@ -207,12 +241,14 @@ def collect(take, params, progress=None, cancel=None, faces=True, workers=None) 
     # writes only its own camera's slices of the arrays. At most 2 blocks per thread are
     # queued, so a cancel or an error stops the pass quickly.
     n_workers = max(1, min(C, int(workers if workers is not None else (os.cpu_count() or 1))))
-    blocks = [(c, a, min(T, a + BLOCK)) for a in range(0, T, BLOCK) for c in range(C)]
+    blocks = [(c, a, min(T, a + BLOCK)) for a in range(0, T, BLOCK) for c in range(C)
+              if ip.todo is None or ip.todo[c, a:a + BLOCK].any()]
     total = max(len(blocks), 1)
 
     def report(done):
         if progress is not None:
-            progress(0.95 * done / total, f"frame {min(T, (done // max(C, 1)) * BLOCK)}/{T}")
+            progress(lo + span * done / total,
+                     f"frame {min(T, (done // max(C, 1)) * BLOCK)}/{T}")
 
     _run_blocks(lambda c, a, b: ip.run_block(c, a, b, cancel), blocks,
                 1 if C == 1 else n_workers, report)
