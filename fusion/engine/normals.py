@@ -19,11 +19,6 @@ MOMENTS = 10
 _GRID = 24           # samples across a neighbourhood box, at most
 
 
-def _window_offsets(half: int):
-    r = np.arange(-half, half + 1)
-    return np.meshgrid(r, r, indexing="ij")
-
-
 def depth_samples(depth_mm: np.ndarray, K, joints_cam: np.ndarray, radius_m: float,
                   window_px: int):
     """One depth frame, all joints at once.
@@ -41,25 +36,30 @@ def depth_samples(depth_mm: np.ndarray, K, joints_cam: np.ndarray, radius_m: flo
     if not ok.any():
         return surface, mom
     jc = joints_cam[ok]
+    nj = len(jc)
     uv = K.project(jc)
     u0 = np.rint(uv[:, 0]).astype(np.int64)
     v0 = np.rint(uv[:, 1]).astype(np.int64)
     inside = (u0 >= 0) & (u0 < W) & (v0 >= 0) & (v0 < H)
+    # Every window and box below is a square of pixel rows x columns around a joint: the
+    # rows (J, n) and columns (J, n) are computed once and broadcast to (J, n, n), and the
+    # image is read through flat indices (a 2-D fancy index costs several times more)
+    flat = depth_mm.reshape(-1)
 
     # Occlusion: robust depth in a small window.
     half = max(int(window_px) // 2, 0)
-    dv, du = _window_offsets(half)
-    vv = v0[:, None, None] + dv
-    uu = u0[:, None, None] + du
-    inb = (vv >= 0) & (vv < H) & (uu >= 0) & (uu < W)
-    win = depth_mm[np.clip(vv, 0, H - 1), np.clip(uu, 0, W - 1)].reshape(len(jc), -1)
-    good = (inb.reshape(len(jc), -1)) & (win > 0)
+    o = np.arange(-half, half + 1)
+    vr, ur = v0[:, None] + o, u0[:, None] + o
+    inb = ((vr >= 0) & (vr < H))[:, :, None] & ((ur >= 0) & (ur < W))[:, None, :]
+    win = flat.take(np.clip(vr, 0, H - 1)[:, :, None] * W
+                    + np.clip(ur, 0, W - 1)[:, None, :]).reshape(nj, -1)
+    good = inb.reshape(nj, -1) & (win > 0)
     # median of the valid pixels by sorting (invalid ones sorted to the end); nanmedian is
     # several times slower on these tiny windows
     srt = np.sort(np.where(good, win, np.iinfo(np.uint16).max), axis=1).astype(np.float64)
     k = good.sum(axis=1)
-    lo = srt[np.arange(len(jc)), np.maximum(k - 1, 0) // 2]
-    hi = srt[np.arange(len(jc)), np.maximum(k, 1) // 2 - (k == 0)]
+    lo = srt[np.arange(nj), np.maximum(k - 1, 0) // 2]
+    hi = srt[np.arange(nj), np.maximum(k, 1) // 2 - (k == 0)]
     sz = np.where(inside & (k > 0), (lo + hi) / 2000.0, np.nan)
     surface[np.flatnonzero(ok)] = sz
 
@@ -72,27 +72,27 @@ def depth_samples(depth_mm: np.ndarray, K, joints_cam: np.ndarray, radius_m: flo
     b = int(np.clip(np.ceil(r_px.max()), 1, 400))
     stride = max(1, int(np.ceil(2 * b / _GRID)))
     r = np.arange(-b, b + 1, stride)
-    dv, du = np.meshgrid(r, r, indexing="ij")
-    vv = v0[:, None, None] + dv
-    uu = u0[:, None, None] + du
-    inb = (vv >= 0) & (vv < H) & (uu >= 0) & (uu < W)
+    vr, ur = v0[:, None] + r, u0[:, None] + r
     # float32 throughout: the moments are stored as float32 anyway, and the products of a
     # few hundred offsets of at most radius_m are far inside its precision; half the time
     f32 = np.float32
-    d = depth_mm[np.clip(vv, 0, H - 1), np.clip(uu, 0, W - 1)].astype(f32) * f32(0.001)
-    inb &= d > 0
+    d = flat.take(np.clip(vr, 0, H - 1)[:, :, None] * W
+                  + np.clip(ur, 0, W - 1)[:, None, :]).astype(f32) * f32(0.001)
+    inb = ((vr >= 0) & (vr < H))[:, :, None] & ((ur >= 0) & (ur < W))[:, None, :] & (d > 0)
     jc32 = jc.astype(f32)
-    px = (uu.astype(f32) - f32(K.cx)) * (d / f32(K.fx)) - jc32[:, 0, None, None]
-    py = -(vv.astype(f32) - f32(K.cy)) * (d / f32(K.fy)) - jc32[:, 1, None, None]
+    px = (ur.astype(f32) - f32(K.cx))[:, None, :] * (d / f32(K.fx)) - jc32[:, 0, None, None]
+    py = -(vr.astype(f32) - f32(K.cy))[:, :, None] * (d / f32(K.fy)) - jc32[:, 1, None, None]
     pz = d - jc32[:, 2, None, None]
     m = inb & (px * px + py * py + pz * pz <= f32(radius_m * radius_m))
-    mf = m.astype(f32).reshape(len(jc), -1)
-    P = np.stack([px.reshape(len(jc), -1), py.reshape(len(jc), -1),
-                  pz.reshape(len(jc), -1)], axis=-1) * mf[..., None]      # (J, N, 3)
+    mf = m.astype(f32).reshape(nj, -1)
+    P = np.stack([px.reshape(nj, -1), py.reshape(nj, -1),
+                  pz.reshape(nj, -1)], axis=-1) * mf[..., None]      # (J, N, 3)
     n = mf.sum(axis=1)
-    s = P.sum(axis=1)
+    # the sum over the points with the points outermost (a 3-wide inner loop per point is
+    # slow); numpy adds them in the same order either way
+    s = np.ascontiguousarray(P.transpose(1, 0, 2)).sum(axis=0)
     outer = np.matmul(P.transpose(0, 2, 1), P)
-    mm = np.empty((len(jc), MOMENTS))
+    mm = np.empty((nj, MOMENTS))
     mm[:, 0] = n
     mm[:, 1:4] = s
     mm[:, 4:] = outer[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]
