@@ -121,12 +121,14 @@ def test_cancel_during_the_clock_stage_stops_the_pass(shifted, monkeypatch, reco
 
     def prepare_then_cancel(take, params):
         flag.append(1)            # the user cancels as the clock stage starts
-        out = real(take, params)
         rows = recorded[0].rows
-        # the threads stop at their next frame: at most the frame each was in and the ones
-        # done before the flag (a couple at most), not the take
-        done = sum(int(r.done.sum()) for r in rows)
-        assert done <= 8 < sum(len(r.done) for r in rows)
+        before = sum(int(r.done.sum()) for r in rows)
+        out = real(take, params)
+        # each thread stops at its next frame: at most the frame it was in is finished
+        # after the cancel, not the rest of the take
+        after = sum(int(r.done.sum()) for r in rows)
+        assert after - before <= recorded[0].pool._max_workers
+        assert after < sum(len(r.done) for r in rows)
         return out
     monkeypatch.setattr(core, "prepare", prepare_then_cancel)
     before = len(_pool_threads())
