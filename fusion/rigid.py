@@ -112,11 +112,11 @@ def point_sums(Q, P, out=None):
     return out
 
 
-def kabsch_from_sums(S, n):
+def kabsch_from_sums(S, n, check=True):
     """Rigid fits q -> p from summed ``point_sums`` (the same fit as ``kabsch`` on those
     points, with unit weights), vectorised: S (K, N_SUMS), n (K,) points. Returns R (K,3,3),
     t (K,3) (det R = +1) and ok (K,): False where ``degenerate`` would say so (fewer than 3
-    points, collinear or coincident)."""
+    points, collinear or coincident); None with ``check=False`` (the test skipped)."""
     nn = np.maximum(n, 1.0)[:, None]
     mq, mp = S[:, 9:12] / nn, S[:, 12:15] / nn
     H = S[:, :9].reshape(-1, 3, 3) / nn[..., None] - mq[:, :, None] * mp[:, None, :]
@@ -127,6 +127,8 @@ def kabsch_from_sums(S, n):
     V[:, :, 2] *= d[:, None]                  # V diag(1, 1, d): the reflection fix
     R = np.matmul(V, Ut)
     t = mp - np.matmul(R, mq[..., None])[..., 0]
+    if not check:
+        return R, t, None
     # degenerate's test: the singular values of the centred points (sqrt of the
     # covariance's eigenvalues)
     qq = S[:, 15:21] / nn

@@ -772,6 +772,34 @@ def _sorted_median(x, valid):
     return np.where(k > 0, med, np.nan)
 
 
+def _near_counts(coef, Gx, tt, F: int, J: int, inlier_m: float) -> np.ndarray:
+    """(B, H, F) per fit, proposal and frame the joints within ``inlier_m`` of their
+    partner under the proposal: squared distances coef (B, H, 23) @ Gx (B, 23, F * J) + tt
+    (B, H, 1) (see _consensus_batch)."""
+    B, H = coef.shape[:2]
+    close = np.zeros((B, H, F))
+    # in blocks of frames (a few hundred points: numpy's stacked products of larger blocks
+    # measured over ten times slower, and at this size OpenBLAS keeps them on one thread,
+    # measured: no BLAS thread spins beside the image pass, see prefetch.py) and of fits
+    # (bounded memory)
+    fstep = max(1, 512 // J)
+    step = max(1, BATCH_ELEMENTS // max(H * fstep * J, 1))
+    for s in range(0, B, step):
+        e = slice(s, s + step)
+        for f0 in range(0, F, fstep):
+            c = slice(f0 * J, min(F, f0 + fstep) * J)
+            d2 = np.matmul(coef[e], Gx[e, :, c])
+            d2 += tt[e]
+            near = (d2 < inlier_m ** 2).view(np.uint8).reshape(d2.shape[0], H, -1, J)
+            # the joints of each frame counted by adding J slices (J < 256; exact): a sum
+            # over the last axis runs one short loop per frame and proposal
+            cnt = near[..., 0].copy()
+            for j in range(1, J):
+                cnt += near[..., j]
+            close[e, :, f0:f0 + fstep] = cnt
+    return close
+
+
 def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M):
     """The robust residual of many fits at once (each as ``rigid_loss`` alone; the batch
     only shares the numpy calls). Q, P (B, F, J, 3): b's joints (on a's rows, labelled as
@@ -805,8 +833,10 @@ def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M
     ci = np.where(hv, cand, 0)
     bi = np.arange(B)[:, None]
     Sh = np.swapaxes(Gf, 1, 2)[bi, ci]                  # (B, H, 22)
+    # (a degenerate proposal only scores badly: no degeneracy test for them)
     Rh, th, _ = kabsch_from_sums(Sh.reshape(B * H, N_SUMS),
-                                 np.where(hv, counts[bi, ci], 0).reshape(-1).astype(float))
+                                 np.where(hv, counts[bi, ci], 0).reshape(-1).astype(float),
+                                 check=False)
     Rh, th = Rh.reshape(B, H, 3, 3), th.reshape(B, H, 3)
     # |R q + t - p|^2 = |q|^2 + |p|^2 + |t|^2 - 2 p.Rq + 2 t.Rq - 2 t.p, linear in the sums
     coef = np.zeros((B, H, N_SUMS))
@@ -817,19 +847,7 @@ def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M
     coef[..., 21] = 1.0
     tt = np.einsum("bhi,bhi->bh", th, th)[..., None]
     coef = np.concatenate([coef, np.ones((B, H, 1))], axis=2)
-    close = np.zeros((B, H, F))
-    # in blocks of frames (a few hundred points: numpy's stacked products of larger blocks
-    # measured over ten times slower) and of fits (bounded memory)
-    fstep = max(1, 512 // J)
-    step = max(1, BATCH_ELEMENTS // max(H * fstep * J, 1))
-    for s in range(0, B, step):
-        e = slice(s, s + step)
-        for f0 in range(0, F, fstep):
-            c = slice(f0 * J, min(F, f0 + fstep) * J)
-            d2 = np.matmul(coef[e], Gx[e, :, c])
-            d2 += tt[e]
-            near = (d2 < inlier_m ** 2).view(np.uint8).reshape(d2.shape[0], H, -1, J)
-            close[e, :, f0:f0 + fstep] = near.sum(-1, dtype=np.uint8)    # J < 256
+    close = _near_counts(coef, Gx, tt, F, J, inlier_m)
     agree = (close > counts[:, None] / 2.0) & hv[..., None]
     keep = agree[np.arange(B), np.argmax(agree.sum(2), axis=1)]          # (B, F) frames
     # fewer than 3 points agreeing, or no proposal frame: one fit on every point (and,
@@ -851,7 +869,7 @@ def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M
         # an elementwise sum, not a matrix-vector product: OpenBLAS runs a product this
         # size on all its threads, and their spinning takes the decoding threads' cores
         # (the clock stage overlaps the image pass, see prefetch.py)
-        S2 = np.einsum("bkn,bn->bk", G[retry], trim[retry].astype(float))
+        S2 = np.einsum("bkn,bn->bk", G, trim.astype(float))[retry]
         R2, t2, ok2 = kabsch_from_sums(S2, n2[retry].astype(float))
         idx = np.flatnonzero(retry)[ok2]
         R[idx], t[idx] = R2[ok2], t2[ok2]
