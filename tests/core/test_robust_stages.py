@@ -233,6 +233,32 @@ def test_a_guessed_stretch_is_replaced_by_interpolation_end_to_end():
     assert np.linalg.norm(raw["positions"][20:25, w] - truth[20:25, w], axis=-1).min() > 0.1
 
 
+def test_the_guess_span_is_in_seconds():
+    # the wrist inferred 15 cm off for 0.8 s: filled at 30 and at 60 fps (24 / 48 frames,
+    # both beyond the 10-frame interpolated gap); with a 0.5 s span the guess is kept
+    from fusion.engine.robust.pipeline import run
+    from fusion.params import FusionParams
+    kw = dict(filter="none", bone_lengths=False, foot_lock=False, robust_relabel=False)
+    for fps in (30.0, 60.0):
+        T = int(4 * fps)
+        truth = walking_turn(T, turn=0.0)
+        Pw = truth[None].copy()
+        w = JS.index["WristLeft"]
+        a, b = int(1.5 * fps), int(2.3 * fps)
+        Pw[0, a:b, w] += np.array([0.15, 0.0, 0.0])
+        valid = np.ones((1, T, len(JS)), bool)
+        R = np.ones((1, T, len(JS)))
+        R[0, a:b, w] = 0.5
+        states = np.where(R >= 0.75, 2, 1)
+        terms = dict(R=R, O=np.ones_like(R), D=np.ones_like(R), F=np.full_like(R, np.nan))
+        out = run(Pw, valid, states, terms, JS, fps, FusionParams(**kw))
+        assert out["filled"][a:b, w].all(), fps
+        e = np.linalg.norm(out["positions"][a:b, w] - truth[a:b, w], axis=-1)
+        assert e.max() < 0.1 and e.mean() < 0.05, fps
+        kept = run(Pw, valid, states, terms, JS, fps, FusionParams(gap_guess_s=0.5, **kw))
+        assert not kept["filled"][a:b, w].any(), fps
+
+
 # ------------------------------------------------------------------ filters
 
 def test_butterworth_zero_phase_and_cutoff():
@@ -352,6 +378,24 @@ def test_foot_lock_on_a_synthetic_step():
     assert np.abs(out[:20, fl] - truth[:20, fl]).max() < 0.02
 
 
+def test_a_jittery_planted_foot_is_still_a_contact():
+    # a noisy sensor's planted foot: 1 cm of independent jitter per frame reads as about
+    # 0.3 m/s from one frame to the next, above the contact speed; over 0.1 s either side
+    # it is still, so the contact is found; the step in between is still not one
+    truth, _ = _step()
+    rng = np.random.default_rng(3)
+    pos = truth.copy()
+    fl, al = JS.index["FootLeft"], JS.index["AnkleLeft"]
+    pos[:, [fl, al]] += rng.normal(0, 0.01, (len(pos), 2, 3)) * np.array([1.0, 0.2, 1.0])
+    up = np.array([0, 1.0, 0])
+    p = 0.5 * (pos[:, fl] + pos[:, al])
+    one_frame = np.linalg.norm(p[2:] - p[:-2], axis=-1) * 30.0 / 2
+    assert np.mean(one_frame[:25] > 0.25) > 0.2           # frame to frame: often "moving"
+    contact, _ = FT.detect_contacts(pos, JS, 30.0, up, speed_mps=0.25)
+    assert contact[:25, 0].mean() > 0.9 and contact[55:, 0].mean() > 0.9
+    assert not contact[34:42, 0].any()
+
+
 def test_a_gliding_foot_is_not_held_and_a_guessed_frame_does_not_move_a_plant():
     rng = np.random.default_rng(8)
     T = 60
@@ -387,6 +431,43 @@ def test_a_gliding_foot_is_not_held_and_a_guessed_frame_does_not_move_a_plant():
     # without the confidence the guess splits the contact (the foot jumps)
     out = FT.lock_feet(still, JS, contact, up, 0.0, radius_m=0.03, fps=30.0, glide_mps=0.05)
     assert FT.foot_slide_mm(out, JS, contact, up)[:, 0].max() > 10
+
+
+def test_a_held_foot_keeps_the_ankle_it_measured():
+    """A planted toe while the heel lifts (the ankle rolls up about the Foot joint): the
+    hold corrects the Foot joint's noise without adding it to the ankle, which stays where
+    it was measured, at the foot bone's length from the held toe."""
+    rng = np.random.default_rng(11)
+    T = 40
+    up = np.array([0, 1.0, 0])
+    fl, al = JS.index["FootLeft"], JS.index["AnkleLeft"]
+    truth = np.repeat(BASE[None], T, axis=0).copy()
+    bone = BASE[al] - BASE[fl]
+    L = float(np.linalg.norm(bone))
+    # the heel lifts: the ankle turns 40 degrees about the toe's sideways axis
+    ang = np.radians(np.linspace(0.0, 40.0, T))
+    b = np.stack([np.full(T, bone[0]), bone[1] * np.cos(ang) + bone[2] * np.sin(ang),
+                  -bone[1] * np.sin(ang) + bone[2] * np.cos(ang)], axis=1)
+    # the body rises with the ankle (every bone but the foot's keeps its length)
+    rise = (truth[:, fl] + b) - BASE[al]
+    others = [j for j in range(len(JS)) if j != fl]
+    truth[:, others] += rise[:, None]
+    pos = truth.copy()
+    pos[:, [fl, al]] += rng.normal(0, 0.006, (T, 2, 3))
+    contact = np.zeros((T, 2), bool)
+    contact[:, 0] = True
+    out = FT.lock_feet(pos, JS, contact, up, 0.0, radius_m=0.05)
+    e_in = np.linalg.norm(pos[:, al] - truth[:, al], axis=-1).mean()
+    e_out = np.linalg.norm(out[:, al] - truth[:, al], axis=-1).mean()
+    assert np.linalg.norm(out[:, fl] - truth[:, fl], axis=-1).mean() < 0.004   # toe held
+    # shifted with the toe's correction, the ankle's error would grow by about sqrt(2)
+    rigid = pos[:, al] + (out[:, fl] - pos[:, fl])
+    assert np.linalg.norm(rigid - truth[:, al], axis=-1).mean() > 1.2 * e_in
+    assert e_out < 1.05 * e_in
+    # the foot bone keeps its measured length
+    assert np.allclose(np.linalg.norm(out[:, al] - out[:, fl], axis=-1),
+                       np.linalg.norm(pos[:, al] - pos[:, fl], axis=-1), atol=1e-6)
+    assert abs(np.linalg.norm(out[:, al] - out[:, fl], axis=-1).mean() - L) < 0.005
 
 
 def test_floor_penetration_is_lifted():
