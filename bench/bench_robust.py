@@ -332,19 +332,26 @@ def run_speed(tmp, quick):
     # the floor on as many threads as the fuse's decode pool (evidence.collect: the CPU
     # count, at most the cameras)
     workers = max(1, min(4, os.cpu_count() or 1))
+    c = time.process_time()
     floor = min(decode_floor(load_take(d), workers), serial)
+    # CPU seconds beside the wall ones: on a shared machine the wall ratio moves with the
+    # load, the CPU ratio much less (it is what the ratio tends to when no core is free)
+    out["decode_only_cpu_s"] = floor_cpu = time.process_time() - c
     out["decode_only_serial_s"] = serial
     out["decode_only_s"] = floor
     out["decode_workers"] = workers
     for m in ("robust", "paper"):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fuse(load_take(d), FusionParams(method=m))
         out[f"fuse_{m}_s"] = time.perf_counter() - t
+        out[f"fuse_{m}_cpu_s"] = time.process_time() - c
         out[f"fuse_{m}_x_decode"] = out[f"fuse_{m}_s"] / floor
     log(f"speed ({n} frames, 4 sensors, depth + colour): decode only {floor:.2f} s on "
-        f"{workers} threads ({serial:.2f} s on one); "
-        f"robust {out['fuse_robust_s']:.2f} s ({out['fuse_robust_x_decode']:.2f}x), "
-        f"paper {out['fuse_paper_s']:.2f} s ({out['fuse_paper_x_decode']:.2f}x)")
+        f"{workers} threads ({serial:.2f} s on one; {floor_cpu:.2f} s CPU); "
+        f"robust {out['fuse_robust_s']:.2f} s ({out['fuse_robust_x_decode']:.2f}x; "
+        f"{out['fuse_robust_cpu_s']:.2f} s CPU), "
+        f"paper {out['fuse_paper_s']:.2f} s ({out['fuse_paper_x_decode']:.2f}x) "
+        f"(load average {os.getloadavg()[0]:.1f})")
     shutil.rmtree(d, ignore_errors=True)
     # re-fuse from the cache of a 10-minute take
     d = tmp / "long"
