@@ -759,6 +759,14 @@ CONSENSUS_INLIER_M = 0.1
 BATCH_ELEMENTS = 1_500_000       # joint-proposal pairs scored at once (bounds the memory)
 
 
+def _norm3(v):
+    """np.linalg.norm(v, axis=-1) of (..., 3) vectors, bit for bit (numpy adds the three
+    squares in this order), several times faster: a reduction over a 3-long last axis runs
+    one short loop per vector."""
+    s = v * v
+    return np.sqrt(s[..., 0] + s[..., 1] + s[..., 2])
+
+
 def _sorted_median(x, valid):
     """Median along axis 1 of x (B, N) over the entries ``valid``, as np.median of each
     row's valid entries (mean of the two middle values); NaN for a row without any."""
@@ -770,6 +778,34 @@ def _sorted_median(x, valid):
     with np.errstate(invalid="ignore"):
         med = (s[r, lo] + s[r, hi]) / 2.0
     return np.where(k > 0, med, np.nan)
+
+
+def _near_counts(coef, Gx, tt, F: int, J: int, inlier_m: float) -> np.ndarray:
+    """(B, H, F) per fit, proposal and frame the joints within ``inlier_m`` of their
+    partner under the proposal: squared distances coef (B, H, 23) @ Gx (B, 23, F * J) + tt
+    (B, H, 1) (see _consensus_batch)."""
+    B, H = coef.shape[:2]
+    close = np.zeros((B, H, F))
+    # in blocks of frames (a few hundred points: numpy's stacked products of larger blocks
+    # measured over ten times slower, and at this size OpenBLAS keeps them on one thread,
+    # measured: no BLAS thread spins beside the image pass, see prefetch.py) and of fits
+    # (bounded memory)
+    fstep = max(1, 512 // J)
+    step = max(1, BATCH_ELEMENTS // max(H * fstep * J, 1))
+    for s in range(0, B, step):
+        e = slice(s, s + step)
+        for f0 in range(0, F, fstep):
+            c = slice(f0 * J, min(F, f0 + fstep) * J)
+            d2 = np.matmul(coef[e], Gx[e, :, c])
+            d2 += tt[e]
+            near = (d2 < inlier_m ** 2).view(np.uint8).reshape(d2.shape[0], H, -1, J)
+            # the joints of each frame counted by adding J slices (J < 256; exact): a sum
+            # over the last axis runs one short loop per frame and proposal
+            cnt = near[..., 0].copy()
+            for j in range(1, J):
+                cnt += near[..., j]
+            close[e, :, f0:f0 + fstep] = cnt
+    return close
 
 
 def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M):
@@ -805,8 +841,10 @@ def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M
     ci = np.where(hv, cand, 0)
     bi = np.arange(B)[:, None]
     Sh = np.swapaxes(Gf, 1, 2)[bi, ci]                  # (B, H, 22)
+    # (a degenerate proposal only scores badly: no degeneracy test for them)
     Rh, th, _ = kabsch_from_sums(Sh.reshape(B * H, N_SUMS),
-                                 np.where(hv, counts[bi, ci], 0).reshape(-1).astype(float))
+                                 np.where(hv, counts[bi, ci], 0).reshape(-1).astype(float),
+                                 check=False)
     Rh, th = Rh.reshape(B, H, 3, 3), th.reshape(B, H, 3)
     # |R q + t - p|^2 = |q|^2 + |p|^2 + |t|^2 - 2 p.Rq + 2 t.Rq - 2 t.p, linear in the sums
     coef = np.zeros((B, H, N_SUMS))
@@ -817,19 +855,7 @@ def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M
     coef[..., 21] = 1.0
     tt = np.einsum("bhi,bhi->bh", th, th)[..., None]
     coef = np.concatenate([coef, np.ones((B, H, 1))], axis=2)
-    close = np.zeros((B, H, F))
-    # in blocks of frames (a few hundred points: numpy's stacked products of larger blocks
-    # measured over ten times slower) and of fits (bounded memory)
-    fstep = max(1, 512 // J)
-    step = max(1, BATCH_ELEMENTS // max(H * fstep * J, 1))
-    for s in range(0, B, step):
-        e = slice(s, s + step)
-        for f0 in range(0, F, fstep):
-            c = slice(f0 * J, min(F, f0 + fstep) * J)
-            d2 = np.matmul(coef[e], Gx[e, :, c])
-            d2 += tt[e]
-            near = (d2 < inlier_m ** 2).view(np.uint8).reshape(d2.shape[0], H, -1, J)
-            close[e, :, f0:f0 + fstep] = near.sum(-1, dtype=np.uint8)    # J < 256
+    close = _near_counts(coef, Gx, tt, F, J, inlier_m)
     agree = (close > counts[:, None] / 2.0) & hv[..., None]
     keep = agree[np.arange(B), np.argmax(agree.sum(2), axis=1)]          # (B, F) frames
     # fewer than 3 points agreeing, or no proposal frame: one fit on every point (and,
@@ -840,7 +866,7 @@ def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M
     n1 = (keep * counts).sum(1).astype(float)
     R, t, ok = kabsch_from_sums(np.einsum("bkf,bf->bk", Gf, keep.astype(float)), n1)
     K1 = (keep[..., None] & M).reshape(B, N)
-    d = np.linalg.norm(np.matmul(Qz, np.swapaxes(R, 1, 2)) + t[:, None] - Pz, axis=-1)
+    d = _norm3(np.matmul(Qz, np.swapaxes(R, 1, 2)) + t[:, None] - Pz)
     med = _sorted_median(d, K1)
     mad = _sorted_median(np.abs(d - med[:, None]), K1)
     with np.errstate(invalid="ignore"):
@@ -848,12 +874,15 @@ def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M
     n2 = trim.sum(1)
     retry = ok & consensus & (n2 >= 3)
     if retry.any():
-        S2 = np.matmul(G, trim[..., None].astype(float))[retry, :, 0]
+        # an elementwise sum, not a matrix-vector product: OpenBLAS runs a product this
+        # size on all its threads, and their spinning takes the decoding threads' cores
+        # (the clock stage overlaps the image pass, see prefetch.py)
+        S2 = np.einsum("bkn,bn->bk", G, trim.astype(float))[retry]
         R2, t2, ok2 = kabsch_from_sums(S2, n2[retry].astype(float))
         idx = np.flatnonzero(retry)[ok2]
         R[idx], t[idx] = R2[ok2], t2[ok2]
     X = (np.matmul(Q.reshape(B, N, 3), np.swapaxes(R, 1, 2)) + t[:, None]).reshape(Q.shape)
-    dd = np.where(M, np.minimum(np.linalg.norm(X - P, axis=-1), RESIDUAL_CAP_M), 0.0)
+    dd = np.where(M, np.minimum(_norm3(X - P), RESIDUAL_CAP_M), 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         if swap is None:
             loss = dd.sum((1, 2)) / M.sum((1, 2))
@@ -862,7 +891,7 @@ def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M
             n = counts
             m = dd.sum(2) / n
             M2 = FQ[..., swap] & FP
-            d2 = np.minimum(np.linalg.norm(X[..., swap, :] - P, axis=-1), RESIDUAL_CAP_M)
+            d2 = np.minimum(_norm3(X[..., swap, :] - P), RESIDUAL_CAP_M)
             m = np.fmin(m, np.where(M2, d2, 0.0).sum(2) / M2.sum(2))
             f = np.isfinite(m) & (n > 0)
             loss = np.where(f, m * n, 0.0).sum(1) / np.maximum(np.where(f, n, 0).sum(1), 1)
@@ -872,13 +901,13 @@ def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M
 def _frame_loss_batch(Pa, X, swap=None):
     """_frame_loss of already posed joints X (..., F, J, 3) against Pa: (loss, joints)
     per frame."""
-    d = np.minimum(np.linalg.norm(X - Pa, axis=-1), RESIDUAL_CAP_M)
+    d = np.minimum(_norm3(X - Pa), RESIDUAL_CAP_M)
     ok = np.isfinite(d)
     n = ok.sum(-1)
     with np.errstate(invalid="ignore", divide="ignore"):
         m = np.where(ok, d, 0.0).sum(-1) / n
     if swap is not None:
-        d2 = np.minimum(np.linalg.norm(X[..., swap, :] - Pa, axis=-1), RESIDUAL_CAP_M)
+        d2 = np.minimum(_norm3(X[..., swap, :] - Pa), RESIDUAL_CAP_M)
         ok2 = np.isfinite(d2)
         with np.errstate(invalid="ignore", divide="ignore"):
             m2 = np.where(ok2, d2, 0.0).sum(-1) / ok2.sum(-1)
