@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import pairwise as PW
+from .parallel import thread_map
 
 STATES = ("reference", "registered", "refused", "unreachable")
 # two sensors closer than this, looking the same way, are one stream copied twice
@@ -153,15 +154,15 @@ def _fit_links(P, usable, fixed, kw, gates):
     """Every pair with data fitted and gated: ({(a, b): PairFit}, {(a, b): "ok" | why})."""
     C = P.shape[0]
     fb = lambda c: None if not np.isfinite(fixed[c]) else float(fixed[c])
+    jobs = [(a, b) for a in range(C) for b in range(a + 1, C)
+            if usable[a].any() and usable[b].any()]
+    fits = thread_map(lambda ab: PW.fit_pair(P[ab[0]], P[ab[1]], usable[ab[0]], usable[ab[1]],
+                                           bias_a=fb(ab[0]), bias_b=fb(ab[1]), **kw), jobs)
     pairs, links = {}, {}
-    for a in range(C):
-        for b in range(a + 1, C):
-            if not (usable[a].any() and usable[b].any()):
-                continue
-            f = PW.fit_pair(P[a], P[b], usable[a], usable[b], bias_a=fb(a), bias_b=fb(b), **kw)
-            if f is not None:
-                pairs[(a, b)] = f
-                links[(a, b)] = _link_ok(f, gates)
+    for (a, b), f in zip(jobs, fits):                # the pairs fitted side by side
+        if f is not None:
+            pairs[(a, b)] = f
+            links[(a, b)] = _link_ok(f, gates)
     return pairs, links
 
 
@@ -389,14 +390,11 @@ def pair_residuals(P, usable, W, mirror, min_joints: int = 6) -> dict:
     is given: the registration's honest disagreement, no inlier selection. P bias-corrected;
     W (C, 4, 4) world_from_camera (every entry finite)."""
     C = P.shape[0]
-    out = {}
-    for a in range(C):
-        for b in range(a + 1, C):
-            if not (usable[a].any() and usable[b].any()):
-                continue
-            rel = _Rel(np.linalg.inv(W[a]) @ W[b])
-            e = PW.evaluate_pair(rel, P[a], P[b], usable[a], usable[b], mirror,
-                                 min_joints=min_joints)
-            if e["frames"]:
-                out[(a, b)] = e["all_frames_mm"]
-    return out
+    jobs = [(a, b) for a in range(C) for b in range(a + 1, C)
+            if usable[a].any() and usable[b].any()]
+
+    def one(ab):
+        a, b = ab
+        return PW.evaluate_pair(_Rel(np.linalg.inv(W[a]) @ W[b]), P[a], P[b], usable[a],
+                                usable[b], mirror, min_joints=min_joints)
+    return {ab: e["all_frames_mm"] for ab, e in zip(jobs, thread_map(one, jobs)) if e["frames"]}

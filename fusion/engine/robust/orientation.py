@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...rigid import norm3
 from ..normals import torso_front
+from ..parallel import thread_map
 
 
 def estimate_up(Pw, valid, js) -> np.ndarray:
@@ -61,16 +63,34 @@ def _box(x, k, axis=0):
     return cs[k:] - cs[:-k]
 
 
+def _source_rows(mask, mirror, J: int, cols=None) -> np.ndarray:
+    """(C * T * len(cols),) the row of a (C * T * J, ...) flattened array each relabelled
+    (sensor, frame, joint) is read from: the joint's counterpart where mask (C, T), else
+    itself; cols: only these joints (default all), whose counterparts must be among them."""
+    mi = np.asarray(mirror)
+    cols = np.arange(J) if cols is None else np.asarray(cols)
+    C, T = mask.shape
+    src = np.where(mask[..., None], mi[cols], cols)                  # (C, T, L)
+    src += (np.arange(C * T) * J).reshape(C, T, 1)
+    return src.reshape(-1)
+
+
+def _take_rows(a, rows, C, T, L) -> np.ndarray:
+    """a (C, T, J, ...) read at the flattened rows (_source_rows): (C, T, L, ...)."""
+    flat = a.reshape((-1,) + a.shape[3:])
+    return np.take(flat, rows, axis=0).reshape((C, T, L) + a.shape[3:])
+
+
 def relabel(P, mask, mirror, *arrays):
     """Swap left and right labels of P (C, T, J, ...) where mask (C, T); returns new arrays
-    (P and each extra (C, T, J, ...) array swapped the same way)."""
-    mi = np.asarray(mirror)
-    out = []
-    for a in (P,) + arrays:
-        b = a.copy()
-        if mask.any():
-            b[mask] = a[mask][:, mi]
-        out.append(b)
+    (P and each extra (C, T, J, ...) array swapped the same way). One gather per array
+    (the same values as copying and swapping the masked frames, several times faster)."""
+    if not np.asarray(mask).any():
+        out = [a.copy() for a in (P,) + arrays]
+        return out[0] if not arrays else tuple(out)
+    C, T, J = P.shape[:3]
+    rows = _source_rows(np.asarray(mask, bool), mirror, J)
+    out = [_take_rows(np.asarray(a), rows, C, T, J) for a in (P,) + arrays]
     return out[0] if not arrays else tuple(out)
 
 
@@ -315,7 +335,7 @@ def _sign_cues(Pw, valid, js, g, up, fps, view, found) -> dict:
         vel[1:-1] = (rs[2:] - rs[:-2]) * fps / 2
     v = hz(vel)
     with np.errstate(invalid="ignore"):
-        sp = np.linalg.norm(v, axis=-1)
+        sp = norm3(v)
         cues["walk"] = np.where(sp > 0.15, np.clip(np.einsum("tk,tk->t", v, g) / 0.3, -1, 1),
                                 0.0)
     if found is not None and view is not None:
@@ -352,24 +372,39 @@ def _consensus(Pw, valid, js, mirrored, confident):
     C = Pw.shape[0]
     mi = np.asarray(js.mirror)
     lat = np.flatnonzero(mi != np.arange(len(mi)))
-    fixed = relabel(Pw, mirrored, mi)
-    vfix = relabel(valid, mirrored, mi)
+    # only the lateral joints are compared, and a lateral joint's counterpart is lateral:
+    # relabel and average those only (mil: the mirror within them)
+    where = {j: k for k, j in enumerate(lat)}
+    mil = np.array([where[mi[j]] for j in lat], int)
+    rows = _source_rows(np.asarray(mirrored, bool), mi, Pw.shape[2], lat)
+    fixed = _take_rows(Pw, rows, C, Pw.shape[1], lat.size)             # (C, T, L, 3)
+    vfix = _take_rows(np.asarray(valid), rows, C, Pw.shape[1], lat.size)
+    use_all = confident[..., None] & vfix                             # (C, T, L)
+    held = np.where(use_all[..., None], fixed, 0)                     # (C, T, L, 3)
     out = mirrored.copy()
-    for c in range(C):
+
+    def one(c):
+        """Sensor c's frames judged against the others' consensus (sensors side by side)."""
         others = [o for o in range(C) if o != c]
         if not others:
-            continue
-        use = confident[others][..., None] & vfix[others]            # (C-1, T, J)
-        n = use.sum(axis=0)
+            return
+        # the others' sums added one sensor after the other (what .sum(0) of their stack
+        # adds, without the stacked copy)
+        n = use_all[others[0]].astype(np.int64)
+        tot = held[others[0]].copy()
+        for o in others[1:]:
+            n += use_all[o]
+            tot += held[o]
         with np.errstate(invalid="ignore"):
-            ref = np.where(use[..., None], fixed[others], 0).sum(0) / n[..., None]   # (T, J, 3)
+            ref = np.divide(tot, n[..., None], out=tot)              # (T, L, 3)
         p = fixed[c]
         vc = vfix[c]
-        ok = vc[:, lat] & vc[:, mi[lat]] & (n[:, lat] > 0) & (n[:, mi[lat]] > 0)
-        d_as = np.where(ok, np.linalg.norm(p[:, lat] - ref[:, lat], axis=-1), 0).sum(1)
-        d_sw = np.where(ok, np.linalg.norm(p[:, mi[lat]] - ref[:, lat], axis=-1), 0).sum(1)
+        ok = vc & vc[:, mil] & (n > 0) & (n[:, mil] > 0)
+        d_as = np.where(ok, norm3(p - ref), 0).sum(1)
+        d_sw = np.where(ok, norm3(p[:, mil] - ref), 0).sum(1)
         judged = ok.sum(1) >= 4
         flip_amb = judged & ~confident[c] & (d_sw < d_as)
-        strong = judged & confident[c] & (d_sw < 0.5 * d_as) & (n[:, lat].min(1) >= 1)
+        strong = judged & confident[c] & (d_sw < 0.5 * d_as) & (n.min(1) >= 1)
         out[c] ^= flip_amb | strong
+    thread_map(one, range(C))
     return out

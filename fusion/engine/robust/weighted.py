@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...result import SOURCE_BLEND, SOURCE_NONE
+from ...rigid import finite3, norm3
 
 
 def _norm(v):
@@ -73,11 +74,17 @@ def crossfade(w: np.ndarray, frames: int) -> np.ndarray:
         return w.copy()
     C, T, J = w.shape
     absent = w <= 0
-    idx = np.arange(T)[None, :, None]
     big = 10 * (T + frames + 1)
-    last = np.maximum.accumulate(np.where(absent, idx, -big), axis=1)
-    nxt = np.minimum.accumulate(np.where(absent, idx, big)[:, ::-1], axis=1)[:, ::-1]
-    dist = np.minimum(idx - last, nxt - idx)
+    # frame numbers as int32 where they fit: half the memory of the take-long index arrays
+    idx = np.arange(T, dtype=np.int32 if big < 2 ** 31 else np.int64)[None, :, None]
+    last = np.where(absent, idx, -big)
+    np.maximum.accumulate(last, axis=1, out=last)
+    np.subtract(idx, last, out=last)                       # frames since the last absence
+    nxt = np.where(absent, idx, big)[:, ::-1]
+    np.minimum.accumulate(nxt, axis=1, out=nxt)
+    nxt = nxt[:, ::-1]
+    nxt -= idx                                             # frames to the next one
+    dist = np.minimum(last, nxt, out=last)
     ramp = np.clip(dist / np.float32(frames + 1.0), 0.0, 1.0).astype(w.dtype, copy=False)
     others = np.clip(w.sum(axis=0, keepdims=True) - w, 0.0, 1.0)
     return w * np.maximum(ramp, (1.0 - others).astype(w.dtype, copy=False))
@@ -94,10 +101,13 @@ def robust_average(P, w, *, scale_m: float = 0.05, reject_m: float = 0.15,
     sensors from the result, NaN where none; share (C, T, J) each sensor's final share of
     the weight)."""
     P = np.asarray(P, np.float64)
-    w = np.where(np.isfinite(P).all(axis=-1), np.asarray(w, np.float32), np.float32(0))
+    w = np.where(finite3(P), np.asarray(w, np.float32), np.float32(0))
     C, T, J = w.shape
-    # float32 inside (micrometres are plenty): half the memory traffic on take-long arrays
-    P0 = np.nan_to_num(P).astype(np.float32)
+    # float32 inside (micrometres are plenty): half the memory traffic on take-long arrays.
+    # NaN -> 0 after the cast: the numbers of nan_to_num(P).astype(float32) (an infinity
+    # stays one either way) without the float64 copy
+    P0 = P.astype(np.float32)
+    np.copyto(P0, np.float32(0), where=np.isnan(P0))
     have = w > 0
     n = have.sum(axis=0)
     # weighted medoid: the sensor with the smallest weighted distance to the others
@@ -130,7 +140,7 @@ def robust_average(P, w, *, scale_m: float = 0.05, reject_m: float = 0.15,
     s = eff.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         share = np.where(s > 0, eff / s, 0.0)
-        r = np.linalg.norm(P0 - centre[None], axis=-1)
+        r = norm3(P0 - centre[None])
         dis = np.sqrt((share * r ** 2).sum(axis=0))
     pos = np.where((n > 0)[..., None], centre.astype(np.float64), np.nan)
     dis = np.where(n > 0, dis, np.nan)
