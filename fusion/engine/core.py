@@ -29,7 +29,6 @@ from ..result import FusionResult
 from . import gating as gt
 from . import scores as sc
 from . import select as sel
-from .blas import one_blas_thread
 from .evidence import Evidence, collect, used_cameras
 from .faces import FALLBACK
 from .geometry import Geometry, geometry
@@ -105,9 +104,7 @@ def refuse(result: FusionResult, params: FusionParams) -> FusionResult:
         raise TakeError("this result's evidence was gathered without the face search; run "
                         f"fuse for the {params.method!r} method"
                         + (" with robust_faces" if params.method == "robust" else ""))
-    # one BLAS thread: its spare threads only spin against the pairs' own (engine.blas)
-    with one_blas_thread():
-        res = compute(ev, params)
+    res = compute(ev, params)
     res.sync = getattr(ev, "sync", None)
     return res
 

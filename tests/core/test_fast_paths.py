@@ -204,23 +204,3 @@ def test_the_average_casts_positions_as_nan_to_num_did():
     with np.errstate(over="ignore"):                        # the old path's cast of 1.8e308
         ref = np.nan_to_num(P).astype(np.float32)
     assert _same(P0, ref)
-
-
-def test_one_blas_thread_inside_a_refuse_and_restored_after(monkeypatch):
-    from fusion.engine import blas, core
-    before = blas.threads()
-    if before is None:
-        pytest.skip("numpy's BLAS here is not an OpenBLAS this process can reach")
-    with blas.one_blas_thread():
-        with blas.one_blas_thread():
-            assert blas.threads() == 1
-        assert blas.threads() == 1                          # the outer block still holds
-    assert blas.threads() == before
-    seen = []
-    monkeypatch.setattr(core, "compute", lambda ev, p: seen.append(blas.threads()) or
-                        (_ for _ in ()).throw(RuntimeError("stop")))
-    with pytest.raises(RuntimeError, match="stop"):
-        core.refuse(type("R", (), {"evidence": type("E", (), {"faces_searched": True,
-                                                               "has_color": [False]})()})(),
-                    core.FusionParams())
-    assert seen == [1] and blas.threads() == before         # restored after an error too
