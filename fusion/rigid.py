@@ -7,7 +7,7 @@ import numpy as np
 
 def norm3(v, keepdims: bool = False) -> np.ndarray:
     """|v| over a last axis of length 3: the same numbers as ``np.linalg.norm(v, axis=-1)``
-    (the three squares summed in the order its reduction sums them; tests/core/test_rigid.py
+    (the three squares summed in the order its reduction sums them; tests/core/test_rigid_norm.py
     checks the bits), several times faster on take-long arrays, which a reduction over a
     length-3 axis makes slow. Other shapes or dtypes go to np.linalg.norm."""
     v = np.asarray(v)

@@ -61,7 +61,7 @@ def _speed(p, fps, span_s):
     i = np.arange(T)
     lo, hi = np.maximum(i - k, 0), np.minimum(i + k, T - 1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.linalg.norm(p[hi] - p[lo], axis=-1) * fps / np.maximum(hi - lo, 1)
+        return norm3(p[hi] - p[lo]) * fps / np.maximum(hi - lo, 1)
 
 
 def detect_contacts(pos, js, fps: float, up, *, speed_mps: float = 0.35,
@@ -215,9 +215,9 @@ def _ankle_on_foot(ankle, foot_meas, foot):
     measurement noise to the ankle, which moves on its own during a contact (the heel lifts
     and rolls about the planted toes). Where the foot is not moved it is the ankle as
     measured, and it follows the foot's faded offset continuously."""
-    length = np.linalg.norm(ankle - foot_meas, axis=-1, keepdims=True)
+    length = norm3(ankle - foot_meas, keepdims=True)
     d = ankle - foot
-    n = np.linalg.norm(d, axis=-1, keepdims=True)
+    n = norm3(d, keepdims=True)
     return np.where(n > 1e-9, foot + d * (length / np.maximum(n, 1e-9)), ankle)
 
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import TakeError
-from ..rigid import N_SUMS, kabsch_from_sums, point_sums
+from ..rigid import N_SUMS, kabsch_from_sums, norm3, point_sums
 from ..take import Clock
 
 MIN_OVERLAP_FRAMES = 12          # the least overlap a lag may rest on
@@ -759,14 +759,6 @@ CONSENSUS_INLIER_M = 0.1
 BATCH_ELEMENTS = 1_500_000       # joint-proposal pairs scored at once (bounds the memory)
 
 
-def _norm3(v):
-    """np.linalg.norm(v, axis=-1) of (..., 3) vectors, bit for bit (numpy adds the three
-    squares in this order), several times faster: a reduction over a 3-long last axis runs
-    one short loop per vector."""
-    s = v * v
-    return np.sqrt(s[..., 0] + s[..., 1] + s[..., 2])
-
-
 def _sorted_median(x, valid):
     """Median along axis 1 of x (B, N) over the entries ``valid``, as np.median of each
     row's valid entries (mean of the two middle values); NaN for a row without any."""
@@ -866,7 +858,7 @@ def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M
     n1 = (keep * counts).sum(1).astype(float)
     R, t, ok = kabsch_from_sums(np.einsum("bkf,bf->bk", Gf, keep.astype(float)), n1)
     K1 = (keep[..., None] & M).reshape(B, N)
-    d = _norm3(np.matmul(Qz, np.swapaxes(R, 1, 2)) + t[:, None] - Pz)
+    d = norm3(np.matmul(Qz, np.swapaxes(R, 1, 2)) + t[:, None] - Pz)
     med = _sorted_median(d, K1)
     mad = _sorted_median(np.abs(d - med[:, None]), K1)
     with np.errstate(invalid="ignore"):
@@ -882,7 +874,7 @@ def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M
         idx = np.flatnonzero(retry)[ok2]
         R[idx], t[idx] = R2[ok2], t2[ok2]
     X = (np.matmul(Q.reshape(B, N, 3), np.swapaxes(R, 1, 2)) + t[:, None]).reshape(Q.shape)
-    dd = np.where(M, np.minimum(_norm3(X - P), RESIDUAL_CAP_M), 0.0)
+    dd = np.where(M, np.minimum(norm3(X - P), RESIDUAL_CAP_M), 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         if swap is None:
             loss = dd.sum((1, 2)) / M.sum((1, 2))
@@ -891,7 +883,7 @@ def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M
             n = counts
             m = dd.sum(2) / n
             M2 = FQ[..., swap] & FP
-            d2 = np.minimum(_norm3(X[..., swap, :] - P), RESIDUAL_CAP_M)
+            d2 = np.minimum(norm3(X[..., swap, :] - P), RESIDUAL_CAP_M)
             m = np.fmin(m, np.where(M2, d2, 0.0).sum(2) / M2.sum(2))
             f = np.isfinite(m) & (n > 0)
             loss = np.where(f, m * n, 0.0).sum(1) / np.maximum(np.where(f, n, 0).sum(1), 1)
@@ -901,13 +893,13 @@ def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M
 def _frame_loss_batch(Pa, X, swap=None):
     """_frame_loss of already posed joints X (..., F, J, 3) against Pa: (loss, joints)
     per frame."""
-    d = np.minimum(_norm3(X - Pa), RESIDUAL_CAP_M)
+    d = np.minimum(norm3(X - Pa), RESIDUAL_CAP_M)
     ok = np.isfinite(d)
     n = ok.sum(-1)
     with np.errstate(invalid="ignore", divide="ignore"):
         m = np.where(ok, d, 0.0).sum(-1) / n
     if swap is not None:
-        d2 = np.minimum(_norm3(X[..., swap, :] - Pa), RESIDUAL_CAP_M)
+        d2 = np.minimum(norm3(X[..., swap, :] - Pa), RESIDUAL_CAP_M)
         ok2 = np.isfinite(d2)
         with np.errstate(invalid="ignore", divide="ignore"):
             m2 = np.where(ok2, d2, 0.0).sum(-1) / ok2.sum(-1)
