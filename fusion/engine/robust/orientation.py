@@ -197,11 +197,11 @@ SIGN_WEIGHTS = dict(feet=1.0, knees=0.5, walk=1.0, faces=3.0)
 FLIP_CONFIDENCE = 0.5
 
 
-def _evidence(cues, m):
-    """The weighted sign evidence of the frames m: (per cue, total, confidence)."""
-    ev = {n: float(np.nansum(cues[n][m]) * SIGN_WEIGHTS[n]) for n in cues}
+def _evidence(cues, a, b):
+    """The weighted sign evidence of frames [a, b): (per cue, total, confidence)."""
+    ev = {n: float(np.nansum(cues[n][a:b]) * SIGN_WEIGHTS[n]) for n in cues}
     tot = sum(ev.values())
-    mag = sum(float(np.nansum(np.abs(cues[n][m])) * SIGN_WEIGHTS[n]) for n in cues)
+    mag = sum(float(np.nansum(np.abs(cues[n][a:b])) * SIGN_WEIGHTS[n]) for n in cues)
     return ev, tot, (abs(tot) / mag if mag > 0 else 0.0)
 
 
@@ -210,39 +210,30 @@ def _signs(seg, resumed, cues):
     line was picked up again after a hold, or turned faster than an actor turns
     (``resumed``, see _track_line and _fast_turns), the tracked front may have flipped by
     180 degrees: the pieces on either side are signed apart when each is sure
-    (FLIP_CONFIDENCE) of the opposite sign, else they share one. Returns (sign (T,),
-    confidence (T,), segments: list of dicts first, last, sign, confidence, evidence)."""
+    (FLIP_CONFIDENCE) of the opposite sign, else they share one. A segment is a run of
+    frames (_track_line numbers them in order). Returns (sign (T,), confidence (T,),
+    segments: list of dicts first, last, sign, confidence, evidence, flipped)."""
     T = seg.shape[0]
     sign, conf, segments = np.ones(T), np.zeros(T), []
     for s in range(int(seg.max()) + 1 if (seg >= 0).any() else 0):
         idx = np.flatnonzero(seg == s)
-        cuts = [int(i) for i in idx[1:] if resumed[i]]
-        bounds = [int(idx[0])] + cuts + [int(idx[-1]) + 1]
-        groups = []                    # [first, stop) of the stretches signed apart
-        for a, b in zip(bounds[:-1], bounds[1:]):
-            piece = np.zeros(T, bool)
-            piece[a:b] = True
-            if groups:
-                cur = np.zeros(T, bool)
-                cur[groups[-1][0]:groups[-1][1]] = True
-                _, t_cur, c_cur = _evidence(cues, cur & (seg == s))
-                _, t_new, c_new = _evidence(cues, piece & (seg == s))
-                if not (c_cur >= FLIP_CONFIDENCE and c_new >= FLIP_CONFIDENCE
-                        and (t_cur >= 0) != (t_new >= 0)):
-                    groups[-1][1] = b
-                    continue
-            groups.append([a, b])
-        for g, (a, b) in enumerate(groups):
-            m = np.zeros(T, bool)
-            m[a:b] = True
-            m &= seg == s
-            ev, tot, c = _evidence(cues, m)
+        bounds = [int(idx[0])] + [int(i) for i in idx[1:] if resumed[i]] + [int(idx[-1]) + 1]
+        groups = [[bounds[0], bounds[1]]]    # [first, stop) of the stretches signed apart
+        for a, b in zip(bounds[1:-1], bounds[2:]):
+            _, t_cur, c_cur = _evidence(cues, *groups[-1])
+            _, t_new, c_new = _evidence(cues, a, b)
+            if c_cur >= FLIP_CONFIDENCE and c_new >= FLIP_CONFIDENCE \
+                    and (t_cur >= 0) != (t_new >= 0):
+                groups.append([a, b])
+            else:
+                groups[-1][1] = b
+        for k, (a, b) in enumerate(groups):
+            ev, tot, c = _evidence(cues, a, b)
             sg = 1.0 if tot >= 0 else -1.0
-            sign[m], conf[m] = sg, c
-            k = np.flatnonzero(m)
-            # flipped: signed apart from the stretch before it (a pick-up after a hold)
-            segments.append(dict(first=int(k[0]), last=int(k[-1]), sign=sg, confidence=c,
-                                 evidence=ev, flipped=g > 0))
+            sign[a:b], conf[a:b] = sg, c
+            # flipped: signed apart from the stretch before it
+            segments.append(dict(first=a, last=b - 1, sign=sg, confidence=c, evidence=ev,
+                                 flipped=k > 0))
     return sign, conf, segments
 
 
