@@ -46,3 +46,16 @@ def sensor_view(f, times_true_s, stamps_us, seed, noise=0.005, mirror=False):
     if mirror:
         P = P[:, list(JS.mirror)]
     return P, np.asarray(stamps_us, np.float64)
+
+
+def drifting_pair(duration_s, seed, frames, fps=30.0):
+    """Two sensors of one actor over ``frames`` frames: a at ``fps`` on the true clock, b
+    really running at 29.97 fps, starting 0.2 s later, its timestamps 0.5 s late and
+    1000 ppm slow. Returns (Pa, sa, Pb, sb, tb_true) with tb_true b's true frame times (s)."""
+    f = actor_motion(duration_s, seed=seed)
+    ta = np.arange(frames) / fps
+    tb_true = np.arange(frames) / 29.97 + 0.2
+    stamps_b = 1e6 + 0.5e6 + (tb_true * (1 - 1e-3)) * 1e6
+    Pa, sa = sensor_view(f, ta, 1e6 + ta * 1e6, 1)
+    Pb, sb = sensor_view(f, tb_true, stamps_b, 2)
+    return Pa, sa, Pb, sb, tb_true

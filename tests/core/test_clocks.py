@@ -10,7 +10,7 @@ from fusion.engine import clocks as K
 from fusion.errors import TakeError
 from fusion.joints import get_joint_set
 from fusion.take import Camera, Clock, SkeletonStream, Take, build_timeline, Intrinsics
-from tests.core.clock_actor import actor_motion, sensor_view
+from tests.core.clock_actor import actor_motion, drifting_pair, sensor_view
 
 JS = get_joint_set("kinect_v1")
 FPS = 30.0
@@ -63,13 +63,7 @@ def test_pair_offset_recovered_within_a_quarter_frame(offset_s, mirror):
 
 def test_drift_recovered_on_a_long_take():
     """A 30 fps camera that really ran at 29.97 (-1000 ppm) over 60 s: 1.8 frames of drift."""
-    f = actor_motion(70, seed=5)
-    n = 1800
-    ta = np.arange(n) / FPS
-    tb_true = np.arange(n) / 29.97 + 0.2
-    stamps_b = 1e6 + 0.5e6 + (tb_true * (1 - 1e-3)) * 1e6
-    Pa, sa = sensor_view(f, ta, 1e6 + ta * 1e6, 1)
-    Pb, sb = sensor_view(f, tb_true, stamps_b, 2)
+    Pa, sa, Pb, sb, tb_true = drifting_pair(70, 5, 1800, FPS)
     e = K.estimate_pair(Pa, sa, Pb, sb, JS, FPS, max_offset_s=3)
     assert abs(e.drift * 1e6 - 1000) < 150, (e.drift, e.stages)
     # the corrected time of every b frame within half a frame of the truth, over the take

@@ -10,7 +10,7 @@ from fusion import rigid
 from fusion.engine import clocks as K
 from fusion.engine import registration as G_
 from fusion.joints import get_joint_set
-from tests.core.clock_actor import actor_motion, sensor_view
+from tests.core.clock_actor import actor_motion, drifting_pair, sensor_view
 
 JS = get_joint_set("kinect_v1")
 FPS = 30.0
@@ -263,13 +263,7 @@ def test_long_take_scores_every_kth_frame_as_accurately(monkeypatch):
     """A 4-minute pair with a -1000 ppm clock: the fixed-pose step and the drift windows on
     every 4th frame (MAX_POSED_FRAMES below the take) find the offset and drift the
     all-frames scan finds, and the truth."""
-    f = actor_motion(250, seed=11)
-    n = 7200
-    ta = np.arange(n) / FPS
-    tb_true = np.arange(n) / 29.97 + 0.2
-    stamps_b = 1e6 + 0.5e6 + (tb_true * (1 - 1e-3)) * 1e6
-    Pa, sa = sensor_view(f, ta, 1e6 + ta * 1e6, 1)
-    Pb, sb = sensor_view(f, tb_true, stamps_b, 2)
+    Pa, sa, Pb, sb, tb_true = drifting_pair(250, 11, 7200, FPS)
     out = {}
     for cap in (10 ** 9, 1800):
         monkeypatch.setattr(K, "MAX_POSED_FRAMES", cap)
