@@ -186,7 +186,7 @@ class _Early:
 
 # how many parameter sets' early stages the evidence keeps: the current one and the one
 # before (a Re-fuse after a sigma/rho change, then a cleanup change, reuses both). On a
-# 10-minute 4-sensor take one entry is ~0.25 GB: more would hold too much memory.
+# 10-minute 4-sensor take one entry is ~0.13 GB: more would hold too much memory.
 EARLY_ENTRIES = 2
 
 
