@@ -282,7 +282,16 @@ SPEC: tuple = (
           "method always searches; evidence without the search makes Re-fuse read the "
           "files again (engine.core.needs_face_search)", group="Robust"),
     Param("robust_mirrored_weight", 0.5, "Mirrored Weight", "Robust: weight factor of a "
-          "swapped-back (back-facing) view", group="Robust", min=0.0, max=1.0),
+          "swapped-back (back-facing) view: the most it can be when Measure Mirrored Weight "
+          "is on (and the factor used where it cannot be measured), the factor itself when "
+          "off", group="Robust", min=0.0, max=1.0),
+    # docs/robust.md, "Weights of the back views": a fixed factor suits one sensor model
+    Param("robust_mirrored_auto", True, "Measure Mirrored Weight", "Robust: measure each "
+          "sensor's mirrored-view factor from the take (how far its swapped-back views sit "
+          "from the frontal views of the same frames, low-passed as the filter does, against "
+          "the frontal views' own disagreement), at most Mirrored Weight and at least "
+          "Inferred Weight (a tracked back view counts no less than a guessed joint)",
+          group="Robust"),
     Param("robust_inferred_weight", 0.1, "Inferred Weight", "Robust: weight of an INFERRED "
           "joint (a TRACKED one weighs 1)", group="Robust", min=0.0, max=1.0),
     Param("robust_crossfade_frames", 5, "Cross-fade", "Robust: a sensor's weight ramps in and "

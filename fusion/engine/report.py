@@ -36,6 +36,14 @@ def build_report(result) -> dict:
             world_from_camera=[[_num(v) for v in row] for row in W],
         )
     _registration_states(result, sensors)
+    # the robust method: the weight factor each sensor's back-facing (mirrored) views had,
+    # measured or fixed, and why (robust.backviews)
+    mw = (getattr(result, "quality_summary", None) or {}).get("mirrored_weights")
+    if mw:
+        for name, s in mw["sensors"].items():
+            if name in sensors:
+                sensors[name]["mirrored_weight"] = s["weight"]
+                sensors[name]["mirrored_weight_status"] = s["status"]
     sw = switches(result.source) if T else np.zeros(len(js), int)
     used = np.isfinite(result.positions).all(axis=-1)
     rep = dict(

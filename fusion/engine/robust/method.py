@@ -22,7 +22,7 @@ from typing import Optional
 import numpy as np
 
 from ..select import Fused
-from . import pipeline
+from . import backviews, pipeline
 from .pipeline import LATE_PARAMS  # noqa: F401  (core keys its cache on the others)
 from .resample import resample
 
@@ -88,9 +88,16 @@ def robust(ev, terms, geo, gating, reg, force, exclude, params, pre_mirrored=Non
         warnings.append(f"{n} sensor-frames used with left and right swapped back "
                         "(back-facing, mirrored skeletons)")
     front = out["front"]
+    summary = summarise(out["quality"], js, names, out["contact"])
+    # the factor each sensor's back views were used with, and what it was measured from
+    bv = backviews.summary(out["backviews"], out["mirrored_weights"], names,
+                           params.robust_mirrored_weight, params.robust_inferred_weight)
+    summary["mirrored_weights"] = bv
+    if n:
+        warnings += backviews.messages(bv)
     extras = RobustExtras(
         quality=out["quality"],
-        quality_summary=summarise(out["quality"], js, names, out["contact"]),
+        quality_summary=summary,
         contact=out["contact"], mirrored=out["mirrored"],
         front=front if np.isfinite(front).all(axis=1).any() else None, warnings=warnings)
     return Fused(out["positions"], out["source"]), extras

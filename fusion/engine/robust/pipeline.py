@@ -24,6 +24,7 @@ from ...cleanup import feet as FT_
 from ...cleanup import filters as FL_
 from ...cleanup import gaps as G_
 from ...cleanup import quality as Q_
+from . import backviews as BV_
 from .orientation import orientation, relabel
 from .weighted import crossfade, robust_average, sensor_weights
 
@@ -60,7 +61,7 @@ def smooth(pos, js, fps, params):
 # (core._early_cached keys its cache on every parameter but these and the overrides).
 # tests/core/test_refuse_cache.py checks that no earlier stage reads one of them.
 WEIGHT_PARAMS = ("robust_mirrored_weight", "robust_inferred_weight", "robust_crossfade_frames",
-                 "robust_scale_m", "robust_reject_m")
+                 "robust_scale_m", "robust_reject_m", "robust_mirrored_auto")
 LATE_PARAMS = WEIGHT_PARAMS + (
     "gap_fill", "gap_interp_frames", "gap_guesses", "gap_guess_s", "filter", "filter_order",
     "filter_torso_hz", "filter_head_hz", "filter_arms_hz", "filter_legs_hz",
@@ -122,17 +123,69 @@ def _cleanup(pos, measured, js, fps, params, up, warnings, confidence=None):
     return pos, contact, floor, lengths
 
 
-def _average(Pw, valid, terms, mirrored, registration_mm, force, exclude, params):
-    """Weights, cross-fade and the robust average: (positions, source, disagreement,
-    share, tracked (T, J) some sensor tracks the joint-frame, the total weight (T, J))."""
+def _overridden(valid, force, exclude):
+    """valid (C, T, J) with the user's overrides applied."""
     if exclude is not None:
         valid = valid & ~exclude
     if force is not None:
         valid = np.where(force.any(axis=0)[None], force & valid, valid)
+    return valid
+
+
+# What the measured mirrored weights read besides the inputs and the overrides: the weight
+# parameters and the temporal filter (the differences are low-passed as the cleanup does)
+BACKVIEW_PARAMS = ("robust_mirrored_auto", "robust_mirrored_weight",
+                   "robust_inferred_weight", "robust_scale_m", "filter", "filter_order",
+                   "filter_torso_hz", "filter_head_hz", "filter_arms_hz", "filter_legs_hz")
+
+
+def _backview_weights(Pw, valid, terms, mirrored, js, fps, params, force, exclude, cache):
+    """(C,) the mirrored factor per sensor (rounded to 0.01: the measure is no finer, and a
+    filter change that leaves them so keeps the cached average) and the measure (None:
+    the fixed factor, robust_mirrored_auto off). See robust.backviews."""
+    C = valid.shape[0]
+    if not params.robust_mirrored_auto:
+        return np.full(C, float(params.robust_mirrored_weight)), None
+    key = None
+    if cache is not None:
+        import hashlib
+        h = hashlib.blake2b(repr([getattr(params, k) for k in BACKVIEW_PARAMS]).encode(),
+                            digest_size=16)
+        for a in (force, exclude):
+            h.update(b"-" if a is None or not a.any() else np.packbits(a).tobytes())
+        key = h.hexdigest()
+        hit = cache.get("backviews")
+        if hit is not None and hit[0] == key:
+            return hit[1]
+    fc = None
+    if params.filter != "none":
+        # One Euro: measured as the Butterworth of the same group cutoffs (an approximation)
+        fc = group_cutoffs(js, params)
+        fc = np.where(fc < 0.5 * fps, fc, 0.0)
+    meas = BV_.measure(Pw, _overridden(valid, force, exclude), terms["R"], mirrored, fps,
+                       cutoffs=fc, order=params.filter_order, scale_m=params.robust_scale_m)
+    # floored at the inferred weight: a tracked back view is a measurement, an inferred
+    # joint a guess from the rest of the body
+    w = np.round(BV_.weights(meas, params.robust_mirrored_weight,
+                             params.robust_inferred_weight), 2)
+    out = (w, meas)
+    if cache is not None:
+        cache["backviews"] = (key, out)
+    return out
+
+
+def _average(Pw, valid, terms, mirrored, registration_mm, force, exclude, params,
+             mirrored_weight=None):
+    """Weights, cross-fade and the robust average: (positions, source, disagreement,
+    share, tracked (T, J) some sensor tracks the joint-frame, the total weight (T, J)).
+    mirrored_weight (C,) the factor per sensor (None: robust_mirrored_weight)."""
+    valid = _overridden(valid, force, exclude)
+    if mirrored_weight is None:
+        mirrored_weight = params.robust_mirrored_weight
     w = sensor_weights(terms["R"], terms["O"], terms["D"], terms["F"], mirrored=mirrored,
                        registration_mm=registration_mm,
                        inferred_weight=params.robust_inferred_weight,
-                       mirrored_weight=params.robust_mirrored_weight)
+                       mirrored_weight=mirrored_weight)
     w = crossfade(np.where(valid, w, 0.0), params.robust_crossfade_frames)
     # a cross-faded weight can reach 0 at a lone frame; keep the data there
     w = np.where(valid & (w <= 0), 1e-6, w)
@@ -164,7 +217,9 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
     Returns dict: positions (T, J, 3) (no NaN unless no sensor ever saw anything), source
     (T, J) int (SOURCE_FILLED where filled), filled (T, J), mirrored (C, T), front (T, 3),
     up (3,), contact (T, 2), floor, lengths (J,), quality (dict of arrays), orientation,
-    warnings, share (C, T, J) each sensor's share of the weight."""
+    warnings, share (C, T, J) each sensor's share of the weight, mirrored_weights (C,) the
+    factor of each sensor's mirrored views and backviews the measure behind it
+    (robust.backviews.measure; None: the fixed factor)."""
     C, T, J = valid.shape
     warnings = []
     ori = None
@@ -185,19 +240,22 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
         if cache is not None:
             cache["relabelled"] = prep
     Pw, valid, states, terms, mirrored = prep
-    # the weighted average depends on the weight parameters and the overrides only
+    mw, backviews = _backview_weights(Pw, valid, terms, mirrored, js, fps, params, force,
+                                      exclude, cache)
+    # the weighted average depends on the weight parameters, the mirrored factors and the
+    # overrides only
     key = None
     if cache is not None:
         import hashlib
-        h = hashlib.blake2b(repr([getattr(params, k) for k in WEIGHT_PARAMS]).encode(),
-                            digest_size=16)
+        h = hashlib.blake2b(repr([getattr(params, k) for k in WEIGHT_PARAMS]
+                                 + mw.tolist()).encode(), digest_size=16)
         for a in (force, exclude):
             h.update(b"-" if a is None or not a.any() else np.packbits(a).tobytes())
         key = h.hexdigest()
     avg = cache.get("average") if cache is not None else None
     if avg is None or avg[0] != key:
         avg = (key, _average(Pw, valid, terms, mirrored, registration_mm, force, exclude,
-                             params))
+                             params, mw))
         if cache is not None:
             cache["average"] = avg
     pos, source, dis, share, tracked_any, wsum = avg[1]
@@ -231,4 +289,5 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
     return dict(positions=pos, source=source, filled=filled, mirrored=mirrored,
                 front=(ori["front"] if ori is not None else np.full((T, 3), np.nan)),
                 up=up, contact=contact, floor=floor, lengths=lengths, quality=q,
-                orientation=ori, warnings=warnings, share=share)
+                orientation=ori, warnings=warnings, share=share,
+                mirrored_weights=mw, backviews=backviews)

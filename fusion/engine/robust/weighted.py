@@ -33,8 +33,9 @@ def sensor_weights(R, O, D, F, *, mirrored=None, registration_mm=None,
     """(C, T, J) weights >= 0 (0 where there is no data).
 
     R, O, D, F (C, T, J) float with NaN where the sensor has no data (the paper's terms);
-    mirrored (C, T) bool: the skeleton was relabelled; registration_mm (C,) the sensor's
-    registration residual (NaN: unknown, no penalty)."""
+    mirrored (C, T) bool: the skeleton was relabelled; mirrored_weight a number or (C,) per
+    sensor, its weight factor there; registration_mm (C,) the sensor's registration residual
+    (NaN: unknown, no penalty)."""
     # float32 throughout: weights need no more, and the arrays are take-long
     f32 = np.float32
     R = np.asarray(R, f32)
@@ -47,7 +48,11 @@ def sensor_weights(R, O, D, F, *, mirrored=None, registration_mm=None,
     f = np.nan_to_num(np.asarray(F, f32), nan=0.5)
     w *= f32(0.3) + f32(0.7) * np.clip(f, 0, 1)
     if mirrored is not None:
-        w *= np.where(np.asarray(mirrored)[..., None], f32(mirrored_weight), f32(1.0))
+        # one factor for every sensor, or one per sensor (C,) (measured: robust.backviews)
+        mw = np.asarray(mirrored_weight, f32)
+        if mw.ndim:
+            mw = mw.reshape(-1, 1, 1)
+        w *= np.where(np.asarray(mirrored)[..., None], mw, f32(1.0))
     if registration_mm is not None:
         r = np.nan_to_num(np.asarray(registration_mm, np.float64), nan=0.0)
         w *= (1.0 / (1.0 + (r / registration_scale_mm) ** 2)).astype(f32)[:, None, None]

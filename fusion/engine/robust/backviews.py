@@ -1,0 +1,227 @@
+"""The weight of a sensor's back-facing (mirrored, relabelled) views, measured from the take.
+
+A back-facing Kinect fits a mirrored skeleton; swapped back, it is used with a lower
+weight. How much lower depends on the sensor model, which the take has to tell: a fixed
+factor is right for one model and wrong for another. Per sensor, this module measures
+
+- ``v_front``: how far the confident frontal views of a frame sit from each other (each
+  one against the mean of the other frontal views of that joint-frame);
+- ``v_back[c]``: how far sensor c's relabelled back views sit from the mean of the
+  frontal views of the same joint-frames, less the part that is the frontal mean's own
+  error;
+
+both on **low-passed** differences: the temporal filter removes a view's frame-to-frame
+scatter, so what the fused motion keeps of a view's error is its slow part and its bias.
+The differences are filtered with the cleanup's own filter (its per-group cutoffs;
+unfiltered when ``filter`` is none) over the joint-frames where they exist (a normalised
+low-pass: the filtered difference over the filtered mask, kept where the mask's filtered
+value is near 1, inside runs of data).
+
+With independent errors, the inverse-variance weights of a frontal and a back view are in
+the ratio ``v_front / v_back``. The robust average already gives a view less weight the
+farther it is from the consensus (its Cauchy kernel, scale ``robust_scale_m``), and a
+noisy view is farther: the mirrored factor supplies the rest,
+``(v_front / v_back) * K_front / K_back`` with ``K`` the mean kernel value of the views of
+each class at their distance from the frontal consensus (raw, unfiltered, as the average
+sees them).
+
+Where it cannot be measured (no frames with two confident frontal views, or too few
+frames of sensor c's back views next to a frontal one) the fixed factor is used and the
+caller says so.
+
+Arrays in and out, no engine state: ``measure`` gives the figures, ``weights`` turns them
+into per-sensor factors between a floor and a cap.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ...cleanup import filters as FL_
+
+# a joint-frame counts as confident where the sensor TRACKS it (R >= 0.75, as the weights)
+TRACKED_R = 0.75
+# the normalised low-pass is kept where the filtered mask is at least this (well inside a
+# run of data: near a gap's edge the filter would mix in what is not there)
+INSIDE = 0.9
+
+
+def _lowpass(x, m, fc, fps, order=2):
+    """Normalised low-pass of x (T, J, 3) observed where m (T, J) (elsewhere anything):
+    (filtered x, where it holds (T, J) bool). fc (J,) cutoffs (Hz); None: no filter."""
+    if fc is None or x.shape[0] < 3:
+        return np.where(m[..., None], x, 0.0), m.copy()
+    xm = np.where(m[..., None], x, 0.0)
+    a = FL_.filtfilt(xm, fc[:, None], fps, order=order)
+    b = FL_.filtfilt(m.astype(np.float64), fc, fps, order=order)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = a / b[..., None]
+    ok = m & (b >= INSIDE)
+    return np.where(ok[..., None], out, 0.0), ok
+
+
+def _kernel(r2, scale_m):
+    return 1.0 / (1.0 + r2 / (scale_m * scale_m))
+
+
+def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
+            min_frames=None) -> dict:
+    """The back views' figures per sensor.
+
+    Pw (C, T, J, 3) world positions as relabelled (NaN: none); valid (C, T, J); R (C, T, J)
+    the tracking term (NaN: no data); mirrored (C, T) the sensor-frames used relabelled;
+    cutoffs (J,) the temporal filter's cutoffs in Hz (None: no filter; 0: that joint
+    unfiltered), order the Butterworth's; scale_m the robust
+    average's kernel scale; min_frames: fewest frames of data behind each figure (default
+    one second).
+
+    Returns dict (squared distances in m^2): ``v_front`` (J,) per joint the frontal views'
+    own error variance (NaN: not measured); ``front_frames`` frames with two frontal views;
+    per sensor (C,): ``v_back`` (its back views', pooled over joints with the frontal one
+    weighted alike), ``v_front_c`` (the frontal variance pooled over the same joints),
+    ``k_back`` / ``k_front`` (mean kernel values), ``back_frames`` (frames of its back
+    views next to a frontal one), ``ratio`` (the factor, NaN: not measured) and
+    ``status`` ("measured", "no back views", "no frontal overlap")."""
+    P = np.asarray(Pw, np.float64)
+    C, T, J = np.shape(valid)
+    if min_frames is None:
+        min_frames = int(round(fps))
+    mir = np.asarray(mirrored, bool)
+    conf = (np.asarray(valid, bool) & (np.nan_to_num(np.asarray(R, np.float64), nan=0.0)
+                                       >= TRACKED_R) & np.isfinite(P).all(axis=-1))
+    front = conf & ~mir[:, :, None]
+    back = conf & mir[:, :, None]
+    P0 = np.where(conf[..., None], P, 0.0)
+    fsum = np.where(front[..., None], P0, 0.0).sum(axis=0)          # (T, J, 3)
+    fn = front.sum(axis=0)                                          # (T, J)
+    # the frontal views' own disagreement: each against the mean of the others
+    num = np.zeros(J)
+    den = np.zeros(J)
+    kf_sum = kf_n = 0.0
+    front_frames = np.zeros(T, bool)
+    for c in range(C):
+        m = front[c] & (fn >= 2)
+        if not m.any():
+            continue
+        k_o = np.maximum(fn - 1, 1)
+        d = P0[c] - (fsum - P0[c]) / k_o[..., None]
+        r2 = np.einsum("tjk,tjk->tj", d, d)
+        kf_sum += _kernel(r2[m], scale_m).sum()
+        kf_n += m.sum()
+        lp, ok = _lowpass(d, m, cutoffs, fps, order)
+        e2 = np.einsum("tjk,tjk->tj", lp, lp)
+        # E|d|^2 = v (1 + 1/k_o): the others' mean has its own error
+        num += np.where(ok, e2, 0.0).sum(axis=0)
+        den += np.where(ok, 1.0 + 1.0 / k_o, 0.0).sum(axis=0)
+        front_frames |= ok.any(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        v_front = np.where(den > 0, num / den, np.nan)
+    n_front = int(front_frames.sum())
+    k_front = kf_sum / kf_n if kf_n else np.nan
+    out = dict(v_front=v_front, front_frames=n_front, k_front=float(k_front),
+               v_back=np.full(C, np.nan), v_front_c=np.full(C, np.nan),
+               k_back=np.full(C, np.nan), back_frames=np.zeros(C, int),
+               ratio=np.full(C, np.nan), status=[""] * C)
+    fmean = fsum / np.maximum(fn, 1)[..., None]
+    for c in range(C):
+        if not back[c].any():
+            out["status"][c] = "no back views"
+            continue
+        m = back[c] & (fn >= 1)
+        d = P0[c] - fmean
+        lp, ok = _lowpass(d, m, cutoffs, fps, order)
+        nb = int(ok.any(axis=1).sum())
+        out["back_frames"][c] = nb
+        if nb < min_frames or n_front < min_frames:
+            out["status"][c] = "no frontal overlap"
+            continue
+        e2 = np.einsum("tjk,tjk->tj", lp, lp)
+        r2 = np.einsum("tjk,tjk->tj", d, d)
+        # per joint: E|d|^2 = v_back + v_front / k (the frontal mean's own error)
+        use = ok & np.isfinite(v_front)[None]
+        n_j = use.sum(axis=0)
+        if not n_j.any():
+            out["status"][c] = "no frontal overlap"
+            continue
+        inv_k = np.where(use, 1.0 / np.maximum(fn, 1), 0.0).sum(axis=0)
+        vf = np.nan_to_num(v_front)
+        vb = np.where(use, e2, 0.0).sum() - (vf * inv_k).sum()
+        vfc = (vf * n_j).sum()
+        # the back views' own variance is at least the frontal one's share of it: a
+        # difference smaller than the frontal mean's error alone is noise of the estimate
+        vb = max(vb, 1e-12)
+        kb = float(_kernel(r2[use], scale_m).mean())
+        out["v_back"][c] = vb / n_j.sum()
+        out["v_front_c"][c] = vfc / n_j.sum()
+        out["k_back"][c] = kb
+        out["ratio"][c] = (vfc / vb) * (k_front / kb if np.isfinite(k_front) and kb > 0
+                                        else 1.0)
+        out["status"][c] = "measured"
+    return out
+
+
+def weights(meas: dict, cap: float, floor: float) -> np.ndarray:
+    """(C,) the mirrored factor per sensor: the measured ratio between floor and cap; the
+    cap (the fixed factor) where it was not measured."""
+    r = np.asarray(meas["ratio"], np.float64)
+    lo = min(floor, cap)
+    return np.where(np.isfinite(r), np.clip(r, lo, cap), cap)
+
+
+# a measured factor below this: the back views' slow error is more than about twice the
+# frontal views' (a warning; the weight is used as measured all the same)
+POOR = 0.2
+
+
+def _mm(v):
+    v = float(v)
+    return round(1000 * np.sqrt(v), 1) if np.isfinite(v) and v >= 0 else None
+
+
+def summary(meas, w, names, cap: float, floor: float) -> dict:
+    """JSON-ready: the factor used per sensor and what it was measured from (distances as
+    RMS mm of the low-passed differences' own parts, see ``measure``)."""
+    C = len(names)
+    out = dict(mode="fixed" if meas is None else "measured", cap=float(cap),
+               floor=float(min(floor, cap)), sensors={})
+    if meas is not None:
+        vf = meas["v_front"]
+        out["front_frames"] = int(meas["front_frames"])
+        out["front_mm"] = _mm(np.nanmean(vf)) if np.isfinite(vf).any() else None
+    for c in range(C):
+        s = dict(weight=float(w[c]))
+        if meas is not None:
+            r = meas["ratio"][c]
+            s.update(status=meas["status"][c],
+                     measured=round(float(r), 4) if np.isfinite(r) else None,
+                     back_frames=int(meas["back_frames"][c]),
+                     back_mm=_mm(meas["v_back"][c]), front_mm=_mm(meas["v_front_c"][c]))
+        else:
+            s["status"] = "fixed"
+        out["sensors"][names[c]] = s
+    return out
+
+
+def messages(summ: dict) -> list:
+    """Warnings: back views so poor they were down-weighted hard, and sensors whose back
+    views' factor could not be measured (the fixed one used)."""
+    if summ["mode"] != "measured":
+        return []
+    out = []
+    cap = summ["cap"]
+    for n, s in summ["sensors"].items():
+        r = s.get("measured")
+        if r is not None and r < POOR:
+            out.append(f"{n}: its back-facing (mirrored) views are poor: low-passed they sit "
+                       f"{s['back_mm']} mm RMS from the frontal views, where frontal views "
+                       f"sit {s['front_mm']} mm from each other; used with weight factor "
+                       f"{s['weight']:.2f} (robust_mirrored_weight {cap:g})"
+                       + (" (held at the floor, robust_inferred_weight: a tracked back "
+                          "view counts no less than a guessed joint)"
+                          if r < summ["floor"] else ""))
+    blind = [n for n, s in summ["sensors"].items() if s["status"] == "no frontal overlap"]
+    if blind:
+        out.append("the weight of the back-facing (mirrored) views of " + ", ".join(blind)
+                   + " could not be measured (under a second of them next to frontal views, "
+                   "or of two frontal views together, e.g. a front/back pair): the fixed "
+                   f"robust_mirrored_weight {cap:g} is used")
+    return out
