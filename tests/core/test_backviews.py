@@ -27,11 +27,13 @@ def _ar1(rng, shape, tau):
     return x
 
 
-def _stream(back_white_m, back_slow_m=0.0, T=600, J=12, C=3, seed=0, pair=False):
+def _stream(back_white_m, back_slow_m=0.0, T=600, J=12, C=3, seed=0, pair=False,
+            alternate=False):
     """C sensors around a motion: every sensor frontal with 8 mm correlated noise; sensor
     C-1 back-facing (mirrored) in its middle third ... two thirds of the take, with extra
     white noise and a slowly drifting error there. pair: sensor 0 is back-facing wherever
-    sensor 1 is frontal and the other way round (never two frontal views together)."""
+    sensor 1 is frontal and the other way round (never two frontal views together);
+    alternate: sensor C-1 back-facing in every other 200 frames instead."""
     rng = np.random.default_rng(seed)
     truth = _motion(T, J, rng)
     P = truth[None] + 0.008 * np.stack([_ar1(rng, (T, J, 3), 2.0) for _ in range(C)])
@@ -39,6 +41,8 @@ def _stream(back_white_m, back_slow_m=0.0, T=600, J=12, C=3, seed=0, pair=False)
     if pair:
         mir[0, : T // 2] = True
         mir[1, T // 2:] = True
+    elif alternate:
+        mir[C - 1] = (np.arange(T) // 200) % 2 == 1
     else:
         mir[C - 1, T // 3: 2 * T // 3] = True
     for c in range(C):
@@ -174,3 +178,14 @@ def test_end_to_end_default_back_views_stay_near_the_cap(takes):
     assert len(wd) >= 2 and np.mean(list(wd.values())) >= 0.35
     assert np.mean(list(wd.values())) > 2 * np.mean(list(wn.values()))
     assert not any("views are poor" in x for x in takes["default"][1].warnings)
+
+
+def test_a_long_take_is_measured_on_evenly_spaced_stretches():
+    """Over MAX_FRAMES frames the measure reads WINDOWS stretches (the low-pass never
+    runs across their joins) and finds what the whole take shows."""
+    T = 3 * BV.MAX_FRAMES
+    m = _measure(*_stream(0.06, 0.02, T=T, J=6, seed=11, alternate=True))
+    assert m["status"][2] == "measured" and m["ratio"][2] < 0.2
+    assert m["front_frames"] <= BV.MAX_FRAMES
+    clean = _measure(*_stream(0.0, T=T, J=6, seed=11, alternate=True))
+    assert clean["ratio"][2] > 0.6

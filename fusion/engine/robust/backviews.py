@@ -43,6 +43,23 @@ TRACKED_R = 0.75
 # the normalised low-pass is kept where the filtered mask is at least this (well inside a
 # run of data: near a gap's edge the filter would mix in what is not there)
 INSIDE = 0.9
+# on a longer take the measure reads this many frames, in WINDOWS evenly spaced stretches
+# (a variance needs no more, and a re-fuse that changes the filter measures again)
+MAX_FRAMES = 1800
+WINDOWS = 6
+
+
+def _sample(T, fps):
+    """(frame indices, the first frame of each stretch but the first) on a long take."""
+    L = MAX_FRAMES // WINDOWS
+    starts = np.linspace(0, T - L, WINDOWS).round().astype(int)
+    idx = np.concatenate([np.arange(a, a + L) for a in starts])
+    # a second of each later stretch's start left out: the low-pass does not run across
+    # the joins (the normalised filter's mask is well under INSIDE there)
+    cut = np.zeros(idx.size, bool)
+    for k in range(1, WINDOWS):
+        cut[k * L: k * L + int(round(fps))] = True
+    return idx, cut
 
 
 def _lowpass(x, m, fc, fps, order=2):
@@ -81,13 +98,19 @@ def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
     ``k_back`` / ``k_front`` (mean kernel values), ``back_frames`` (frames of its back
     views next to a frontal one), ``ratio`` (the factor, NaN: not measured) and
     ``status`` ("measured", "no back views", "no frontal overlap")."""
-    P = np.asarray(Pw, np.float64)
     C, T, J = np.shape(valid)
     if min_frames is None:
         min_frames = int(round(fps))
     mir = np.asarray(mirrored, bool)
-    conf = (np.asarray(valid, bool) & (np.nan_to_num(np.asarray(R, np.float64), nan=0.0)
-                                       >= TRACKED_R) & np.isfinite(P).all(axis=-1))
+    valid = np.asarray(valid, bool)
+    R = np.asarray(R)
+    if T > MAX_FRAMES:
+        idx, cut = _sample(T, fps)
+        Pw, valid, R, mir = Pw[:, idx], valid[:, idx] & ~cut[None, :, None], R[:, idx], mir[:, idx]
+        T = idx.size
+    P = np.asarray(Pw, np.float64)
+    conf = (valid & (np.nan_to_num(np.asarray(R, np.float64), nan=0.0)
+                     >= TRACKED_R) & np.isfinite(P).all(axis=-1))
     front = conf & ~mir[:, :, None]
     back = conf & mir[:, :, None]
     P0 = np.where(conf[..., None], P, 0.0)
