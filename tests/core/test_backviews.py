@@ -189,3 +189,34 @@ def test_a_long_take_is_measured_on_evenly_spaced_stretches():
     assert m["front_frames"] <= BV.MAX_FRAMES
     clean = _measure(*_stream(0.0, T=T, J=6, seed=11, alternate=True))
     assert clean["ratio"][2] > 0.6
+
+
+def test_the_factor_is_the_measures_upper_bound():
+    """The factor used is one standard error above the measured ratio (a bootstrap of
+    one-second blocks), so a few frames of back views do not pull a sensor below the cap
+    on chance alone."""
+    short = _measure(*_stream(0.03, 0.01, T=150, seed=2))
+    long = _measure(*_stream(0.03, 0.01, T=1500, seed=2))
+    for m in (short, long):
+        assert m["status"][2] == "measured"
+        assert m["ratio"][2] >= m["ratio_point"][2]
+    # on a long take the bound is close to the measure
+    assert long["ratio"][2] < 1.1 * long["ratio_point"][2]
+    # deterministic: the bootstrap has a fixed seed
+    assert _measure(*_stream(0.03, 0.01, T=150, seed=2))["ratio"][2] == short["ratio"][2]
+
+
+def test_the_measured_factor_applies_where_a_frontal_view_tracks_the_joint():
+    """Where no frontal view tracks a joint-frame, the back view's alternatives are guesses
+    (inferred joints) the measure never compared it with: the fixed factor there."""
+    C, T, J = 2, 4, 3
+    valid = np.ones((C, T, J), bool)
+    R = np.ones((C, T, J))
+    mir = np.zeros((C, T), bool)
+    mir[1] = True                                   # sensor 1 back-facing throughout
+    R[0, 2:, 0] = 0.5                               # sensor 0 only guesses joint 0 there
+    valid[0, 3] = False                             # and has nothing in frame 3
+    f = BV.where_measured(np.array([0.5, 0.2]), valid, R, mir, 0.5)
+    assert f.shape == (C, T, J) and f.dtype == np.float32
+    assert np.allclose(f[1, :2], 0.2) and np.allclose(f[1, 2, 1:], 0.2)
+    assert f[1, 2, 0] == 0.5 and np.all(f[1, 3] == 0.5)

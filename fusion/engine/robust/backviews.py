@@ -47,6 +47,11 @@ INSIDE = 0.9
 # (a variance needs no more, and a re-fuse that changes the filter measures again)
 MAX_FRAMES = 1800
 WINDOWS = 6
+# the factor used is the measured ratio's upper bound at this percentile over a bootstrap
+# of one-second blocks of frames (one standard error above it): a factor below the cap
+# only where the take shows it clearly, not where a few frames happen to say so
+UPPER_PERCENTILE = 84.0
+BOOTSTRAP = 200
 
 
 def _sample(T, fps):
@@ -96,7 +101,8 @@ def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
     per sensor (C,): ``v_back`` (its back views', pooled over joints with the frontal one
     weighted alike), ``v_front_c`` (the frontal variance pooled over the same joints),
     ``k_back`` / ``k_front`` (mean kernel values), ``back_frames`` (frames of its back
-    views next to a frontal one), ``ratio`` (the factor, NaN: not measured) and
+    views next to a frontal one), ``ratio_point`` (the measured factor), ``ratio`` (its
+    upper bound, one standard error above, which is used; NaN: not measured) and
     ``status`` ("measured", "no back views", "no frontal overlap")."""
     C, T, J = np.shape(valid)
     if min_frames is None:
@@ -117,8 +123,8 @@ def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
     fsum = np.where(front[..., None], P0, 0.0).sum(axis=0)          # (T, J, 3)
     fn = front.sum(axis=0)                                          # (T, J)
     # the frontal views' own disagreement: each against the mean of the others
-    num = np.zeros(J)
-    den = np.zeros(J)
+    num = np.zeros((T, J))
+    den = np.zeros((T, J))
     kf_sum = kf_n = 0.0
     front_frames = np.zeros(T, bool)
     for c in range(C):
@@ -133,17 +139,28 @@ def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
         lp, ok = _lowpass(d, m, cutoffs, fps, order)
         e2 = np.einsum("tjk,tjk->tj", lp, lp)
         # E|d|^2 = v (1 + 1/k_o): the others' mean has its own error
-        num += np.where(ok, e2, 0.0).sum(axis=0)
-        den += np.where(ok, 1.0 + 1.0 / k_o, 0.0).sum(axis=0)
+        num += np.where(ok, e2, 0.0)
+        den += np.where(ok, 1.0 + 1.0 / k_o, 0.0)
         front_frames |= ok.any(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        v_front = np.where(den > 0, num / den, np.nan)
+        v_front = np.where(den.sum(axis=0) > 0, num.sum(axis=0) / den.sum(axis=0), np.nan)
+    # one-second blocks of frames for the bootstrap (longer than the low-passed
+    # differences stay correlated)
+    B = max(1, int(round(fps)))
+    starts = np.arange(0, T, B)
+    blocks = lambda a: np.add.reduceat(a, starts, axis=0) if T else a   # noqa: E731
+    num_b, den_b = blocks(num), blocks(den)
+    counts = np.random.default_rng(0).multinomial(
+        len(starts), np.full(len(starts), 1.0 / max(len(starts), 1)), size=BOOTSTRAP)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vf_r = np.nan_to_num((counts @ num_b) / (counts @ den_b))          # (BOOTSTRAP, J)
     n_front = int(front_frames.sum())
     k_front = kf_sum / kf_n if kf_n else np.nan
     out = dict(v_front=v_front, front_frames=n_front, k_front=float(k_front),
                v_back=np.full(C, np.nan), v_front_c=np.full(C, np.nan),
                k_back=np.full(C, np.nan), back_frames=np.zeros(C, int),
-               ratio=np.full(C, np.nan), status=[""] * C)
+               ratio=np.full(C, np.nan), ratio_point=np.full(C, np.nan),
+               status=[""] * C)
     fmean = fsum / np.maximum(fn, 1)[..., None]
     for c in range(C):
         if not back[c].any():
@@ -173,13 +190,34 @@ def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
         # difference smaller than the frontal mean's error alone is noise of the estimate
         vb = max(vb, 1e-12)
         kb = float(_kernel(r2[use], scale_m).mean())
+        kcomp = k_front / kb if np.isfinite(k_front) and kb > 0 else 1.0
         out["v_back"][c] = vb / n_j.sum()
         out["v_front_c"][c] = vfc / n_j.sum()
         out["k_back"][c] = kb
-        out["ratio"][c] = (vfc / vb) * (k_front / kb if np.isfinite(k_front) and kb > 0
-                                        else 1.0)
+        out["ratio_point"][c] = (vfc / vb) * kcomp
+        # the same in each bootstrap replicate (the same blocks of frames for the frontal
+        # and the back figures): the factor is its upper bound
+        e2_r = counts @ blocks(np.where(use, e2, 0.0).sum(axis=1))
+        ik_r = counts @ blocks(np.where(use, 1.0 / np.maximum(fn, 1), 0.0))
+        n_r = counts @ blocks(use.astype(np.float64))
+        vb_r = np.maximum(e2_r - (vf_r * ik_r).sum(axis=1), 1e-12)
+        ratio_r = (vf_r * n_r).sum(axis=1) / vb_r * kcomp
+        out["ratio"][c] = float(np.percentile(ratio_r, UPPER_PERCENTILE))
         out["status"][c] = "measured"
     return out
+
+
+def where_measured(w, valid, R, mirrored, fixed: float) -> np.ndarray:
+    """(C, T, J) float32 the mirrored factor per sensor and joint-frame: the measured w (C,)
+    where a frontal view TRACKS the joint-frame (what the factor was measured against),
+    the fixed factor where none does (there the back view's alternatives are guesses,
+    inferred joints, which the measure did not compare it with)."""
+    mir = np.asarray(mirrored, bool)
+    tracked = np.asarray(valid, bool) & (np.nan_to_num(np.asarray(R, np.float32), nan=0.0)
+                                         >= TRACKED_R)
+    front = (tracked & ~mir[:, :, None]).any(axis=0)
+    w = np.asarray(w, np.float32)[:, None, None]
+    return np.where(front[None], w, np.float32(fixed)).astype(np.float32)
 
 
 def weights(meas: dict, cap: float, floor: float) -> np.ndarray:

@@ -182,6 +182,9 @@ def _average(Pw, valid, terms, mirrored, registration_mm, force, exclude, params
     valid = _overridden(valid, force, exclude)
     if mirrored_weight is None:
         mirrored_weight = params.robust_mirrored_weight
+    else:
+        mirrored_weight = BV_.where_measured(mirrored_weight, valid, terms["R"], mirrored,
+                                             params.robust_mirrored_weight)
     w = sensor_weights(terms["R"], terms["O"], terms["D"], terms["F"], mirrored=mirrored,
                        registration_mm=registration_mm,
                        inferred_weight=params.robust_inferred_weight,

@@ -50,7 +50,7 @@ def sensor_weights(R, O, D, F, *, mirrored=None, registration_mm=None,
     if mirrored is not None:
         # one factor for every sensor, or one per sensor (C,) (measured: robust.backviews)
         mw = np.asarray(mirrored_weight, f32)
-        if mw.ndim:
+        if mw.ndim == 1:
             mw = mw.reshape(-1, 1, 1)
         w *= np.where(np.asarray(mirrored)[..., None], mw, f32(1.0))
     if registration_mm is not None:
