@@ -1,12 +1,14 @@
 """The back-facing views' measured weight (robust_mirrored_auto) against the fixed factor,
 on takes whose back views are noisier than the default sensor model's.
 
-    python bench/bench_backviews.py [--split tuning|heldout]
+    python bench/bench_backviews.py [--split tuning|heldout|heldout2]
 
 - tuning: the stress takes it was developed on, back_noise_m=0.06 on walk360-pair and
   boxing-ring3, seed 31 (bench_stress.py builds the same takes);
 - heldout: back_noise_m 0.04 and 0.09 on cmu-ring4 and walk360-ring3, seeds 41-42, not
-  looked at while developing (run once, reported as is in docs/robust.md).
+  looked at while developing (run once, on the first version of the measure, reported as
+  is in docs/robust.md);
+- heldout2: the same with seeds 43-44, run once on the final version.
 
 Per take: the best single sensor (true rig), paper, robust with the fixed factor
 (robust_mirrored_auto off), robust as measured (the default), their ratios to the best
@@ -34,10 +36,11 @@ def takes(split):
                 ("boxing-ring3-back_noise_m=0.06-s31",
                  dict(bs.BOX, sensors=3, seed=31, set=["back_noise_m=0.06"]))]
     out = []
+    seeds = (43, 44) if split == "heldout2" else (41, 42)
     for noise in ("0.04", "0.09"):
         for name, kw in (("cmu-ring4", dict(bs.CMU, sensors=4)),
                          ("walk360-ring3", dict(bs.WALK, sensors=3))):
-            for seed in (41, 42):
+            for seed in seeds:
                 out.append((f"{name}-back_noise_m={noise}-s{seed}",
                             dict(kw, seed=seed, set=[f"back_noise_m={noise}"])))
     return out
@@ -76,7 +79,7 @@ def run(take_list, tmp):
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
-    ap.add_argument("--split", default="tuning", choices=("tuning", "heldout"))
+    ap.add_argument("--split", default="tuning", choices=("tuning", "heldout", "heldout2"))
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", RuntimeWarning)
     br.log(f"{'take':<38}{'single':>7} {'':<5}{'paper':>7}{'fixed':>7}{'meas.':>7}"
