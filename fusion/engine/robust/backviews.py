@@ -240,7 +240,8 @@ def _mm(v):
 
 def summary(meas, w, names, cap: float, floor: float) -> dict:
     """JSON-ready: the factor used per sensor and what it was measured from (distances as
-    RMS mm of the low-passed differences' own parts, see ``measure``)."""
+    RMS mm of the low-passed differences' own parts; ``measured`` the ratio's upper bound,
+    ``measured_point`` the ratio, see ``measure``)."""
     C = len(names)
     out = dict(mode="fixed" if meas is None else "measured", cap=float(cap),
                floor=float(min(floor, cap)), sensors={})
@@ -251,9 +252,10 @@ def summary(meas, w, names, cap: float, floor: float) -> dict:
     for c in range(C):
         s = dict(weight=float(w[c]))
         if meas is not None:
-            r = meas["ratio"][c]
+            r, rp = meas["ratio"][c], meas["ratio_point"][c]
             s.update(status=meas["status"][c],
                      measured=round(float(r), 4) if np.isfinite(r) else None,
+                     measured_point=round(float(rp), 4) if np.isfinite(rp) else None,
                      back_frames=int(meas["back_frames"][c]),
                      back_mm=_mm(meas["v_back"][c]), front_mm=_mm(meas["v_front_c"][c]))
         else:
