@@ -341,6 +341,10 @@ SPEC: tuple = (
     Param("foot_lock_radius_m", 0.03, "Contact Drift", "A held foot whose measured position "
           "drifts farther than this gets a new anchor (a pivot or shuffle)", group="Cleanup",
           unit="m", gt=0.0, soft_max=0.2),
+    Param("foot_adaptive", True, "Adaptive Contacts", "Robust: the contact tests adapt to "
+          "the take's noise: each foot's own floor, its jitter measured on the planted "
+          "frames, and a contact lasts while the foot stays within that jitter of its spot "
+          "(off: the fixed speed and height tests alone)", group="Cleanup"),
     Param("foot_glide_mps", 0.05, "Glide Speed", "A stretch of contact along which the foot "
           "moves steadily faster than this is a shuffle, not a plant: it is left as "
           "measured, not held (0: hold every contact)", group="Cleanup", unit="m/s", min=0.0,

@@ -66,30 +66,158 @@ def _speed(p, fps, span_s):
 
 def detect_contacts(pos, js, fps: float, up, *, speed_mps: float = 0.35,
                     height_m: float = 0.08, min_frames: int = 4, close_frames: int = 2,
-                    floor=None):
+                    floor=None, adaptive: bool = False, stay_radius_m: float = 0.03,
+                    return_noise: bool = False):
     """(contact (T, 2) bool for the left and right foot, floor height). pos (T, J, 3)
-    without NaN, world metres."""
+    without NaN, world metres.
+
+    With ``adaptive`` the fixed tests only seed the contacts (``adaptive_contacts``): each
+    foot gets its own floor, the take's own noise of each planted foot is measured on the
+    seeds and a contact lasts while looser, noise-relative tests hold. ``return_noise``
+    adds (2,) the noise measured per foot (m, 1 sigma per horizontal axis; 0 where it was
+    not measured), for ``lock_feet``'s ``noise_m``."""
     pos = np.asarray(pos, np.float64)
     up = np.asarray(up, np.float64)
     T = pos.shape[0]
     fl = floor_height(pos, js, up) if floor is None else float(floor)
     contact = np.zeros((T, 2), bool)
+    noise = np.zeros(2)
     if T < 3:
-        return contact, fl
+        return (contact, fl, noise) if return_noise else (contact, fl)
     for s, (_, _, a, f) in enumerate(_legs(js)):
         p = 0.5 * (pos[:, f] + pos[:, a])
         v = _speed(p, fps, SPEED_SPAN_S)
+        if adaptive:
+            contact[:, s], noise[s] = adaptive_contacts(
+                pos[:, f], p, v, up, fl, fps, speed_mps=speed_mps, height_m=height_m,
+                min_frames=min_frames, close_frames=close_frames,
+                stay_radius_m=stay_radius_m)
+            continue
         h = pos[:, f] @ up - fl
-        c = (h < height_m) & (v < speed_mps)
-        # close short breaks, then drop short contacts
-        for a0, b0 in _runs(~c):
-            if a0 > 0 and b0 < T and b0 - a0 <= close_frames:
-                c[a0:b0] = True
-        for a0, b0 in _runs(c):
-            if b0 - a0 < min_frames:
-                c[a0:b0] = False
-        contact[:, s] = c
-    return contact, fl
+        contact[:, s] = _clean_runs((h < height_m) & (v < speed_mps), min_frames,
+                                    close_frames)
+    return (contact, fl, noise) if return_noise else (contact, fl)
+
+
+def _clean_runs(c, min_frames, close_frames):
+    """Short breaks (at most ``close_frames``) closed, then runs shorter than
+    ``min_frames`` dropped."""
+    c = np.array(c, bool)
+    T = c.shape[0]
+    for a0, b0 in _runs(~c):
+        if a0 > 0 and b0 < T and b0 - a0 <= close_frames:
+            c[a0:b0] = True
+    for a0, b0 in _runs(c):
+        if b0 - a0 < min_frames:
+            c[a0:b0] = False
+    return c
+
+
+# the floor of one foot: this low percentile of its own heights (as floor_height)
+FOOT_FLOOR_PERCENTILE = 5.0
+# a still, noisy point's speed over the contact span stays below this many sigmas of its
+# per-axis noise (in metres) times sqrt(2) / (2 span): the 99th percentile of a chi
+# distribution with 3 degrees of freedom is 3.4; its position stays within this many
+# sigmas (horizontally, the 99th percentile of a Rayleigh is 3.0) of where it stands
+STILL_SPEED_SIGMAS = 3.4
+STILL_RADIUS_SIGMAS = 3.0
+# a vertical sigma: the 99th percentile of one normal axis
+STILL_HEIGHT_SIGMAS = 2.6
+# at least this many seed frames to measure a foot's noise on
+NOISE_MIN_FRAMES = 10
+# the deviation over the lag sees the part of the noise that decorrelates within it; a
+# slower part (a guessed joint's drift, noise the filter has smoothed) is left out, and a
+# planted foot scatters over a whole contact. On the tuning takes' planted feet (the
+# boxing BVH, the hard sensor model's assimp and boxing takes, seed 21) the scatter over a
+# plant was about twice the short-lag figure: the still tests use twice it
+NOISE_SPAN_FACTOR = 2.0
+
+
+def foot_floor(h, floor: float) -> float:
+    """The floor under one foot: a low percentile of its own heights h (T,), not below the
+    common floor. A sensor's foot can sit centimetres higher than the other one (bias,
+    a guessed joint), so a common floor alone misses that foot's plants."""
+    h = h[np.isfinite(h)]
+    if not h.size:
+        return float(floor)
+    return max(float(floor), float(np.percentile(h, FOOT_FLOOR_PERCENTILE)))
+
+
+def seed_noise(foot, seeds, up, lag: int):
+    """(horizontal sigma per axis, vertical sigma) in metres of the foot track foot (T, 3)
+    on the seed frames: its deviation from the midpoint of the positions ``lag`` frames
+    before and after (all three frames seeds). A foot standing still or moving steadily
+    (a boxer's shuffle, a slow pivot) has none, so what is left is the take's own noise;
+    the scatter about a seed's mean spot would count the shuffle as noise. For noise
+    independent over the lag, the deviation's variance is 1.5 sigma^2 per axis. Robust
+    (medians: a Rayleigh's is 1.177 sigma, |normal|'s 0.674 sigma). (0, 0) where fewer
+    than NOISE_MIN_FRAMES frames are there to measure it on."""
+    T = foot.shape[0]
+    lag = max(1, int(lag))
+    if T <= 2 * lag:
+        return 0.0, 0.0
+    i = np.arange(lag, T - lag)
+    m = seeds[i] & seeds[i - lag] & seeds[i + lag]
+    if m.sum() < NOISE_MIN_FRAMES:
+        return 0.0, 0.0
+    i = i[m]
+    d = foot[i] - 0.5 * (foot[i - lag] + foot[i + lag])
+    y = d @ up
+    hor = norm3(d - y[:, None] * up)
+    g = np.sqrt(1.5)
+    return (float(np.median(hor)) / (1.177 * g), float(np.median(np.abs(y))) / (0.674 * g))
+
+
+def adaptive_contacts(foot, mid, v, up, floor, fps, *, speed_mps, height_m, min_frames=4,
+                      close_frames=2, stay_radius_m=0.03):
+    """One foot's contacts, with tests that adapt to the take's noise. foot (T, 3) the Foot
+    joint, mid (T, 3) the point between foot and ankle, v (T,) its speed (``_speed``).
+
+    1. seeds: near the foot's own floor (``foot_floor``) within ``height_m`` and slower than
+       ``speed_mps`` (the fixed tests, on the foot's own floor);
+    2. the noise of the planted foot, measured on the seeds (``seed_noise``);
+    3. hysteresis: from each seed the contact extends, frame by frame both ways, while the
+       foot stays within the still-point bounds of that noise: its speed below
+       ``speed_mps`` plus a still point's noise speed, its height below ``height_m`` plus
+       its vertical noise, and its horizontal position within ``stay_radius_m`` or the
+       noise's still radius of the seed's median spot. That also bridges short breaks of
+       the seed tests inside a plant: the foot has stayed put across them. A foot that
+       moves off its spot leaves the contact, however slowly (a glide beyond the radius).
+
+    Returns (contact (T,) bool, horizontal noise sigma per axis in m)."""
+    T = foot.shape[0]
+    h = foot @ up
+    ff = foot_floor(h, floor)
+    h = h - ff
+    seeds = _clean_runs((h < height_m) & (v < speed_mps), min_frames, close_frames)
+    k = max(1, int(round(SPEED_SPAN_S * fps)))
+    sh, sv = seed_noise(foot, seeds, up, k)
+    sh, sv = NOISE_SPAN_FACTOR * sh, NOISE_SPAN_FACTOR * sv
+    span = 2.0 * k / fps
+    v_stay = max(speed_mps, STILL_SPEED_SIGMAS * np.sqrt(2.0) * sh / span)
+    h_stay = max(height_m, STILL_HEIGHT_SIGMAS * sv)
+    r_stay = max(stay_radius_m, STILL_RADIUS_SIGMAS * sh)
+    loose = (h < h_stay) & (v < v_stay)
+    c = seeds.copy()
+    r2 = r_stay * r_stay
+    for a0, b0 in _runs(seeds):
+        centre = np.median(foot[a0:b0], axis=0)
+
+        def near(t):
+            d = foot[t] - centre
+            d = d - (d @ up) * up
+            return loose[t] and float(d @ d) <= r2
+
+        t = a0 - 1
+        while t >= 0 and not c[t] and near(t):
+            c[t] = True
+            t -= 1
+        t = b0
+        while t < T and not c[t] and near(t):
+            c[t] = True
+            t += 1
+    # the seeds' own short flickers are closed; the extension never makes runs shorter
+    return _clean_runs(c, min_frames, close_frames), sh
 
 
 def two_bone_ik(root, target, l1, l2, pole):
@@ -221,14 +349,26 @@ def _ankle_on_foot(ankle, foot_meas, foot):
     return np.where(n > 1e-9, foot + d * (length / np.maximum(n, 1e-9)), ankle)
 
 
+def anchor_radius(radius_m: float, noise_m=None) -> float:
+    """The drift radius of a held foot: ``radius_m``, or the still radius of its measured
+    noise where that is larger (a noisy sensor's planted foot scatters farther than a
+    clean one's without moving)."""
+    if noise_m is None or not np.isfinite(noise_m):
+        return float(radius_m)
+    return max(float(radius_m), STILL_RADIUS_SIGMAS * float(noise_m))
+
+
 def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: int = 3,
               radius_m: float = 0.03, *, confidence=None, fps=None, glide_mps=None,
-              return_held: bool = False):
+              return_held: bool = False, noise_m=None):
     """pos (T, J, 3) without NaN; contact (T, 2) from detect_contacts; lengths (J,) bone
     lengths (default: the median over the take); radius_m: a contact piece's anchor is
     renewed when the free foot drifts farther than this; confidence (T, J) how surely the
     sensors saw each joint-frame (0: filled; default all 1); glide_mps with fps: a contact
-    piece whose foot moves steadily faster than this is not held. Returns the new
+    piece whose foot moves steadily faster than this is not held; noise_m (2,) each foot's
+    measured noise (``detect_contacts(return_noise=True)``): a foot's radius is at least
+    its still radius (``anchor_radius``), so its own jitter neither splits a plant into
+    pieces nor reads as a glide. Returns the new
     positions, and with ``return_held`` also (T, 2) bool the contact frames actually held
     (a gliding stretch is not a contact after all)."""
     pos = np.array(pos, np.float64)
@@ -240,7 +380,8 @@ def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: in
     for s, (h, k, a, f) in enumerate(_legs(js)):
         runs = _runs(contact[:, s])
         conf = None if confidence is None else np.asarray(confidence)[:, f]
-        tgt = _anchored(pos[:, f], runs, radius_m, blend_frames, conf, fps, up, glide_mps)
+        r = anchor_radius(radius_m, None if noise_m is None else noise_m[s])
+        tgt = _anchored(pos[:, f], runs, r, blend_frames, conf, fps, up, glide_mps)
         inside = np.isfinite(tgt).all(axis=1)
         held[:, s] = inside
         hgt = tgt @ up

@@ -65,7 +65,8 @@ LATE_PARAMS = WEIGHT_PARAMS + (
     "gap_fill", "gap_interp_frames", "gap_guesses", "gap_guess_s", "filter", "filter_order",
     "filter_torso_hz", "filter_head_hz", "filter_arms_hz", "filter_legs_hz",
     "one_euro_min_cutoff", "one_euro_beta", "bone_lengths", "foot_lock", "foot_speed_mps",
-    "foot_height_m", "foot_blend_frames", "foot_lock_radius_m", "foot_glide_mps")
+    "foot_height_m", "foot_blend_frames", "foot_lock_radius_m", "foot_glide_mps",
+    "foot_adaptive")
 
 
 def _orient(Pw, valid, js, fps, view, found, cache, warnings):
@@ -111,14 +112,17 @@ def _cleanup(pos, measured, js, fps, params, up, warnings, confidence=None):
         pos = B_.fit_lengths(pos, js.parents, lengths)
     floor = FT_.floor_height(pos, js, up)
     if params.foot_lock:
-        contact, floor = FT_.detect_contacts(pos, js, fps, up, speed_mps=params.foot_speed_mps,
-                                             height_m=params.foot_height_m)
+        contact, floor, noise = FT_.detect_contacts(
+            pos, js, fps, up, speed_mps=params.foot_speed_mps, height_m=params.foot_height_m,
+            adaptive=params.foot_adaptive, stay_radius_m=params.foot_lock_radius_m,
+            return_noise=True)
         # the contacts reported are the ones held: a gliding stretch was not one
         pos, contact = FT_.lock_feet(pos, js, contact, up, floor,
                                      lengths if params.bone_lengths else None,
                                      params.foot_blend_frames, params.foot_lock_radius_m,
                                      confidence=confidence, fps=fps,
-                                     glide_mps=params.foot_glide_mps, return_held=True)
+                                     glide_mps=params.foot_glide_mps, return_held=True,
+                                     noise_m=noise if params.foot_adaptive else None)
     return pos, contact, floor, lengths
 
 
