@@ -220,6 +220,44 @@ def adaptive_contacts(foot, mid, v, up, floor, fps, *, speed_mps, height_m, min_
     return _clean_runs(c, min_frames, close_frames), sh
 
 
+def hold_unseen_ends(pos, measured, js, fps: float, *, speed_mps: float = 0.25):
+    """Feet no sensor saw at the take's start (or end), held where they were first (last)
+    seen, if they stood still there. pos (T, J, 3) filled (no NaN), measured (T, J) bool
+    the joint-frames with a fused value before the filling. The gap filling hangs an unseen
+    joint from its parent at a held offset; where the whole leg is unseen (a sensor that
+    starts late, dropped frames), that puts a planted foot centimetres off, and the
+    low-pass then smears the jump into the first measured frames, which reads as a foot
+    sliding into its plant. Only where the ankle is unseen over the same frames too (else
+    the fill hangs the foot from the seen ankle, which is sound). Still when first seen: the medians of its first k and next k
+    measured positions (k = 2 SPEED_SPAN_S of frames; medians, as these are unfiltered) are
+    nearer than ``speed_mps`` over the time between them; the foot and the ankle are then
+    held at the first median (the ankle at its median offset from the foot). A foot moving
+    when first seen keeps the filled values (no evidence says where it came from). Returns
+    the new positions (the filled mask is the caller's, unchanged)."""
+    pos = np.array(pos, np.float64)
+    measured = np.asarray(measured, bool)
+    T = pos.shape[0]
+    k = max(2, int(round(2 * SPEED_SPAN_S * fps)))
+    for _, _, a, f in _legs(js):
+        idx = np.flatnonzero(measured[:, f])
+        if idx.size < 2 * k:
+            continue
+        for w, unseen in ((idx[:2 * k], slice(0, int(idx[0]))),
+                          (idx[::-1][:2 * k], slice(int(idx[-1]) + 1, T))):
+            # where the ankle was seen the fill hangs the foot from it, which is sound
+            if unseen.stop - unseen.start <= 0 or measured[unseen, a].any():
+                continue
+            m1 = np.median(pos[w[:k], f], axis=0)
+            m2 = np.median(pos[w[k:], f], axis=0)
+            dt = abs(float(np.median(w[k:])) - float(np.median(w[:k]))) / fps
+            if float(norm3(m2 - m1)) >= speed_mps * dt:
+                continue
+            off = np.median(pos[w[:k], a] - pos[w[:k], f], axis=0)
+            pos[unseen, f] = m1
+            pos[unseen, a] = m1 + off
+    return pos
+
+
 def two_bone_ik(root, target, l1, l2, pole):
     """Middle joint of a chain root -> mid -> end reaching for target (clamped to reach),
     bending towards pole (a direction, (N, 3)). Returns (mid, end)."""
@@ -292,8 +330,12 @@ def _gliding(free, conf, s0, s1, fps, up, glide_mps, radius_m) -> bool:
     slope = slope - (slope @ up) * up
     speed = float(np.linalg.norm(slope))
     # and far enough to have left its anchor: on a short piece, the noise of a planted
-    # foot alone can fit a fast but tiny drift
-    return speed > glide_mps and speed * (n - 1) / fps > radius_m
+    # foot alone can fit a fast but tiny drift. Over the frames the sensors saw: filled
+    # ones (confidence 0) carry no weight in the fit, and the slope of the seen ones
+    # carried over them would be a drift nobody measured
+    seen = np.flatnonzero(conf[s0:s1] > 0)
+    span = (seen[-1] - seen[0]) if seen.size >= 3 else 0
+    return speed > glide_mps and speed * span / fps > radius_m
 
 
 def _anchored(free, runs, radius, blend, conf=None, fps=None, up=None, glide_mps=None):

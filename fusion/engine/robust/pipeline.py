@@ -105,6 +105,8 @@ def _cleanup(pos, measured, js, fps, params, up, warnings, confidence=None):
             warnings.append("temporal cleanup skipped: the fused motion has holes "
                             "(gap_fill is off)")
         return pos, contact, 0.0, B_.bone_lengths(pos, js.parents)
+    if params.foot_lock and params.foot_adaptive:
+        pos = FT_.hold_unseen_ends(pos, measured, js, fps, speed_mps=params.foot_speed_mps)
     pos = smooth(pos, js, fps, params)
     # lengths from the measured joint-frames only (a filled value carries no evidence)
     lengths = B_.bone_lengths(pos, js.parents, weights=measured.astype(float))
