@@ -228,11 +228,12 @@ def hold_unseen_ends(pos, measured, js, fps: float, *, speed_mps: float = 0.25):
     starts late, dropped frames), that puts a planted foot centimetres off, and the
     low-pass then smears the jump into the first measured frames, which reads as a foot
     sliding into its plant. Only where the ankle is unseen over the same frames too (else
-    the fill hangs the foot from the seen ankle, which is sound). Still when first seen: the medians of its first k and next k
-    measured positions (k = 2 SPEED_SPAN_S of frames; medians, as these are unfiltered) are
-    nearer than ``speed_mps`` over the time between them; the foot and the ankle are then
-    held at the first median (the ankle at its median offset from the foot). A foot moving
-    when first seen keeps the filled values (no evidence says where it came from). Returns
+    the fill hangs the foot from the seen ankle, which is sound). Still when first seen:
+    the medians of its first k and next k measured positions (k = 2 SPEED_SPAN_S of
+    frames; medians, as these are unfiltered) are nearer than ``speed_mps`` over the time
+    between them; the foot and the ankle are then held at the first median (the ankle at
+    its median offset from the foot). A foot moving when first seen keeps the filled
+    values (no evidence says where it came from). Returns
     the new positions (the filled mask is the caller's, unchanged)."""
     pos = np.array(pos, np.float64)
     measured = np.asarray(measured, bool)

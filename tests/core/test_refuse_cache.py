@@ -62,7 +62,6 @@ CHANGES = [
     dict(robust_mirrored_weight=0.1), dict(robust_crossfade_frames=0),
     dict(foot_lock=True), dict(foot_height_m=0.3, foot_speed_mps=1.0),
     dict(foot_glide_mps=0.5), dict(foot_blend_frames=8), dict(foot_lock_radius_m=0.1),
-    dict(foot_adaptive=False),
     dict(gap_interp_frames=2),
     dict(gap_guesses=False),
     dict(overrides=(Override(10, 60, "cam2", "exclude", "left_arm"),)),
