@@ -5,6 +5,13 @@ height is a low percentile of the feet's heights over the take, along the body's
 and slow over a tenth of a second either side; short flickers are closed and very short
 contacts dropped.
 
+With ``adaptive`` (the robust method's ``foot_adaptive``) those fixed tests only seed the
+contacts, on each foot's own floor; the planted foot's noise is measured on the seeds and a
+contact lasts while the foot stays a still point of that noise (hysteresis, which also
+bridges short breaks), and the lock's drift radius is at least that noise's still radius
+(``adaptive_contacts``, ``anchor_radius``). ``hold_unseen_ends``: a foot no sensor saw at
+the take's ends is held where it stood when first (last) seen.
+
 ``lock_feet``: during each contact the Foot joint is held at the contact's mean position
 (weighted by how surely the sensors saw it; its height not below the floor); a stretch of
 contact along which the foot moves steadily (a shuffle: the straight-line fit of its path
@@ -89,7 +96,7 @@ def detect_contacts(pos, js, fps: float, up, *, speed_mps: float = 0.35,
         v = _speed(p, fps, SPEED_SPAN_S)
         if adaptive:
             contact[:, s], noise[s] = adaptive_contacts(
-                pos[:, f], p, v, up, fl, fps, speed_mps=speed_mps, height_m=height_m,
+                pos[:, f], v, up, fl, fps, speed_mps=speed_mps, height_m=height_m,
                 min_frames=min_frames, close_frames=close_frames,
                 stay_radius_m=stay_radius_m)
             continue
@@ -168,19 +175,20 @@ def seed_noise(foot, seeds, up, lag: int):
     return (float(np.median(hor)) / (1.177 * g), float(np.median(np.abs(y))) / (0.674 * g))
 
 
-def adaptive_contacts(foot, mid, v, up, floor, fps, *, speed_mps, height_m, min_frames=4,
+def adaptive_contacts(foot, v, up, floor, fps, *, speed_mps, height_m, min_frames=4,
                       close_frames=2, stay_radius_m=0.03):
     """One foot's contacts, with tests that adapt to the take's noise. foot (T, 3) the Foot
-    joint, mid (T, 3) the point between foot and ankle, v (T,) its speed (``_speed``).
+    joint, v (T,) the speed of the point between foot and ankle (``_speed``).
 
     1. seeds: near the foot's own floor (``foot_floor``) within ``height_m`` and slower than
        ``speed_mps`` (the fixed tests, on the foot's own floor);
     2. the noise of the planted foot, measured on the seeds (``seed_noise``);
     3. hysteresis: from each seed the contact extends, frame by frame both ways, while the
-       foot stays within the still-point bounds of that noise: its speed below
-       ``speed_mps`` plus a still point's noise speed, its height below ``height_m`` plus
-       its vertical noise, and its horizontal position within ``stay_radius_m`` or the
-       noise's still radius of the seed's median spot. That also bridges short breaks of
+       foot stays within the still-point bounds of that noise: its speed below the larger
+       of ``speed_mps`` and a still point's noise speed, its height below the larger of
+       ``height_m`` and its vertical noise's bound, and its horizontal position within the
+       larger of ``stay_radius_m`` and the noise's still radius of the seed's median spot
+       (on a clean take the noise's bounds are the smaller: the fixed tests). That also bridges short breaks of
        the seed tests inside a plant: the foot has stayed put across them. A foot that
        moves off its spot leaves the contact, however slowly (a glide beyond the radius).
 
