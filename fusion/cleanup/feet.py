@@ -188,9 +188,9 @@ def adaptive_contacts(foot, v, up, floor, fps, *, speed_mps, height_m, min_frame
        of ``speed_mps`` and a still point's noise speed, its height below the larger of
        ``height_m`` and its vertical noise's bound, and its horizontal position within the
        larger of ``stay_radius_m`` and the noise's still radius of the seed's median spot
-       (on a clean take the noise's bounds are the smaller: the fixed tests). That also bridges short breaks of
-       the seed tests inside a plant: the foot has stayed put across them. A foot that
-       moves off its spot leaves the contact, however slowly (a glide beyond the radius).
+       (on a clean take the noise's bounds are the smaller: the fixed tests). That also
+       bridges short breaks of the seed tests inside a plant: the foot has stayed put
+       across them. A foot that moves off its spot leaves the contact, however slowly.
 
     Returns (contact (T,) bool, horizontal noise sigma per axis in m)."""
     T = foot.shape[0]
