@@ -85,6 +85,45 @@ def _kernel(r2, scale_m):
     return 1.0 / (1.0 + r2 / (scale_m * scale_m))
 
 
+def _frontal(P0, front, fsum, fn, cutoffs, fps, order, scale_m):
+    """The frontal views' own disagreement, each against the mean of the others: per
+    joint-frame (T, J) the low-passed squared difference and its expectation's factor
+    (1 + 1/k for k others: their mean has its own error), the mean kernel value of the raw
+    differences, and the frames that hold one."""
+    C, T, J = front.shape
+    num = np.zeros((T, J))
+    den = np.zeros((T, J))
+    kf_sum = kf_n = 0.0
+    frames = np.zeros(T, bool)
+    for c in range(C):
+        m = front[c] & (fn >= 2)
+        if not m.any():
+            continue
+        k_o = np.maximum(fn - 1, 1)
+        d = P0[c] - (fsum - P0[c]) / k_o[..., None]
+        r2 = np.einsum("tjk,tjk->tj", d, d)
+        kf_sum += _kernel(r2[m], scale_m).sum()
+        kf_n += m.sum()
+        lp, ok = _lowpass(d, m, cutoffs, fps, order)
+        e2 = np.einsum("tjk,tjk->tj", lp, lp)
+        num += np.where(ok, e2, 0.0)
+        den += np.where(ok, 1.0 + 1.0 / k_o, 0.0)
+        frames |= ok.any(axis=1)
+    return num, den, (kf_sum / kf_n if kf_n else np.nan), frames
+
+
+def _bootstrap(T, fps):
+    """(per-block sums of a (T, ...) array, (BOOTSTRAP, blocks) counts of each block in
+    each replicate): one-second blocks of frames (longer than the low-passed differences
+    stay correlated), a fixed seed (a fuse is repeatable)."""
+    starts = np.arange(0, T, max(1, int(round(fps))))
+    if not starts.size:
+        return (lambda a: np.zeros((0,) + np.shape(a)[1:])), np.zeros((BOOTSTRAP, 0))
+    counts = np.random.default_rng(0).multinomial(
+        starts.size, np.full(starts.size, 1.0 / starts.size), size=BOOTSTRAP)
+    return (lambda a: np.add.reduceat(a, starts, axis=0)), counts
+
+
 def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
             min_frames=None) -> dict:
     """The back views' figures per sensor.
@@ -122,40 +161,14 @@ def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
     P0 = np.where(conf[..., None], P, 0.0)
     fsum = np.where(front[..., None], P0, 0.0).sum(axis=0)          # (T, J, 3)
     fn = front.sum(axis=0)                                          # (T, J)
-    # the frontal views' own disagreement: each against the mean of the others
-    num = np.zeros((T, J))
-    den = np.zeros((T, J))
-    kf_sum = kf_n = 0.0
-    front_frames = np.zeros(T, bool)
-    for c in range(C):
-        m = front[c] & (fn >= 2)
-        if not m.any():
-            continue
-        k_o = np.maximum(fn - 1, 1)
-        d = P0[c] - (fsum - P0[c]) / k_o[..., None]
-        r2 = np.einsum("tjk,tjk->tj", d, d)
-        kf_sum += _kernel(r2[m], scale_m).sum()
-        kf_n += m.sum()
-        lp, ok = _lowpass(d, m, cutoffs, fps, order)
-        e2 = np.einsum("tjk,tjk->tj", lp, lp)
-        # E|d|^2 = v (1 + 1/k_o): the others' mean has its own error
-        num += np.where(ok, e2, 0.0)
-        den += np.where(ok, 1.0 + 1.0 / k_o, 0.0)
-        front_frames |= ok.any(axis=1)
+    num, den, k_front, front_frames = _frontal(P0, front, fsum, fn, cutoffs, fps, order,
+                                               scale_m)
     with np.errstate(invalid="ignore", divide="ignore"):
         v_front = np.where(den.sum(axis=0) > 0, num.sum(axis=0) / den.sum(axis=0), np.nan)
-    # one-second blocks of frames for the bootstrap (longer than the low-passed
-    # differences stay correlated)
-    B = max(1, int(round(fps)))
-    starts = np.arange(0, T, B)
-    blocks = lambda a: np.add.reduceat(a, starts, axis=0) if T else a   # noqa: E731
-    num_b, den_b = blocks(num), blocks(den)
-    counts = np.random.default_rng(0).multinomial(
-        len(starts), np.full(len(starts), 1.0 / max(len(starts), 1)), size=BOOTSTRAP)
+    blocks, counts = _bootstrap(T, fps)
     with np.errstate(invalid="ignore", divide="ignore"):
-        vf_r = np.nan_to_num((counts @ num_b) / (counts @ den_b))          # (BOOTSTRAP, J)
+        vf_r = np.nan_to_num((counts @ blocks(num)) / (counts @ blocks(den)))  # (BOOT, J)
     n_front = int(front_frames.sum())
-    k_front = kf_sum / kf_n if kf_n else np.nan
     out = dict(v_front=v_front, front_frames=n_front, k_front=float(k_front),
                v_back=np.full(C, np.nan), v_front_c=np.full(C, np.nan),
                k_back=np.full(C, np.nan), back_frames=np.zeros(C, int),
