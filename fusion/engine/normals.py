@@ -10,6 +10,8 @@ eigenvalue of its scatter matrix. Whole clouds are never built and no image is n
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 # Index of the 6 unique entries of a symmetric 3x3 matrix in the moment vector (after n, sx,
@@ -27,6 +29,9 @@ def depth_samples(depth_mm: np.ndarray, K, joints_cam: np.ndarray, radius_m: flo
     allowed). Returns (surface_z (J,) median valid depth in a window_px x window_px window at
     each joint's projection, NaN when none; moments (J, 10) of the points within radius_m of
     each joint, relative to the joint).
+
+    Runs once per depth frame on the decoding threads, with the GIL held between numpy
+    calls: few, whole-frame calls (no per-joint loop, no errstate, no copy for a layout).
     """
     J = joints_cam.shape[0]
     H, W = depth_mm.shape[:2]
@@ -37,13 +42,14 @@ def depth_samples(depth_mm: np.ndarray, K, joints_cam: np.ndarray, radius_m: flo
         return surface, mom
     jc = joints_cam[ok]
     nj = len(jc)
-    uv = K.project(jc)
-    u0 = np.rint(uv[:, 0]).astype(np.int64)
-    v0 = np.rint(uv[:, 1]).astype(np.int64)
+    # K.project's arithmetic, inline: every z here is > 0.1, so none of its NaN cases
+    x, y, z = jc[:, 0], jc[:, 1], jc[:, 2]
+    u0 = np.rint(K.cx + K.fx * x / z).astype(np.int64)
+    v0 = np.rint(K.cy - K.fy * y / z).astype(np.int64)
     inside = (u0 >= 0) & (u0 < W) & (v0 >= 0) & (v0 < H)
     # Every window and box below is a square of pixel rows x columns around a joint: the
-    # rows (J, n) and columns (J, n) are computed once and broadcast to (J, n, n), and the
-    # image is read through flat indices (a 2-D fancy index costs several times more)
+    # rows (J, n) and columns (J, n) are computed once and broadcast, and the image is read
+    # through flat indices (a 2-D fancy index costs several times more)
     flat = depth_mm.reshape(-1)
 
     # Occlusion: robust depth in a small window.
@@ -51,53 +57,61 @@ def depth_samples(depth_mm: np.ndarray, K, joints_cam: np.ndarray, radius_m: flo
     o = np.arange(-half, half + 1)
     vr, ur = v0[:, None] + o, u0[:, None] + o
     inb = ((vr >= 0) & (vr < H))[:, :, None] & ((ur >= 0) & (ur < W))[:, None, :]
-    win = flat.take(np.clip(vr, 0, H - 1)[:, :, None] * W
-                    + np.clip(ur, 0, W - 1)[:, None, :]).reshape(nj, -1)
+    win = flat.take(np.minimum(np.maximum(vr, 0), H - 1)[:, :, None] * W
+                    + np.minimum(np.maximum(ur, 0), W - 1)[:, None, :]).reshape(nj, -1)
     good = inb.reshape(nj, -1) & (win > 0)
     # median of the valid pixels by sorting (invalid ones sorted to the end); nanmedian is
     # several times slower on these tiny windows
     srt = np.sort(np.where(good, win, np.iinfo(np.uint16).max), axis=1).astype(np.float64)
     k = good.sum(axis=1)
-    lo = srt[np.arange(nj), np.maximum(k - 1, 0) // 2]
-    hi = srt[np.arange(nj), np.maximum(k, 1) // 2 - (k == 0)]
+    rows = np.arange(nj)
+    lo = srt[rows, np.maximum(k - 1, 0) // 2]
+    hi = srt[rows, np.maximum(k, 1) // 2 - (k == 0)]
     sz = np.where(inside & (k > 0), (lo + hi) / 2000.0, np.nan)
-    surface[np.flatnonzero(ok)] = sz
+    where = np.flatnonzero(ok)
+    surface[where] = sz
 
     # Neighbourhood: a pixel box that covers the sphere of radius_m at the joint's depth,
     # one common box size for all joints of the frame so the gather is one fancy index. Large
     # boxes are sampled on a grid of at most ~_GRID x _GRID pixels (a plane fit needs far fewer
     # than the thousands of pixels a close joint covers); moments are scaled by the stride^2
     # so that counts still estimate the number of depth points.
-    r_px = radius_m * max(K.fx, K.fy) / jc[:, 2]
-    b = int(np.clip(np.ceil(r_px.max()), 1, 400))
+    r_px = radius_m * max(K.fx, K.fy) / z
+    b = int(min(max(math.ceil(float(r_px.max())), 1), 400))
     stride = max(1, int(np.ceil(2 * b / _GRID)))
     r = np.arange(-b, b + 1, stride)
-    vr, ur = v0[:, None] + r, u0[:, None] + r
+    # the box's pixels as (row, column, joint): the joint axis last, so the points of all
+    # joints are rows of one (N, J, 3) array whose sum over the points is a sum over its
+    # first axis (numpy adds the rows one after another, in point order)
+    vr, ur = (v0[None, :] + r[:, None]), (u0[None, :] + r[:, None])        # (n, J)
     # float32 throughout: the moments are stored as float32 anyway, and the products of a
     # few hundred offsets of at most radius_m are far inside its precision; half the time
     f32 = np.float32
-    d = flat.take(np.clip(vr, 0, H - 1)[:, :, None] * W
-                  + np.clip(ur, 0, W - 1)[:, None, :]).astype(f32) * f32(0.001)
-    inb = ((vr >= 0) & (vr < H))[:, :, None] & ((ur >= 0) & (ur < W))[:, None, :] & (d > 0)
+    rin, cin = (vr >= 0) & (vr < H), (ur >= 0) & (ur < W)
+    d = flat.take(np.minimum(np.maximum(vr, 0), H - 1)[:, None, :] * W
+                  + np.minimum(np.maximum(ur, 0), W - 1)[None, :, :]).astype(f32) * f32(0.001)
+    inb = d > 0
+    if not (rin.all() and cin.all()):       # a box that leaves the image
+        inb &= rin[:, None, :] & cin[None, :, :]
     jc32 = jc.astype(f32)
-    px = (ur.astype(f32) - f32(K.cx))[:, None, :] * (d / f32(K.fx)) - jc32[:, 0, None, None]
-    py = -(vr.astype(f32) - f32(K.cy))[:, :, None] * (d / f32(K.fy)) - jc32[:, 1, None, None]
-    pz = d - jc32[:, 2, None, None]
+    px = (ur.astype(f32) - f32(K.cx))[None, :, :] * (d / f32(K.fx)) - jc32[:, 0]
+    py = -(vr.astype(f32) - f32(K.cy))[:, None, :] * (d / f32(K.fy)) - jc32[:, 1]
+    pz = d - jc32[:, 2]
     m = inb & (px * px + py * py + pz * pz <= f32(radius_m * radius_m))
-    mf = m.astype(f32).reshape(nj, -1)
-    P = np.stack([px.reshape(nj, -1), py.reshape(nj, -1),
-                  pz.reshape(nj, -1)], axis=-1) * mf[..., None]      # (J, N, 3)
-    n = mf.sum(axis=1)
-    # the sum over the points with the points outermost (a 3-wide inner loop per point is
-    # slow); numpy adds them in the same order either way
-    s = np.ascontiguousarray(P.transpose(1, 0, 2)).sum(axis=0)
-    outer = np.matmul(P.transpose(0, 2, 1), P)
+    N = m.shape[0] * m.shape[1]
+    mf = m.astype(f32).reshape(N, nj)
+    P = np.empty((N, nj, 3), f32)
+    np.multiply(px.reshape(N, nj), mf, out=P[..., 0])
+    np.multiply(py.reshape(N, nj), mf, out=P[..., 1])
+    np.multiply(pz.reshape(N, nj), mf, out=P[..., 2])
     mm = np.empty((nj, MOMENTS))
-    mm[:, 0] = n
-    mm[:, 1:4] = s
-    mm[:, 4:] = outer[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]
+    mm[:, 0] = mf.sum(axis=0)
+    mm[:, 1:4] = P.sum(axis=0)
+    # (J, 3, N) @ (J, N, 3): one product of a matrix with its own transpose per joint
+    outer = np.matmul(P.transpose(1, 2, 0), P.transpose(1, 0, 2))
+    mm[:, 4:] = outer.reshape(nj, 9)[:, [0, 1, 2, 4, 5, 8]]
     mm *= stride * stride
-    mom[np.flatnonzero(ok)] = mm
+    mom[where] = mm
     return surface, mom
 
 

@@ -93,3 +93,69 @@ def test_torso_front_points_out_of_the_chest():
     p[js.named("neck")] = [0, 0.5, 2.0]; p[js.named("root")] = [0, 0.0, 2.0]
     f = N.torso_front(p, js)
     assert np.allclose(f, [0, 0, -1])
+
+
+def _samples_reference(depth, K, joints, radius, window):
+    """depth_samples written out joint by joint and pixel by pixel (the point test in
+    float32 as the function does; the sums in float64)."""
+    H, W = depth.shape
+    J = len(joints)
+    surf, mom = np.full(J, np.nan), np.zeros((J, 10))
+    ok = np.isfinite(joints).all(1) & (joints[:, 2] > 0.1)
+    if not ok.any():
+        return surf, mom
+    r_px = radius * max(K.fx, K.fy) / joints[ok, 2]
+    b = int(np.clip(np.ceil(r_px.max()), 1, 400))
+    stride = max(1, int(np.ceil(2 * b / N._GRID)))
+    f32 = np.float32
+    for j in np.flatnonzero(ok):
+        x, y, z = joints[j]
+        u0, v0 = int(np.rint(K.cx + K.fx * x / z)), int(np.rint(K.cy - K.fy * y / z))
+        h = window // 2
+        vals = [int(depth[v, u]) for v in range(v0 - h, v0 + h + 1)
+                for u in range(u0 - h, u0 + h + 1)
+                if 0 <= v < H and 0 <= u < W and depth[v, u] > 0]
+        if vals and 0 <= u0 < W and 0 <= v0 < H:
+            surf[j] = np.median(vals) / 1000.0
+        pts = []
+        for v in range(v0 - b, v0 + b + 1, stride):
+            for u in range(u0 - b, u0 + b + 1, stride):
+                if not (0 <= v < H and 0 <= u < W) or depth[v, u] == 0:
+                    continue
+                d = f32(depth[v, u]) * f32(0.001)
+                p = np.array([(f32(u) - f32(K.cx)) * (d / f32(K.fx)) - f32(x),
+                              -(f32(v) - f32(K.cy)) * (d / f32(K.fy)) - f32(y),
+                              d - f32(z)], f32)
+                if p @ p <= f32(radius * radius):
+                    pts.append(p.astype(float))
+        if pts:
+            q = np.array(pts)
+            o = q.T @ q
+            mom[j] = np.concatenate([[len(q)], q.sum(0),
+                                     o[[0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]]) * stride ** 2
+    return surf, mom
+
+
+@pytest.mark.parametrize("radius,window", [(0.08, 5), (0.25, 3)])
+def test_depth_samples_match_pixel_by_pixel(radius, window):
+    # a bumpy surface with holes, joints near it, one at each image border (its box and
+    # window partly outside), one missing, one behind the camera; the larger radius needs
+    # a sampling stride
+    rng = np.random.default_rng(3)
+    v, u = np.mgrid[0:480, 0:640].astype(float)
+    z = 2.0 + 0.02 * np.sin(u / 17.0) * np.cos(v / 23.0) + 0.002 * rng.normal(size=u.shape)
+    depth = np.round(z * 1000).astype(np.uint16)
+    depth[rng.random(depth.shape) < 0.05] = 0
+    pix = np.array([[320, 240], [100, 60], [2, 200], [637, 300], [400, 1], [500, 478]], float)
+    zj = 2.02 + 0.005 * np.arange(len(pix))
+    joints = np.stack([(pix[:, 0] - K.cx) * zj / K.fx, -(pix[:, 1] - K.cy) * zj / K.fy, zj], 1)
+    joints = np.concatenate([joints, [[np.nan, 0, 2], [0, 0, -1.0]]])
+    surf, mom = N.depth_samples(depth, K, joints, radius, window)
+    ref_s, ref_m = _samples_reference(depth, K, joints, radius, window)
+    assert np.array_equal(np.isnan(surf), np.isnan(ref_s))
+    assert np.allclose(surf, ref_s, equal_nan=True, atol=1e-9)
+    assert (ref_m[:6, 0] > 0).all()               # every placed joint found points
+    # float32 sums of thousands of points: compared on the scale of their terms
+    scale = ref_m[:, :1] * radius ** np.array([0, 1, 1, 1, 2, 2, 2, 2, 2, 2])
+    assert np.all(np.abs(mom - ref_m) <= 1e-5 * scale)
+    assert np.array_equal(mom[:, 0], ref_m[:, 0])
