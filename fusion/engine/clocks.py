@@ -791,12 +791,10 @@ def _near_counts(coef, Gx, tt, F: int, J: int, inlier_m: float) -> np.ndarray:
             d2 = np.matmul(coef[e], Gx[e, :, c])
             d2 += tt[e]
             near = (d2 < inlier_m ** 2).view(np.uint8).reshape(d2.shape[0], H, -1, J)
-            # the joints of each frame counted by adding J slices (J < 256; exact): a sum
-            # over the last axis runs one short loop per frame and proposal
-            cnt = near[..., 0].copy()
-            for j in range(1, J):
-                cnt += near[..., j]
-            close[e, :, f0:f0 + fstep] = cnt
+            # the joints of each frame counted in uint8 (J < 256; exact): einsum's sum over
+            # the last axis, measured faster than adding J slices (and a reduce, which runs
+            # one short loop per frame and proposal, is slower than either)
+            close[e, :, f0:f0 + fstep] = np.einsum("bhfj->bhf", near)
     return close
 
 
