@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 
+from .parallel import thread_map
+
 # Index of the 6 unique entries of a symmetric 3x3 matrix in the moment vector (after n, sx,
 # sy, sz): xx, xy, xz, yy, yz, zz.
 _IU = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
@@ -154,10 +156,17 @@ def unified_normals(n, s, M, joints_world: np.ndarray, radius_m: float, min_poin
     # *own* estimate, but not of c's) do not turn c's plane fit into two parallel sheets
     with np.errstate(invalid="ignore", divide="ignore"):
         patch = P + s / np.where(n > 0, n, np.nan)[..., None]
+    normal = np.empty(P.shape)
+    centre = np.empty(P.shape)
     tot_n = np.zeros(n.shape)
-    tot_s = np.zeros(s.shape)
-    tot_M = np.zeros(M.shape)
-    for c in range(C):
+    need = max(int(min_points), 3)
+
+    def one(c):
+        # sensor c's union and plane fit: they read the inputs and write only c's slices,
+        # so the sensors run side by side (parallel.py) with the numbers of one thread
+        tn = tot_n[c]
+        ts = np.zeros(s.shape[1:])
+        tM = np.zeros(M.shape[1:])
         for c2 in range(C):
             delta = P[c2] - P[c]                     # (T, J, 3): shift into c's frame
             with np.errstate(invalid="ignore"):
@@ -170,20 +179,21 @@ def unified_normals(n, s, M, joints_world: np.ndarray, radius_m: float, min_poin
             nn = np.where(agree, n[c2], 0.0)
             ss = np.where(agree[..., None], s[c2], 0.0)
             MM = np.where(agree[..., None, None], M[c2], 0.0)
-            tot_n[c] += nn
-            tot_s[c] += ss + nn[..., None] * delta
-            tot_M[c] += (MM + ss[..., :, None] * delta[..., None, :]
-                         + delta[..., :, None] * ss[..., None, :]
-                         + nn[..., None, None] * delta[..., :, None] * delta[..., None, :])
-    enough = tot_n >= max(int(min_points), 3)
-    safe = np.where(enough, tot_n, 1.0)
-    mean = tot_s / safe[..., None]
-    cov = tot_M / safe[..., None, None] - mean[..., :, None] * mean[..., None, :]
-    cov = np.where(enough[..., None, None], cov, np.eye(3))
-    _, vecs = np.linalg.eigh(cov)                    # ascending eigenvalues
-    normal = vecs[..., :, 0]
-    normal = np.where(enough[..., None], normal, np.nan)
-    centre = np.where(enough[..., None], P + mean, np.nan)
+            tn += nn
+            ts += ss + nn[..., None] * delta
+            tM += (MM + ss[..., :, None] * delta[..., None, :]
+                   + delta[..., :, None] * ss[..., None, :]
+                   + nn[..., None, None] * delta[..., :, None] * delta[..., None, :])
+        enough = tn >= need
+        safe = np.where(enough, tn, 1.0)
+        mean = ts / safe[..., None]
+        cov = tM / safe[..., None, None] - mean[..., :, None] * mean[..., None, :]
+        cov = np.where(enough[..., None, None], cov, np.eye(3))
+        _, vecs = np.linalg.eigh(cov)                # ascending eigenvalues
+        normal[c] = np.where(enough[..., None], vecs[..., :, 0], np.nan)
+        centre[c] = np.where(enough[..., None], P[c] + mean, np.nan)
+
+    thread_map(one, range(C))
     return normal, centre, tot_n
 
 
