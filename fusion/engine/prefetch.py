@@ -87,6 +87,12 @@ class EarlyPass:
         work = [k for k, r in enumerate(self.rows) if r.depth or r.search]
         self.blocks = [(k, a, min(R[k], a + BLOCK)) for a in range(0, max(R, default=0), BLOCK)
                        for k in work if a < R[k]]
+        # the last round of blocks as single rows: the threads then finish within about one
+        # frame of each other, not one block (a core idle for up to BLOCK frames at the end)
+        last = max((i for i, (k, a, b) in enumerate(self.blocks) if a + BLOCK < R[k]),
+                   default=-1)
+        self.blocks = self.blocks[:last + 1] + [(k, r, r + 1) for k, a, b in
+                                                self.blocks[last + 1:] for r in range(a, b)]
         cpus = os.cpu_count() or 1
         n = max(1, min(len(self.rows), int(workers if workers is not None else cpus)))
         # a block runs holding one of n slots. While the clock stage runs on the calling
