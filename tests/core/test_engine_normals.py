@@ -159,3 +159,25 @@ def test_depth_samples_match_pixel_by_pixel(radius, window):
     scale = ref_m[:, :1] * radius ** np.array([0, 1, 1, 1, 2, 2, 2, 2, 2, 2])
     assert np.all(np.abs(mom - ref_m) <= 1e-5 * scale)
     assert np.array_equal(mom[:, 0], ref_m[:, 0])
+
+
+def test_unified_normals_same_on_one_thread_and_several(monkeypatch):
+    # the sensors' unions run side by side (parallel.thread_map): the numbers must not
+    # depend on how many threads run them
+    from fusion.engine import parallel
+    rng = np.random.default_rng(7)
+    C, T, J = 4, 30, 5
+    P = rng.normal(scale=0.02, size=(C, T, J, 3)) + rng.normal(size=(1, T, J, 3))
+    P[1, 3:6] = np.nan
+    pts = rng.normal(scale=0.03, size=(C, T, J, 60, 3))
+    n = np.full((C, T, J), 60.0)
+    s = pts.sum(3)
+    M = np.einsum("ctjni,ctjnk->ctjik", pts, pts)
+    usable = rng.random((C, T, J)) < 0.8
+    monkeypatch.setattr(parallel, "WORKERS", 1)
+    one = N.unified_normals(n, s, M, P, 0.08, 10, usable)
+    monkeypatch.setattr(parallel, "WORKERS", 4)
+    many = N.unified_normals(n, s, M, P, 0.08, 10, usable)
+    for a, b in zip(one, many):
+        assert np.array_equal(a, b, equal_nan=True)
+    assert np.isfinite(one[0]).any() and np.isnan(one[0]).any()

@@ -77,6 +77,23 @@ def test_early_pass_equals_the_pass_after_the_clocks(shifted):
     assert all(d.any() for d in done)
 
 
+def test_blocks_cover_every_row_once_and_end_in_single_rows(shifted):
+    # the threads take blocks in order; the last round is cut into single rows so they end
+    # together
+    from fusion.engine.evidence import BLOCK
+    take = load_take(shifted)
+    early = EarlyPass(take, FusionParams(), faces=True)
+    try:
+        for k, rw in enumerate(early.rows):
+            rows = [r for kk, a, b in early.blocks if kk == k for r in range(a, b)]
+            assert sorted(rows) == list(range(len(rw.frames)))
+            last = [(a, b) for kk, a, b in early.blocks if kk == k][-1]
+            assert last[1] - last[0] == 1
+        assert max(b - a for _, a, b in early.blocks) == BLOCK
+    finally:
+        early.close()
+
+
 def test_rows_of_another_actor_are_redone(two_people):
     p = FusionParams()
     take = load_take(two_people)
