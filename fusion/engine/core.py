@@ -386,6 +386,8 @@ def _register_cached(ev, faced, P, scores, params, names) -> Registration:
     h.update(repr(sorted((k, v) for k, v in params.as_dict().items()
                          if k.startswith("registration"))).encode())
     h.update(repr(list(names)).encode())
+    from .pairwise import MAX_FRAMES            # the pair fits' sample size is an input too
+    h.update(repr(MAX_FRAMES).encode())
     key = h.hexdigest()
     cache = _robust_cache(ev).setdefault("registration", {})
     hit = cache.get(key)

@@ -106,7 +106,8 @@ def register_graph(P, usable, mirror, names=None, reference: int = 0, *,
     usable = np.asarray(usable, bool) & np.isfinite(P).all(-1)
     fixed = (np.full(C, np.nan) if fixed_bias is None else np.asarray(fixed_bias, float))
     kw = dict(mirror=mirror, allow_swap=allow_swap, bias=bias, bias_prior_m=bias_prior_m,
-              bias_ridge=bias_ridge, min_joints=min_joints, inlier_m=inlier_m)
+              bias_ridge=bias_ridge, min_joints=min_joints, inlier_m=inlier_m,
+              max_frames=PW.MAX_FRAMES)     # read here: a test or bench sets None for all
     pairs, links = _fit_links(P, usable, fixed, kw, gates)
     bias_m = np.where(np.isfinite(fixed), fixed, bias_prior_m if bias else 0.0)
     if bias:
@@ -388,7 +389,8 @@ def pair_residuals(P, usable, W, mirror, min_joints: int = 6) -> dict:
     """(a, b) -> median over every frame the two share (>= min_joints joints) of the frame's
     median joint distance in the world, the better label hypothesis per frame when mirror
     is given: the registration's honest disagreement, no inlier selection. P bias-corrected;
-    W (C, 4, 4) world_from_camera (every entry finite)."""
+    W (C, 4, 4) world_from_camera (every entry finite). On a long take the median is over a
+    spread sample of at most pairwise.MAX_FRAMES of the shared frames, like the fits'."""
     C = P.shape[0]
     jobs = [(a, b) for a in range(C) for b in range(a + 1, C)
             if usable[a].any() and usable[b].any()]
@@ -396,5 +398,6 @@ def pair_residuals(P, usable, W, mirror, min_joints: int = 6) -> dict:
     def one(ab):
         a, b = ab
         return PW.evaluate_pair(_Rel(np.linalg.inv(W[a]) @ W[b]), P[a], P[b], usable[a],
-                                usable[b], mirror, min_joints=min_joints)
+                                usable[b], mirror, min_joints=min_joints,
+                                max_frames=PW.MAX_FRAMES)
     return {ab: e["all_frames_mm"] for ab, e in zip(jobs, thread_map(one, jobs)) if e["frames"]}

@@ -32,8 +32,16 @@ INLIER_M = 0.10
 # ~30,000 joint correspondences, and the fit's scatter from them is a fraction of a mm
 # (docs/accuracy.md, "Re-fuse"), while a 10-minute take's 18,000 frames would make a
 # sigma/rho Re-fuse register for seconds. The fit's figures (agreeing frames, residuals,
-# support, per-frame hypotheses) are still measured on every frame.
+# support, per-frame hypotheses) are measured on the frames MAX_FRAMES allows.
 MAX_FIT_FRAMES = 1500
+# Everything a pair's fit measures (the proposals, the refinement, the per-frame figures
+# the gates and the report read) uses at most this many of its overlapping frames, evenly
+# spread over the take: every frame of a shorter take. The counts (frames agreeing,
+# support) are then scaled back to the take's frames (``PairFit.sampled``), so a gate
+# means the same on a long take as on a short one; ``frames`` is always the exact count.
+# A 10-minute take at 30 fps has 18,000 frames: measuring each pair on every one of them
+# was most of a sigma/rho Re-fuse (docs/accuracy.md, "Re-fuse").
+MAX_FRAMES = 3000
 
 
 @dataclass
@@ -42,7 +50,12 @@ class PairFit:
 
     ``a_from_b`` maps ``pb + bias_b * pb/|pb|`` onto ``pa + bias_a * pa/|pa|``.
     ``swapped`` (T,) int8: 1 where b's labels had to be left/right swapped to match a's in
-    that frame, 0 where as reported, -1 where the frame was not used (no data / outlier).
+    that frame, 0 where as reported, -1 where the frame was not used (no data / outlier /
+    not in the sample).
+    ``sampled``: the fit measured a spread sample of its overlapping frames (more than
+    MAX_FRAMES of them): ``inlier_frames`` and ``support`` are the sample's counts scaled
+    to all ``frames``, the medians are the sample's, and ``swapped`` / ``inliers`` mark the
+    sample's frames only.
     """
     R: np.ndarray
     t: np.ndarray
@@ -50,9 +63,9 @@ class PairFit:
     bias_b: float
     residual_mm: float          # median joint distance over the inlier frames
     rms_mm: float               # RMS over the inlier joints (after trimming)
-    inlier_frames: int          # frames agreeing with the fit
+    inlier_frames: int          # frames agreeing with the fit (in frames of the take)
     frames: int                 # frames with enough joints in both sensors
-    support: int                # inlier joint correspondences
+    support: int                # inlier joint correspondences (scaled as inlier_frames)
     swapped: np.ndarray         # (T,) int8
     inliers: np.ndarray         # (T,) bool
     twin_ratio: float = float("inf")  # cost of the best far-away (mirrored-twin) proposal
@@ -60,6 +73,7 @@ class PairFit:
     all_frames_mm: float = float("nan")  # median over *all* overlapping frames of the
                                          # frame's median distance (honest: no inlier choice)
     notes: list = field(default_factory=list)
+    sampled: bool = False       # figures from a spread sample of the overlapping frames
 
     @property
     def a_from_b(self) -> np.ndarray:
@@ -78,7 +92,7 @@ class PairFit:
         return PairFit(Ri, -Ri @ self.t, self.bias_b, self.bias_a, self.residual_mm,
                        self.rms_mm, self.inlier_frames, self.frames, self.support,
                        self.swapped.copy(), self.inliers.copy(), self.twin_ratio,
-                       self.all_frames_mm, list(self.notes))
+                       self.all_frames_mm, list(self.notes), self.sampled)
 
 
 def ray_norms(P: np.ndarray) -> np.ndarray:
@@ -221,6 +235,8 @@ class _Pair:
     T: int = 0                 # frames of the take
     na: np.ndarray = None      # (F, J, 1) ray_norms(Pa0), None: not computed
     nb_h: np.ndarray = None    # (H, F, J, 1) ray_norms(Pb_h)
+    overlap: int = 0           # the take's overlapping frames (> F: the arrays hold a
+                               # spread sample of them)
 
     def corrected(self, ba, bb):
         return unbias(self.Pa0, ba, self.na), unbias(self.Pb_h, bb, self.nb_h)
@@ -252,7 +268,9 @@ class _Pair:
         return self._part(_spread(self.frames, n))
 
 
-def _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m) -> "_Pair | None":
+def _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m,
+           max_frames=None) -> "_Pair | None":
+    """The pair's overlapping frames (at most max_frames of them, evenly spread)."""
     Pa = np.asarray(Pa, np.float64)
     Pb = np.asarray(Pb, np.float64)
     fa = finite3(Pa)
@@ -272,6 +290,9 @@ def _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m) -> "_Pair |
     frames = np.flatnonzero(cnt >= min_joints)
     if frames.size < 3:
         return None
+    overlap = frames.size
+    if max_frames is not None:
+        frames = _spread(frames, max_frames)
     va, vb = va[frames], vb[frames]
     Pa0 = np.where(va[..., None], Pa[frames], 0.0)
     Pb0 = np.where(vb[..., None], Pb[frames], 0.0)
@@ -281,11 +302,18 @@ def _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m) -> "_Pair |
     nb = ray_norms(Pb0)
     nb_h = np.stack([nb, nb[:, mirror]]) if allow_swap else nb[None]
     return _Pair(Pa0, Pb_h, M_h, M_h.sum(-1), np.arange(frames.size), min_joints, inlier_m,
-                 frames, Pa.shape[0], na=ray_norms(Pa0), nb_h=nb_h)
+                 frames, Pa.shape[0], na=ray_norms(Pa0), nb_h=nb_h, overlap=overlap)
 
 
 def _spread(frames, n):
     return frames if frames.size <= n else frames[np.linspace(0, frames.size - 1, n).astype(int)]
+
+
+def _to_take(count: int, d: "_Pair") -> int:
+    """A count over the pair's held frames in frames of the take (scaled when they are a
+    sample of its overlapping frames; the count itself otherwise)."""
+    F = d.frames.size
+    return int(count) if d.overlap <= F else int(round(count * d.overlap / F))
 
 
 def _propose_at(d: _Pair, ba, bb, max_candidates, max_score_frames):
@@ -408,7 +436,7 @@ def _finish(d: _Pair, R, t, ba, bb, used, twin, T, select_thr=None) -> PairFit:
     """The figures of a fit: agreement at the loose threshold (the frames that support it),
     per-frame hypotheses, residuals. select_thr (the fit came from a subset of the frames):
     the support and RMS are of the correspondences the refit's rule selects on every frame
-    at that threshold, not of the subset's."""
+    held at that threshold, not of the subset's. Counts in frames of the take (_to_take)."""
     Pa_c, Pb_hc = d.corrected_frames(ba, bb)
     h, m, dj = _best_hypothesis(d, R, t, Pa_c, Pb_hc)
     if select_thr is not None and used is not None:
@@ -426,9 +454,10 @@ def _finish(d: _Pair, R, t, ba, bb, used, twin, T, select_thr=None) -> PairFit:
     r = norm3(unbias(src, bb) @ R.T + t - unbias(dst, ba))
     return PairFit(R=R, t=t, bias_a=float(ba), bias_b=float(bb), residual_mm=resid,
                    rms_mm=float(np.sqrt(np.mean(r ** 2)) * 1000.0) if r.size else np.inf,
-                   inlier_frames=int(good.sum()), frames=int(d.frames.size),
-                   support=int(src.shape[0]), swapped=hyp, inliers=inl, twin_ratio=twin,
-                   all_frames_mm=float(np.median(np.minimum(m, 10.0))) * 1000.0)
+                   inlier_frames=_to_take(good.sum(), d), frames=int(d.overlap),
+                   support=_to_take(src.shape[0], d), swapped=hyp, inliers=inl,
+                   twin_ratio=twin, all_frames_mm=float(np.median(np.minimum(m, 10.0))) * 1000.0,
+                   sampled=d.overlap > d.frames.size)
 
 
 def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
@@ -436,7 +465,8 @@ def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
              bias_a: "float | None" = None, bias_b: "float | None" = None,
              min_joints: int = 6, inlier_m: float = INLIER_M, max_candidates: int = 60,
              max_score_frames: int = 300, iterations: int = 4, init=None,
-             max_fit_frames: int = MAX_FIT_FRAMES) -> "PairFit | None":
+             max_fit_frames: int = MAX_FIT_FRAMES,
+             max_frames: "int | None" = MAX_FRAMES) -> "PairFit | None":
     """Rigid fit (+ depth biases) of sensor b onto sensor a from corresponding frames.
 
     Pa, Pb: (T, J, 3) camera-space joints of the same output frames, NaN where missing.
@@ -446,10 +476,11 @@ def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
     bias_ridge: the pull towards bias_prior_m per correspondence (docs/method.md, 3).
     init: a previous PairFit (or (R, t)) to refine instead of searching proposals (fast, for
     time-offset searches). max_fit_frames: the refinement fits on at most this many of the
-    overlapping frames, evenly spread (MAX_FIT_FRAMES). Returns a PairFit, or None when
-    fewer than 3 frames overlap.
+    overlapping frames, evenly spread (MAX_FIT_FRAMES). max_frames: everything is measured
+    on at most this many of them, evenly spread, counts scaled to the take (MAX_FRAMES;
+    None: every frame). Returns a PairFit, or None when fewer than 3 frames overlap.
     """
-    d = _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m)
+    d = _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m, max_frames)
     if d is None:
         return None
     ba = float(bias_prior_m if bias_a is None else bias_a) if bias else 0.0
@@ -475,12 +506,14 @@ def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
 
 
 def evaluate_pair(fit, Pa, Pb, va=None, vb=None, mirror=None, *, min_joints: int = 6,
-                  inlier_m: float = INLIER_M) -> dict:
+                  inlier_m: float = INLIER_M, max_frames: "int | None" = MAX_FRAMES) -> dict:
     """How well a given fit (PairFit) explains other corresponding frames (e.g. b shifted in
     time), without refitting: per frame the better label hypothesis. Returns dict(
     residual_mm = median joint distance over agreeing frames, frames = frames with data,
     inlier_frames, score = mean over frames with data of min(frame median, inlier_m) in mm,
-    a bounded cost that is lowest where the two streams line up)."""
+    a bounded cost that is lowest where the two streams line up). max_frames: the figures
+    are measured on at most this many of the frames with data, evenly spread (MAX_FRAMES;
+    None: every frame); ``frames`` is the exact count, ``inlier_frames`` scaled to it."""
     Pa = np.asarray(Pa, np.float64)
     Pb = np.asarray(Pb, np.float64)
     fa = finite3(Pa)
@@ -496,6 +529,9 @@ def evaluate_pair(fit, Pa, Pb, va=None, vb=None, mirror=None, *, min_joints: int
     if frames.size == 0:
         return dict(residual_mm=np.inf, frames=0, inlier_frames=0, all_frames_mm=np.inf,
                     score=inlier_m * 1000.0)
+    overlap = frames.size
+    if max_frames is not None:
+        frames = _spread(frames, max_frames)
     # the overlapping frames only (every step is per frame: the same numbers); the joints
     # outside M_h are not zeroed: the per-frame medians leave them out
     va, vb = va[frames], vb[frames]
@@ -507,6 +543,8 @@ def evaluate_pair(fit, Pa, Pb, va=None, vb=None, mirror=None, *, min_joints: int
     m = med.min(0)
     good = m < inlier_m
     return dict(residual_mm=float(np.median(m[good]) * 1000.0) if good.any() else np.inf,
-                frames=int(frames.size), inlier_frames=int(good.sum()),
+                frames=int(overlap), inlier_frames=(
+                    int(good.sum()) if overlap <= frames.size
+                    else int(round(good.sum() * overlap / frames.size))),
                 all_frames_mm=float(np.median(m) * 1000.0),
                 score=float(np.mean(np.minimum(m, inlier_m)) * 1000.0))

@@ -208,3 +208,56 @@ def test_the_fit_from_a_spread_subset_is_the_full_fit():
     a = fit_pair(Pa[:400], Pb[:400], allow_swap=False)
     b = fit_pair(Pa[:400], Pb[:400], allow_swap=False, max_fit_frames=10 ** 9)
     assert np.array_equal(a.R, b.R) and np.array_equal(a.t, b.t) and a.support == b.support
+
+
+def test_a_long_pair_is_measured_on_a_spread_sample_with_counts_in_take_frames():
+    """Beyond pairwise.MAX_FRAMES overlapping frames a pair's fit measures a spread sample:
+    the same pose as measuring every frame to about a millimetre, ``frames`` the exact
+    count and the agreeing frames and support scaled back to the take (so a gate on them
+    means the same); at most MAX_FRAMES, every frame is used (the very same fit)."""
+    from fusion.engine import pairwise as PW
+    Pa, Pb, R, tr = _rig_pair(9000, seed=3)
+    full = fit_pair(Pa, Pb, allow_swap=False, max_frames=None)
+    part = fit_pair(Pa, Pb, allow_swap=False, max_frames=2000)
+    assert part.sampled and not full.sampled
+    for f in (full, part):
+        assert np.linalg.norm(f.t - tr) < 0.002
+    dR = part.R @ full.R.T
+    ang = np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1)))
+    assert ang < 0.05 and np.linalg.norm(part.t - full.t) < 0.002
+    assert part.frames == full.frames == 9000
+    assert abs(part.inlier_frames - full.inlier_frames) < 0.01 * full.inlier_frames
+    assert abs(part.support - full.support) < 0.02 * full.support
+    assert abs(part.residual_mm - full.residual_mm) < 0.5
+    assert abs(part.all_frames_mm - full.all_frames_mm) < 0.5
+    assert part.inliers.sum() <= 2000 < full.inliers.sum()     # per frame: the sample's
+    e_full = PW.evaluate_pair(full, Pa, Pb, max_frames=None)
+    e_part = PW.evaluate_pair(full, Pa, Pb, max_frames=2000)
+    assert e_part["frames"] == e_full["frames"] == 9000
+    assert abs(e_part["inlier_frames"] - e_full["inlier_frames"]) < 0.01 * 9000
+    assert abs(e_part["all_frames_mm"] - e_full["all_frames_mm"]) < 0.5
+    # no more overlapping frames than the sample: every frame, the very same numbers
+    a = fit_pair(Pa[:2000], Pb[:2000], allow_swap=False, max_frames=2000)
+    b = fit_pair(Pa[:2000], Pb[:2000], allow_swap=False, max_frames=None)
+    assert not a.sampled
+    assert np.array_equal(a.R, b.R) and np.array_equal(a.t, b.t)
+    assert (a.support, a.inlier_frames, a.residual_mm, a.all_frames_mm) == (
+        b.support, b.inlier_frames, b.residual_mm, b.all_frames_mm)
+    assert np.array_equal(a.swapped, b.swapped)
+
+
+def test_a_sampled_registration_refuses_as_a_fresh_fuse(fused, monkeypatch):
+    """With the sample smaller than the take (150 frames, a sample of 60; parameter sets
+    the module fixture has not cached with the default sample), a sigma/rho
+    re-fuse through the caches still equals a fresh fuse, and the registration figures are
+    in take frames (no agreeing-frame count above the shared frames)."""
+    from fusion.engine import pairwise as PW
+    monkeypatch.setattr(PW, "MAX_FRAMES", 60)
+    for kw in (dict(sigma=1.15), dict(sigma=1.3, rho=2.2), dict(sigma=1.3, rho=2.2,
+                                                                filter_legs_hz=4.0)):
+        p = FusionParams(**kw)
+        r = refuse(fused, p)
+        _same(r, _fresh(fused, p))
+        assert r.registration_info is not None
+        assert all(n <= 150 for n in r.registration_info["inlier_frames"])
+        assert max(r.registration_info["inlier_frames"]) > 60      # scaled to the take
