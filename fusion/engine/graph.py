@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..rigid import finite3
 from . import pairwise as PW
 from .parallel import thread_map
 
@@ -103,11 +104,12 @@ def register_graph(P, usable, mirror, names=None, reference: int = 0, *,
     P = np.asarray(P, np.float64)
     C = P.shape[0]
     names = list(names) if names is not None else [f"sensor{c + 1}" for c in range(C)]
-    usable = np.asarray(usable, bool) & np.isfinite(P).all(-1)
+    usable = np.asarray(usable, bool) & finite3(P)
     fixed = (np.full(C, np.nan) if fixed_bias is None else np.asarray(fixed_bias, float))
     kw = dict(mirror=mirror, allow_swap=allow_swap, bias=bias, bias_prior_m=bias_prior_m,
               bias_ridge=bias_ridge, min_joints=min_joints, inlier_m=inlier_m,
-              max_frames=PW.MAX_FRAMES)     # read here: a test or bench sets None for all
+              max_frames=PW.MAX_FRAMES,     # read here: a test or bench sets None for all
+              masks_finite=True)            # usable is finite-checked above
     pairs, links = _fit_links(P, usable, fixed, kw, gates)
     bias_m = np.where(np.isfinite(fixed), fixed, bias_prior_m if bias else 0.0)
     if bias:
@@ -394,10 +396,14 @@ def pair_residuals(P, usable, W, mirror, min_joints: int = 6) -> dict:
     C = P.shape[0]
     jobs = [(a, b) for a in range(C) for b in range(a + 1, C)
             if usable[a].any() and usable[b].any()]
+    # each sensor's finite joints once, not once per pair it is in
+    live = sorted({c for ab in jobs for c in ab})
+    ok = dict(zip(live, thread_map(lambda c: np.asarray(usable[c], bool) & finite3(P[c]),
+                                   live)))
 
     def one(ab):
         a, b = ab
-        return PW.evaluate_pair(_Rel(np.linalg.inv(W[a]) @ W[b]), P[a], P[b], usable[a],
-                                usable[b], mirror, min_joints=min_joints,
-                                max_frames=PW.MAX_FRAMES)
+        return PW.evaluate_pair(_Rel(np.linalg.inv(W[a]) @ W[b]), P[a], P[b], ok[a],
+                                ok[b], mirror, min_joints=min_joints,
+                                max_frames=PW.MAX_FRAMES, masks_finite=True)
     return {ab: e["all_frames_mm"] for ab, e in zip(jobs, thread_map(one, jobs)) if e["frames"]}

@@ -268,15 +268,24 @@ class _Pair:
         return self._part(_spread(self.frames, n))
 
 
-def _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m,
-           max_frames=None) -> "_Pair | None":
-    """The pair's overlapping frames (at most max_frames of them, evenly spread)."""
-    Pa = np.asarray(Pa, np.float64)
-    Pb = np.asarray(Pb, np.float64)
+def _masks(Pa, Pb, va, vb, finite):
+    """The joints usable in each: va / vb and finite (not checked again where the caller
+    says its masks hold finite joints only)."""
+    if finite and va is not None and vb is not None:
+        return np.asarray(va, bool), np.asarray(vb, bool)
     fa = finite3(Pa)
     fb = finite3(Pb)
     va = fa if va is None else (np.asarray(va, bool) & fa)
     vb = fb if vb is None else (np.asarray(vb, bool) & fb)
+    return va, vb
+
+
+def _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m,
+           max_frames=None, finite=False) -> "_Pair | None":
+    """The pair's overlapping frames (at most max_frames of them, evenly spread)."""
+    Pa = np.asarray(Pa, np.float64)
+    Pb = np.asarray(Pb, np.float64)
+    va, vb = _masks(Pa, Pb, va, vb, finite)
     if allow_swap:
         if mirror is None:
             raise ValueError("fit_pair: allow_swap needs the joint set's mirror indices")
@@ -466,7 +475,8 @@ def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
              min_joints: int = 6, inlier_m: float = INLIER_M, max_candidates: int = 60,
              max_score_frames: int = 300, iterations: int = 4, init=None,
              max_fit_frames: int = MAX_FIT_FRAMES,
-             max_frames: "int | None" = MAX_FRAMES) -> "PairFit | None":
+             max_frames: "int | None" = MAX_FRAMES,
+             masks_finite: bool = False) -> "PairFit | None":
     """Rigid fit (+ depth biases) of sensor b onto sensor a from corresponding frames.
 
     Pa, Pb: (T, J, 3) camera-space joints of the same output frames, NaN where missing.
@@ -478,9 +488,12 @@ def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
     time-offset searches). max_fit_frames: the refinement fits on at most this many of the
     overlapping frames, evenly spread (MAX_FIT_FRAMES). max_frames: everything is measured
     on at most this many of them, evenly spread, counts scaled to the take (MAX_FRAMES;
-    None: every frame). Returns a PairFit, or None when fewer than 3 frames overlap.
+    None: every frame). masks_finite: va and vb are given and hold finite joints only (the
+    caller checked; a take-long check per pair saved). Returns a PairFit, or None when
+    fewer than 3 frames overlap.
     """
-    d = _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m, max_frames)
+    d = _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m, max_frames,
+               masks_finite)
     if d is None:
         return None
     ba = float(bias_prior_m if bias_a is None else bias_a) if bias else 0.0
@@ -506,20 +519,19 @@ def fit_pair(Pa, Pb, va=None, vb=None, mirror=None, *, allow_swap: bool = True,
 
 
 def evaluate_pair(fit, Pa, Pb, va=None, vb=None, mirror=None, *, min_joints: int = 6,
-                  inlier_m: float = INLIER_M, max_frames: "int | None" = MAX_FRAMES) -> dict:
+                  inlier_m: float = INLIER_M, max_frames: "int | None" = MAX_FRAMES,
+                  masks_finite: bool = False) -> dict:
     """How well a given fit (PairFit) explains other corresponding frames (e.g. b shifted in
     time), without refitting: per frame the better label hypothesis. Returns dict(
     residual_mm = median joint distance over agreeing frames, frames = frames with data,
     inlier_frames, score = mean over frames with data of min(frame median, inlier_m) in mm,
     a bounded cost that is lowest where the two streams line up). max_frames: the figures
     are measured on at most this many of the frames with data, evenly spread (MAX_FRAMES;
-    None: every frame); ``frames`` is the exact count, ``inlier_frames`` scaled to it."""
+    None: every frame); ``frames`` is the exact count, ``inlier_frames`` scaled to it.
+    masks_finite: as fit_pair's."""
     Pa = np.asarray(Pa, np.float64)
     Pb = np.asarray(Pb, np.float64)
-    fa = finite3(Pa)
-    fb = finite3(Pb)
-    va = fa if va is None else (np.asarray(va, bool) & fa)
-    vb = fb if vb is None else (np.asarray(vb, bool) & fb)
+    va, vb = _masks(Pa, Pb, va, vb, masks_finite)
     allow = mirror is not None
     mirror = np.asarray(mirror, int) if allow else None
     cnt = (va & vb).sum(-1)
