@@ -18,6 +18,8 @@ below the floor is lifted onto it.
 """
 from __future__ import annotations
 
+import statistics
+
 import numpy as np
 
 from ..rigid import norm3
@@ -121,7 +123,10 @@ def _pieces(free, conf, a0, b0, radius):
     fl = free[a0:b0].tolist()
     cf = conf[a0:b0].tolist()
     r2 = radius * radius
-    sure = 0.5 * float(np.median(conf[a0:b0]))
+    # the median of the plain floats: np.median's number ((a + b) / 2 of the middle two),
+    # without its per-call overhead (once per contact run); NaN: np.median's NaN
+    sure = 0.5 * (statistics.median(cf) if all(c == c for c in cf)
+                  else float(np.median(conf[a0:b0])))
     pieces = []
     start = a0
 

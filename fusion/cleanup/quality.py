@@ -56,12 +56,19 @@ def quality(pos, js, fps: float, *, disagreement_m=None, contact=None, up=None,
     """The per-joint-and-frame figures (see the module docstring). pos (T, J, 3) final;
     disagreement_m (T, J) from the weighted fusion; contact (T, 2); up (3,);
     sensor_positions (C, T, J, 3) the relabelled world positions each sensor gave."""
+    from ..engine.parallel import thread_map    # here: fusion.engine imports this module
     pos = np.asarray(pos, np.float64)
     T, J = pos.shape[:2]
     q = {}
     q["disagreement_mm"] = (np.zeros((T, J)) if disagreement_m is None
                             else np.asarray(disagreement_m, np.float64) * 1000)
-    q["jitter_mps2"] = jitter_mps2(pos, fps)
+    # the jitter (a filter of the whole motion) beside the sensors' offsets: independent
+    # take-long numpy work, side by side on the thread pool (the same numbers)
+    jit, off = thread_map(lambda f: f(), (
+        lambda: jitter_mps2(pos, fps),
+        lambda: None if sensor_positions is None else _sensor_offset_mm(sensor_positions,
+                                                                        pos)))
+    q["jitter_mps2"] = jit
     q["bone_dev_mm"] = bone_dev_mm(pos, js.parents)
     sk = np.zeros((T, J))
     if contact is not None and up is not None:
@@ -70,16 +77,21 @@ def quality(pos, js, fps: float, *, disagreement_m=None, contact=None, up=None,
         sk[:, js.named("foot_r")] = s[:, 1]
     q["skate_mm"] = sk
     q["filled"] = (np.zeros((T, J), bool) if filled is None else np.asarray(filled, bool))
-    if sensor_positions is not None:
-        d = norm3(np.asarray(sensor_positions) - pos[None]) * 1000
-        # the mean over the joints (nanmedian is slow on take-long arrays)
-        ok = np.isfinite(d)
-        n = ok.sum(-1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            q["sensor_offset_mm"] = np.where(n > 0, np.where(ok, d, 0).sum(-1) / n, np.nan)
+    if off is not None:
+        q["sensor_offset_mm"] = off
     if registration_mm is not None:
         q["registration_mm"] = np.asarray(registration_mm, np.float64)
     return q
+
+
+def _sensor_offset_mm(sensor_positions, pos) -> np.ndarray:
+    """(C, T) the mean distance (mm) of each sensor's joints from the fused ones."""
+    d = norm3(np.asarray(sensor_positions) - pos[None]) * 1000
+    # the mean over the joints (nanmedian is slow on take-long arrays)
+    ok = np.isfinite(d)
+    n = ok.sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, np.where(ok, d, 0).sum(-1) / n, np.nan)
 
 
 def _nanmedian(a, axis):

@@ -24,6 +24,7 @@ from ...cleanup import feet as FT_
 from ...cleanup import filters as FL_
 from ...cleanup import gaps as G_
 from ...cleanup import quality as Q_
+from ..parallel import thread_map, workers
 from .orientation import orientation, relabel
 from .weighted import crossfade, robust_average, sensor_weights
 
@@ -122,6 +123,31 @@ def _cleanup(pos, measured, js, fps, params, up, warnings, confidence=None):
     return pos, contact, floor, lengths
 
 
+# A long take's per-frame work is split into stretches of at least this many frames, one
+# job each on the thread pool (numpy releases the GIL on arrays this big). Every frame's
+# numbers are computed exactly as in one piece: the split is only where the work runs.
+SPLIT_FRAMES = 2000
+
+
+def _frame_parts(T: int) -> list:
+    """[(start, stop)] frame stretches covering 0..T, one per worker (one for short takes)."""
+    n = max(1, min(workers(), T // SPLIT_FRAMES))
+    edges = np.linspace(0, T, n + 1).astype(int)
+    return list(zip(edges[:-1], edges[1:]))
+
+
+def _robust_average(P, w, **kw):
+    """weighted.robust_average over stretches of frames side by side: it works per joint and
+    frame (its sums are over the sensors), so the stretches give the same numbers."""
+    parts = _frame_parts(P.shape[1])
+    if len(parts) == 1:
+        return robust_average(P, w, **kw)
+    out = thread_map(lambda ab: robust_average(P[:, ab[0]:ab[1]], w[:, ab[0]:ab[1]], **kw),
+                     parts)
+    return (np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out]),
+            np.concatenate([o[2] for o in out]), np.concatenate([o[3] for o in out], axis=1))
+
+
 def _average(Pw, valid, terms, mirrored, registration_mm, force, exclude, params):
     """Weights, cross-fade and the robust average: (positions, source, disagreement,
     share, tracked (T, J) some sensor tracks the joint-frame, the total weight (T, J))."""
@@ -136,8 +162,8 @@ def _average(Pw, valid, terms, mirrored, registration_mm, force, exclude, params
     w = crossfade(np.where(valid, w, 0.0), params.robust_crossfade_frames)
     # a cross-faded weight can reach 0 at a lone frame; keep the data there
     w = np.where(valid & (w <= 0), 1e-6, w)
-    pos, source, dis, share = robust_average(Pw, w, scale_m=params.robust_scale_m,
-                                             reject_m=params.robust_reject_m)
+    pos, source, dis, share = _robust_average(Pw, w, scale_m=params.robust_scale_m,
+                                              reject_m=params.robust_reject_m)
     # what the late stages read of the weights: the joint-frames some sensor tracks (not
     # only guesses) and the total weight behind each fused joint-frame
     tracked = (np.nan_to_num(np.asarray(terms["R"], np.float64), nan=0.0) >= 0.75) & valid
