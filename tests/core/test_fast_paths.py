@@ -204,3 +204,41 @@ def test_the_average_casts_positions_as_nan_to_num_did():
     with np.errstate(over="ignore"):                        # the old path's cast of 1.8e308
         ref = np.nan_to_num(P).astype(np.float32)
     assert _same(P0, ref)
+
+
+def test_long_take_stages_split_over_frames_are_the_one_piece_ones(tmp_path, monkeypatch):
+    """The robust average on stretches of frames (robust.pipeline.SPLIT_FRAMES, made small
+    here so a short take splits into three) and the quality's parts side by side: the
+    average, the fused take and its quality figures are the one-piece serial run's, bit for
+    bit, NaNs and unused sensors included."""
+    from fusion.engine import core
+    from fusion.engine.robust import pipeline
+    from fusion.engine.robust.weighted import robust_average
+    from fusion.params import FusionParams
+    from fusion.readers import load_take
+    from fusion.sim import simulate
+    monkeypatch.setattr(pipeline, "SPLIT_FRAMES", 40)
+    rng = np.random.default_rng(3)
+    P = rng.normal(size=(4, 130, 20, 3))
+    P[1, 5:60, 3] = np.nan
+    w = rng.random((4, 130, 20)).astype(np.float32)
+    w[2, 20:90] = 0
+    monkeypatch.setattr(parallel, "WORKERS", 4)
+    assert len(pipeline._frame_parts(130)) == 3
+    for x, y in zip(pipeline._robust_average(P, w, scale_m=0.05, reject_m=0.15),
+                    robust_average(P, w, scale_m=0.05, reject_m=0.15)):
+        assert x.shape == y.shape and _same(x, y)
+    simulate(str(tmp_path), "walk360", sensors=4, frames=120, seed=8, depth=False,
+             color=False)
+    ev = core.fuse(load_take(str(tmp_path))).evidence
+
+    def run(n):
+        monkeypatch.setattr(parallel, "WORKERS", n)
+        e = type(ev).__new__(type(ev))
+        e.__dict__.update({k: v for k, v in ev.__dict__.items() if k != "_robust_cache"})
+        return core.compute(e, FusionParams(method="robust", sigma=1.3, rho=2.2))
+    a, b = run(1), run(4)
+    assert _same(a.positions, b.positions) and np.array_equal(a.source, b.source)
+    assert np.array_equal(a.contact, b.contact)
+    for k in a.quality:
+        assert _same(a.quality[k], b.quality[k]), k
