@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..rigid import norm3
+from ..rigid import finite3, norm3
 from . import normals as nrm
 from .parallel import thread_map
 from .registration import Registration
@@ -80,7 +80,7 @@ def geometry(reg: Registration, positions, valid, has_depth, moments, sensor_has
     with np.errstate(invalid="ignore"):
         dot = np.sum(rn * torso, axis=-1)
         rn = np.where((dot < 0)[..., None], -rn, rn)
-        good = np.isfinite(rn).all(axis=-1) & (np.abs(dot) >= 0.5)
+        good = finite3(rn) & (np.abs(dot) >= 0.5)
     sensor_front = np.where(good[..., None], rn, torso)
     with np.errstate(invalid="ignore", divide="ignore"):
         view = centres - Pw[:, :, root]

@@ -9,8 +9,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..rigid import norm3
+from ..rigid import finite3, norm3
 from ..take import INFERRED, TRACKED
+from .parallel import thread_map
 
 # F when a joint has no usable neighbourhood in the unified point cloud (spec 2)
 F_NO_NORMAL = 0.5
@@ -108,7 +109,7 @@ def measure(positions, states, surface_z, has_depth, depth_done, fps, params,
     """R, O, D and S1 from the evidence arrays (no registration needed). displacement:
     displacements(positions) if the caller keeps them."""
     P = positions
-    valid = np.isfinite(P).all(axis=-1)
+    valid = finite3(P)
     available = valid.any(axis=2)
     R = score_r(states, valid)
     has_d = has_depth[:, None, None] & depth_done[:, :, None]
@@ -133,12 +134,15 @@ def final_terms(scores: Scores, normals, world_positions, centres, valid, sensor
     the sensors are registered. F comes from the point-cloud normals (C, T, J, 3) where the
     sensor has depth, else from the actor's front (T, 3); valid is the registered validity."""
     C, T, J = valid.shape
-    # per camera, so the (T, J, 3) temporaries of one camera are alive at a time
+    # per camera, so only the (T, J, 3) temporaries of the cameras in work are alive (the
+    # cameras side by side, each into its own row: the same numbers)
     Fs = np.full((C, T, J), np.nan, np.float32)
-    for c in range(C):
+
+    def one(c):
         n_c = (normals[c] if sensor_has_depth[c]
                else np.broadcast_to(front[:, None, :], (T, J, 3)))
         Fs[c] = score_f(n_c, world_positions[c], centres[c][:, None, :], valid[c])
+    thread_map(one, range(C))
     # the terms are kept in the result: float32 halves their memory on long takes
     f32 = lambda a: np.where(valid, a, np.nan).astype(np.float32)   # noqa: E731
     return combine(f32(scores.R), f32(scores.O), f32(scores.D), Fs)

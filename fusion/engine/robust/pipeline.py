@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...result import SOURCE_FILLED
+from ...rigid import finite3
 from ...cleanup import bones as B_
 from ...cleanup import feet as FT_
 from ...cleanup import filters as FL_
@@ -233,12 +234,12 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
     if params.gap_fill and params.gap_guesses:
         # in seconds: how fast a limb's pose drifts from the tracked frames' is a matter
         # of time, not of the frame rate
-        drop = G_.short_guesses(np.isfinite(pos).all(axis=-1), tracked_any,
+        drop = G_.short_guesses(finite3(pos), tracked_any,
                                 int(round(params.gap_guess_s * fps)))
         if force is not None:
             drop &= ~force.any(axis=0)      # the user chose that sensor there, guess or not
         pos[drop] = np.nan
-    measured = np.isfinite(pos).all(axis=-1)
+    measured = finite3(pos)
     if params.gap_fill:
         pos, filled, never = G_.fill_gaps(pos, js.parents, params.gap_interp_frames)
         if never.any():
