@@ -77,8 +77,10 @@ def _link_ok(fit, gates: GraphGates) -> str:
                 f"{1000 * np.linalg.norm(fit.t):.0f} mm and {_rot_deg(fit.R):.1f} degrees "
                 "apart): a copying mistake")
     if not fit.all_frames_mm <= gates.max_residual_mm:
+        over = (f"a spread sample of {PW.MAX_FRAMES} of {fit.frames}" if fit.sampled
+                else f"{fit.frames}")
         return (f"the sensors disagree by {fit.all_frames_mm:.0f} mm (median over "
-                f"{fit.frames} shared frames; at most {gates.max_residual_mm:.0f})")
+                f"{over} shared frames; at most {gates.max_residual_mm:.0f})")
     if fit.inlier_frames < gates.min_inlier_frames:
         return (f"only {fit.inlier_frames} frames agree (at least "
                 f"{gates.min_inlier_frames})")
