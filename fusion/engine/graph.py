@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..rigid import finite3
 from . import pairwise as PW
 from .parallel import thread_map
 
@@ -76,8 +77,10 @@ def _link_ok(fit, gates: GraphGates) -> str:
                 f"{1000 * np.linalg.norm(fit.t):.0f} mm and {_rot_deg(fit.R):.1f} degrees "
                 "apart): a copying mistake")
     if not fit.all_frames_mm <= gates.max_residual_mm:
+        over = (f"a spread sample of {PW.MAX_FRAMES} of {fit.frames}" if fit.sampled
+                else f"{fit.frames}")
         return (f"the sensors disagree by {fit.all_frames_mm:.0f} mm (median over "
-                f"{fit.frames} shared frames; at most {gates.max_residual_mm:.0f})")
+                f"{over} shared frames; at most {gates.max_residual_mm:.0f})")
     if fit.inlier_frames < gates.min_inlier_frames:
         return (f"only {fit.inlier_frames} frames agree (at least "
                 f"{gates.min_inlier_frames})")
@@ -103,10 +106,12 @@ def register_graph(P, usable, mirror, names=None, reference: int = 0, *,
     P = np.asarray(P, np.float64)
     C = P.shape[0]
     names = list(names) if names is not None else [f"sensor{c + 1}" for c in range(C)]
-    usable = np.asarray(usable, bool) & np.isfinite(P).all(-1)
+    usable = np.asarray(usable, bool) & finite3(P)
     fixed = (np.full(C, np.nan) if fixed_bias is None else np.asarray(fixed_bias, float))
     kw = dict(mirror=mirror, allow_swap=allow_swap, bias=bias, bias_prior_m=bias_prior_m,
-              bias_ridge=bias_ridge, min_joints=min_joints, inlier_m=inlier_m)
+              bias_ridge=bias_ridge, min_joints=min_joints, inlier_m=inlier_m,
+              max_frames=PW.MAX_FRAMES,     # read here: a test or bench sets None for all
+              masks_finite=True)            # usable is finite-checked above
     pairs, links = _fit_links(P, usable, fixed, kw, gates)
     bias_m = np.where(np.isfinite(fixed), fixed, bias_prior_m if bias else 0.0)
     if bias:
@@ -388,13 +393,19 @@ def pair_residuals(P, usable, W, mirror, min_joints: int = 6) -> dict:
     """(a, b) -> median over every frame the two share (>= min_joints joints) of the frame's
     median joint distance in the world, the better label hypothesis per frame when mirror
     is given: the registration's honest disagreement, no inlier selection. P bias-corrected;
-    W (C, 4, 4) world_from_camera (every entry finite)."""
+    W (C, 4, 4) world_from_camera (every entry finite). On a long take the median is over a
+    spread sample of at most pairwise.MAX_FRAMES of the shared frames, like the fits'."""
     C = P.shape[0]
     jobs = [(a, b) for a in range(C) for b in range(a + 1, C)
             if usable[a].any() and usable[b].any()]
+    # each sensor's finite joints once, not once per pair it is in
+    live = sorted({c for ab in jobs for c in ab})
+    ok = dict(zip(live, thread_map(lambda c: np.asarray(usable[c], bool) & finite3(P[c]),
+                                   live)))
 
     def one(ab):
         a, b = ab
-        return PW.evaluate_pair(_Rel(np.linalg.inv(W[a]) @ W[b]), P[a], P[b], usable[a],
-                                usable[b], mirror, min_joints=min_joints)
+        return PW.evaluate_pair(_Rel(np.linalg.inv(W[a]) @ W[b]), P[a], P[b], ok[a],
+                                ok[b], mirror, min_joints=min_joints,
+                                max_frames=PW.MAX_FRAMES, masks_finite=True)
     return {ab: e["all_frames_mm"] for ab, e in zip(jobs, thread_map(one, jobs)) if e["frames"]}

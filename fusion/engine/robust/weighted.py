@@ -33,9 +33,9 @@ def sensor_weights(R, O, D, F, *, mirrored=None, registration_mm=None,
     """(C, T, J) weights >= 0 (0 where there is no data).
 
     R, O, D, F (C, T, J) float with NaN where the sensor has no data (the paper's terms);
-    mirrored (C, T) bool: the skeleton was relabelled; mirrored_weight a number or (C,) per
-    sensor, its weight factor there; registration_mm (C,) the sensor's registration residual
-    (NaN: unknown, no penalty)."""
+    mirrored (C, T) bool: the skeleton was relabelled; mirrored_weight a number, (C,) per
+    sensor or (C, T, J), its weight factor there; registration_mm (C,) the sensor's
+    registration residual (NaN: unknown, no penalty)."""
     # float32 throughout: weights need no more, and the arrays are take-long
     f32 = np.float32
     R = np.asarray(R, f32)
