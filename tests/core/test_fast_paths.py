@@ -120,14 +120,14 @@ def test_thread_map_keeps_order_and_raises():
         parallel.thread_map(bad, range(6))
 
 
-def test_fusion_on_threads_is_the_serial_one(tmp_path, monkeypatch):
-    """The sensor graph's pairs and the per-sensor transforms on a pool of threads: the
-    fused take, its registration and quality figures are the serial run's, bit for bit."""
+def _serial_and_threaded(tmp_path, monkeypatch, seed):
+    """A simulated 4-sensor take's robust fusion (sigma/rho changed) computed from its
+    evidence on one thread and on four, each from a copy without the evidence's cache."""
     from fusion.engine import core
     from fusion.params import FusionParams
     from fusion.readers import load_take
     from fusion.sim import simulate
-    simulate(str(tmp_path), "walk360", sensors=4, frames=120, seed=7, depth=False,
+    simulate(str(tmp_path), "walk360", sensors=4, frames=120, seed=seed, depth=False,
              color=False)
     ev = core.fuse(load_take(str(tmp_path))).evidence
 
@@ -136,7 +136,13 @@ def test_fusion_on_threads_is_the_serial_one(tmp_path, monkeypatch):
         e = type(ev).__new__(type(ev))
         e.__dict__.update({k: v for k, v in ev.__dict__.items() if k != "_robust_cache"})
         return core.compute(e, FusionParams(method="robust", sigma=1.3, rho=2.2))
-    a, b = run(1), run(4)
+    return run(1), run(4)
+
+
+def test_fusion_on_threads_is_the_serial_one(tmp_path, monkeypatch):
+    """The sensor graph's pairs and the per-sensor transforms on a pool of threads: the
+    fused take, its registration and quality figures are the serial run's, bit for bit."""
+    a, b = _serial_and_threaded(tmp_path, monkeypatch, seed=7)
     assert _same(a.positions, b.positions) and _same(a.world_from_camera, b.world_from_camera)
     assert a.residuals_mm == b.residuals_mm and a.registration_info == b.registration_info
     for k in a.quality:
@@ -214,9 +220,6 @@ def test_long_take_stages_split_over_frames_are_the_one_piece_ones(tmp_path, mon
     from fusion.engine import core
     from fusion.engine.robust import pipeline
     from fusion.engine.robust.weighted import robust_average
-    from fusion.params import FusionParams
-    from fusion.readers import load_take
-    from fusion.sim import simulate
     monkeypatch.setattr(pipeline, "SPLIT_FRAMES", 40)
     rng = np.random.default_rng(3)
     P = rng.normal(size=(4, 130, 20, 3))
@@ -228,16 +231,7 @@ def test_long_take_stages_split_over_frames_are_the_one_piece_ones(tmp_path, mon
     for x, y in zip(pipeline._robust_average(P, w, scale_m=0.05, reject_m=0.15),
                     robust_average(P, w, scale_m=0.05, reject_m=0.15)):
         assert x.shape == y.shape and _same(x, y)
-    simulate(str(tmp_path), "walk360", sensors=4, frames=120, seed=8, depth=False,
-             color=False)
-    ev = core.fuse(load_take(str(tmp_path))).evidence
-
-    def run(n):
-        monkeypatch.setattr(parallel, "WORKERS", n)
-        e = type(ev).__new__(type(ev))
-        e.__dict__.update({k: v for k, v in ev.__dict__.items() if k != "_robust_cache"})
-        return core.compute(e, FusionParams(method="robust", sigma=1.3, rho=2.2))
-    a, b = run(1), run(4)
+    a, b = _serial_and_threaded(tmp_path, monkeypatch, seed=8)
     assert _same(a.positions, b.positions) and np.array_equal(a.source, b.source)
     assert np.array_equal(a.contact, b.contact)
     for k in a.quality:

@@ -4,22 +4,7 @@ held at one spot, and a shuffle is still left as measured."""
 import numpy as np
 
 from fusion.cleanup import feet as FT
-from fusion.joints import get_joint_set
-
-JS = get_joint_set("kinect_v1")
-# a standing skeleton (as test_robust_stages'): the actor's left +x, front +z, up +y, metres
-POSE = {
-    "HipCenter": (0, 1.0, 0), "Spine": (0, 1.2, 0), "ShoulderCenter": (0, 1.45, 0),
-    "Head": (0, 1.65, 0.02), "ShoulderLeft": (0.18, 1.42, 0), "ElbowLeft": (0.22, 1.15, 0.02),
-    "WristLeft": (0.24, 0.9, 0.05), "HandLeft": (0.25, 0.82, 0.07),
-    "ShoulderRight": (-0.18, 1.42, 0), "ElbowRight": (-0.22, 1.15, 0.02),
-    "WristRight": (-0.24, 0.9, 0.05), "HandRight": (-0.25, 0.82, 0.07),
-    "HipLeft": (0.09, 0.95, 0), "KneeLeft": (0.1, 0.52, 0.04), "AnkleLeft": (0.1, 0.1, -0.02),
-    "FootLeft": (0.1, 0.03, 0.12),
-    "HipRight": (-0.09, 0.95, 0), "KneeRight": (-0.1, 0.52, 0.04),
-    "AnkleRight": (-0.1, 0.1, -0.02), "FootRight": (-0.1, 0.03, 0.12),
-}
-BASE = np.array([POSE[n] for n in JS.names], float)
+from tests.core.standing_pose import BASE, JS
 
 UP = np.array([0, 1.0, 0])
 FPS = 30.0

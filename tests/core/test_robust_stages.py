@@ -2,7 +2,6 @@
 import numpy as np
 import pytest
 
-from fusion.joints import get_joint_set
 from fusion.result import SOURCE_BLEND, SOURCE_NONE
 from fusion.engine.robust import orientation, relabel, crossfade, robust_average, sensor_weights
 from fusion.engine.robust.resample import resample
@@ -11,23 +10,7 @@ from fusion.cleanup import gaps as G
 from fusion.cleanup import bones as B
 from fusion.cleanup import feet as FT
 from fusion.cleanup import quality as Q
-
-JS = get_joint_set("kinect_v1")
-
-# A standing skeleton facing +z (Kinect axes: x is the actor's left when facing the camera
-# at -z... here simply: the actor's left is +x, front +z, up +y), metres.
-POSE = {
-    "HipCenter": (0, 1.0, 0), "Spine": (0, 1.2, 0), "ShoulderCenter": (0, 1.45, 0),
-    "Head": (0, 1.65, 0.02), "ShoulderLeft": (0.18, 1.42, 0), "ElbowLeft": (0.22, 1.15, 0.02),
-    "WristLeft": (0.24, 0.9, 0.05), "HandLeft": (0.25, 0.82, 0.07),
-    "ShoulderRight": (-0.18, 1.42, 0), "ElbowRight": (-0.22, 1.15, 0.02),
-    "WristRight": (-0.24, 0.9, 0.05), "HandRight": (-0.25, 0.82, 0.07),
-    "HipLeft": (0.09, 0.95, 0), "KneeLeft": (0.1, 0.52, 0.04), "AnkleLeft": (0.1, 0.1, -0.02),
-    "FootLeft": (0.1, 0.03, 0.12),
-    "HipRight": (-0.09, 0.95, 0), "KneeRight": (-0.1, 0.52, 0.04),
-    "AnkleRight": (-0.1, 0.1, -0.02), "FootRight": (-0.1, 0.03, 0.12),
-}
-BASE = np.array([POSE[n] for n in JS.names], float)
+from tests.core.standing_pose import BASE, JS
 
 
 def _yaw(a):
