@@ -217,7 +217,6 @@ def test_long_take_stages_split_over_frames_are_the_one_piece_ones(tmp_path, mon
     here so a short take splits into three) and the quality's parts side by side: the
     average, the fused take and its quality figures are the one-piece serial run's, bit for
     bit, NaNs and unused sensors included."""
-    from fusion.engine import core
     from fusion.engine.robust import pipeline
     from fusion.engine.robust.weighted import robust_average
     monkeypatch.setattr(pipeline, "SPLIT_FRAMES", 40)
