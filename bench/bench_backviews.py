@@ -48,18 +48,8 @@ def takes(split):
 
 def run(take_list, tmp):
     rows = []
-    for name, kw in take_list:
-        if "motion" in kw and not pathlib.Path(kw["motion"]).is_file():
-            br.log(f"{name}: skipped ({kw['motion']} absent)")
-            continue
-        d = tmp / name
-        br._sim(d, kw)
-        paper = br.fuse(br.load_take(d), br.FusionParams(method="paper"))
-        rob = br.fuse(br.load_take(d), br.FusionParams(method="robust"))
+    for name, d, paper, rob, best, b, _sec in br.simulated_pairs(take_list, tmp):
         fixed = br.refuse(rob, br.FusionParams(method="robust", robust_mirrored_auto=False))
-        rep = br.evaluate_take(rob, d)
-        best = rep["best_sensor"]
-        b = rep["sensors"][best]["mpjpe_mm"]
         f_a, f_f, f_p = (br.figures(x, d, 0.0) for x in (rob, fixed, paper))
         mw = rob.quality_summary["mirrored_weights"]["sensors"]
         r = dict(take=name, best_sensor=best, single=b, paper=f_p["mpjpe"],
@@ -73,7 +63,6 @@ def run(take_list, tmp):
         br.log(f"{name:<38}{b:>7.1f} {best:<5}{f_p['mpjpe']:>7.1f}{f_f['mpjpe']:>7.1f}"
                f"{f_a['mpjpe']:>7.1f}{r['fixed_ratio']:>7.2f}{r['measured_ratio']:>7.2f}"
                f"{100 * f_a['swaps']:>6.1f}{100 * f_a['coverage']:>7.1f}  {ws}")
-        shutil.rmtree(d, ignore_errors=True)
     return rows
 
 

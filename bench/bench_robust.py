@@ -175,6 +175,27 @@ def foot_slide_mm(pred, truth, js, fps, up=np.array([0.0, 1.0, 0.0])):
     return float(np.mean(out)) if out else float("nan")
 
 
+def simulated_pairs(take_list, tmp):
+    """Each (name, simulate kwargs) of take_list simulated under tmp/name and fused with
+    paper and robust; yields (name, folder, paper, robust, the best sensor (graded with the
+    true rig), its MPJPE, the two fuses' seconds) and removes the folder once the
+    caller is done with it. A take whose BVH motion is absent is logged and skipped."""
+    for name, kw in take_list:
+        if "motion" in kw and not pathlib.Path(kw["motion"]).is_file():
+            log(f"{name}: skipped ({kw['motion']} absent)")
+            continue
+        d = tmp / name
+        _sim(d, kw)
+        t = time.perf_counter()
+        paper = fuse(load_take(d), FusionParams(method="paper"))
+        rob = fuse(load_take(d), FusionParams(method="robust"))
+        sec = time.perf_counter() - t
+        rep = evaluate_take(rob, d)
+        best = rep["best_sensor"]
+        yield name, d, paper, rob, best, rep["sensors"][best]["mpjpe_mm"], sec
+        shutil.rmtree(d, ignore_errors=True)
+
+
 def figures(result, take_dir, seconds):
     rep = evaluate_take(result, take_dir, sensors=False)
     f = rep["fused"]

@@ -22,7 +22,6 @@ import pathlib
 import shutil
 import sys
 import tempfile
-import time
 import warnings
 
 import bench_robust as br
@@ -70,19 +69,7 @@ def takes(quick=False):
 
 def run(take_list, tmp):
     rows = []
-    for name, kw in take_list:
-        if "motion" in kw and not pathlib.Path(kw["motion"]).is_file():
-            br.log(f"{name}: skipped ({kw['motion']} absent)")
-            continue
-        d = tmp / name
-        br._sim(d, kw)
-        t = time.perf_counter()
-        paper = br.fuse(br.load_take(d), br.FusionParams(method="paper"))
-        rob = br.fuse(br.load_take(d), br.FusionParams(method="robust"))
-        sec = time.perf_counter() - t
-        rep = br.evaluate_take(rob, d)
-        best = rep["best_sensor"]
-        b = rep["sensors"][best]["mpjpe_mm"]
+    for name, d, paper, rob, best, b, sec in br.simulated_pairs(take_list, tmp):
         f, fp = br.figures(rob, d, sec), br.figures(paper, d, 0.0)
         warned = any(w.startswith("orientation:") for w in rob.warnings)
         r = dict(take=name, best_sensor=best, single=b, paper=fp["mpjpe"], robust=f["mpjpe"],
@@ -92,7 +79,6 @@ def run(take_list, tmp):
         br.log(f"{name:<46}{b:>7.1f} {best:<6}{fp['mpjpe']:>7.1f}{f['mpjpe']:>7.1f}"
                f"{r['ratio']:>6.2f}{100 * f['swaps']:>7.1f}{100 * f['coverage']:>7.1f}"
                f"{br._fmt(f['slide']):>7}{'  warned' if warned else ''}")
-        shutil.rmtree(d, ignore_errors=True)
     return rows
 
 
