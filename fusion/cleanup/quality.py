@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..parallel import thread_map
 from ..rigid import norm3
 from .filters import filtfilt
 from .feet import foot_slide_mm
@@ -56,7 +57,6 @@ def quality(pos, js, fps: float, *, disagreement_m=None, contact=None, up=None,
     """The per-joint-and-frame figures (see the module docstring). pos (T, J, 3) final;
     disagreement_m (T, J) from the weighted fusion; contact (T, 2); up (3,);
     sensor_positions (C, T, J, 3) the relabelled world positions each sensor gave."""
-    from ..engine.parallel import thread_map    # here: fusion.engine imports this module
     pos = np.asarray(pos, np.float64)
     T, J = pos.shape[:2]
     q = {}

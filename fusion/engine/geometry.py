@@ -9,7 +9,7 @@ import numpy as np
 
 from ..rigid import finite3, norm3
 from . import normals as nrm
-from .parallel import thread_map
+from ..parallel import thread_map
 from .registration import Registration
 
 # The normals work on blocks of frames so their temporaries stay small on long takes.

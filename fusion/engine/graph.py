@@ -21,7 +21,7 @@ import numpy as np
 
 from ..rigid import finite3
 from . import pairwise as PW
-from .parallel import thread_map
+from ..parallel import thread_map
 
 STATES = ("reference", "registered", "refused", "unreachable")
 # two sensors closer than this, looking the same way, are one stream copied twice

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from .parallel import thread_map
+from ..parallel import thread_map
 
 # Index of the 6 unique entries of a symmetric 3x3 matrix in the moment vector (after n, sx,
 # sy, sz): xx, xy, xz, yy, yz, zz.

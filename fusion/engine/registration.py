@@ -14,6 +14,7 @@ from typing import Optional
 import numpy as np
 
 from .. import rigid
+from ..parallel import thread_map
 
 
 def kabsch(src: np.ndarray, dst: np.ndarray, weights=None):
@@ -405,7 +406,6 @@ def debiased(positions, bias) -> Optional[np.ndarray]:
     if not bias.any():
         return None
     from .pairwise import unbias
-    from .parallel import thread_map
     corrected = positions.copy()
 
     def one(c):

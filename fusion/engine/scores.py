@@ -11,7 +11,7 @@ import numpy as np
 
 from ..rigid import finite3, norm3
 from ..take import INFERRED, TRACKED
-from .parallel import thread_map
+from ..parallel import thread_map
 
 # F when a joint has no usable neighbourhood in the unified point cloud (spec 2)
 F_NO_NORMAL = 0.5

@@ -164,7 +164,7 @@ def test_depth_samples_match_pixel_by_pixel(radius, window):
 def test_unified_normals_same_on_one_thread_and_several(monkeypatch):
     # the sensors' unions run side by side (parallel.thread_map): the numbers must not
     # depend on how many threads run them
-    from fusion.engine import parallel
+    from fusion import parallel
     rng = np.random.default_rng(7)
     C, T, J = 4, 30, 5
     P = rng.normal(scale=0.02, size=(C, T, J, 3)) + rng.normal(size=(1, T, J, 3))

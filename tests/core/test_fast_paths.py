@@ -6,7 +6,7 @@ against the straightforward version, kept here as the reference."""
 import numpy as np
 import pytest
 
-from fusion.engine import parallel
+from fusion import parallel
 from fusion.engine.geometry import apply_transforms
 from fusion.engine.pairwise import fit_pair, ray_norms, unbias
 from fusion.engine.robust.orientation import relabel

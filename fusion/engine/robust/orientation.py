@@ -27,7 +27,7 @@ import numpy as np
 
 from ...rigid import norm3
 from ..normals import torso_front
-from ..parallel import thread_map
+from ...parallel import thread_map
 
 
 def estimate_up(Pw, valid, js) -> np.ndarray:
