@@ -165,6 +165,16 @@ def _overridden(valid, force, exclude):
     return valid
 
 
+def _cache_key(values, force, exclude) -> str:
+    """The key of a cached stage of these inputs (the cache belongs to them, see run): the
+    values of the parameters it reads and the user's overrides (C, T, J) bool or None."""
+    import hashlib
+    h = hashlib.blake2b(repr(list(values)).encode(), digest_size=16)
+    for a in (force, exclude):
+        h.update(b"-" if a is None or not a.any() else np.packbits(a).tobytes())
+    return h.hexdigest()
+
+
 # What the measured mirrored weights read besides the inputs and the overrides: the weight
 # parameters and the temporal filter (the differences are low-passed as the cleanup does)
 BACKVIEW_PARAMS = ("robust_mirrored_auto", "robust_mirrored_weight",
@@ -181,12 +191,7 @@ def _backview_weights(Pw, valid, terms, mirrored, js, fps, params, force, exclud
         return np.full(C, float(params.robust_mirrored_weight)), None
     key = None
     if cache is not None:
-        import hashlib
-        h = hashlib.blake2b(repr([getattr(params, k) for k in BACKVIEW_PARAMS]).encode(),
-                            digest_size=16)
-        for a in (force, exclude):
-            h.update(b"-" if a is None or not a.any() else np.packbits(a).tobytes())
-        key = h.hexdigest()
+        key = _cache_key([getattr(params, k) for k in BACKVIEW_PARAMS], force, exclude)
         hit = cache.get("backviews")
         if hit is not None and hit[0] == key:
             return hit[1]
@@ -282,12 +287,8 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
     # overrides only
     key = None
     if cache is not None:
-        import hashlib
-        h = hashlib.blake2b(repr([getattr(params, k) for k in WEIGHT_PARAMS]
-                                 + mw.tolist()).encode(), digest_size=16)
-        for a in (force, exclude):
-            h.update(b"-" if a is None or not a.any() else np.packbits(a).tobytes())
-        key = h.hexdigest()
+        key = _cache_key([getattr(params, k) for k in WEIGHT_PARAMS] + mw.tolist(), force,
+                         exclude)
     avg = cache.get("average") if cache is not None else None
     if avg is None or avg[0] != key:
         avg = (key, _average(Pw, valid, terms, mirrored, registration_mm, force, exclude,
