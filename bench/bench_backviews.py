@@ -13,12 +13,11 @@ on takes whose back views are noisier than the default sensor model's.
 Per take: the best single sensor (true rig), paper, robust with the fixed factor
 (robust_mirrored_auto off), robust as measured (the default), their ratios to the best
 sensor, and the factors measured per sensor (* where not measured). Writes
-bench/results/backviews.json.
+bench/results/backviews-SPLIT.json.
 """
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import shutil
 import sys
@@ -78,10 +77,7 @@ def main(argv=None):
         rows = run(takes(args.split), tmp)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    outd = br.ROOT / "bench" / "results"
-    outd.mkdir(exist_ok=True)
-    (outd / f"backviews-{args.split}.json").write_text(json.dumps(rows, indent=1,
-                                                                  default=float))
+    br.write_results(f"backviews-{args.split}.json", rows)
     return 0
 
 

@@ -175,6 +175,13 @@ def foot_slide_mm(pred, truth, js, fps, up=np.array([0.0, 1.0, 0.0])):
     return float(np.mean(out)) if out else float("nan")
 
 
+def write_results(name, data) -> None:
+    """bench/results/NAME as JSON (numpy numbers as floats)."""
+    outd = ROOT / "bench" / "results"
+    outd.mkdir(exist_ok=True)
+    (outd / name).write_text(json.dumps(data, indent=1, default=float))
+
+
 def simulated_pairs(take_list, tmp):
     """Each (name, simulate kwargs) of take_list simulated under tmp/name and fused with
     paper and robust; yields (name, folder, paper, robust, the best sensor (graded with the
@@ -480,10 +487,7 @@ def main(argv=None):
     s = summary(rows, sm)
     log(json.dumps(s, indent=1))
     res = dict(rows=rows, second_model=sm, speed=speed, summary=s)
-    outd = ROOT / "bench" / "results"
-    outd.mkdir(exist_ok=True)
-    name = "robust_speed.json" if args.only_speed else "robust.json"
-    (outd / name).write_text(json.dumps(res, indent=1, default=float))
+    write_results("robust_speed.json" if args.only_speed else "robust.json", res)
     return 0
 
 

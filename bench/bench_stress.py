@@ -117,10 +117,7 @@ def main(argv=None):
                                  if r["swaps"] > 0.05 and not r["orientation_warning"]],
                    worst=worst and dict(take=worst["take"], ratio=worst["ratio"]))
     br.log(json.dumps(summary, indent=1))
-    outd = br.ROOT / "bench" / "results"
-    outd.mkdir(exist_ok=True)
-    (outd / "stress.json").write_text(json.dumps(dict(rows=rows, summary=summary), indent=1,
-                                                 default=float))
+    br.write_results("stress.json", dict(rows=rows, summary=summary))
     return 0
 
 
