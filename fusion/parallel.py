@@ -8,6 +8,7 @@ more cores they run side by side. Every job computes exactly what it would on on
 from __future__ import annotations
 
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 # None: the CPU count, at most MAX_WORKERS; 1: every job on the calling thread (tests and
@@ -20,12 +21,42 @@ def workers() -> int:
     return WORKERS or min(os.cpu_count() or 1, MAX_WORKERS)
 
 
+# set in the pool's threads: a job that calls thread_map itself (a stage split into
+# stretches, run beside another stage) runs its jobs on its own thread, so the machine's
+# cores are not oversubscribed by pools inside pools
+_inside = threading.local()
+
+
+def _run_marked(fn, job):
+    _inside.busy = True
+    try:
+        return fn(job)
+    finally:
+        _inside.busy = False
+
+
 def thread_map(fn, jobs) -> list:
-    """[fn(job) for job in jobs], in that order, on up to workers() threads; the first
-    error is re-raised."""
+    """[fn(job) for job in jobs], in that order, on up to workers() threads (on the calling
+    thread alone when it is itself one of a pool's); the first error is re-raised."""
     jobs = list(jobs)
     n = min(len(jobs), workers())
-    if n <= 1:
+    if n <= 1 or getattr(_inside, "busy", False):
         return [fn(j) for j in jobs]
     with ThreadPoolExecutor(n) as pool:
-        return list(pool.map(fn, jobs))
+        return list(pool.map(lambda j: _run_marked(fn, j), jobs))
+
+
+def run_beside(*fns) -> list:
+    """[f() for f in fns], side by side on the pool (thread_map of the calls)."""
+    return thread_map(lambda f: f(), fns)
+
+
+def split_parts(n: int, min_size: int) -> list:
+    """[(start, stop)] covering 0..n in up to workers() parts of at least min_size each
+    (one part when n is small or the pool has one worker): the stretches a job splits
+    into where each element is computed on its own (the same numbers in any split)."""
+    k = max(1, min(workers(), n // max(1, min_size)))
+    if getattr(_inside, "busy", False):
+        k = 1
+    edges = [round(i * n / k) for i in range(k + 1)]
+    return list(zip(edges[:-1], edges[1:]))

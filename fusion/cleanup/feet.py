@@ -42,6 +42,11 @@ def _legs(js):
     return out
 
 
+def leg_joints(js) -> set:
+    """The joints ``lock_feet`` may move: each leg's knee, ankle and foot."""
+    return {j for _, k, a, f in _legs(js) for j in (k, a, f)}
+
+
 def _runs(mask):
     m = np.concatenate([[False], mask, [False]])
     d = np.diff(m.astype(np.int8))

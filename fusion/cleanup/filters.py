@@ -13,6 +13,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..parallel import split_parts, thread_map
+
+# fewest samples (channels x FFT length) per stretch of channels run on its own thread
+FFT_SPLIT = 500_000
+
 
 def butterworth_sos(cutoff_hz: float, fs_hz: float, order: int = 2) -> np.ndarray:
     """(n_sections, 6) rows [b0, b1, b2, 1, a1, a2] of a low-pass Butterworth filter."""
@@ -143,13 +148,23 @@ def filtfilt(x, cutoff_hz, fs_hz: float, order: int = 2, pad: "int | None" = Non
         # each channel's transform along the last axis of a contiguous (channels, frames)
         # copy: the same numbers as along axis 0, several times faster (numpy < 2's
         # inverse transform along a strided axis especially)
-        F = np.fft.rfft(np.ascontiguousarray(R.T), nfft, axis=-1)
+        Rt = np.ascontiguousarray(R.T)
         f = np.fft.rfftfreq(nfft, 1.0 / fs_hz)
+        gain = np.empty((cols.size, f.size))
         for fc_, cs in uniq.items():
-            g = sos_gain2(butterworth_sos(fc_, fs_hz, order), f, fs_hz)
-            sel = [pos[c] for c in cs]
-            F[sel] *= g[None, :]
-        Y = np.fft.irfft(F, nfft, axis=-1)[:, :n].T + trend
+            gain[[pos[c] for c in cs]] = sos_gain2(butterworth_sos(fc_, fs_hz, order), f,
+                                                   fs_hz)[None, :]
+
+        def part(ab):
+            # channels a..b: each channel's transform is its own (the same numbers in any
+            # split), so a long take's channels run in stretches side by side
+            a, b = ab
+            F = np.fft.rfft(Rt[a:b], nfft, axis=-1)
+            F *= gain[a:b]
+            return np.fft.irfft(F, nfft, axis=-1)[:, :n]
+        parts = split_parts(cols.size, max(1, FFT_SPLIT // max(nfft, 1)))
+        Yt = thread_map(part, parts)
+        Y = (Yt[0] if len(Yt) == 1 else np.concatenate(Yt)).T + trend
     if pad > 0:
         Y = Y[pad:-pad]
     out[:, cols] = Y

@@ -26,8 +26,12 @@ from .feet import foot_slide_mm
 QUALITY_KEYS = ("disagreement_mm", "jitter_mps2", "bone_dev_mm", "skate_mm")
 
 
-def jitter_mps2(pos, fps: float, smooth_hz: float = 2.0) -> np.ndarray:
+def jitter_mps2(pos, fps: float, smooth_hz: float = 2.0, joints=None) -> np.ndarray:
+    """(T, J) the jitter; joints: only these joints' (T, len(joints)) (each joint's figure
+    is its own: the same numbers as those columns of the whole)."""
     pos = np.asarray(pos, np.float64)
+    if joints is not None:
+        pos = pos[:, joints]
     T = pos.shape[0]
     out = np.zeros(pos.shape[:2])
     if T < 3:
@@ -41,11 +45,13 @@ def jitter_mps2(pos, fps: float, smooth_hz: float = 2.0) -> np.ndarray:
     return np.where(np.isfinite(pos).all(-1), out, np.nan)
 
 
-def bone_dev_mm(pos, parents) -> np.ndarray:
+def bone_dev_mm(pos, parents, joints=None) -> np.ndarray:
+    """(T, J) per joint the bone ending there (0 at the root); joints: only these joints'
+    bones (the others' columns left 0)."""
     pos = np.asarray(pos, np.float64)
     out = np.zeros(pos.shape[:2])
     for j, p in enumerate(parents):
-        if p >= 0:
+        if p >= 0 and (joints is None or j in joints):
             L = norm3(pos[:, j] - pos[:, p])
             med = np.nanmedian(L) if np.isfinite(L).any() else np.nan
             out[:, j] = np.abs(L - med) * 1000
@@ -53,23 +59,40 @@ def bone_dev_mm(pos, parents) -> np.ndarray:
 
 
 def quality(pos, js, fps: float, *, disagreement_m=None, contact=None, up=None,
-            sensor_positions=None, registration_mm=None, filled=None) -> dict:
+            sensor_positions=None, registration_mm=None, filled=None, ahead=None) -> dict:
     """The per-joint-and-frame figures (see the module docstring). pos (T, J, 3) final;
     disagreement_m (T, J) from the weighted fusion; contact (T, 2); up (3,);
-    sensor_positions (C, T, J, 3) the relabelled world positions each sensor gave."""
+    sensor_positions (C, T, J, 3) the relabelled world positions each sensor gave; ahead:
+    ``quality_ahead`` of an earlier motion whose ``kept`` joints are these final ones
+    (the same numbers, less work left here)."""
     pos = np.asarray(pos, np.float64)
     T, J = pos.shape[:2]
     q = {}
     q["disagreement_mm"] = (np.zeros((T, J)) if disagreement_m is None
                             else np.asarray(disagreement_m, np.float64) * 1000)
-    # the jitter (a filter of the whole motion) beside the sensors' offsets: independent
-    # take-long numpy work, side by side on the thread pool (the same numbers)
-    jit, off = thread_map(lambda f: f(), (
-        lambda: jitter_mps2(pos, fps),
-        lambda: None if sensor_positions is None else _sensor_offset_mm(sensor_positions,
-                                                                        pos)))
+    if ahead is not None:
+        # the figures of the joints the foot lock left alone were computed beside it
+        # (``quality_ahead``): only the moved joints' are computed here
+        moved = [j for j in range(J) if j not in ahead.kept]
+        jit, off, bd = ahead.jitter, ahead.offset_d, ahead.bone_dev
+        if moved:
+            jit[:, moved] = jitter_mps2(pos, fps, joints=moved)
+            if off is not None:
+                off[..., moved] = norm3(np.asarray(sensor_positions)[:, :, moved]
+                                        - pos[None, :, moved]) * 1000
+            redo = [j for j in range(J) if j in moved or js.parents[j] in moved]
+            bd[:, redo] = bone_dev_mm(pos, js.parents, joints=redo)[:, redo]
+        off = None if off is None else _mean_over_joints(off)
+    else:
+        # the jitter (a filter of the whole motion) beside the sensors' offsets: independent
+        # take-long numpy work, side by side on the thread pool (the same numbers)
+        jit, off = thread_map(lambda f: f(), (
+            lambda: jitter_mps2(pos, fps),
+            lambda: None if sensor_positions is None else _sensor_offset_mm(sensor_positions,
+                                                                            pos)))
+        bd = bone_dev_mm(pos, js.parents)
     q["jitter_mps2"] = jit
-    q["bone_dev_mm"] = bone_dev_mm(pos, js.parents)
+    q["bone_dev_mm"] = bd
     sk = np.zeros((T, J))
     if contact is not None and up is not None:
         s = foot_slide_mm(pos, js, contact, up)
@@ -84,9 +107,39 @@ def quality(pos, js, fps: float, *, disagreement_m=None, contact=None, up=None,
     return q
 
 
+class Ahead:
+    """The quality figures of the joints ``kept`` (see ``quality_ahead``)."""
+
+    def __init__(self, kept, jitter, offset_d, bone_dev):
+        self.kept, self.jitter, self.offset_d, self.bone_dev = kept, jitter, offset_d, bone_dev
+
+
+def quality_ahead(pos, js, fps: float, kept, *, sensor_positions=None) -> Ahead:
+    """The take-long part of ``quality`` for the joints ``kept`` (a list), from a motion
+    pos (T, J, 3) whose kept joints a later stage leaves as they are (the foot lock moves
+    the legs only): it runs beside that stage, and ``quality(..., ahead=)`` adds the moved
+    joints'. Per joint each figure is its own, so the numbers are those of ``quality`` on
+    the final motion."""
+    pos = np.asarray(pos, np.float64)
+    T, J = pos.shape[:2]
+    kept = [j for j in range(J) if j in set(kept)]
+    jit = np.zeros((T, J))
+    jit[:, kept] = jitter_mps2(pos, fps, joints=kept)
+    off = None
+    if sensor_positions is not None:
+        # every joint's distances (the moved ones are overwritten later)
+        off = norm3(np.asarray(sensor_positions) - pos[None]) * 1000
+    bones = [j for j in kept if js.parents[j] < 0 or js.parents[j] in kept]
+    return Ahead(kept, jit, off, bone_dev_mm(pos, js.parents, joints=bones))
+
+
 def _sensor_offset_mm(sensor_positions, pos) -> np.ndarray:
     """(C, T) the mean distance (mm) of each sensor's joints from the fused ones."""
-    d = norm3(np.asarray(sensor_positions) - pos[None]) * 1000
+    return _mean_over_joints(norm3(np.asarray(sensor_positions) - pos[None]) * 1000)
+
+
+def _mean_over_joints(d) -> np.ndarray:
+    """(C, T) the mean over the joints (the last axis) of the finite distances d."""
     # the mean over the joints (nanmedian is slow on take-long arrays)
     ok = np.isfinite(d)
     n = ok.sum(-1)

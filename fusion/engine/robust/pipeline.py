@@ -25,7 +25,7 @@ from ...cleanup import feet as FT_
 from ...cleanup import filters as FL_
 from ...cleanup import gaps as G_
 from ...cleanup import quality as Q_
-from ...parallel import thread_map, workers
+from ...parallel import run_beside, thread_map, workers
 from . import backviews as BV_
 from .orientation import orientation, relabel
 from .weighted import crossfade, robust_average, sensor_weights
@@ -96,18 +96,19 @@ def _orient(Pw, valid, js, fps, view, found, cache, warnings):
     return ori
 
 
-def _cleanup(pos, measured, js, fps, params, up, warnings, confidence=None):
+def _cleanup(pos, measured, js, fps, params, up, warnings, confidence=None, beside=None):
     """Filter, bone lengths, foot contacts on a NaN-free motion (skipped, with a warning,
     where holes are left because gap filling is off); confidence (T, J) how surely the
-    sensors saw each joint-frame (weights the foot anchors). Returns (pos, contact, floor,
-    lengths)."""
+    sensors saw each joint-frame (weights the foot anchors); beside(pos, moved): a job run
+    beside the foot contacts on the motion before them, moved the joints they may move.
+    Returns (pos, contact, floor, lengths, beside's result or None)."""
     T = pos.shape[0]
     contact = np.zeros((T, 2), bool)
     if not np.isfinite(pos).all():
         if params.filter != "none" or params.bone_lengths or params.foot_lock:
             warnings.append("temporal cleanup skipped: the fused motion has holes "
                             "(gap_fill is off)")
-        return pos, contact, 0.0, B_.bone_lengths(pos, js.parents)
+        return pos, contact, 0.0, B_.bone_lengths(pos, js.parents), None
     if params.foot_lock and params.foot_adaptive:
         pos = FT_.hold_unseen_ends(pos, measured, js, fps, speed_mps=params.foot_speed_mps)
     pos = smooth(pos, js, fps, params)
@@ -116,19 +117,31 @@ def _cleanup(pos, measured, js, fps, params, up, warnings, confidence=None):
     if params.bone_lengths:
         pos = B_.fit_lengths(pos, js.parents, lengths)
     floor = FT_.floor_height(pos, js, up)
-    if params.foot_lock:
-        contact, floor, noise = FT_.detect_contacts(
+    if not params.foot_lock:
+        return pos, contact, floor, lengths, None
+
+    def feet():
+        contact, floor_, noise = FT_.detect_contacts(
             pos, js, fps, up, speed_mps=params.foot_speed_mps, height_m=params.foot_height_m,
             adaptive=params.foot_adaptive, stay_radius_m=params.foot_lock_radius_m,
             return_noise=True)
         # the contacts reported are the ones held: a gliding stretch was not one
-        pos, contact = FT_.lock_feet(pos, js, contact, up, floor,
-                                     lengths if params.bone_lengths else None,
-                                     params.foot_blend_frames, params.foot_lock_radius_m,
-                                     confidence=confidence, fps=fps,
-                                     glide_mps=params.foot_glide_mps, return_held=True,
-                                     noise_m=noise if params.foot_adaptive else None)
-    return pos, contact, floor, lengths
+        # (lock_feet works on its own copy: pos stays as it is for the job beside)
+        new, held = FT_.lock_feet(pos, js, contact, up, floor_,
+                                  lengths if params.bone_lengths else None,
+                                  params.foot_blend_frames, params.foot_lock_radius_m,
+                                  confidence=confidence, fps=fps,
+                                  glide_mps=params.foot_glide_mps, return_held=True,
+                                  noise_m=noise if params.foot_adaptive else None)
+        return new, held, floor_
+    if beside is None:
+        (pos, contact, floor), side = feet(), None
+    else:
+        # the foot contacts are mostly Python loops (the GIL), the job beside take-long
+        # numpy work: side by side they share the two cores well
+        moved = FT_.leg_joints(js)
+        (pos, contact, floor), side = run_beside(feet, lambda: beside(pos, moved))
+    return pos, contact, floor, lengths, side
 
 
 # A long take's per-frame work is split into stretches of at least this many frames, one
@@ -319,10 +332,14 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
     # how surely the sensors saw each fused joint-frame: the total weight behind it, 1 for
     # a tracked frontal view, 0 where the value was filled
     conf = np.where(filled, 0.0, np.minimum(wsum, 1.0))
-    pos, contact, floor, lengths = _cleanup(pos, measured, js, fps, params, up, warnings,
-                                            conf)
+    # the quality figures of the joints the foot lock leaves alone are computed beside it
+    ahead = (lambda p, moved: Q_.quality_ahead(
+        p, js, fps, [j for j in range(J) if j not in moved], sensor_positions=Pw))
+    pos, contact, floor, lengths, ahead = _cleanup(pos, measured, js, fps, params, up,
+                                                   warnings, conf, beside=ahead)
     q = Q_.quality(pos, js, fps, disagreement_m=dis, contact=contact, up=up,
-                   sensor_positions=Pw, registration_mm=registration_mm, filled=filled)
+                   sensor_positions=Pw, registration_mm=registration_mm, filled=filled,
+                   ahead=ahead)
     return dict(positions=pos, source=source, filled=filled, mirrored=mirrored,
                 front=(ori["front"] if ori is not None else np.full((T, 3), np.nan)),
                 up=up, contact=contact, floor=floor, lengths=lengths, quality=q,
