@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..parallel import split_parts, thread_map
 from ..rigid import norm3
 from .gaps import topological_order
 
@@ -44,7 +45,7 @@ def bone_lengths(pos, parents, weights=None) -> np.ndarray:
     return out
 
 
-def enforce_lengths(pos, parents, lengths) -> np.ndarray:
+def enforce_lengths(pos, parents, lengths, _lead=None) -> np.ndarray:
     """pos (T, J, 3) -> a copy whose every bone (parent -> j) has length lengths[j] and the
     direction it had in pos. A zero-length (or missing) bone keeps the direction of the
     previous frame (or +y)."""
@@ -59,6 +60,10 @@ def enforce_lengths(pos, parents, lengths) -> np.ndarray:
         n = norm3(d)
         bad = ~(n > 1e-9)
         u = d / np.where(bad, 1.0, n)[:, None]
+        if _lead is not None and bad[:1].any():
+            # a stretch that starts on such a bone: its direction is the previous
+            # stretch's (the caller then runs the take in one piece)
+            _lead.append(j)
         if bad.any():
             last = np.array([0.0, 1.0, 0.0])
             for t in range(T):
@@ -83,10 +88,29 @@ def length_std_mm(pos, parents) -> np.ndarray:
     return out
 
 
+# frames per stretch of a long take's bone fit run side by side (every frame is fitted on
+# its own: the same numbers in any split)
+SPLIT_FRAMES = 3000
+
+
 def fit_lengths(pos, parents, lengths, iterations: int = 4) -> np.ndarray:
     """pos (T, J, 3) -> positions with every bone exactly lengths[j] long, close to pos in
     the least-squares sense (see the module docstring)."""
     pos = np.asarray(pos, np.float64)
+    parts = split_parts(pos.shape[0], SPLIT_FRAMES)
+    if len(parts) > 1:
+        leads = [[] for _ in parts]
+        out = thread_map(lambda k: _fit_lengths(pos[parts[k][0]:parts[k][1]], parents,
+                                                lengths, iterations, leads[k]),
+                         range(len(parts)))
+        # a stretch whose first frame has a zero-length bone takes its direction from the
+        # frames before it (enforce_lengths): then the take in one piece
+        if not any(leads[1:]):
+            return np.concatenate(out)
+    return _fit_lengths(pos, parents, lengths, iterations)
+
+
+def _fit_lengths(pos, parents, lengths, iterations, lead=None):
     # joint-major (J, T, 3): each step reads and writes two joints' whole tracks, which are
     # then contiguous (the same arithmetic, several times less memory traffic on long takes)
     x = np.ascontiguousarray(pos.transpose(1, 0, 2))
@@ -100,7 +124,7 @@ def fit_lengths(pos, parents, lengths, iterations: int = 4) -> np.ndarray:
             corr = np.where(n > 1e-9, (n - lengths[j]) / np.maximum(n, 1e-9), 0.0) * d
             x[j] -= 0.5 * corr
             x[p] += 0.5 * corr
-    x = enforce_lengths(x.transpose(1, 0, 2), parents, lengths)
+    x = enforce_lengths(x.transpose(1, 0, 2), parents, lengths, lead)
     # the translation that best matches the input (mean offset over the joints)
     off = np.nanmean(pos - x, axis=1, keepdims=True)
     return x + np.nan_to_num(off)

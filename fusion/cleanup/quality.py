@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..parallel import thread_map
+from ..parallel import run_beside, thread_map
 from ..rigid import norm3
 from .filters import filtfilt
 from .feet import foot_slide_mm
@@ -75,14 +75,20 @@ def quality(pos, js, fps: float, *, disagreement_m=None, contact=None, up=None,
         # (``quality_ahead``): only the moved joints' are computed here
         moved = [j for j in range(J) if j not in ahead.kept]
         jit, off, bd = ahead.jitter, ahead.offset_d, ahead.bone_dev
-        if moved:
-            jit[:, moved] = jitter_mps2(pos, fps, joints=moved)
-            if off is not None:
+        def offsets():
+            if off is None:
+                return None
+            if moved:
                 off[..., moved] = norm3(np.asarray(sensor_positions)[:, :, moved]
                                         - pos[None, :, moved]) * 1000
-            redo = [j for j in range(J) if j in moved or js.parents[j] in moved]
-            bd[:, redo] = bone_dev_mm(pos, js.parents, joints=redo)[:, redo]
-        off = None if off is None else _mean_over_joints(off)
+            return _mean_over_joints(off)
+
+        def jitter_bones():
+            if moved:
+                jit[:, moved] = jitter_mps2(pos, fps, joints=moved)
+                redo = [j for j in range(J) if j in moved or js.parents[j] in moved]
+                bd[:, redo] = bone_dev_mm(pos, js.parents, joints=redo)[:, redo]
+        off = run_beside(offsets, jitter_bones)[0]
     else:
         # the jitter (a filter of the whole motion) beside the sensors' offsets: independent
         # take-long numpy work, side by side on the thread pool (the same numbers)

@@ -23,11 +23,13 @@ Plain arrays in and out; world positions in any frame whose up axis the body def
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ...rigid import norm3
 from ..normals import torso_front
-from ...parallel import thread_map
+from ...parallel import run_beside, thread_map
 
 
 def estimate_up(Pw, valid, js) -> np.ndarray:
@@ -90,7 +92,8 @@ def relabel(P, mask, mirror, *arrays):
         return out[0] if not arrays else tuple(out)
     C, T, J = P.shape[:3]
     rows = _source_rows(np.asarray(mask, bool), mirror, J)
-    out = [_take_rows(np.asarray(a), rows, C, T, J) for a in (P,) + arrays]
+    # one gather per array, the arrays side by side
+    out = thread_map(lambda a: _take_rows(np.asarray(a), rows, C, T, J), (P,) + arrays)
     return out[0] if not arrays else tuple(out)
 
 
@@ -102,33 +105,47 @@ def _track_line(phi, strength, min_strength, max_turn, gap_frames, hold_frames=4
     segment (an actor turning fast may have turned past the line's 90-degree ambiguity
     meanwhile, so the front may have flipped there: see _signs)."""
     T = phi.shape[0]
-    psi = np.full(T, np.nan)
-    seg = np.full(T, -1, np.int64)
-    measured = np.isfinite(phi) & (strength >= min_strength)
-    resumed = np.zeros(T, bool)
-    prev = np.nan
+    measured0 = np.isfinite(phi) & (strength >= min_strength)
+    # plain Python floats and lists: the loop runs once per frame (numpy scalars cost
+    # several times more per step); float arithmetic is the same IEEE double arithmetic
+    # (Python's % and numpy's remainder agree on the sign convention)
+    ph = phi.tolist()
+    measured = measured0.tolist()
+    psi = [math.nan] * T
+    seg = [-1] * T
+    resumed = [False] * T
+    half_pi, pi = np.pi / 2, np.pi
+    max_turn = float(max_turn)
+    prev = math.nan
+    have = False                               # prev is finite
     sid = -1
     stale = 0
     for t in range(T):
         if measured[t]:
-            if not np.isfinite(prev) or stale > gap_frames:
+            if not have or stale > gap_frames:
                 sid += 1
-                prev = phi[t]
+                prev = ph[t]
+                have = math.isfinite(prev)
                 stale = 0
             else:
-                d = (phi[t] - prev + np.pi / 2) % np.pi - np.pi / 2   # in [-pi/2, pi/2)
+                d = (ph[t] - prev + half_pi) % pi - half_pi            # in [-pi/2, pi/2)
                 if abs(d) <= max_turn:
                     resumed[t] = stale >= hold_frames
                     prev = prev + d
+                    have = math.isfinite(prev)
                     stale = 0
                 else:
                     stale += 1
                     measured[t] = False
         else:
             stale += 1
-        if np.isfinite(prev):
+        if have:
             psi[t] = prev
             seg[t] = sid
+    psi = np.array(psi, np.float64)
+    seg = np.array(seg, np.int64)
+    measured = np.array(measured, bool)
+    resumed = np.array(resumed, bool)
     # frames before the first measurement take the first front of segment 0
     first = np.flatnonzero(seg >= 0)
     if first.size:
@@ -155,20 +172,29 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     """
     Pw = np.asarray(Pw, np.float64)
     C, T, J = Pw.shape[:3]
-    up = estimate_up(Pw, valid, js) if up is None else np.asarray(up, np.float64)
+    # the up axis beside the labelled torso fronts (independent take-long work)
+    up, tf = run_beside(
+        lambda: estimate_up(Pw, valid, js) if up is None else np.asarray(up, np.float64),
+        lambda: torso_front(Pw, js) if T and C else None)       # (C, T, 3) labelled
     e1, e2 = _basis(up)
     out = dict(mirrored=np.zeros((C, T), bool), front=np.full((T, 3), np.nan), up=up,
                segments=[], confidence=np.zeros(T))
     if T == 0 or C == 0:
         return out
-    tf = torso_front(Pw, js)                                      # (C, T, 3) labelled
     # a hold of 0.15 s: a fast spin (up to about 300 degrees/s) may pass the line's
     # 90-degree ambiguity in that time
     hold = max(2, int(round(HOLD_S * fps)))
     g, seg, resumed = _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg,
                                   gap_frames, hold, fps)
     hz = lambda v: v - (v @ up)[..., None] * up                  # noqa: E731
-    cues = _sign_cues(Pw, valid, js, g, up, fps, view, found)
+    # where the torso front cannot be measured (a shoulder or hip missing), the other
+    # left/right pairs say it: labelled left minus right along the actor's left (up x
+    # front). Its sign is linear in the front's, and the front is g times a sign per frame:
+    # measured along g's left beside the sign cues, then signed (exactly the numbers of
+    # the front's own: negating an operand negates every rounded product and sum)
+    cues, lat_g = run_beside(
+        lambda: _sign_cues(Pw, valid, js, g, up, fps, view, found),
+        lambda: _lateral_sign(Pw, js, np.cross(up, np.nan_to_num(g))))
     sign, conf, out["segments"] = _signs(seg, resumed, cues)
     front = g * sign[:, None]
     out["front"] = front
@@ -177,9 +203,7 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     # 3. per sensor-frame: labelled front against the actor's front
     with np.errstate(invalid="ignore"):
         d = np.einsum("ctk,tk->ct", hz(tf), front)
-    # where the torso front cannot be measured (a shoulder or hip missing), the other
-    # left/right pairs say it: labelled left minus right along the actor's left (up x front)
-    lat = _lateral_sign(Pw, js, np.cross(up, np.nan_to_num(front)))
+    lat = lat_g * sign[None, :] + 0.0                # + 0.0: a zero stays +0.0
     d = np.where(np.isfinite(d), d, lat)
     mirrored = np.nan_to_num(d) < 0
     if use_consensus and C > 1:
@@ -350,9 +374,13 @@ def _lateral_sign(Pw, js, left):
                       for j in pairs])
     rights = mi[lefts]
     with np.errstate(invalid="ignore"):
-        v = np.einsum("ctpk,tk->ctp", Pw[:, :, lefts] - Pw[:, :, rights], left)
-        n = np.isfinite(v).sum(-1)
-        m = np.where(n > 0, np.nansum(np.sign(v), -1) / np.maximum(n, 1), np.nan)
+        # np.take: the same copies as fancy indexing, twice as fast along a middle axis
+        v = np.einsum("ctpk,tk->ctp", np.take(Pw, lefts, axis=2) - np.take(Pw, rights, axis=2),
+                      left)
+        fin = np.isfinite(v)
+        n = fin.sum(-1)
+        # the signs summed without nansum's copies (a sum of small integers: exact)
+        m = np.where(n > 0, np.where(fin, np.sign(v), 0.0).sum(-1) / np.maximum(n, 1), np.nan)
     return m
 
 
@@ -367,8 +395,13 @@ def _consensus(Pw, valid, js, mirrored, confident):
     # relabel and average those only (mil: the mirror within them)
     where = {j: k for k, j in enumerate(lat)}
     mil = np.array([where[mi[j]] for j in lat], int)
-    rows = _source_rows(np.asarray(mirrored, bool), mi, Pw.shape[2], lat)
+    mask = np.asarray(mirrored, bool)
+    rows = _source_rows(mask, mi, Pw.shape[2], lat)
     fixed = _take_rows(Pw, rows, C, Pw.shape[1], lat.size)             # (C, T, L, 3)
+    # the swapped labelling, fixed[:, :, mil]: the lateral joints read with the mask
+    # inverted (one gather of the take instead of one per sensor)
+    swapped = _take_rows(Pw, _source_rows(~mask, mi, Pw.shape[2], lat), C, Pw.shape[1],
+                         lat.size)
     vfix = _take_rows(np.asarray(valid), rows, C, Pw.shape[1], lat.size)
     use_all = confident[..., None] & vfix                             # (C, T, L)
     held = np.where(use_all[..., None], fixed, 0)                     # (C, T, L, 3)
@@ -390,9 +423,9 @@ def _consensus(Pw, valid, js, mirrored, confident):
             ref = np.divide(tot, n[..., None], out=tot)              # (T, L, 3)
         p = fixed[c]
         vc = vfix[c]
-        ok = vc & vc[:, mil] & (n > 0) & (n[:, mil] > 0)
+        ok = vc & np.take(vc, mil, axis=1) & (n > 0) & (np.take(n, mil, axis=1) > 0)
         d_as = np.where(ok, norm3(p - ref), 0).sum(1)
-        d_sw = np.where(ok, norm3(p[:, mil] - ref), 0).sum(1)
+        d_sw = np.where(ok, norm3(swapped[c] - ref), 0).sum(1)
         judged = ok.sum(1) >= 4
         flip_amb = judged & ~confident[c] & (d_sw < d_as)
         strong = judged & confident[c] & (d_sw < 0.5 * d_as) & (n.min(1) >= 1)

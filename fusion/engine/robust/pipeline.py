@@ -284,9 +284,11 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
         mirrored = ori["mirrored"] if ori is not None else np.zeros((C, T), bool)
         terms_r = {k: terms[k] for k in ("R", "O", "D", "F")}
         if mirrored.any():
-            mi = js.mirror
-            Pw, valid, states = relabel(Pw, mirrored, mi, valid, states)
-            terms_r = {k: relabel(np.asarray(terms[k]), mirrored, mi) for k in terms_r}
+            # every array in one call: their gathers run side by side
+            keys = list(terms_r)
+            Pw, valid, states, *tr = relabel(Pw, mirrored, js.mirror, valid, states,
+                                             *(np.asarray(terms[k]) for k in keys))
+            terms_r = dict(zip(keys, tr))
         if pre_mirrored is not None:
             # swapped in camera space and again here: back to as recorded, i.e. not mirrored
             mirrored = mirrored ^ pre_mirrored

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...parallel import thread_map
 from ...rigid import finite3
 
 
@@ -24,17 +25,18 @@ def resample(P, sample_us, out_us, fps: float, max_gap: float = 1.6):
     C, T, J = P.shape[:3]
     period = 1e6 / fps
     tq = np.asarray(out_us, np.float64)
-    for c in range(C):
+
+    def one(c):
         s = np.asarray(sample_us[c], np.float64)
         ok = np.isfinite(s) & (s >= 0)
         if ok.sum() < 2:
-            continue
+            return
         # each camera frame once, in time order; all joints share the frame times, so the
         # interpolation runs on the whole skeleton at once, and a joint missing in either
         # neighbouring frame (NaN) keeps its nearest frame's value
         ts, first = np.unique(s[ok], return_index=True)
         if ts.size < 2:
-            continue
+            return
         frame = np.flatnonzero(ok)[first]                           # (N,) of ts
         k = np.searchsorted(ts, tq, side="right")                   # ts[k-1] <= tq < ts[k]
         kk = np.clip(k, 1, ts.size - 1)
@@ -47,4 +49,6 @@ def resample(P, sample_us, out_us, fps: float, max_gap: float = 1.6):
         v += P[c, frame[kk]] * w                                    # (T, J, 3)
         good = use[:, None] & finite3(v) & finite3(P[c])
         np.copyto(out[c], v, where=good[..., None])
+    # each camera into its own row: the cameras side by side
+    thread_map(one, range(C))
     return out
