@@ -33,15 +33,22 @@ def bone_lengths(pos, parents, weights=None) -> np.ndarray:
     pos = np.asarray(pos, np.float64)
     T, J = pos.shape[:2]
     out = np.full(J, np.nan)
-    for j in range(J):
+
+    def one(j):
         p = parents[j]
         if p < 0:
-            continue
+            return
         L = norm3(pos[:, j] - pos[:, p])
         w = np.ones(T) if weights is None else np.asarray(weights[:, j], np.float64)
         ok = np.isfinite(L) & (w > 0)
         if ok.any():
             out[j] = _wmedian(L[ok], w[ok])
+    # each bone on its own (a sort per bone): the bones side by side on long takes
+    if T >= SPLIT_FRAMES:
+        thread_map(one, range(J))
+    else:
+        for j in range(J):
+            one(j)
     return out
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..rigid import norm3
+from ..rigid import finite3, norm3
 
 
 def topological_order(parents) -> list:
@@ -48,7 +48,7 @@ def interpolate_short(pos, max_frames: int):
     filled = np.zeros((T, J), bool)
     if max_frames <= 0:
         return pos, filled
-    have = np.isfinite(pos).all(axis=-1)
+    have = finite3(pos)
     for j in range(J):
         for a, b in _runs(~have[:, j]):
             if a == 0 or b == T or b - a > max_frames:
@@ -69,13 +69,13 @@ def fill_long(pos, parents, lengths=None):
     never = np.zeros(J, bool)
     if T == 0:
         return pos, filled, never
-    have0 = np.isfinite(pos).all(axis=-1)
+    have0 = finite3(pos)
     if lengths is None:
         lengths = np.full(J, np.nan)
     lengths = np.asarray(lengths, np.float64).copy()
     for j in topological_order(parents):
         p = parents[j]
-        miss = ~np.isfinite(pos[:, j]).all(axis=-1)
+        miss = ~finite3(pos[:, j])
         if not miss.any():
             continue
         if p < 0:
@@ -91,7 +91,7 @@ def fill_long(pos, parents, lengths=None):
             continue
         # offsets from the parent where both were known (the parent may itself be filled)
         off = pos[:, j] - pos[:, p]
-        ok = have0[:, j] & np.isfinite(off).all(axis=-1)
+        ok = have0[:, j] & finite3(off)
         L = lengths[j]
         if not np.isfinite(L):
             L = float(np.median(norm3(off[ok]))) if ok.any() else np.nan
@@ -103,15 +103,18 @@ def fill_long(pos, parents, lengths=None):
             pos[:, j] = pos[:, p] + d * (0.05 if not np.isfinite(L) else L)
             filled[:, j] = True
             continue
+        # the unit offsets where known, interpolated at the missing frames only (each
+        # frame's value is its own: the numbers of interpolating every frame)
         t = np.arange(T)
+        tk, tm = t[ok], t[miss]
         with np.errstate(invalid="ignore", divide="ignore"):
-            u = off / norm3(off, keepdims=True)
-        ui = np.empty((T, 3))
+            u = off[ok] / norm3(off[ok], keepdims=True)
+        ui = np.empty((tm.size, 3))
         for k in range(3):
-            ui[:, k] = np.interp(t, t[ok], u[ok, k])
+            ui[:, k] = np.interp(tm, tk, u[:, k])
         n = norm3(ui, keepdims=True)
         ui = ui / np.maximum(n, 1e-9)
-        pos[miss, j] = pos[miss, p] + L * ui[miss]
+        pos[miss, j] = pos[miss, p] + L * ui
         filled[miss, j] = True
     return pos, filled, never
 

@@ -31,7 +31,7 @@ def jitter_mps2(pos, fps: float, smooth_hz: float = 2.0, joints=None) -> np.ndar
     is its own: the same numbers as those columns of the whole)."""
     pos = np.asarray(pos, np.float64)
     if joints is not None:
-        pos = pos[:, joints]
+        pos = np.take(pos, joints, axis=1)      # np.take: fancy indexing's copy, faster
     T = pos.shape[0]
     out = np.zeros(pos.shape[:2])
     if T < 3:
@@ -79,8 +79,8 @@ def quality(pos, js, fps: float, *, disagreement_m=None, contact=None, up=None,
             if off is None:
                 return None
             if moved:
-                off[..., moved] = norm3(np.asarray(sensor_positions)[:, :, moved]
-                                        - pos[None, :, moved]) * 1000
+                off[..., moved] = norm3(np.take(sensor_positions, moved, axis=2)
+                                        - np.take(pos, moved, axis=1)[None]) * 1000
             return _mean_over_joints(off)
 
         def jitter_bones():

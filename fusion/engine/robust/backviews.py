@@ -37,6 +37,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...cleanup import filters as FL_
+from ...parallel import thread_map
 
 # a joint-frame counts as confident where the sensor TRACKS it (R >= 0.75, as the weights)
 TRACKED_R = 0.75
@@ -95,17 +96,23 @@ def _frontal(P0, front, fsum, fn, cutoffs, fps, order, scale_m):
     den = np.zeros((T, J))
     kf_sum = kf_n = 0.0
     frames = np.zeros(T, bool)
-    for c in range(C):
+    k_o = np.maximum(fn - 1, 1)
+
+    def one(c):
         m = front[c] & (fn >= 2)
         if not m.any():
-            continue
-        k_o = np.maximum(fn - 1, 1)
+            return None
         d = P0[c] - (fsum - P0[c]) / k_o[..., None]
         r2 = np.einsum("tjk,tjk->tj", d, d)
-        kf_sum += _kernel(r2[m], scale_m).sum()
-        kf_n += m.sum()
         lp, ok = _lowpass(d, m, cutoffs, fps, order)
-        e2 = np.einsum("tjk,tjk->tj", lp, lp)
+        return _kernel(r2[m], scale_m).sum(), m.sum(), np.einsum("tjk,tjk->tj", lp, lp), ok
+    # the sensors side by side, their sums added in sensor order (the same numbers)
+    for r in thread_map(one, range(C)):
+        if r is None:
+            continue
+        ks, kn, e2, ok = r
+        kf_sum += ks
+        kf_n += kn
         num += np.where(ok, e2, 0.0)
         den += np.where(ok, 1.0 + 1.0 / k_o, 0.0)
         frames |= ok.any(axis=1)
@@ -175,10 +182,13 @@ def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
                ratio=np.full(C, np.nan), ratio_point=np.full(C, np.nan),
                status=[""] * C)
     fmean = fsum / np.maximum(fn, 1)[..., None]
-    for c in range(C):
+
+    def one(c):
+        """Sensor c's back-view figures into out (the sensors side by side: each writes
+        its own entries)."""
         if not back[c].any():
             out["status"][c] = "no back views"
-            continue
+            return
         m = back[c] & (fn >= 1)
         d = P0[c] - fmean
         lp, ok = _lowpass(d, m, cutoffs, fps, order)
@@ -186,7 +196,7 @@ def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
         out["back_frames"][c] = nb
         if nb < min_frames or n_front < min_frames:
             out["status"][c] = "no frontal overlap"
-            continue
+            return
         e2 = np.einsum("tjk,tjk->tj", lp, lp)
         r2 = np.einsum("tjk,tjk->tj", d, d)
         # per joint: E|d|^2 = v_back + v_front / k (the frontal mean's own error)
@@ -194,7 +204,7 @@ def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
         n_j = use.sum(axis=0)
         if not n_j.any():
             out["status"][c] = "no frontal overlap"
-            continue
+            return
         inv_k = np.where(use, 1.0 / np.maximum(fn, 1), 0.0).sum(axis=0)
         vf = np.nan_to_num(v_front)
         vb = np.where(use, e2, 0.0).sum() - (vf * inv_k).sum()
@@ -217,6 +227,7 @@ def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
         ratio_r = (vf_r * n_r).sum(axis=1) / vb_r * kcomp
         out["ratio"][c] = float(np.percentile(ratio_r, UPPER_PERCENTILE))
         out["status"][c] = "measured"
+    thread_map(one, range(C))
     return out
 
 
@@ -226,8 +237,8 @@ def where_measured(w, valid, R, mirrored, fixed: float) -> np.ndarray:
     the fixed factor where none does (there the back view's alternatives are guesses,
     inferred joints, which the measure did not compare it with)."""
     mir = np.asarray(mirrored, bool)
-    tracked = np.asarray(valid, bool) & (np.nan_to_num(np.asarray(R, np.float32), nan=0.0)
-                                         >= TRACKED_R)
+    # (NaN >= TRACKED_R is False: no copy with the NaN set to 0 needed)
+    tracked = np.asarray(valid, bool) & (np.asarray(R, np.float32) >= TRACKED_R)
     front = (tracked & ~mir[:, :, None]).any(axis=0)
     w = np.asarray(w, np.float32)[:, None, None]
     return np.where(front[None], w, np.float32(fixed)).astype(np.float32)

@@ -25,7 +25,7 @@ from ...cleanup import feet as FT_
 from ...cleanup import filters as FL_
 from ...cleanup import gaps as G_
 from ...cleanup import quality as Q_
-from ...parallel import run_beside, thread_map, workers
+from ...parallel import run_beside, split_parts, thread_map, workers
 from . import backviews as BV_
 from .orientation import orientation, relabel
 from .weighted import crossfade, robust_average, sensor_weights
@@ -157,6 +157,13 @@ def _frame_parts(T: int) -> list:
     return list(zip(edges[:-1], edges[1:]))
 
 
+def _joint_parts(T: int, J: int) -> list:
+    """[(start, stop)] stretches of joints, one per worker on long takes (else one)."""
+    if T < SPLIT_FRAMES * 2:
+        return [(0, J)]
+    return split_parts(J, 1)
+
+
 def _robust_average(P, w, **kw):
     """weighted.robust_average over stretches of frames side by side: it works per joint and
     frame (its sums are over the sensors), so the stretches give the same numbers."""
@@ -236,19 +243,34 @@ def _average(Pw, valid, terms, mirrored, registration_mm, force, exclude, params
     else:
         mirrored_weight = BV_.where_measured(mirrored_weight, valid, terms["R"], mirrored,
                                              params.robust_mirrored_weight)
-    w = sensor_weights(terms["R"], terms["O"], terms["D"], terms["F"], mirrored=mirrored,
-                       registration_mm=registration_mm,
-                       inferred_weight=params.robust_inferred_weight,
-                       mirrored_weight=mirrored_weight)
-    w = crossfade(np.where(valid, w, 0.0), params.robust_crossfade_frames)
-    # a cross-faded weight can reach 0 at a lone frame; keep the data there
-    w = np.where(valid & (w <= 0), 1e-6, w)
+    C, T, J = valid.shape
+    w = np.empty((C, T, J), np.float32)
+    tracked_any = np.empty((T, J), bool)
+
+    def weights_of(ab):
+        """The weights of joints a..b: per joint they are their own (the cross-fade runs
+        along each sensor's and joint's frames), so stretches of joints run side by side
+        with the same numbers."""
+        j = (slice(None), slice(None), slice(*ab))
+        mw = mirrored_weight
+        if np.ndim(mw) == 3:
+            mw = mw[j]
+        wj = sensor_weights(terms["R"][j], terms["O"][j], terms["D"][j], terms["F"][j],
+                            mirrored=mirrored, registration_mm=registration_mm,
+                            inferred_weight=params.robust_inferred_weight,
+                            mirrored_weight=mw)
+        wj = crossfade(np.where(valid[j], wj, 0.0), params.robust_crossfade_frames)
+        # a cross-faded weight can reach 0 at a lone frame; keep the data there
+        w[j] = np.where(valid[j] & (wj <= 0), 1e-6, wj)
+        # what the late stages read of the weights: the joint-frames some sensor tracks
+        # (not only guesses; NaN >= 0.75 is False)
+        tracked_any[:, ab[0]:ab[1]] = ((np.asarray(terms["R"][j]) >= 0.75)
+                                       & valid[j]).any(axis=0)
+    thread_map(weights_of, _joint_parts(T, J))
     pos, source, dis, share = _robust_average(Pw, w, scale_m=params.robust_scale_m,
                                               reject_m=params.robust_reject_m)
-    # what the late stages read of the weights: the joint-frames some sensor tracks (not
-    # only guesses) and the total weight behind each fused joint-frame
-    tracked = (np.nan_to_num(np.asarray(terms["R"], np.float64), nan=0.0) >= 0.75) & valid
-    return pos, source, dis, share, tracked.any(axis=0), w.sum(axis=0)
+    # and the total weight behind each fused joint-frame
+    return pos, source, dis, share, tracked_any, w.sum(axis=0)
 
 
 def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
