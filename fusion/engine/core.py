@@ -229,9 +229,14 @@ def _early(full_ev, params) -> _Early:
         ev, pre_mirrored = _relabel_cameras(ev)
     names = list(ev.sensor_names)
     P, js = ev.positions, ev.joint_set
+    # R, O and the validity depend on the evidence alone (and the occlusion tolerance):
+    # kept per evidence like the displacements, so a sigma/rho Re-fuse measures D only
+    tol = params.occlusion_tol_m
+    part = _positions_cached(full_ev, P, ("position_terms", tol), lambda P: sc.position_terms(
+        P, ev.states, ev.surface_z, ev.has_depth, ev.depth_done, tol))
     scores = sc.measure(P, ev.states, ev.surface_z, ev.has_depth, ev.depth_done, ev.fps,
                         params, names, _positions_cached(full_ev, P, "displacements",
-                                                         sc.displacements))
+                                                         sc.displacements), part)
     gating = gt.face_gating(ev.faces, ev.has_color, scores.available, ev.faces_searched,
                             params, names)
     reg, geo, gating = _register(ev, params, scores, gating)

@@ -44,7 +44,7 @@ def displacements(positions: np.ndarray) -> np.ndarray:
 
 
 def score_d(positions: np.ndarray, sigma: float, rho: float, min_motion_m: float,
-            fps: float, valid: np.ndarray, d=None) -> np.ndarray:
+            fps: float, valid: np.ndarray, d=None, dtype=np.float64) -> np.ndarray:
     """D, temporal smoothness, on (..., T, J, 3) positions in the sensor's own space.
 
     floor m = min_motion_m * 30 / fps (the threshold is per frame at 30 fps).
@@ -58,15 +58,16 @@ def score_d(positions: np.ndarray, sigma: float, rho: float, min_motion_m: float
     # d: displacements(positions) when the caller has them (they depend on the positions
     # only: a Re-fuse that changes sigma/rho reuses them)
     d = displacements(positions) if d is None else d
-    prev = np.full_like(d, np.nan)
-    prev[..., 1:, :] = d[..., :-1, :]
-    ref = np.fmax(prev, m)          # fmax: NaN prev -> m
+    # max(d_(t-1), m), m at the first frame (what fmax of a NaN previous gives)
+    ref = np.empty_like(d)
+    ref[..., :1, :] = m
+    np.fmax(d[..., :-1, :], m, out=ref[..., 1:, :])
+    # dtype: the values 0, 0.5, 1 and NaN are exact in float32 too (one pass, no cast)
+    one, half, zero = (np.asarray(v, dtype) for v in (1.0, 0.5, 0.0))
     with np.errstate(invalid="ignore"):
-        out = np.where(d <= m, 1.0,
-                       np.where(d <= sigma * ref, 1.0,
-                                np.where(d <= rho * ref, 0.5, 0.0)))
-    out = np.where(np.isnan(d), 1.0, out)
-    return np.where(valid, out, np.nan)
+        full = (d <= m) | (d <= sigma * ref) | np.isnan(d)
+        out = np.where(full, one, np.where(d <= rho * ref, half, zero))
+    return np.where(valid, out, np.asarray(np.nan, dtype))
 
 
 def score_f(normals: np.ndarray, joints_world: np.ndarray, cam_centres: np.ndarray,
@@ -104,21 +105,34 @@ class Scores:
     warnings: list = field(default_factory=list)
 
 
-def measure(positions, states, surface_z, has_depth, depth_done, fps, params,
-            sensor_names, displacement=None) -> Scores:
-    """R, O, D and S1 from the evidence arrays (no registration needed). displacement:
-    displacements(positions) if the caller keeps them."""
+def position_terms(positions, states, surface_z, has_depth, depth_done, tol_m) -> tuple:
+    """What ``measure`` reads of the evidence besides the motion terms: (valid, available,
+    has_d, R, O) (R and O float32), from the positions, states and depth alone (no sigma
+    or rho: a Re-fuse that changes those keeps them)."""
     P = positions
     valid = finite3(P)
     available = valid.any(axis=2)
     R = score_r(states, valid)
     has_d = has_depth[:, None, None] & depth_done[:, :, None]
-    O = np.where(has_d, score_o(P[..., 2], surface_z.astype(np.float64),
-                                params.occlusion_tol_m, valid), np.where(valid, 1.0, np.nan))
-    D = score_d(P, params.sigma, params.rho, params.min_motion_m, fps, valid, displacement)
+    O = np.where(has_d, score_o(P[..., 2], surface_z.astype(np.float64), tol_m, valid),
+                 np.where(valid, 1.0, np.nan))
     # R, O and D take the values 0, 0.5 and 1 only: float32 holds them (and their sums)
     # exactly, at half the memory of the take-long (C, T, J) arrays
-    R, O, D = (a.astype(np.float32) for a in (R, O, D))
+    return valid, available, has_d, R.astype(np.float32), O.astype(np.float32)
+
+
+def measure(positions, states, surface_z, has_depth, depth_done, fps, params,
+            sensor_names, displacement=None, position_part=None) -> Scores:
+    """R, O, D and S1 from the evidence arrays (no registration needed). displacement:
+    displacements(positions) if the caller keeps them; position_part: position_terms of
+    these arrays and params.occlusion_tol_m if the caller keeps them (read only)."""
+    P = positions
+    if position_part is None:
+        position_part = position_terms(P, states, surface_z, has_depth, depth_done,
+                                       params.occlusion_tol_m)
+    valid, available, has_d, R, O = position_part
+    D = score_d(P, params.sigma, params.rho, params.min_motion_m, fps, valid, displacement,
+                dtype=np.float32)
     warnings = []
     if (~has_depth).any():
         missing = ", ".join(sensor_names[c] for c in np.flatnonzero(~has_depth))
