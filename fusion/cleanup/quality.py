@@ -168,12 +168,15 @@ def _f(x):
 def summarise(q: dict, js, sensor_names=None, contact=None) -> dict:
     """Take-level figures of ``quality``'s output, JSON-ready."""
     out = {}
-    for k in QUALITY_KEYS:
+
+    def stats(k):
         a = np.asarray(q[k], np.float64)
         fin = a[np.isfinite(a)]
-        out[k] = dict(mean=_f(fin.mean()) if fin.size else None,
-                      p95=_f(np.percentile(fin, 95)) if fin.size else None,
-                      max=_f(fin.max()) if fin.size else None)
+        return dict(mean=_f(fin.mean()) if fin.size else None,
+                    p95=_f(np.percentile(fin, 95)) if fin.size else None,
+                    max=_f(fin.max()) if fin.size else None)
+    # the figures side by side (each a take-long partition)
+    out.update(zip(QUALITY_KEYS, thread_map(stats, QUALITY_KEYS)))
     bd = np.asarray(q["bone_dev_mm"])
     # per bone standard deviation of the length (mm), the figure the targets quote
     # RMS deviation from the median length: the bone's length spread

@@ -156,7 +156,11 @@ def final_terms(scores: Scores, normals, world_positions, centres, valid, sensor
         n_c = (normals[c] if sensor_has_depth[c]
                else np.broadcast_to(front[:, None, :], (T, J, 3)))
         Fs[c] = score_f(n_c, world_positions[c], centres[c][:, None, :], valid[c])
-    thread_map(one, range(C))
+
     # the terms are kept in the result: float32 halves their memory on long takes
-    f32 = lambda a: np.where(valid, a, np.nan).astype(np.float32)   # noqa: E731
-    return combine(f32(scores.R), f32(scores.O), f32(scores.D), Fs)
+    def f32(a):
+        return np.where(valid, a, np.nan).astype(np.float32)
+    # the cameras' F and the other terms' copies side by side (each job its own array)
+    out = thread_map(lambda job: one(job) if isinstance(job, int) else f32(job),
+                     list(range(C)) + [scores.R, scores.O, scores.D])
+    return combine(*out[C:], Fs)

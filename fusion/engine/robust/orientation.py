@@ -396,14 +396,17 @@ def _consensus(Pw, valid, js, mirrored, confident):
     where = {j: k for k, j in enumerate(lat)}
     mil = np.array([where[mi[j]] for j in lat], int)
     mask = np.asarray(mirrored, bool)
-    rows = _source_rows(mask, mi, Pw.shape[2], lat)
-    fixed = _take_rows(Pw, rows, C, Pw.shape[1], lat.size)             # (C, T, L, 3)
+    T, L = Pw.shape[1], lat.size
+
+    def as_labelled():
+        rows = _source_rows(mask, mi, Pw.shape[2], lat)
+        vfix = _take_rows(np.asarray(valid), rows, C, T, L)
+        return _take_rows(Pw, rows, C, T, L), vfix, confident[..., None] & vfix
     # the swapped labelling, fixed[:, :, mil]: the lateral joints read with the mask
-    # inverted (one gather of the take instead of one per sensor)
-    swapped = _take_rows(Pw, _source_rows(~mask, mi, Pw.shape[2], lat), C, Pw.shape[1],
-                         lat.size)
-    vfix = _take_rows(np.asarray(valid), rows, C, Pw.shape[1], lat.size)
-    use_all = confident[..., None] & vfix                             # (C, T, L)
+    # inverted (one gather of the take instead of one per sensor), beside the other
+    (fixed, vfix, use_all), swapped = run_beside(
+        as_labelled,
+        lambda: _take_rows(Pw, _source_rows(~mask, mi, Pw.shape[2], lat), C, T, L))
     held = np.where(use_all[..., None], fixed, 0)                     # (C, T, L, 3)
     out = mirrored.copy()
 
