@@ -184,8 +184,11 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     # a hold of 0.15 s: a fast spin (up to about 300 degrees/s) may pass the line's
     # 90-degree ambiguity in that time
     hold = max(2, int(round(HOLD_S * fps)))
-    g, seg, resumed = _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg,
-                                  gap_frames, hold, fps)
+    # the tracked line beside the cue vectors (which do not need it)
+    (g, seg, resumed), vectors = run_beside(
+        lambda: _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg,
+                            gap_frames, hold, fps),
+        lambda: _cue_vectors(Pw, valid, js, up, fps))
     hz = lambda v: v - (v @ up)[..., None] * up                  # noqa: E731
     # where the torso front cannot be measured (a shoulder or hip missing), the other
     # left/right pairs say it: labelled left minus right along the actor's left (up x
@@ -193,7 +196,7 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     # measured along g's left beside the sign cues, then signed (exactly the numbers of
     # the front's own: negating an operand negates every rounded product and sum)
     cues, lat_g = run_beside(
-        lambda: _sign_cues(Pw, valid, js, g, up, fps, view, found),
+        lambda: _sign_cues(Pw, valid, js, g, up, fps, view, found, vectors),
         lambda: _lateral_sign(Pw, js, np.cross(up, np.nan_to_num(g))))
     sign, conf, out["segments"] = _signs(seg, resumed, cues)
     front = g * sign[:, None]
@@ -312,12 +315,11 @@ def _fast_turns(psi, seg, fps):
     return out
 
 
-def _sign_cues(Pw, valid, js, g, up, fps, view, found) -> dict:
-    """Step 2's evidence, each cue per frame in [-1, 1] (positive: g is the front): the
-    feet point forward from the ankles, the knees bend forward, the actor walks forward, a
-    face found means the actor faces that sensor. All label-independent."""
+def _cue_vectors(Pw, valid, js, up, fps) -> tuple:
+    """What step 2 projects on the tracked front, which it does not need: per sensor the
+    horizontal foot (ankle -> foot) and knee-bend vectors of both legs together (C, T, 3),
+    the actor's horizontal walking velocity (T, 3) and its speed (T,)."""
     T = Pw.shape[1]
-    cues = {}
     hz = lambda v: v - (v @ up)[..., None] * up                  # noqa: E731
     feet = []
     knees = []
@@ -333,10 +335,6 @@ def _sign_cues(Pw, valid, js, g, up, fps, view, found) -> dict:
         warnings.simplefilter("ignore", RuntimeWarning)
         fv = np.nanmean(np.stack(feet), axis=0)                   # (C, T, 3)
         kv = np.nanmean(np.stack(knees), axis=0)
-        cues["feet"] = np.clip(np.nanmedian(np.einsum("ctk,tk->ct", fv, g), axis=0) / 0.04,
-                               -1, 1)
-        cues["knees"] = np.clip(np.nanmedian(np.einsum("ctk,tk->ct", kv, g), axis=0) / 0.04,
-                                -1, 1)
     root = js.named("root")
     rp = Pw[:, :, root]
     rv = valid[:, :, root]
@@ -351,6 +349,24 @@ def _sign_cues(Pw, valid, js, g, up, fps, view, found) -> dict:
     v = hz(vel)
     with np.errstate(invalid="ignore"):
         sp = norm3(v)
+    return fv, kv, v, sp
+
+
+def _sign_cues(Pw, valid, js, g, up, fps, view, found, vectors=None) -> dict:
+    """Step 2's evidence, each cue per frame in [-1, 1] (positive: g is the front): the
+    feet point forward from the ankles, the knees bend forward, the actor walks forward, a
+    face found means the actor faces that sensor. All label-independent. vectors:
+    _cue_vectors of these inputs, if the caller has them."""
+    fv, kv, v, sp = _cue_vectors(Pw, valid, js, up, fps) if vectors is None else vectors
+    cues = {}
+    import warnings
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        cues["feet"] = np.clip(np.nanmedian(np.einsum("ctk,tk->ct", fv, g), axis=0) / 0.04,
+                               -1, 1)
+        cues["knees"] = np.clip(np.nanmedian(np.einsum("ctk,tk->ct", kv, g), axis=0) / 0.04,
+                                -1, 1)
+    with np.errstate(invalid="ignore"):
         cues["walk"] = np.where(sp > 0.15, np.clip(np.einsum("tk,tk->t", v, g) / 0.3, -1, 1),
                                 0.0)
     if found is not None and view is not None:
