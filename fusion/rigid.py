@@ -118,6 +118,21 @@ def kabsch_frames(A, B, M):
 
 
 
+def kabsch_cov(H, ma, mb):
+    """The rigid fit A -> B of one point set from its cross-covariance H = sum of
+    (a - ma)(b - mb)^T (3, 3) and the means ma, mb (3,): the fit ``kabsch_frames`` makes of
+    those points (the same SVD, reflection fix and degeneracy test), for a caller that sums
+    H itself (e.g. from moments shared by several fits). Returns (R, t) or None when
+    degenerate (collinear or coincident points)."""
+    U, S, Vt = np.linalg.svd(H)
+    if not S[1] > 1e-6 * max(S[0], 1e-12):
+        return None
+    V, Ut = Vt.T, U.T
+    d = np.sign(np.linalg.det(V @ Ut)) or 1.0
+    R = V @ np.diag([1.0, 1.0, d]) @ Ut
+    return R, mb - R @ ma
+
+
 # the point-pair sums a rigid fit needs (``point_sums``): q p^T (9, row-major q_i p_j),
 # q (3), p (3), q q^T (6: xx yy zz xy xz yz), |p|^2 (1)
 N_SUMS = 22

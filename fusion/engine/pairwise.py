@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..rigid import finite3, kabsch_frames, norm3
+from ..rigid import finite3, kabsch_cov, kabsch_frames, norm3
 
 # A frame agrees with a transform when more than half its joints are within this distance.
 INLIER_M = 0.10
@@ -117,36 +117,36 @@ def unbias(P: np.ndarray, bias: float, norms=None) -> np.ndarray:
     return out
 
 
-def _kabsch(src, dst):
-    """One rigid fit of src onto dst (N, 3); None when degenerate."""
-    if len(src) < 3:
-        return None
-    R, t, ok = kabsch_frames(src[None], dst[None], np.ones((1, len(src)), bool))
-    return (R[0], t[0]) if ok[0] else None
-
-
-def masked_median(d, M):
+def masked_median(d, M, n=None):
     """Median over the last axis of d where M (NaN where M has none there): the numbers of
     np.nanmedian on d masked with NaN, by one sort of the short last axis (nanmedian goes
-    through masked arrays and is several times slower on take-long arrays)."""
-    n = M.sum(-1)
-    s = np.sort(np.where(M, d, np.inf), axis=-1)
-    lo = np.maximum(n - 1, 0) // 2
-    a = np.take_along_axis(s, lo[..., None], -1)[..., 0]
-    b = np.take_along_axis(s, (n // 2)[..., None], -1)[..., 0]
+    through masked arrays and is several times slower on take-long arrays). n: M's counts
+    over the last axis if known."""
+    n = M.sum(-1) if n is None else n
+    J = d.shape[-1]
+    s = np.where(M, d, np.inf)
+    s.sort(axis=-1)
+    # the two middle values picked by flat index (take_along_axis is slower here)
+    s = s.reshape(-1, J)
+    nf = np.asarray(n).reshape(-1)
+    r = np.arange(nf.size)
+    a = s[r, np.maximum(nf - 1, 0) // 2]
+    b = s[r, nf // 2]
     with np.errstate(invalid="ignore"):
-        return np.where(n > 0, (a + b) / 2, np.nan)
+        return np.where(nf > 0, (a + b) / 2, np.nan).reshape(np.shape(n))
 
 
-def _frame_medians(R, t, Pa, Pb_h, M_h):
+def _frame_medians(R, t, Pa, Pb_h, M_h, cnt=None):
     """Median joint distance per frame and hypothesis: (H, F), inf where no joints; and the
-    joint distances (H, F, J) (any value where M_h is False)."""
+    joint distances (H, F, J) (any value where M_h is False). cnt: M_h's counts if known."""
     # one (N, 3) @ (3, 3) product: the same numbers as the stacked one, 2-3x faster
     Y = (Pb_h.reshape(-1, 3) @ R.T).reshape(Pb_h.shape)
-    Y += t
+    Yr = Y.reshape(-1, 3)
+    for i in range(3):                 # a column at a time: a broadcast (3,) add is slower
+        Yr[:, i] += t[i]
     Y -= Pa[None]
     d = norm3(Y)
-    med = masked_median(d, M_h)
+    med = masked_median(d, M_h, cnt)
     return np.where(np.isfinite(med), med, np.inf), d
 
 
@@ -164,58 +164,99 @@ def _hypotheses(Pa, Pb, va, vb, mirror, allow_swap):
     return Pb_h, M_h
 
 
-def _solve_bias(R, Pa, Pb, ua, ub, prior, ridge, fix_a, fix_b):
-    """(t, ba, bb) minimising |R (pb + bb ub) + t - (pa + ba ua)|^2 + ridge n ((ba-p)^2 +
-    (bb-p)^2), R fixed; fixed biases are given as numbers (None: estimated). The normal
-    equations are summed directly (5 x 5), never the (3n x 5) design matrix."""
-    Rub = ub @ R.T
-    n = len(Pa)
-    y = Pa - Pb @ R.T                                   # (n, 3)
-    cols = []                                           # each (n, 3): a bias's direction
-    if fix_a is None:
-        cols.append(-ua)
-    else:
-        y = y + fix_a * ua
-    if fix_b is None:
-        cols.append(Rub)
-    else:
-        y = y - fix_b * Rub
-    k = 3 + len(cols)
-    AtA = np.zeros((k, k))
-    Aty = np.zeros(k)
-    AtA[:3, :3] = n * np.eye(3)
-    Aty[:3] = y.sum(0)
-    for i, c in enumerate(cols):
-        AtA[:3, 3 + i] = AtA[3 + i, :3] = c.sum(0)
-        Aty[3 + i] = float(np.sum(c * y))
-        for j2, c2 in enumerate(cols):
-            AtA[3 + i, 3 + j2] = float(np.sum(c * c2))
-        # per correspondence: the prior's weight grows with the data, so a bias moves off
-        # the prior only where the data constrain it well (see docs/method.md)
-        AtA[3 + i, 3 + i] += ridge * n
-        Aty[3 + i] += ridge * n * prior
-    x = np.linalg.solve(AtA + 1e-12 * np.eye(k), Aty)
-    t = x[:3]
-    it = iter(x[3:])
-    ba = fix_a if fix_a is not None else next(it)
-    bb = fix_b if fix_b is not None else next(it)
-    return t, float(np.clip(ba, -0.15, 0.15)), float(np.clip(bb, -0.15, 0.15))
+class _Moments:
+    """The sums a refit's alternating steps read, taken once from its correspondences:
+    every Kabsch and bias step of ``_fit_rt_bias`` is then a 3 x 3 / 12 x 12 computation
+    instead of passes over ~30,000 points per round. The fields stacked per point are b's
+    point, its ray (unit vector from b's sensor), a's point and its ray (12 columns, in
+    that order); ``C`` (12, 12) holds their centred cross products summed, ``m`` (12,)
+    their means, ``n`` the points. A bias-corrected point set is a linear combination of
+    the fields, ``L @ x`` with L (3, 12), so its sums are ``L @ m`` and ``L @ C @ L2.T``:
+    the numbers of summing the corrected points, to rounding."""
+
+    def __init__(self, Pa, Pb, rays=True):
+        n = len(Pa)
+        # one field a row (contiguous passes), a last row of ones: one product then gives
+        # the sums and the cross products together
+        X = np.empty((13, n))
+        X[0:3] = Pb.T
+        X[6:9] = Pa.T
+        if rays:
+            for i in (0, 6):
+                r = X[i] * X[i]
+                r += X[i + 1] * X[i + 1]
+                r += X[i + 2] * X[i + 2]
+                np.sqrt(r, out=r)
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    np.divide(X[i:i + 3], r, out=X[i + 3:i + 6])
+        else:
+            X[3:6] = X[9:12] = 0.0
+        # shifted by a few points' mean, near the centroid, so the centred moments below
+        # lose no digits to cancellation
+        c = X[:12, :: max(1, n // 16)].mean(1)
+        X[:12] -= c[:, None]
+        X[12] = 1.0
+        G = X @ X.T
+        s = G[12, :12]
+        self.n = n
+        self.m = s / n + c
+        self.C = G[:12, :12] - np.outer(s, s) / n
+
+    def kabsch(self, ba, bb):
+        """The rigid fit of b's corrected points (p + bb ray) onto a's (p + ba ray): (R, t)
+        or None (degenerate)."""
+        C, m = self.C, self.m
+        H = C[0:3, 6:9] + ba * C[0:3, 9:12] + bb * C[3:6, 6:9] + (ba * bb) * C[3:6, 9:12]
+        return kabsch_cov(H, m[0:3] + bb * m[3:6], m[6:9] + ba * m[9:12])
+
+    def solve_bias(self, R, prior, ridge, fix_a, fix_b):
+        """(t, ba, bb) minimising |R (pb + bb ub) + t - (pa + ba ua)|^2 + ridge n ((ba-p)^2
+        + (bb-p)^2) over the points, R fixed; fixed biases are given as numbers (None:
+        estimated). t is eliminated first (it is not pulled): the biases solve the centred
+        normal equations, t = mean(y) - mean(columns) . biases."""
+        C, m, n = self.C, self.m, self.n
+        Z, I = np.zeros((3, 3)), np.eye(3)
+        # y = pa - R pb (+ fixed biases' terms); the columns are the free biases' directions
+        Ly = np.hstack([-R, Z if fix_b is None else -fix_b * R, I,
+                        Z if fix_a is None else fix_a * I])
+        cols = ([np.hstack([Z, Z, Z, -I])] if fix_a is None else []) + \
+               ([np.hstack([Z, R, Z, Z])] if fix_b is None else [])
+        t = Ly @ m
+        x = []
+        if cols:
+            k = len(cols)
+            A, r = np.empty((k, k)), np.empty(k)
+            for i, Li in enumerate(cols):
+                LC = Li @ C
+                # per correspondence: the prior's weight grows with the data, so a bias
+                # moves off the prior only where the data constrain it well (docs/method.md)
+                r[i] = float(np.sum(LC * Ly)) + ridge * n * prior
+                for j, Lj in enumerate(cols):
+                    A[i, j] = float(np.sum(LC * Lj))
+                A[i, i] += ridge * n
+            x = np.linalg.solve(A, r)
+            for Li, xi in zip(cols, x):
+                t = t - xi * (Li @ m)
+        it = iter(x)
+        ba = fix_a if fix_a is not None else next(it)
+        bb = fix_b if fix_b is not None else next(it)
+        return t, float(np.clip(ba, -0.15, 0.15)), float(np.clip(bb, -0.15, 0.15))
 
 
 def _fit_rt_bias(Pa, Pb, *, bias, prior, ridge, fix_a, fix_b, ba, bb, rounds=3):
-    """Alternate Kabsch on bias-corrected points and the linear (t, biases) step."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ua = Pa / norm3(Pa, keepdims=True)
-        ub = Pb / norm3(Pb, keepdims=True)
-    fit = None
+    """Alternate Kabsch on bias-corrected points and the linear (t, biases) step (both from
+    the points' moments, taken once). None: fewer than 3 points or degenerate."""
+    if len(Pa) < 3:
+        return None
+    mo = _Moments(Pa, Pb, rays=bool(bias))
     for _ in range(rounds if bias else 1):
-        fit = _kabsch(Pb + bb * ub, Pa + ba * ua)
+        fit = mo.kabsch(ba, bb)
         if fit is None:
             return None
         R, t = fit
         if not bias:
             break
-        t, ba, bb = _solve_bias(R, Pa, Pb, ua, ub, prior, ridge, fix_a, fix_b)
+        t, ba, bb = mo.solve_bias(R, prior, ridge, fix_a, fix_b)
     return R, t, ba, bb
 
 
@@ -233,8 +274,9 @@ class _Pair:
     inlier_m: float
     index: np.ndarray = None   # (F,) frame of the take of each; None: 0..F-1
     T: int = 0                 # frames of the take
-    na: np.ndarray = None      # (F, J, 1) ray_norms(Pa0), None: not computed
-    nb_h: np.ndarray = None    # (H, F, J, 1) ray_norms(Pb_h)
+    na: np.ndarray = None      # (F, J, 3) ray_norms(Pa0) for each coordinate, None: not
+                               # computed
+    nb_h: np.ndarray = None    # (H, F, J, 3) ray_norms(Pb_h) likewise
     overlap: int = 0           # the take's overlapping frames (> F: the arrays hold a
                                # spread sample of them)
 
@@ -292,10 +334,9 @@ def _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m,
         mirror = np.asarray(mirror, int)
     # the overlapping frames first, from the masks alone: the positions of only those are
     # copied (on a long take, most of the pair's work was on frames it never used)
-    M = va & vb
-    cnt = M.sum(-1)
+    cnt = _count(va & vb)
     if allow_swap:
-        cnt = np.maximum(cnt, (va & vb[:, mirror]).sum(-1))
+        cnt = np.maximum(cnt, _count(va & vb[:, mirror]))
     frames = np.flatnonzero(cnt >= min_joints)
     if frames.size < 3:
         return None
@@ -303,15 +344,32 @@ def _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m,
     if max_frames is not None:
         frames = _spread(frames, max_frames)
     va, vb = va[frames], vb[frames]
-    Pa0 = np.where(va[..., None], Pa[frames], 0.0)
-    Pb0 = np.where(vb[..., None], Pb[frames], 0.0)
+    # masked joints zeroed (a copy, then a boolean assignment: faster than np.where's
+    # broadcast over the coordinates, the same numbers)
+    Pa0, Pb0 = Pa[frames], Pb[frames]
+    Pa0[~va] = 0.0
+    Pb0[~vb] = 0.0
     Pb_h, M_h = _hypotheses(Pa0, Pb0, va, vb, mirror, allow_swap)
     # the ray lengths once for every bias the fit tries (a swapped skeleton's are the same
-    # numbers, moved with its joints)
-    nb = ray_norms(Pb0)
-    nb_h = np.stack([nb, nb[:, mirror]]) if allow_swap else nb[None]
-    return _Pair(Pa0, Pb_h, M_h, M_h.sum(-1), np.arange(frames.size), min_joints, inlier_m,
-                 frames, Pa.shape[0], na=ray_norms(Pa0), nb_h=nb_h, overlap=overlap)
+    # numbers, moved with its joints), repeated for each coordinate: a division by a
+    # same-shape array is twice as fast as one broadcast over the last axis (same numbers)
+    nb = np.repeat(ray_norms(Pb0), 3, -1)
+    nb_h = np.empty((Pb_h.shape[0],) + nb.shape)
+    nb_h[0] = nb
+    if allow_swap:
+        np.take(nb, mirror, axis=1, out=nb_h[1])
+    return _Pair(Pa0, Pb_h, M_h, _count(M_h), np.arange(frames.size), min_joints, inlier_m,
+                 frames, Pa.shape[0], na=np.repeat(ray_norms(Pa0), 3, -1), nb_h=nb_h,
+                 overlap=overlap)
+
+
+def _count(M) -> np.ndarray:
+    """M.sum(-1) for a bool array (the same counts, intp): a byte matrix-vector product
+    is several times faster than numpy's reduction over a short last axis."""
+    J = M.shape[-1]
+    if J > 255:
+        return M.sum(-1)
+    return (M.view(np.uint8) @ np.ones(J, np.uint8)).astype(np.intp)
 
 
 def _spread(frames, n):
@@ -353,26 +411,8 @@ def _propose(d: _Pair, Pa_c, Pb_hc, max_candidates, max_score_frames, sel=None, 
         return None
     Rs = np.stack([p[0] for p in props])
     ts = np.stack([p[1] for p in props])
-    cost = np.zeros(len(props))
-    A = Pa_c[sc]
-    ok_sc = d.cnt[:, sc] >= d.min_joints                                   # (H, F)
-    X = Pb_hc[:, sc]
-    shp = X.shape
-    X = X.reshape(-1, 3)
-    for k0 in range(0, len(props), 16):
-        Rk, tk = Rs[k0:k0 + 16], ts[k0:k0 + 16]
-        # matmul, not einsum: the batched product is several times faster
-        Y = (X @ np.swapaxes(Rk, 1, 2)).reshape((len(Rk),) + shp)
-        Y += tk[:, None, None, None]
-        Y -= A[None, None]
-        dist = np.sqrt(np.einsum("...i,...i->...", Y, Y))
-        # per frame the mean of truncated joint distances, not the median: the twin differs
-        # from the truth on the few joints off the body's coronal plane (feet, hands, head),
-        # which a median would ignore
-        dist = np.where(d.M_h[None, :, sc], np.minimum(dist, d.inlier_m), 0.0)
-        fm = dist.sum(-1) / np.maximum(d.cnt[None, :, sc], 1)             # (k, H, F)
-        fm = np.where(ok_sc[None], fm, np.inf)
-        cost[k0:k0 + 16] = np.minimum(fm.min(1), d.inlier_m).mean(-1)
+    cost = _proposal_costs(Rs, ts, Pa_c[sc], Pb_hc[:, sc], d.M_h[:, sc], d.cnt[:, sc],
+                           d.min_joints, d.inlier_m)
     order = np.argsort(cost, kind="stable")
     best = order[0]
     R, t = Rs[best], ts[best]
@@ -380,20 +420,92 @@ def _propose(d: _Pair, Pa_c, Pb_hc, max_candidates, max_score_frames, sel=None, 
     # twin (the true pose turned 180 degrees about the actor's vertical axis, which fits a
     # mostly flat skeleton nearly as well). Its cost over ours says how clearly the label
     # hypotheses were decided.
-    twin = float("inf")
-    for k in order[1:]:
-        dR = np.degrees(np.arccos(np.clip((np.trace(Rs[k] @ R.T) - 1) / 2, -1, 1)))
-        if dR > 10 or np.linalg.norm(ts[k] - t) > 0.25:
-            twin = float(cost[k] / max(cost[best], 1e-9))
-            break
+    # (the angle of Rs[k] R^T from its trace, sum_ij Rs[k]_ij R_ij)
+    dR = np.degrees(np.arccos(np.clip((np.einsum("kij,ij->k", Rs, R) - 1) / 2, -1, 1)))
+    far = (dR > 10) | (norm3(ts - t) > 0.25)
+    far_k = order[1:][far[order[1:]]]
+    twin = float(cost[far_k[0]] / max(cost[best], 1e-9)) if far_k.size else float("inf")
     return R, t, twin
+
+
+def _score_features(A, X, M):
+    """Per point and hypothesis, the 17 products whose dot product with a proposal's
+    ``_score_coeffs`` is the squared distance |R x + t - a|^2, so scoring every proposal
+    is one matrix product instead of a transform and a norm per proposal. A (F, J, 3) a's
+    points, X (H, F, J, 3) b's under each hypothesis, M (H, F, J) the joints to score.
+    Returns (17, N) in (J, H, F) point order (the per-frame sums over joints then add
+    contiguous slabs), with the centres (cx, ca) the coordinates are taken about: close to
+    the points, so the expanded square loses no digits to cancellation. A point outside M
+    has every product 0: its squared distance is exactly 0."""
+    H, F, J = M.shape
+    Ma = M.any(0)
+    cx = X[M].mean(0) if Ma.any() else np.zeros(3)
+    ca = A[Ma].mean(0) if Ma.any() else np.zeros(3)
+    # (the joints outside M may hold NaN: selected, never multiplied by 0)
+    Mt = np.transpose(M, (2, 0, 1))                                   # (J, H, F)
+    w = Mt.astype(np.float64)
+    Phi = np.empty((17, J, H, F))
+    xt = Phi[1:4]
+    np.copyto(xt, np.transpose(X - cx, (3, 2, 0, 1)))                 # (3, J, H, F)
+    xt[:, ~Mt] = 0.0
+    at = np.where(Ma.T, np.transpose(A - ca, (2, 1, 0)), 0.0)[:, :, None, :]  # (3, J, 1, F)
+    np.multiply(at, w, out=Phi[4:7])
+    for j in range(3):
+        np.multiply(at[j], xt, out=Phi[7 + 3 * j:10 + 3 * j])
+    Phi[0] = xt[0] * xt[0]
+    for i in range(3):
+        if i:
+            Phi[0] += xt[i] * xt[i]
+        Phi[0] += Phi[4 + i] * at[i]
+    Phi[16] = w
+    return Phi.reshape(17, -1), cx, ca
+
+
+def _score_coeffs(Rs, ts, cx, ca):
+    """(K, 17): per proposal (Rs (K, 3, 3), ts (K, 3)) the factors of ``_score_features``'
+    products: with t' = R cx + t - ca, |R x' + t' - a'|^2 = |x'|^2 + |a'|^2 + 2 (R^T t').x'
+    - 2 t'.a' - 2 sum_jk R_jk a'_j x'_k + |t'|^2."""
+    tp = Rs @ cx + ts - ca
+    Psi = np.empty((len(Rs), 17))
+    Psi[:, 0] = 1.0
+    Psi[:, 1:4] = 2.0 * np.einsum("kji,kj->ki", Rs, tp)
+    Psi[:, 4:7] = -2.0 * tp
+    Psi[:, 7:16] = -2.0 * Rs.reshape(-1, 9)
+    Psi[:, 16] = np.einsum("ki,ki->k", tp, tp)
+    return Psi
+
+
+def _proposal_costs(Rs, ts, A, X, M, cnt, min_joints, inlier_m, chunk=16):
+    """Per proposal the truncated cost _propose ranks by: over the frames, the mean of
+    min(better hypothesis' frame mean of min(joint distance, inlier_m), inlier_m); a frame
+    with fewer than min_joints joints under a hypothesis does not count for it. A (F, J,
+    3), X (H, F, J, 3), M (H, F, J), cnt (H, F) = M's counts."""
+    H, F, J = M.shape
+    Phi, cx, ca = _score_features(A, X, M)
+    Psi = _score_coeffs(Rs, ts, cx, ca)
+    ok = (cnt >= min_joints).reshape(-1)
+    inv = 1.0 / np.maximum(cnt, 1).reshape(-1)
+    cost = np.empty(len(Rs))
+    for k0 in range(0, len(Rs), chunk):
+        D = Psi[k0:k0 + chunk] @ Phi                                     # (k, N) squared
+        np.maximum(D, 0.0, out=D)        # rounding can take a near-zero square below 0
+        np.sqrt(D, out=D)
+        # per frame the mean of truncated joint distances, not the median: the twin differs
+        # from the truth on the few joints off the body's coronal plane (feet, hands, head),
+        # which a median would ignore
+        np.minimum(D, inlier_m, out=D)
+        fm = D.reshape(len(D), J, H * F).sum(1)
+        fm *= inv
+        fm[:, ~ok] = np.inf
+        cost[k0:k0 + chunk] = np.minimum(fm.reshape(-1, H, F).min(1), inlier_m).mean(-1)
+    return cost
 
 
 def _best_hypothesis(d: _Pair, R, t, Pa_c, Pb_hc):
     """Per overlapping frame: the better hypothesis h, its median joint distance m and the
     joint distances dj (F, J) under it. Pa_c, Pb_hc: d.corrected_frames(...)."""
-    M = d.M_h if d.every_frame else d.M_h[:, d.frames]
-    med, dist = _frame_medians(R, t, Pa_c, Pb_hc, M)
+    M, cnt = (d.M_h, d.cnt) if d.every_frame else (d.M_h[:, d.frames], d.cnt[:, d.frames])
+    med, dist = _frame_medians(R, t, Pa_c, Pb_hc, M, cnt)
     h = np.argmin(med, 0)
     idx = np.arange(d.frames.size)
     return h, med[h, idx], np.where(M[h, idx], dist[h, idx], np.nan)
@@ -412,9 +524,14 @@ def _select(d: _Pair, h, m, dj, thr):
     v = dd[Mj]
     medj = np.median(v)
     Mj &= dd <= max(medj + 3.0 * 1.4826 * np.median(np.abs(v - medj)), 0.01)
-    # the chosen joints gathered directly (in the order of the boolean mask's)
-    fi, ji = np.nonzero(Mj)
-    return d.Pb_h[hsel[fi], fsel[fi], ji], d.Pa0[fsel[fi], ji], good
+    # the chosen joints gathered directly (in the order of the boolean mask's), by flat
+    # index into the point arrays (one take: faster than indexing three axes)
+    F, J = d.Pa0.shape[:2]
+    ja = (fsel * J)[:, None] + np.arange(J)
+    ia = ja[Mj]
+    ib = (ja + (hsel * (F * J))[:, None])[Mj]
+    return (d.Pb_h.reshape(-1, 3).take(ib, axis=0), d.Pa0.reshape(-1, 3).take(ia, axis=0),
+            good)
 
 
 def _refine(d: _Pair, R, t, ba, bb, iterations, fit_kw):
