@@ -248,7 +248,7 @@ def _fit_rt_bias(Pa, Pb, *, bias, prior, ridge, fix_a, fix_b, ba, bb, rounds=3):
     the points' moments, taken once). None: fewer than 3 points or degenerate."""
     if len(Pa) < 3:
         return None
-    mo = _Moments(Pa, Pb, rays=bool(bias))
+    mo = _Moments(Pa, Pb, rays=bool(bias or ba or bb))    # (no rays: no bias to move by)
     for _ in range(rounds if bias else 1):
         fit = mo.kabsch(ba, bb)
         if fit is None:
