@@ -166,13 +166,13 @@ def _hypotheses(Pa, Pb, va, vb, mirror, allow_swap):
 
 class _Moments:
     """The sums a refit's alternating steps read, taken once from its correspondences:
-    every Kabsch and bias step of ``_fit_rt_bias`` is then a 3 x 3 / 12 x 12 computation
-    instead of passes over ~30,000 points per round. The fields stacked per point are b's
-    point, its ray (unit vector from b's sensor), a's point and its ray (12 columns, in
-    that order); ``C`` (12, 12) holds their centred cross products summed, ``m`` (12,)
-    their means, ``n`` the points. A bias-corrected point set is a linear combination of
-    the fields, ``L @ x`` with L (3, 12), so its sums are ``L @ m`` and ``L @ C @ L2.T``:
-    the numbers of summing the corrected points, to rounding."""
+    every Kabsch and bias step of ``_fit_rt_bias`` is then a 3 x 3 computation instead of
+    passes over ~30,000 points per round. The fields stacked per point are b's point, its
+    ray (unit vector from b's sensor), a's point and its ray (12 columns, in that order);
+    ``C`` (12, 12) holds their centred cross products summed, ``m`` (12,) their means,
+    ``n`` the points. Every set the steps sum (the corrected points, the bias step's
+    residual and columns) is a linear combination of the fields, so its sums follow from
+    these: the numbers of summing it point by point, to rounding."""
 
     def __init__(self, Pa, Pb, rays=True):
         n = len(Pa)
@@ -200,7 +200,12 @@ class _Moments:
         s = G[12, :12]
         self.n = n
         self.m = s / n + c
-        self.C = G[:12, :12] - np.outer(s, s) / n
+        self.C = C = G[:12, :12] - np.outer(s, s) / n
+        blocks = C.reshape(4, 3, 4, 3).transpose(0, 2, 1, 3)        # C_kl (4, 4, 3, 3)
+        self.traces = np.einsum("klii->kl", blocks)
+        # tr(R C_kl) = sum_ij R_ij (C_kl)_ji: the b-a blocks transposed, flattened
+        self.cross = blocks[:2, 2:].transpose(0, 1, 3, 2).reshape(4, 9)
+        self.means = self.m.reshape(4, 3)
 
     def kabsch(self, ba, bb):
         """The rigid fit of b's corrected points (p + bb ray) onto a's (p + ba ray): (R, t)
@@ -213,31 +218,33 @@ class _Moments:
         """(t, ba, bb) minimising |R (pb + bb ub) + t - (pa + ba ua)|^2 + ridge n ((ba-p)^2
         + (bb-p)^2) over the points, R fixed; fixed biases are given as numbers (None:
         estimated). t is eliminated first (it is not pulled): the biases solve the centred
-        normal equations, t = mean(y) - mean(columns) . biases."""
-        C, m, n = self.C, self.m, self.n
-        Z, I = np.zeros((3, 3)), np.eye(3)
-        # y = pa - R pb (+ fixed biases' terms); the columns are the free biases' directions
-        Ly = np.hstack([-R, Z if fix_b is None else -fix_b * R, I,
-                        Z if fix_a is None else fix_a * I])
-        cols = ([np.hstack([Z, Z, Z, -I])] if fix_a is None else []) + \
-               ([np.hstack([Z, R, Z, Z])] if fix_b is None else [])
-        t = Ly @ m
-        x = []
+        normal equations, t = mean(y) - mean(columns) . biases.
+
+        With b's fields rotated (R pb, R ub) every vector in the problem is a scalar
+        combination of the four fields, so its sums of dot products are those of the 4 x 4
+        block traces tr(C'_kl): tr(C_kl) where both or neither field is rotated (a rotation
+        keeps the trace), tr(R C_kl) where one is."""
+        n = self.n
+        T = self.traces.copy()
+        x = (self.cross @ R.ravel()).reshape(2, 2)              # tr(R C_kl), k: b, l: a
+        T[:2, 2:] = x
+        T[2:, :2] = x.T
+        means = self.means.copy()
+        means[:2] = means[:2] @ R.T
+        # y = pa - R pb (+ the fixed biases' terms); the columns: the free biases' directions
+        y = np.array([-1.0, -(fix_b or 0.0), 1.0, fix_a or 0.0])
+        cols = ([np.array([0.0, 0.0, 0.0, -1.0])] if fix_a is None else []) + \
+               ([np.array([0.0, 1.0, 0.0, 0.0])] if fix_b is None else [])
+        t = y @ means
+        sol = []
         if cols:
-            k = len(cols)
-            A, r = np.empty((k, k)), np.empty(k)
-            for i, Li in enumerate(cols):
-                LC = Li @ C
-                # per correspondence: the prior's weight grows with the data, so a bias
-                # moves off the prior only where the data constrain it well (docs/method.md)
-                r[i] = float(np.sum(LC * Ly)) + ridge * n * prior
-                for j, Lj in enumerate(cols):
-                    A[i, j] = float(np.sum(LC * Lj))
-                A[i, i] += ridge * n
-            x = np.linalg.solve(A, r)
-            for Li, xi in zip(cols, x):
-                t = t - xi * (Li @ m)
-        it = iter(x)
+            L = np.stack(cols)
+            # per correspondence: the prior's weight grows with the data, so a bias moves
+            # off the prior only where the data constrain it well (docs/method.md)
+            A = L @ T @ L.T + ridge * n * np.eye(len(L))
+            sol = np.linalg.solve(A, L @ T @ y + ridge * n * prior)
+            t = t - sol @ (L @ means)
+        it = iter(sol)
         ba = fix_a if fix_a is not None else next(it)
         bb = fix_b if fix_b is not None else next(it)
         return t, float(np.clip(ba, -0.15, 0.15)), float(np.clip(bb, -0.15, 0.15))
@@ -475,7 +482,7 @@ def _score_coeffs(Rs, ts, cx, ca):
     return Psi
 
 
-def _proposal_costs(Rs, ts, A, X, M, cnt, min_joints, inlier_m, chunk=16):
+def _proposal_costs(Rs, ts, A, X, M, cnt, min_joints, inlier_m, chunk=None):
     """Per proposal the truncated cost _propose ranks by: over the frames, the mean of
     min(better hypothesis' frame mean of min(joint distance, inlier_m), inlier_m); a frame
     with fewer than min_joints joints under a hypothesis does not count for it. A (F, J,
@@ -486,6 +493,9 @@ def _proposal_costs(Rs, ts, A, X, M, cnt, min_joints, inlier_m, chunk=16):
     ok = (cnt >= min_joints).reshape(-1)
     inv = 1.0 / np.maximum(cnt, 1).reshape(-1)
     cost = np.empty(len(Rs))
+    # as few products as memory allows (each packs the whole of Phi again): a take's
+    # 120 proposals x 300 frames x 2 hypotheses x 20 joints are one (12 MB)
+    chunk = chunk or max(1, 2_000_000 // Phi.shape[1])
     for k0 in range(0, len(Rs), chunk):
         D = Psi[k0:k0 + chunk] @ Phi                                     # (k, N) squared
         np.maximum(D, 0.0, out=D)        # rounding can take a near-zero square below 0
@@ -651,9 +661,9 @@ def evaluate_pair(fit, Pa, Pb, va=None, vb=None, mirror=None, *, min_joints: int
     va, vb = _masks(Pa, Pb, va, vb, masks_finite)
     allow = mirror is not None
     mirror = np.asarray(mirror, int) if allow else None
-    cnt = (va & vb).sum(-1)
+    cnt = _count(va & vb)
     if allow:
-        cnt = np.maximum(cnt, (va & vb[:, mirror]).sum(-1))
+        cnt = np.maximum(cnt, _count(va & vb[:, mirror]))
     frames = np.flatnonzero(cnt >= min_joints)
     if frames.size == 0:
         return dict(residual_mm=np.inf, frames=0, inlier_frames=0, all_frames_mm=np.inf,
@@ -668,7 +678,7 @@ def evaluate_pair(fit, Pa, Pb, va=None, vb=None, mirror=None, *, min_joints: int
     Pb_h, M_h = _hypotheses(Pa0, Pb[frames], va, vb, mirror, allow)
     Pa_c = unbias(Pa0, fit.bias_a)
     Pb_hc = unbias(Pb_h, fit.bias_b)
-    med, _ = _frame_medians(fit.R, fit.t, Pa_c, Pb_hc, M_h)
+    med, _ = _frame_medians(fit.R, fit.t, Pa_c, Pb_hc, M_h, _count(M_h))
     m = med.min(0)
     good = m < inlier_m
     return dict(residual_mm=float(np.median(m[good]) * 1000.0) if good.any() else np.inf,
