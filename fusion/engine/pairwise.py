@@ -159,9 +159,18 @@ def _hypotheses(Pa, Pb, va, vb, mirror, allow_swap):
     M_h = np.empty((H,) + vb.shape, bool)
     np.logical_and(va, vb, out=M_h[0])
     if allow_swap:
-        np.take(Pb, mirror, axis=1, out=Pb_h[1])
+        _check_mirror(mirror, Pb.shape[1])
+        # mode="clip" (the indices are checked): with the default, take buffers ``out``
+        np.take(Pb, mirror, axis=1, out=Pb_h[1], mode="clip")
         np.logical_and(va, np.take(vb, mirror, axis=1), out=M_h[1])
     return Pb_h, M_h
+
+
+def _check_mirror(mirror, J):
+    """A mirror index array must name joints of the set (a take in clip mode relies on
+    it): an IndexError as numpy's take would raise, otherwise nothing."""
+    if mirror.size and (mirror.min() < 0 or mirror.max() >= J):
+        raise IndexError(f"mirror indices must lie in 0..{J - 1}")
 
 
 class _Moments:
@@ -353,7 +362,7 @@ def _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m,
     va, vb = va[frames], vb[frames]
     # masked joints zeroed (a copy, then a boolean assignment: faster than np.where's
     # broadcast over the coordinates, the same numbers)
-    Pa0, Pb0 = Pa[frames], Pb[frames]
+    Pa0, Pb0 = Pa.take(frames, axis=0), Pb.take(frames, axis=0)
     Pa0[~va] = 0.0
     Pb0[~vb] = 0.0
     Pb_h, M_h = _hypotheses(Pa0, Pb0, va, vb, mirror, allow_swap)
@@ -364,7 +373,7 @@ def _setup(Pa, Pb, va, vb, mirror, allow_swap, min_joints, inlier_m,
     nb_h = np.empty((Pb_h.shape[0],) + nb.shape)
     nb_h[0] = nb
     if allow_swap:
-        np.take(nb, mirror, axis=1, out=nb_h[1])
+        np.take(nb, mirror, axis=1, out=nb_h[1], mode="clip")      # checked in _hypotheses
     return _Pair(Pa0, Pb_h, M_h, _count(M_h), np.arange(frames.size), min_joints, inlier_m,
                  frames, Pa.shape[0], na=np.repeat(ray_norms(Pa0), 3, -1), nb_h=nb_h,
                  overlap=overlap)

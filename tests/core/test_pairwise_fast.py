@@ -233,3 +233,16 @@ def test_counts_medians_and_gathers_are_the_plain_ones():
     fi, ji = np.nonzero(Mj)
     assert np.array_equal(src, pair.Pb_h[hsel[fi], fsel[fi], ji])
     assert np.array_equal(dst, pair.Pa0[fsel[fi], ji])
+
+
+def test_hypotheses_take_checks_the_mirror_indices():
+    rng = np.random.default_rng(6)
+    Pb = rng.normal(size=(5, 4, 3))
+    v = np.ones((5, 4), bool)
+    mirror = np.array([1, 0, 3, 2])
+    Pb_h, M_h = PW._hypotheses(Pb, Pb, v, v, mirror, True)
+    assert np.array_equal(Pb_h[1], Pb[:, mirror]) and M_h.all()
+    with pytest.raises(IndexError):
+        PW._hypotheses(Pb, Pb, v, v, np.array([1, 0, 4, 2]), True)
+    with pytest.raises(IndexError):
+        PW._hypotheses(Pb, Pb, v, v, np.array([1, 0, -1, 2]), True)
