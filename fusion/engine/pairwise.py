@@ -457,7 +457,7 @@ def _score_features(A, X, M):
     Ma = M.any(0)
     cx = X[M].mean(0) if Ma.any() else np.zeros(3)
     ca = A[Ma].mean(0) if Ma.any() else np.zeros(3)
-    # (the joints outside M may hold NaN: selected, never multiplied by 0)
+    # the joints outside M may hold NaN: zeroed by selection (NaN * 0 would stay NaN)
     Mt = np.transpose(M, (2, 0, 1))                                   # (J, H, F)
     w = Mt.astype(np.float64)
     Phi = np.empty((17, J, H, F))
