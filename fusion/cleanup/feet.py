@@ -182,6 +182,22 @@ def seed_noise(foot, seeds, up, lag: int):
     return (float(np.median(hor)) / (1.177 * g), float(np.median(np.abs(y))) / (0.674 * g))
 
 
+def _median_rows(x) -> np.ndarray:
+    """np.median(x, axis=0) of a short (n, 3) stretch, on plain floats (once per contact
+    run: numpy's per-call overhead is most of its time there): the middle value, or the
+    mean of the middle two as np.median takes it ((a + b) / 2); NaN anywhere: np.median."""
+    cols = x.T.tolist()
+    if not x.shape[0] or any(v != v for c in cols for v in c):
+        return np.median(x, axis=0)
+    n = x.shape[0]
+    h = n // 2
+    out = []
+    for c in cols:
+        c.sort()
+        out.append(c[h] if n % 2 else (c[h - 1] + c[h]) / 2.0)
+    return np.array(out)
+
+
 def adaptive_contacts(foot, v, up, floor, fps, *, speed_mps, height_m, min_frames=4,
                       close_frames=2, stay_radius_m=0.03):
     """One foot's contacts, with tests that adapt to the take's noise. foot (T, 3) the Foot
@@ -216,7 +232,7 @@ def adaptive_contacts(foot, v, up, floor, fps, *, speed_mps, height_m, min_frame
     c = seeds.copy()
     r2 = r_stay * r_stay
     for a0, b0 in _runs(seeds):
-        centre = np.median(foot[a0:b0], axis=0)
+        centre = _median_rows(foot[a0:b0])
 
         def near(t):
             d = foot[t] - centre
@@ -342,12 +358,14 @@ def _gliding(free, conf, s0, s1, fps, up, glide_mps, radius_m) -> bool:
     if glide_mps is None or n < 3 or fps is None:
         return False
     w = np.maximum(conf[s0:s1], 1e-6)
+    ws = w.sum()
     tt = np.arange(n, dtype=np.float64)
-    tt -= (w * tt).sum() / w.sum()
-    seg = free[s0:s1] - (w[:, None] * free[s0:s1]).sum(0) / w.sum()
+    tt -= (w * tt).sum() / ws
+    seg = free[s0:s1] - (w[:, None] * free[s0:s1]).sum(0) / ws
     slope = (w[:, None] * tt[:, None] * seg).sum(0) / max((w * tt * tt).sum(), 1e-12) * fps
     slope = slope - (slope @ up) * up
-    speed = float(np.linalg.norm(slope))
+    # np.linalg.norm of a vector is the square root of its dot with itself
+    speed = float(np.sqrt(slope.dot(slope)))
     # and far enough to have left its anchor: on a short piece, the noise of a planted
     # foot alone can fit a fast but tiny drift. Over the frames the sensors saw: filled
     # ones (confidence 0) carry no weight in the fit, and the slope of the seen ones

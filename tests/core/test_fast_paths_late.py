@@ -316,3 +316,16 @@ def test_d_in_float32_and_the_kept_position_terms_are_the_plain_scores():
     kept = S.measure(*args, position_part=part)
     for k in ("valid", "available", "has_depth", "R", "O", "D", "S1"):
         assert _same(getattr(kept, k), getattr(plain, k)), k
+
+
+def test_a_contact_runs_median_on_plain_floats_is_np_median():
+    from fusion.cleanup.feet import _median_rows
+    rng = np.random.default_rng(18)
+    for n in list(range(1, 12)) + [37, 100, 101]:
+        for _ in range(20):
+            x = rng.normal(size=(n, 3)) * 10 ** rng.uniform(-3, 3)
+            if n > 3:
+                x[1] = x[0]                                 # ties
+            if rng.random() < 0.2:
+                x[rng.integers(n), 1] = np.nan              # numpy's NaN rule
+            assert _same(_median_rows(x), np.median(x, axis=0))
