@@ -29,6 +29,7 @@ import statistics
 
 import numpy as np
 
+from ..blas import rows_dot
 from ..rigid import norm3
 
 
@@ -56,7 +57,7 @@ def _runs(mask):
 def floor_height(pos, js, up, percentile: float = 5.0) -> float:
     """Height (along up) of the floor: a low percentile of both Foot joints' heights."""
     f = [js.named("foot_l"), js.named("foot_r")]
-    h = (np.asarray(pos)[:, f] @ up).ravel()
+    h = rows_dot(np.asarray(pos)[:, f], up).ravel()
     h = h[np.isfinite(h)]
     return float(np.percentile(h, percentile)) if h.size else 0.0
 
@@ -107,7 +108,7 @@ def detect_contacts(pos, js, fps: float, up, *, speed_mps: float = 0.35,
                 min_frames=min_frames, close_frames=close_frames,
                 stay_radius_m=stay_radius_m)
             continue
-        h = pos[:, f] @ up - fl
+        h = rows_dot(pos[:, f], up) - fl
         contact[:, s] = _clean_runs((h < height_m) & (v < speed_mps), min_frames,
                                     close_frames)
     return (contact, fl, noise) if return_noise else (contact, fl)
@@ -176,7 +177,7 @@ def seed_noise(foot, seeds, up, lag: int):
         return 0.0, 0.0
     i = i[m]
     d = foot[i] - 0.5 * (foot[i - lag] + foot[i + lag])
-    y = d @ up
+    y = rows_dot(d, up)
     hor = norm3(d - y[:, None] * up)
     g = np.sqrt(1.5)
     return (float(np.median(hor)) / (1.177 * g), float(np.median(np.abs(y))) / (0.674 * g))
@@ -217,7 +218,7 @@ def adaptive_contacts(foot, v, up, floor, fps, *, speed_mps, height_m, min_frame
 
     Returns (contact (T,) bool, horizontal noise sigma per axis in m)."""
     T = foot.shape[0]
-    h = foot @ up
+    h = rows_dot(foot, up)
     ff = foot_floor(h, floor)
     h = h - ff
     seeds = _clean_runs((h < height_m) & (v < speed_mps), min_frames, close_frames)
@@ -463,7 +464,7 @@ def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: in
         tgt = _anchored(pos[:, f], runs, r, blend_frames, conf, fps, up, glide_mps)
         inside = np.isfinite(tgt).all(axis=1)
         held[:, s] = inside
-        hgt = tgt @ up
+        hgt = rows_dot(tgt, up)
         low = inside & (hgt < floor)
         tgt[low] += (floor - hgt[low])[:, None] * up
         delta = np.where(inside[:, None], tgt - pos[:, f], 0.0)
@@ -473,7 +474,7 @@ def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: in
         # no penetration: feet and ankles not below the floor (the foot is moved rigidly:
         # lifting one end lifts the other)
         for p in (foot, ankle):
-            lift = np.maximum(floor - p @ up, 0.0)[:, None] * up
+            lift = np.maximum(floor - rows_dot(p, up), 0.0)[:, None] * up
             foot += lift
             ankle += lift
         changed = norm3(ankle - pos[:, a]) > 1e-9
@@ -505,7 +506,7 @@ def foot_slide_mm(pos, js, contact, up) -> np.ndarray:
         return out
     for s, (_, _, _, f) in enumerate(_legs(js)):
         d = pos[1:, f] - pos[:-1, f]
-        d = d - (d @ up)[:, None] * up
+        d = d - rows_dot(d, up)[:, None] * up
         both = contact[1:, s] & contact[:-1, s]
         out[1:, s] = np.where(both, norm3(d) * 1000, 0.0)
     return out

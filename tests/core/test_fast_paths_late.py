@@ -329,3 +329,15 @@ def test_a_contact_runs_median_on_plain_floats_is_np_median():
             if rng.random() < 0.2:
                 x[rng.integers(n), 1] = np.nan              # numpy's NaN rule
             assert _same(_median_rows(x), np.median(x, axis=0))
+
+
+def test_rows_dot_in_blocks_is_the_one_blas_call():
+    """fusion.blas.rows_dot: x @ u in blocks of rows (OpenBLAS on the calling thread), the
+    one call's bits, one-row remainders (another kernel) avoided."""
+    from fusion import blas
+    rng = np.random.default_rng(20)
+    for T in (1, 5, blas.ROWS, blas.ROWS + 1, blas.ROWS + 2, 2 * blas.ROWS + 1, 9000):
+        P = rng.normal(size=(3, T, 4, 3))
+        u = rng.normal(size=3)
+        for x in (P[0, :, 0], P[:, :, 2], np.ascontiguousarray(P[1, :, 1]), P[1], P):
+            assert _same(blas.rows_dot(x, u), x @ u)

@@ -27,6 +27,7 @@ import math
 
 import numpy as np
 
+from ...blas import rows_dot
 from ...rigid import norm3
 from ..normals import torso_front
 from ...parallel import run_beside, thread_map
@@ -189,7 +190,7 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
         lambda: _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg,
                             gap_frames, hold, fps),
         lambda: _cue_vectors(Pw, valid, js, up, fps))
-    hz = lambda v: v - (v @ up)[..., None] * up                  # noqa: E731
+    hz = lambda v: v - rows_dot(v, up)[..., None] * up           # noqa: E731
     # where the torso front cannot be measured (a shoulder or hip missing), the other
     # left/right pairs say it: labelled left minus right along the actor's left (up x
     # front). Its sign is linear in the front's, and the front is g times a sign per frame:
@@ -270,7 +271,8 @@ def _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg, gap_frame
     mirrored sensor agrees with an unmirrored one), smoothed and tracked. Returns (g (T, 3)
     the front up to one sign per segment, NaN where unknown; seg (T,) segment ids; resumed
     (T,) where the line was picked up again after a hold, see _track_line)."""
-    x, y = tf @ e1, tf @ e2
+    # in blocks of rows: OpenBLAS stays on this thread (fusion/blas.py)
+    x, y = rows_dot(tf, e1), rows_dot(tf, e2)
     q = np.hypot(x, y)
     ok = np.isfinite(q) & (q > 0.2)
     th = np.arctan2(y, x)
@@ -320,7 +322,7 @@ def _cue_vectors(Pw, valid, js, up, fps) -> tuple:
     horizontal foot (ankle -> foot) and knee-bend vectors of both legs together (C, T, 3),
     the actor's horizontal walking velocity (T, 3) and its speed (T,)."""
     T = Pw.shape[1]
-    hz = lambda v: v - (v @ up)[..., None] * up                  # noqa: E731
+    hz = lambda v: v - rows_dot(v, up)[..., None] * up           # noqa: E731
     feet = []
     knees = []
     for side in ("l", "r"):

@@ -1,0 +1,33 @@
+"""x @ u for take-long (..., 3) arrays without waking OpenBLAS's threads.
+
+OpenBLAS runs a matrix-vector product on several threads once it is large enough (about
+3,000 rows of 3), and its idle threads then spin for a while after the call, taking a
+core from the engine's own thread pool (fusion/parallel.py). The same product in blocks
+of rows below that size runs on the calling thread: each row's result is its own dot
+product, computed by the same kernel, so the numbers are those of the one call
+(tests/core/test_fast_paths_late.py checks the bits). A one-row block would take another
+kernel, so no block is one row unless the whole array is.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+# rows per block: OpenBLAS's gemv stays on one thread below 2304 * 4 elements
+ROWS = 2048
+
+
+def rows_dot(x, u) -> np.ndarray:
+    """x (..., N, 3) @ u (3,): the numbers of ``x @ u``, in blocks of rows."""
+    x = np.asarray(x)
+    if x.ndim < 2 or x.shape[-2] <= ROWS:
+        return x @ u
+    out = np.empty(x.shape[:-1], np.result_type(x, u))
+    n = x.shape[-2]
+    edges = list(range(0, n, ROWS)) + [n]
+    if edges[-1] - edges[-2] == 1:
+        edges[-2] -= 1
+    for lead in np.ndindex(*x.shape[:-2]):
+        xm, om = x[lead], out[lead]
+        for a, b in zip(edges[:-1], edges[1:]):
+            om[a:b] = xm[a:b] @ u
+    return out
