@@ -23,8 +23,8 @@ PACKAGE = "fusion"
 LAYERS = (
     # the vocabulary every stage shares
     ("fusion.errors", "fusion.joints", "fusion.take", "fusion.rigid", "fusion.parallel",
-     "fusion.params", "fusion.bvh", "fusion.fused_csv", "fusion.files", "fusion.outpath",
-     "fusion.opencv", "fusion.scene_time"),
+     "fusion.blas", "fusion.params", "fusion.bvh", "fusion.fused_csv", "fusion.files",
+     "fusion.outpath", "fusion.opencv", "fusion.scene_time"),
     # reading takes and other formats
     ("fusion.readers",),
     # the fusion stages, on the evidence of a read take (cleanup: the robust method's
