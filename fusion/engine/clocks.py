@@ -522,21 +522,17 @@ class _ResidualScan:
         self._pose = value
         self._frames = {}
 
-    def _item(self, off, drift, ref, mirrored, frames):
-        """One rigid_loss's input at this offset (see ``_batch_losses``) or None (too
-        little overlap)."""
-        return self._items([off], drift, ref, (mirrored,), frames)[0]
-
-    def _items(self, offs, drift, ref, labelings, frames):
-        """``_item`` for each offset and each labeling (offset-major), the offsets'
-        resampling done together."""
+    def _items(self, offs, drift, ref, labelings, frames) -> "_Packed":
+        """The rigid_loss inputs (see ``_batch_losses``) of each offset and each labeling
+        (offset-major), packed (``_Packed``); the offsets' resampling done together."""
         offs = np.asarray(offs, np.float64)
-        if offs.size == 0:
-            return []
         step = max(1, BATCH_ELEMENTS // max(len(self.ta), 1))    # a long take: in chunks
         if offs.size > step:
-            return [it for s in range(0, offs.size, step)
-                    for it in self._items(offs[s:s + step], drift, ref, labelings, frames)]
+            return _Packed.join([self._items(offs[s:s + step], drift, ref, labelings, frames)
+                                 for s in range(0, offs.size, step)])
+        J = self.Pb.shape[1]
+        if offs.size == 0:
+            return _Packed.empty(0, J)
         ts = self.tb
         tq = (self.ta[None] - offs[:, None] + drift * ref) / (1.0 + drift)      # as _b_on_a
         i1 = np.clip(np.searchsorted(ts, tq.ravel(), side="right"), 1, len(ts) - 1)
@@ -551,38 +547,34 @@ class _ResidualScan:
         # evenly spread; fewer than 3: no fit) and the shorter stream's unpartnered share
         expect = min(self.na, self.nb)
         spread = {m: _spread_pick(count[m] >= 6, frames) for m in count}
-        picks = []                                   # (offset index, labeling, rows, missing)
-        for k in range(len(offs)):
-            for m in labelings:
-                rows, n = spread[m][0][k], int(spread[m][1][k])
-                picks.append(None if n < 3 else
-                             (k, m, rows[:min(n, frames)],
-                              max(expect - n, 0) / max(expect, 1)))
-        live = [p for p in picks if p is not None]
-        if not live:
-            return [None] * len(picks)
-        kk = np.concatenate([np.full(p[2].size, p[0]) for p in live])
-        rr = np.concatenate([p[2] for p in live])
-        F, J = self.Pb.shape[:2]
+        # the items offset-major: item k * L + l is offset k under labeling l
+        L = len(labelings)
+        rows = np.stack([spread[m][0] for m in labelings], axis=1).reshape(len(offs) * L, -1)
+        n = np.stack([spread[m][1] for m in labelings], axis=1).reshape(-1)
+        mir = np.tile(np.array([bool(m) for m in labelings]), len(offs))
+        live = np.flatnonzero(n >= 3)
+        if not live.size:
+            return _Packed.empty(len(n), J)
+        lens = np.minimum(n[live], frames)
+        # every live item's rows (its first ``lens`` entries of ``rows``), item after item
+        sel = np.arange(rows.shape[1])[None] < lens[:, None]
+        rr = rows[live][sel]
+        kk = np.repeat(live // L, lens)
+        F = self.Pb.shape[0]
         Q = _interp_rows(self.Pb.reshape(F, -1), ts, tq[kk, rr], self.gap).reshape(-1, J, 3)
         fq = inside[kk, rr, None] & self.fin_b[i0[kk, rr]] & self.fin_b[i1[kk, rr]]
-        out, at = [], 0
-        for p in picks:
-            if p is None:
-                out.append(None)
-                continue
-            k, m, rows, missing = p
-            q, f = Q[at:at + rows.size], fq[at:at + rows.size]
-            at += rows.size
-            if m:
-                q, f = q[:, self.mirror], f[:, self.mirror]
-            out.append((q, self.Pa[rows], f, self.fin_a[rows], missing))
-        return out
+        # the swapped labeling's items: b's joints permuted (a's as they are)
+        m_rows = np.repeat(mir[live], lens)
+        if m_rows.any():
+            Q[m_rows] = Q[m_rows][:, self.mirror]
+            fq[m_rows] = fq[m_rows][:, self.mirror]
+        missing = np.maximum(expect - n[live], 0) / max(expect, 1)
+        return _Packed(len(n), live, lens, Q, self.Pa[rr], fq, self.fin_a[rr], missing)
 
     def quick_many(self, offs, frames=None):
         frames = QUICK_FRAMES if frames is None else frames
         items = self._items(offs, 0.0, 0.0, (False, True), frames)
-        loss, _ = _batch_losses(items, QUICK_HYPOTHESES, self.swap)
+        loss, _ = _batch_losses(items, QUICK_HYPOTHESES, self.swap, poses=False)
         loss = loss.reshape(-1, 2)
         return np.nanmin(np.concatenate([loss, np.full((len(loss), 1), np.inf)], 1), axis=1)
 
@@ -615,7 +607,7 @@ class _ResidualScan:
         todo = [i for i, k in enumerate(keys) if k not in self._free]
         items = self._items([offs[i] for i in todo], drift, ref, (False, True),
                             MAX_REFINE_FRAMES)
-        loss, _ = _batch_losses(items, CONSENSUS_HYPOTHESES, self.swap)
+        loss, _ = _batch_losses(items, CONSENSUS_HYPOTHESES, self.swap, poses=False)
         v = np.nanmin(np.concatenate([loss.reshape(-1, 2), np.full((len(todo), 1), np.inf)],
                                      1), axis=1)
         for i, x in zip(todo, v):
@@ -642,7 +634,7 @@ class _ResidualScan:
         if self.pose is None and offs:
             out.append(self.loss(offs.pop(0), drift, ref))
         items = self._items(offs, drift, ref, (self.mirrored,), MAX_REFINE_FRAMES)
-        loss, _ = _batch_losses(items, CONSENSUS_HYPOTHESES, self.swap)
+        loss, _ = _batch_losses(items, CONSENSUS_HYPOTHESES, self.swap, poses=False)
         return np.array(out + list(loss), float)
 
     @property
@@ -757,6 +749,8 @@ def _b_on_a(Pb, tb, ta, offset_us, drift, ref_us, max_gap):
 CONSENSUS_HYPOTHESES = 40
 CONSENSUS_INLIER_M = 0.1
 BATCH_ELEMENTS = 1_500_000       # joint-proposal pairs scored at once (bounds the memory)
+NEAR_BLOCK = 1 << 16             # squared distances per block in _near_counts (in cache)
+CONSENSUS_CHUNK = 48             # fits per _consensus_batch call (see _batch_losses)
 
 
 def _sorted_median(x, valid):
@@ -783,14 +777,22 @@ def _near_counts(coef, Gx, tt, F: int, J: int, inlier_m: float) -> np.ndarray:
     # measured: no BLAS thread spins beside the image pass, see prefetch.py) and of fits
     # (bounded memory)
     fstep = max(1, 512 // J)
-    step = max(1, BATCH_ELEMENTS // max(H * fstep * J, 1))
+    step = max(1, NEAR_BLOCK // max(H * fstep * J, 1))
+    # the blocks' products go into buffers kept over the loop (a fresh block each time
+    # costs the page faults of a new allocation of ~1 MB)
+    buf = np.empty((min(step, B), H, fstep * J))
+    nbuf = np.empty(buf.shape, bool)
     for s in range(0, B, step):
         e = slice(s, s + step)
+        nb = min(B, s + step) - s
         for f0 in range(0, F, fstep):
             c = slice(f0 * J, min(F, f0 + fstep) * J)
-            d2 = np.matmul(coef[e], Gx[e, :, c])
+            ncol = c.stop - c.start
+            full = nb == buf.shape[0] and ncol == buf.shape[2]
+            d2 = np.matmul(coef[e], Gx[e, :, c], out=buf if full else None)
             d2 += tt[e]
-            near = (d2 < inlier_m ** 2).view(np.uint8).reshape(d2.shape[0], H, -1, J)
+            near = np.less(d2, inlier_m ** 2, out=nbuf if full else None)
+            near = near.view(np.uint8).reshape(nb, H, -1, J)
             # the joints of each frame counted in uint8 (J < 256; exact): einsum's sum over
             # the last axis, measured faster than adding J slices (and a reduce, which runs
             # one short loop per frame and proposal, is slower than either)
@@ -964,36 +966,86 @@ def _fit_rows(joint_count, n_a, expected_b, min_joints, frames):
     return rows, missing
 
 
-def _batch_losses(items, hypotheses, swap):
-    """rigid_loss of each item (None, or (b's rows (n, J, 3), a's rows, b's joints present
-    (n, J), a's joints present, missing share)), fitted together: (loss (n,),
-    [(R, t) or None])."""
-    out = np.full(len(items), np.nan)
-    poses = [None] * len(items)
-    live = [i for i, it in enumerate(items) if it is not None]
-    if not live:
-        return out, poses
-    F = max(items[i][0].shape[0] for i in live)
-    J = items[live[0]][0].shape[1]
-    B = len(live)
-    Q = np.zeros((B, F, J, 3))
-    P = np.zeros((B, F, J, 3))
-    FQ = np.zeros((B, F, J), bool)
-    FP = np.zeros((B, F, J), bool)
-    miss = np.zeros(B)
-    for k, i in enumerate(live):
-        q, p, fq, fp, miss[k] = items[i]
-        n = len(q)
-        Q[k, :n], P[k, :n], FQ[k, :n], FP[k, :n] = q, p, fq, fp
+class _Packed:
+    """The inputs of many rigid_loss fits (``_batch_losses``), packed: of ``n`` items the
+    ``live`` ones (indices, the others have too little overlap), each with ``lens`` rows,
+    their rows one item after another in Q (b's joints as fitted), P (a's), FQ, FP (present)
+    and each live item's share of the shorter stream left unpartnered (``missing``)."""
+
+    def __init__(self, n, live, lens, Q, P, FQ, FP, missing):
+        self.n, self.live, self.lens = int(n), np.asarray(live, np.int64), np.asarray(lens)
+        self.Q, self.P, self.FQ, self.FP, self.missing = Q, P, FQ, FP, np.asarray(missing)
+
+    @classmethod
+    def empty(cls, n, J):
+        return cls(n, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, J, 3)),
+                   np.zeros((0, J, 3)), np.zeros((0, J), bool), np.zeros((0, J), bool),
+                   np.zeros(0))
+
+    @classmethod
+    def of_items(cls, items):
+        """From a list of items (None, or (q, p, fq, fp, missing))."""
+        live = [i for i, it in enumerate(items) if it is not None]
+        if not live:
+            J = 0
+            return cls.empty(len(items), J)
+        its = [items[i] for i in live]
+        return cls(len(items), live, [len(it[0]) for it in its],
+                   *(np.concatenate([it[k] for it in its]) for k in range(4)),
+                   [it[4] for it in its])
+
+    @classmethod
+    def join(cls, packs):
+        """One pack of the packs' items in turn."""
+        at = np.cumsum([0] + [p.n for p in packs])
+        J = packs[0].Q.shape[1]
+        return cls(at[-1], np.concatenate([p.live + a for p, a in zip(packs, at)]),
+                   np.concatenate([p.lens for p in packs]).astype(np.int64),
+                   *(np.concatenate([getattr(p, k) for p in packs])
+                     if packs else np.zeros((0, J)) for k in ("Q", "P", "FQ", "FP")),
+                   np.concatenate([p.missing for p in packs]))
+
+
+def _batch_losses(items, hypotheses, swap, poses=True):
+    """rigid_loss of each item (a ``_Packed``, or a list of None or (b's rows (n, J, 3),
+    a's rows, b's joints present (n, J), a's joints present, missing share)), fitted
+    together: (loss (n,), [(R, t) or None] per item, or None without ``poses``)."""
+    pk = items if isinstance(items, _Packed) else _Packed.of_items(items)
+    out = np.full(pk.n, np.nan)
+    pose = [None] * pk.n if poses else None
+    B = len(pk.live)
+    if not B:
+        return out, pose
+    # each item's rows padded to the longest item's: row r of item k at k * F + r
+    F = int(pk.lens.max())
+    J = pk.Q.shape[1]
+    start = np.cumsum(pk.lens) - pk.lens
+    dst = np.arange(pk.lens.sum()) + np.repeat(np.arange(B) * F - start, pk.lens)
+    Q = np.zeros((B * F, J, 3))
+    P = np.zeros((B * F, J, 3))
+    FQ = np.zeros((B * F, J), bool)
+    FP = np.zeros((B * F, J), bool)
+    Q[dst], P[dst], FQ[dst], FP[dst] = pk.Q, pk.P, pk.FQ, pk.FP
+    Q, P = Q.reshape(B, F, J, 3), P.reshape(B, F, J, 3)
+    FQ, FP = FQ.reshape(B, F, J), FP.reshape(B, F, J)
     # missing joints as zeros, told apart by the masks (NaN arithmetic is slow)
     Q[~FQ] = 0.0
     P[~FP] = 0.0
-    loss, R, t = _consensus_batch(Q, P, FQ, FP, hypotheses, swap)
-    for k, i in enumerate(live):
-        if np.isfinite(loss[k]):
-            out[i] = loss[k] * (1 - miss[k]) + RESIDUAL_CAP_M * miss[k]
-            poses[i] = (R[k], t[k])
-    return out, poses
+    # a large batch in parts of about CONSENSUS_CHUNK fits (its temporaries then stay in
+    # the core's cache: measured ~8% faster on the coarse scan); every fit is computed on
+    # its own, on the same padded rows, so the parts give the numbers of one batch
+    parts = -(-B // CONSENSUS_CHUNK)
+    cut = np.linspace(0, B, parts + 1).astype(int)
+    res = [_consensus_batch(Q[a:b], P[a:b], FQ[a:b], FP[a:b], hypotheses, swap)
+           for a, b in zip(cut[:-1], cut[1:])]
+    loss, R, t = (np.concatenate(v) for v in zip(*res)) if parts > 1 else res[0]
+    fin = np.isfinite(loss)
+    miss = pk.missing
+    out[pk.live[fin]] = (loss * (1 - miss) + RESIDUAL_CAP_M * miss)[fin]
+    if poses:
+        for k in np.flatnonzero(fin):
+            pose[pk.live[k]] = (R[k], t[k])
+    return out, pose
 
 
 def rigid_loss(Pa, Pb_on_a, mirror=None, min_joints=6, frames=MAX_REFINE_FRAMES,

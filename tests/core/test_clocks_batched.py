@@ -294,3 +294,52 @@ def test_lag_scores_within_a_range_are_the_full_ones(na, nb, within):
     np.testing.assert_array_equal(r2[inside], r[inside])
     np.testing.assert_array_equal(n2[inside], n[inside])
     assert np.isnan(r2[~inside]).all() and (n2[~inside] == 0).all()
+
+
+def test_batch_parts_and_blocks_give_the_numbers_of_one_batch(monkeypatch):
+    """_batch_losses splits a large batch into parts (CONSENSUS_CHUNK fits) and
+    _near_counts its products into blocks (NEAR_BLOCK): every fit is computed on its own,
+    on the same padded rows, so any split gives exactly (bit for bit) one batch's losses."""
+    Pa, sa, Pb, sb = _pair(mirror=True)
+    offs = -0.23e6 + np.arange(-30, 31, 3) * PERIOD + 77.0
+
+    def scan_all():
+        s = K._ResidualScan(Pa, sa, Pb, sb, JS, PERIOD)
+        return (s.quick_many(offs), s.quick_many(offs, 30), s.loss_free_many(offs[:7]),
+                s.loss_many(offs[3:9]))
+
+    monkeypatch.setattr(K, "CONSENSUS_CHUNK", 10 ** 9)
+    monkeypatch.setattr(K, "NEAR_BLOCK", 10 ** 9)
+    want = scan_all()
+    assert np.isfinite(want[0]).sum() > 10
+    for chunk, block in ((1, 1), (7, 1 << 12), (48, 1 << 16)):
+        monkeypatch.setattr(K, "CONSENSUS_CHUNK", chunk)
+        monkeypatch.setattr(K, "NEAR_BLOCK", block)
+        for g, w in zip(scan_all(), want):
+            np.testing.assert_array_equal(g, w)
+
+
+def test_packed_items_are_the_listed_ones():
+    """The scan's packed items (_Packed from _ResidualScan._items) and the same items
+    listed one by one (rigid_loss's input form) fit to the same losses and poses."""
+    Pa, sa, Pb, sb = _pair(mirror=True)
+    scan = K._ResidualScan(Pa, sa, Pb, sb, JS, PERIOD)
+    offs = -0.23e6 + np.arange(-9, 10, 3) * PERIOD
+    pk = scan._items(offs, 0.0, 0.0, (False, True), 60)
+    at = np.concatenate([[0], np.cumsum(pk.lens)])
+    listed = [None] * pk.n
+    for j, i in enumerate(pk.live):
+        s = slice(at[j], at[j + 1])
+        listed[i] = (pk.Q[s], pk.P[s], pk.FQ[s], pk.FP[s], pk.missing[j])
+    a, pa = K._batch_losses(pk, 12, scan.swap)
+    b, pb = K._batch_losses(listed, 12, scan.swap)
+    np.testing.assert_array_equal(a, b)
+    for x, y in zip(pa, pb):
+        assert (x is None) == (y is None)
+        if x is not None:
+            np.testing.assert_array_equal(x[0], y[0])
+            np.testing.assert_array_equal(x[1], y[1])
+    # a long take's offsets in chunks (BATCH_ELEMENTS): joined packs, one batch
+    joined = K._Packed.join([scan._items(offs[:3], 0.0, 0.0, (False, True), 60),
+                             scan._items(offs[3:], 0.0, 0.0, (False, True), 60)])
+    np.testing.assert_array_equal(K._batch_losses(joined, 12, scan.swap)[0], a)
