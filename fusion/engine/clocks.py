@@ -749,7 +749,7 @@ def _b_on_a(Pb, tb, ta, offset_us, drift, ref_us, max_gap):
 CONSENSUS_HYPOTHESES = 40
 CONSENSUS_INLIER_M = 0.1
 BATCH_ELEMENTS = 1_500_000       # joint-proposal pairs scored at once (bounds the memory)
-NEAR_BLOCK = 1 << 16             # squared distances per block in _near_counts (in cache)
+NEAR_BLOCK = 1 << 16             # squared distances per block in _near_counts
 CONSENSUS_CHUNK = 48             # fits per _consensus_batch call (see _batch_losses)
 
 
@@ -777,22 +777,17 @@ def _near_counts(coef, Gx, tt, F: int, J: int, inlier_m: float) -> np.ndarray:
     # measured: no BLAS thread spins beside the image pass, see prefetch.py) and of fits
     # (bounded memory)
     fstep = max(1, 512 // J)
+    # (NEAR_BLOCK: a block's squared distances stay in the core's cache for the sum and
+    # the test that follow the product; each fit's product is its own, so any blocking
+    # gives the same counts)
     step = max(1, NEAR_BLOCK // max(H * fstep * J, 1))
-    # the blocks' products go into buffers kept over the loop (a fresh block each time
-    # costs the page faults of a new allocation of ~1 MB)
-    buf = np.empty((min(step, B), H, fstep * J))
-    nbuf = np.empty(buf.shape, bool)
     for s in range(0, B, step):
         e = slice(s, s + step)
-        nb = min(B, s + step) - s
         for f0 in range(0, F, fstep):
             c = slice(f0 * J, min(F, f0 + fstep) * J)
-            ncol = c.stop - c.start
-            full = nb == buf.shape[0] and ncol == buf.shape[2]
-            d2 = np.matmul(coef[e], Gx[e, :, c], out=buf if full else None)
+            d2 = np.matmul(coef[e], Gx[e, :, c])
             d2 += tt[e]
-            near = np.less(d2, inlier_m ** 2, out=nbuf if full else None)
-            near = near.view(np.uint8).reshape(nb, H, -1, J)
+            near = (d2 < inlier_m ** 2).view(np.uint8).reshape(d2.shape[0], H, -1, J)
             # the joints of each frame counted in uint8 (J < 256; exact): einsum's sum over
             # the last axis, measured faster than adding J slices (and a reduce, which runs
             # one short loop per frame and proposal, is slower than either)
@@ -987,8 +982,7 @@ class _Packed:
         """From a list of items (None, or (q, p, fq, fp, missing))."""
         live = [i for i, it in enumerate(items) if it is not None]
         if not live:
-            J = 0
-            return cls.empty(len(items), J)
+            return cls.empty(len(items), 0)
         its = [items[i] for i in live]
         return cls(len(items), live, [len(it[0]) for it in its],
                    *(np.concatenate([it[k] for it in its]) for k in range(4)),
@@ -998,11 +992,10 @@ class _Packed:
     def join(cls, packs):
         """One pack of the packs' items in turn."""
         at = np.cumsum([0] + [p.n for p in packs])
-        J = packs[0].Q.shape[1]
         return cls(at[-1], np.concatenate([p.live + a for p, a in zip(packs, at)]),
                    np.concatenate([p.lens for p in packs]).astype(np.int64),
                    *(np.concatenate([getattr(p, k) for p in packs])
-                     if packs else np.zeros((0, J)) for k in ("Q", "P", "FQ", "FP")),
+                     for k in ("Q", "P", "FQ", "FP")),
                    np.concatenate([p.missing for p in packs]))
 
 
