@@ -29,6 +29,7 @@ import statistics
 
 import numpy as np
 
+from ..blas import rows_dot
 from ..rigid import norm3
 
 
@@ -42,6 +43,11 @@ def _legs(js):
     return out
 
 
+def leg_joints(js) -> set:
+    """The joints ``lock_feet`` may move: each leg's knee, ankle and foot."""
+    return {j for _, k, a, f in _legs(js) for j in (k, a, f)}
+
+
 def _runs(mask):
     m = np.concatenate([[False], mask, [False]])
     d = np.diff(m.astype(np.int8))
@@ -51,7 +57,7 @@ def _runs(mask):
 def floor_height(pos, js, up, percentile: float = 5.0) -> float:
     """Height (along up) of the floor: a low percentile of both Foot joints' heights."""
     f = [js.named("foot_l"), js.named("foot_r")]
-    h = (np.asarray(pos)[:, f] @ up).ravel()
+    h = rows_dot(np.asarray(pos)[:, f], up).ravel()
     h = h[np.isfinite(h)]
     return float(np.percentile(h, percentile)) if h.size else 0.0
 
@@ -102,7 +108,7 @@ def detect_contacts(pos, js, fps: float, up, *, speed_mps: float = 0.35,
                 min_frames=min_frames, close_frames=close_frames,
                 stay_radius_m=stay_radius_m)
             continue
-        h = pos[:, f] @ up - fl
+        h = rows_dot(pos[:, f], up) - fl
         contact[:, s] = _clean_runs((h < height_m) & (v < speed_mps), min_frames,
                                     close_frames)
     return (contact, fl, noise) if return_noise else (contact, fl)
@@ -171,10 +177,26 @@ def seed_noise(foot, seeds, up, lag: int):
         return 0.0, 0.0
     i = i[m]
     d = foot[i] - 0.5 * (foot[i - lag] + foot[i + lag])
-    y = d @ up
+    y = rows_dot(d, up)
     hor = norm3(d - y[:, None] * up)
     g = np.sqrt(1.5)
     return (float(np.median(hor)) / (1.177 * g), float(np.median(np.abs(y))) / (0.674 * g))
+
+
+def _median_rows(x) -> np.ndarray:
+    """np.median(x, axis=0) of a short (n, 3) stretch, on plain floats (once per contact
+    run: numpy's per-call overhead is most of its time there): the middle value, or the
+    mean of the middle two as np.median takes it ((a + b) / 2); NaN anywhere: np.median."""
+    cols = x.T.tolist()
+    if not x.shape[0] or any(v != v for c in cols for v in c):
+        return np.median(x, axis=0)
+    n = x.shape[0]
+    h = n // 2
+    out = []
+    for c in cols:
+        c.sort()
+        out.append(c[h] if n % 2 else (c[h - 1] + c[h]) / 2.0)
+    return np.array(out)
 
 
 def adaptive_contacts(foot, v, up, floor, fps, *, speed_mps, height_m, min_frames=4,
@@ -196,7 +218,7 @@ def adaptive_contacts(foot, v, up, floor, fps, *, speed_mps, height_m, min_frame
 
     Returns (contact (T,) bool, horizontal noise sigma per axis in m)."""
     T = foot.shape[0]
-    h = foot @ up
+    h = rows_dot(foot, up)
     ff = foot_floor(h, floor)
     h = h - ff
     seeds = _clean_runs((h < height_m) & (v < speed_mps), min_frames, close_frames)
@@ -211,7 +233,7 @@ def adaptive_contacts(foot, v, up, floor, fps, *, speed_mps, height_m, min_frame
     c = seeds.copy()
     r2 = r_stay * r_stay
     for a0, b0 in _runs(seeds):
-        centre = np.median(foot[a0:b0], axis=0)
+        centre = _median_rows(foot[a0:b0])
 
         def near(t):
             d = foot[t] - centre
@@ -337,12 +359,14 @@ def _gliding(free, conf, s0, s1, fps, up, glide_mps, radius_m) -> bool:
     if glide_mps is None or n < 3 or fps is None:
         return False
     w = np.maximum(conf[s0:s1], 1e-6)
+    ws = w.sum()
     tt = np.arange(n, dtype=np.float64)
-    tt -= (w * tt).sum() / w.sum()
-    seg = free[s0:s1] - (w[:, None] * free[s0:s1]).sum(0) / w.sum()
+    tt -= (w * tt).sum() / ws
+    seg = free[s0:s1] - (w[:, None] * free[s0:s1]).sum(0) / ws
     slope = (w[:, None] * tt[:, None] * seg).sum(0) / max((w * tt * tt).sum(), 1e-12) * fps
     slope = slope - (slope @ up) * up
-    speed = float(np.linalg.norm(slope))
+    # np.linalg.norm of a vector is the square root of its dot with itself
+    speed = float(np.sqrt(slope.dot(slope)))
     # and far enough to have left its anchor: on a short piece, the noise of a planted
     # foot alone can fit a fast but tiny drift. Over the frames the sensors saw: filled
     # ones (confidence 0) carry no weight in the fit, and the slope of the seen ones
@@ -440,7 +464,7 @@ def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: in
         tgt = _anchored(pos[:, f], runs, r, blend_frames, conf, fps, up, glide_mps)
         inside = np.isfinite(tgt).all(axis=1)
         held[:, s] = inside
-        hgt = tgt @ up
+        hgt = rows_dot(tgt, up)
         low = inside & (hgt < floor)
         tgt[low] += (floor - hgt[low])[:, None] * up
         delta = np.where(inside[:, None], tgt - pos[:, f], 0.0)
@@ -450,7 +474,7 @@ def lock_feet(pos, js, contact, up, floor: float, lengths=None, blend_frames: in
         # no penetration: feet and ankles not below the floor (the foot is moved rigidly:
         # lifting one end lifts the other)
         for p in (foot, ankle):
-            lift = np.maximum(floor - p @ up, 0.0)[:, None] * up
+            lift = np.maximum(floor - rows_dot(p, up), 0.0)[:, None] * up
             foot += lift
             ankle += lift
         changed = norm3(ankle - pos[:, a]) > 1e-9
@@ -482,7 +506,7 @@ def foot_slide_mm(pos, js, contact, up) -> np.ndarray:
         return out
     for s, (_, _, _, f) in enumerate(_legs(js)):
         d = pos[1:, f] - pos[:-1, f]
-        d = d - (d @ up)[:, None] * up
+        d = d - rows_dot(d, up)[:, None] * up
         both = contact[1:, s] & contact[:-1, s]
         out[1:, s] = np.where(both, norm3(d) * 1000, 0.0)
     return out

@@ -23,11 +23,14 @@ Plain arrays in and out; world positions in any frame whose up axis the body def
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from ...blas import rows_dot
 from ...rigid import norm3
 from ..normals import torso_front
-from ...parallel import thread_map
+from ...parallel import run_beside, thread_map
 
 
 def estimate_up(Pw, valid, js) -> np.ndarray:
@@ -90,7 +93,8 @@ def relabel(P, mask, mirror, *arrays):
         return out[0] if not arrays else tuple(out)
     C, T, J = P.shape[:3]
     rows = _source_rows(np.asarray(mask, bool), mirror, J)
-    out = [_take_rows(np.asarray(a), rows, C, T, J) for a in (P,) + arrays]
+    # one gather per array, the arrays side by side
+    out = thread_map(lambda a: _take_rows(np.asarray(a), rows, C, T, J), (P,) + arrays)
     return out[0] if not arrays else tuple(out)
 
 
@@ -102,33 +106,47 @@ def _track_line(phi, strength, min_strength, max_turn, gap_frames, hold_frames=4
     segment (an actor turning fast may have turned past the line's 90-degree ambiguity
     meanwhile, so the front may have flipped there: see _signs)."""
     T = phi.shape[0]
-    psi = np.full(T, np.nan)
-    seg = np.full(T, -1, np.int64)
-    measured = np.isfinite(phi) & (strength >= min_strength)
-    resumed = np.zeros(T, bool)
-    prev = np.nan
+    measured0 = np.isfinite(phi) & (strength >= min_strength)
+    # plain Python floats and lists: the loop runs once per frame (numpy scalars cost
+    # several times more per step); float arithmetic is the same IEEE double arithmetic
+    # (Python's % and numpy's remainder agree on the sign convention)
+    ph = phi.tolist()
+    measured = measured0.tolist()
+    psi = [math.nan] * T
+    seg = [-1] * T
+    resumed = [False] * T
+    half_pi, pi = np.pi / 2, np.pi
+    max_turn = float(max_turn)
+    prev = math.nan
+    have = False                               # prev is finite
     sid = -1
     stale = 0
     for t in range(T):
         if measured[t]:
-            if not np.isfinite(prev) or stale > gap_frames:
+            if not have or stale > gap_frames:
                 sid += 1
-                prev = phi[t]
+                prev = ph[t]
+                have = math.isfinite(prev)
                 stale = 0
             else:
-                d = (phi[t] - prev + np.pi / 2) % np.pi - np.pi / 2   # in [-pi/2, pi/2)
+                d = (ph[t] - prev + half_pi) % pi - half_pi            # in [-pi/2, pi/2)
                 if abs(d) <= max_turn:
                     resumed[t] = stale >= hold_frames
                     prev = prev + d
+                    have = math.isfinite(prev)
                     stale = 0
                 else:
                     stale += 1
                     measured[t] = False
         else:
             stale += 1
-        if np.isfinite(prev):
+        if have:
             psi[t] = prev
             seg[t] = sid
+    psi = np.array(psi, np.float64)
+    seg = np.array(seg, np.int64)
+    measured = np.array(measured, bool)
+    resumed = np.array(resumed, bool)
     # frames before the first measurement take the first front of segment 0
     first = np.flatnonzero(seg >= 0)
     if first.size:
@@ -155,20 +173,32 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     """
     Pw = np.asarray(Pw, np.float64)
     C, T, J = Pw.shape[:3]
-    up = estimate_up(Pw, valid, js) if up is None else np.asarray(up, np.float64)
+    # the up axis beside the labelled torso fronts (independent take-long work)
+    up, tf = run_beside(
+        lambda: estimate_up(Pw, valid, js) if up is None else np.asarray(up, np.float64),
+        lambda: torso_front(Pw, js) if T and C else None)       # (C, T, 3) labelled
     e1, e2 = _basis(up)
     out = dict(mirrored=np.zeros((C, T), bool), front=np.full((T, 3), np.nan), up=up,
                segments=[], confidence=np.zeros(T))
     if T == 0 or C == 0:
         return out
-    tf = torso_front(Pw, js)                                      # (C, T, 3) labelled
     # a hold of 0.15 s: a fast spin (up to about 300 degrees/s) may pass the line's
     # 90-degree ambiguity in that time
     hold = max(2, int(round(HOLD_S * fps)))
-    g, seg, resumed = _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg,
-                                  gap_frames, hold, fps)
-    hz = lambda v: v - (v @ up)[..., None] * up                  # noqa: E731
-    cues = _sign_cues(Pw, valid, js, g, up, fps, view, found)
+    # the tracked line beside the cue vectors (which do not need it)
+    (g, seg, resumed), vectors = run_beside(
+        lambda: _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg,
+                            gap_frames, hold, fps),
+        lambda: _cue_vectors(Pw, valid, js, up, fps))
+    hz = lambda v: v - rows_dot(v, up)[..., None] * up           # noqa: E731
+    # where the torso front cannot be measured (a shoulder or hip missing), the other
+    # left/right pairs say it: labelled left minus right along the actor's left (up x
+    # front). Its sign is linear in the front's, and the front is g times a sign per frame:
+    # measured along g's left beside the sign cues, then signed (exactly the numbers of
+    # the front's own: negating an operand negates every rounded product and sum)
+    cues, lat_g = run_beside(
+        lambda: _sign_cues(Pw, valid, js, g, up, fps, view, found, vectors),
+        lambda: _lateral_sign(Pw, js, np.cross(up, np.nan_to_num(g))))
     sign, conf, out["segments"] = _signs(seg, resumed, cues)
     front = g * sign[:, None]
     out["front"] = front
@@ -177,9 +207,7 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     # 3. per sensor-frame: labelled front against the actor's front
     with np.errstate(invalid="ignore"):
         d = np.einsum("ctk,tk->ct", hz(tf), front)
-    # where the torso front cannot be measured (a shoulder or hip missing), the other
-    # left/right pairs say it: labelled left minus right along the actor's left (up x front)
-    lat = _lateral_sign(Pw, js, np.cross(up, np.nan_to_num(front)))
+    lat = lat_g * sign[None, :] + 0.0                # + 0.0: a zero stays +0.0
     d = np.where(np.isfinite(d), d, lat)
     mirrored = np.nan_to_num(d) < 0
     if use_consensus and C > 1:
@@ -243,7 +271,8 @@ def _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg, gap_frame
     mirrored sensor agrees with an unmirrored one), smoothed and tracked. Returns (g (T, 3)
     the front up to one sign per segment, NaN where unknown; seg (T,) segment ids; resumed
     (T,) where the line was picked up again after a hold, see _track_line)."""
-    x, y = tf @ e1, tf @ e2
+    # in blocks of rows: OpenBLAS stays on this thread (fusion/blas.py)
+    x, y = rows_dot(tf, e1), rows_dot(tf, e2)
     q = np.hypot(x, y)
     ok = np.isfinite(q) & (q > 0.2)
     th = np.arctan2(y, x)
@@ -288,13 +317,12 @@ def _fast_turns(psi, seg, fps):
     return out
 
 
-def _sign_cues(Pw, valid, js, g, up, fps, view, found) -> dict:
-    """Step 2's evidence, each cue per frame in [-1, 1] (positive: g is the front): the
-    feet point forward from the ankles, the knees bend forward, the actor walks forward, a
-    face found means the actor faces that sensor. All label-independent."""
+def _cue_vectors(Pw, valid, js, up, fps) -> tuple:
+    """What step 2 projects on the tracked front, which it does not need: per sensor the
+    horizontal foot (ankle -> foot) and knee-bend vectors of both legs together (C, T, 3),
+    the actor's horizontal walking velocity (T, 3) and its speed (T,)."""
     T = Pw.shape[1]
-    cues = {}
-    hz = lambda v: v - (v @ up)[..., None] * up                  # noqa: E731
+    hz = lambda v: v - rows_dot(v, up)[..., None] * up           # noqa: E731
     feet = []
     knees = []
     for side in ("l", "r"):
@@ -309,10 +337,6 @@ def _sign_cues(Pw, valid, js, g, up, fps, view, found) -> dict:
         warnings.simplefilter("ignore", RuntimeWarning)
         fv = np.nanmean(np.stack(feet), axis=0)                   # (C, T, 3)
         kv = np.nanmean(np.stack(knees), axis=0)
-        cues["feet"] = np.clip(np.nanmedian(np.einsum("ctk,tk->ct", fv, g), axis=0) / 0.04,
-                               -1, 1)
-        cues["knees"] = np.clip(np.nanmedian(np.einsum("ctk,tk->ct", kv, g), axis=0) / 0.04,
-                                -1, 1)
     root = js.named("root")
     rp = Pw[:, :, root]
     rv = valid[:, :, root]
@@ -327,6 +351,24 @@ def _sign_cues(Pw, valid, js, g, up, fps, view, found) -> dict:
     v = hz(vel)
     with np.errstate(invalid="ignore"):
         sp = norm3(v)
+    return fv, kv, v, sp
+
+
+def _sign_cues(Pw, valid, js, g, up, fps, view, found, vectors=None) -> dict:
+    """Step 2's evidence, each cue per frame in [-1, 1] (positive: g is the front): the
+    feet point forward from the ankles, the knees bend forward, the actor walks forward, a
+    face found means the actor faces that sensor. All label-independent. vectors:
+    _cue_vectors of these inputs, if the caller has them."""
+    fv, kv, v, sp = _cue_vectors(Pw, valid, js, up, fps) if vectors is None else vectors
+    cues = {}
+    import warnings
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        cues["feet"] = np.clip(np.nanmedian(np.einsum("ctk,tk->ct", fv, g), axis=0) / 0.04,
+                               -1, 1)
+        cues["knees"] = np.clip(np.nanmedian(np.einsum("ctk,tk->ct", kv, g), axis=0) / 0.04,
+                                -1, 1)
+    with np.errstate(invalid="ignore"):
         cues["walk"] = np.where(sp > 0.15, np.clip(np.einsum("tk,tk->t", v, g) / 0.3, -1, 1),
                                 0.0)
     if found is not None and view is not None:
@@ -350,9 +392,13 @@ def _lateral_sign(Pw, js, left):
                       for j in pairs])
     rights = mi[lefts]
     with np.errstate(invalid="ignore"):
-        v = np.einsum("ctpk,tk->ctp", Pw[:, :, lefts] - Pw[:, :, rights], left)
-        n = np.isfinite(v).sum(-1)
-        m = np.where(n > 0, np.nansum(np.sign(v), -1) / np.maximum(n, 1), np.nan)
+        # np.take: the same copies as fancy indexing, twice as fast along a middle axis
+        v = np.einsum("ctpk,tk->ctp", np.take(Pw, lefts, axis=2) - np.take(Pw, rights, axis=2),
+                      left)
+        fin = np.isfinite(v)
+        n = fin.sum(-1)
+        # the signs summed without nansum's copies (a sum of small integers: exact)
+        m = np.where(n > 0, np.where(fin, np.sign(v), 0.0).sum(-1) / np.maximum(n, 1), np.nan)
     return m
 
 
@@ -367,10 +413,18 @@ def _consensus(Pw, valid, js, mirrored, confident):
     # relabel and average those only (mil: the mirror within them)
     where = {j: k for k, j in enumerate(lat)}
     mil = np.array([where[mi[j]] for j in lat], int)
-    rows = _source_rows(np.asarray(mirrored, bool), mi, Pw.shape[2], lat)
-    fixed = _take_rows(Pw, rows, C, Pw.shape[1], lat.size)             # (C, T, L, 3)
-    vfix = _take_rows(np.asarray(valid), rows, C, Pw.shape[1], lat.size)
-    use_all = confident[..., None] & vfix                             # (C, T, L)
+    mask = np.asarray(mirrored, bool)
+    T, L = Pw.shape[1], lat.size
+
+    def as_labelled():
+        rows = _source_rows(mask, mi, Pw.shape[2], lat)
+        vfix = _take_rows(np.asarray(valid), rows, C, T, L)
+        return _take_rows(Pw, rows, C, T, L), vfix, confident[..., None] & vfix
+    # the swapped labelling, fixed[:, :, mil]: the lateral joints read with the mask
+    # inverted (one gather of the take instead of one per sensor), beside the other
+    (fixed, vfix, use_all), swapped = run_beside(
+        as_labelled,
+        lambda: _take_rows(Pw, _source_rows(~mask, mi, Pw.shape[2], lat), C, T, L))
     held = np.where(use_all[..., None], fixed, 0)                     # (C, T, L, 3)
     out = mirrored.copy()
 
@@ -390,9 +444,9 @@ def _consensus(Pw, valid, js, mirrored, confident):
             ref = np.divide(tot, n[..., None], out=tot)              # (T, L, 3)
         p = fixed[c]
         vc = vfix[c]
-        ok = vc & vc[:, mil] & (n > 0) & (n[:, mil] > 0)
+        ok = vc & np.take(vc, mil, axis=1) & (n > 0) & (np.take(n, mil, axis=1) > 0)
         d_as = np.where(ok, norm3(p - ref), 0).sum(1)
-        d_sw = np.where(ok, norm3(p[:, mil] - ref), 0).sum(1)
+        d_sw = np.where(ok, norm3(swapped[c] - ref), 0).sum(1)
         judged = ok.sum(1) >= 4
         flip_amb = judged & ~confident[c] & (d_sw < d_as)
         strong = judged & confident[c] & (d_sw < 0.5 * d_as) & (n.min(1) >= 1)

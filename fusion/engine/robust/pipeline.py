@@ -25,7 +25,7 @@ from ...cleanup import feet as FT_
 from ...cleanup import filters as FL_
 from ...cleanup import gaps as G_
 from ...cleanup import quality as Q_
-from ...parallel import thread_map, workers
+from ...parallel import run_beside, split_parts, thread_map, workers
 from . import backviews as BV_
 from .orientation import orientation, relabel
 from .weighted import crossfade, robust_average, sensor_weights
@@ -96,18 +96,19 @@ def _orient(Pw, valid, js, fps, view, found, cache, warnings):
     return ori
 
 
-def _cleanup(pos, measured, js, fps, params, up, warnings, confidence=None):
+def _cleanup(pos, measured, js, fps, params, up, warnings, confidence=None, beside=None):
     """Filter, bone lengths, foot contacts on a NaN-free motion (skipped, with a warning,
     where holes are left because gap filling is off); confidence (T, J) how surely the
-    sensors saw each joint-frame (weights the foot anchors). Returns (pos, contact, floor,
-    lengths)."""
+    sensors saw each joint-frame (weights the foot anchors); beside(pos, moved): a job run
+    beside the foot contacts on the motion before them, moved the joints they may move.
+    Returns (pos, contact, floor, lengths, beside's result or None)."""
     T = pos.shape[0]
     contact = np.zeros((T, 2), bool)
     if not np.isfinite(pos).all():
         if params.filter != "none" or params.bone_lengths or params.foot_lock:
             warnings.append("temporal cleanup skipped: the fused motion has holes "
                             "(gap_fill is off)")
-        return pos, contact, 0.0, B_.bone_lengths(pos, js.parents)
+        return pos, contact, 0.0, B_.bone_lengths(pos, js.parents), None
     if params.foot_lock and params.foot_adaptive:
         pos = FT_.hold_unseen_ends(pos, measured, js, fps, speed_mps=params.foot_speed_mps)
     pos = smooth(pos, js, fps, params)
@@ -116,19 +117,31 @@ def _cleanup(pos, measured, js, fps, params, up, warnings, confidence=None):
     if params.bone_lengths:
         pos = B_.fit_lengths(pos, js.parents, lengths)
     floor = FT_.floor_height(pos, js, up)
-    if params.foot_lock:
-        contact, floor, noise = FT_.detect_contacts(
+    if not params.foot_lock:
+        return pos, contact, floor, lengths, None
+
+    def feet():
+        contact, floor_, noise = FT_.detect_contacts(
             pos, js, fps, up, speed_mps=params.foot_speed_mps, height_m=params.foot_height_m,
             adaptive=params.foot_adaptive, stay_radius_m=params.foot_lock_radius_m,
             return_noise=True)
         # the contacts reported are the ones held: a gliding stretch was not one
-        pos, contact = FT_.lock_feet(pos, js, contact, up, floor,
-                                     lengths if params.bone_lengths else None,
-                                     params.foot_blend_frames, params.foot_lock_radius_m,
-                                     confidence=confidence, fps=fps,
-                                     glide_mps=params.foot_glide_mps, return_held=True,
-                                     noise_m=noise if params.foot_adaptive else None)
-    return pos, contact, floor, lengths
+        # (lock_feet works on its own copy: pos stays as it is for the job beside)
+        new, held = FT_.lock_feet(pos, js, contact, up, floor_,
+                                  lengths if params.bone_lengths else None,
+                                  params.foot_blend_frames, params.foot_lock_radius_m,
+                                  confidence=confidence, fps=fps,
+                                  glide_mps=params.foot_glide_mps, return_held=True,
+                                  noise_m=noise if params.foot_adaptive else None)
+        return new, held, floor_
+    if beside is None:
+        (pos, contact, floor), side = feet(), None
+    else:
+        # the foot contacts are mostly Python loops (the GIL), the job beside take-long
+        # numpy work: side by side they share the two cores well
+        moved = FT_.leg_joints(js)
+        (pos, contact, floor), side = run_beside(feet, lambda: beside(pos, moved))
+    return pos, contact, floor, lengths, side
 
 
 # A long take's per-frame work is split into stretches of at least this many frames, one
@@ -142,6 +155,13 @@ def _frame_parts(T: int) -> list:
     n = max(1, min(workers(), T // SPLIT_FRAMES))
     edges = np.linspace(0, T, n + 1).astype(int)
     return list(zip(edges[:-1], edges[1:]))
+
+
+def _joint_parts(T: int, J: int) -> list:
+    """[(start, stop)] stretches of joints, one per worker on long takes (else one)."""
+    if T < SPLIT_FRAMES * 2:
+        return [(0, J)]
+    return split_parts(J, 1)
 
 
 def _robust_average(P, w, **kw):
@@ -223,19 +243,34 @@ def _average(Pw, valid, terms, mirrored, registration_mm, force, exclude, params
     else:
         mirrored_weight = BV_.where_measured(mirrored_weight, valid, terms["R"], mirrored,
                                              params.robust_mirrored_weight)
-    w = sensor_weights(terms["R"], terms["O"], terms["D"], terms["F"], mirrored=mirrored,
-                       registration_mm=registration_mm,
-                       inferred_weight=params.robust_inferred_weight,
-                       mirrored_weight=mirrored_weight)
-    w = crossfade(np.where(valid, w, 0.0), params.robust_crossfade_frames)
-    # a cross-faded weight can reach 0 at a lone frame; keep the data there
-    w = np.where(valid & (w <= 0), 1e-6, w)
+    C, T, J = valid.shape
+    w = np.empty((C, T, J), np.float32)
+    tracked_any = np.empty((T, J), bool)
+
+    def weights_of(ab):
+        """The weights of joints a..b: per joint they are their own (the cross-fade runs
+        along each sensor's and joint's frames), so stretches of joints run side by side
+        with the same numbers."""
+        j = (slice(None), slice(None), slice(*ab))
+        mw = mirrored_weight
+        if np.ndim(mw) == 3:
+            mw = mw[j]
+        wj = sensor_weights(terms["R"][j], terms["O"][j], terms["D"][j], terms["F"][j],
+                            mirrored=mirrored, registration_mm=registration_mm,
+                            inferred_weight=params.robust_inferred_weight,
+                            mirrored_weight=mw)
+        wj = crossfade(np.where(valid[j], wj, 0.0), params.robust_crossfade_frames)
+        # a cross-faded weight can reach 0 at a lone frame; keep the data there
+        w[j] = np.where(valid[j] & (wj <= 0), 1e-6, wj)
+        # what the late stages read of the weights: the joint-frames some sensor tracks
+        # (not only guesses; NaN >= 0.75 is False)
+        tracked_any[:, ab[0]:ab[1]] = ((np.asarray(terms["R"][j]) >= 0.75)
+                                       & valid[j]).any(axis=0)
+    thread_map(weights_of, _joint_parts(T, J))
     pos, source, dis, share = _robust_average(Pw, w, scale_m=params.robust_scale_m,
                                               reject_m=params.robust_reject_m)
-    # what the late stages read of the weights: the joint-frames some sensor tracks (not
-    # only guesses) and the total weight behind each fused joint-frame
-    tracked = (np.nan_to_num(np.asarray(terms["R"], np.float64), nan=0.0) >= 0.75) & valid
-    return pos, source, dis, share, tracked.any(axis=0), w.sum(axis=0)
+    # and the total weight behind each fused joint-frame
+    return pos, source, dis, share, tracked_any, w.sum(axis=0)
 
 
 def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
@@ -271,9 +306,11 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
         mirrored = ori["mirrored"] if ori is not None else np.zeros((C, T), bool)
         terms_r = {k: terms[k] for k in ("R", "O", "D", "F")}
         if mirrored.any():
-            mi = js.mirror
-            Pw, valid, states = relabel(Pw, mirrored, mi, valid, states)
-            terms_r = {k: relabel(np.asarray(terms[k]), mirrored, mi) for k in terms_r}
+            # every array in one call: their gathers run side by side
+            keys = list(terms_r)
+            Pw, valid, states, *tr = relabel(Pw, mirrored, js.mirror, valid, states,
+                                             *(np.asarray(terms[k]) for k in keys))
+            terms_r = dict(zip(keys, tr))
         if pre_mirrored is not None:
             # swapped in camera space and again here: back to as recorded, i.e. not mirrored
             mirrored = mirrored ^ pre_mirrored
@@ -319,10 +356,14 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
     # how surely the sensors saw each fused joint-frame: the total weight behind it, 1 for
     # a tracked frontal view, 0 where the value was filled
     conf = np.where(filled, 0.0, np.minimum(wsum, 1.0))
-    pos, contact, floor, lengths = _cleanup(pos, measured, js, fps, params, up, warnings,
-                                            conf)
+    # the quality figures of the joints the foot lock leaves alone are computed beside it
+    ahead = (lambda p, moved: Q_.quality_ahead(
+        p, js, fps, [j for j in range(J) if j not in moved], sensor_positions=Pw))
+    pos, contact, floor, lengths, ahead = _cleanup(pos, measured, js, fps, params, up,
+                                                   warnings, conf, beside=ahead)
     q = Q_.quality(pos, js, fps, disagreement_m=dis, contact=contact, up=up,
-                   sensor_positions=Pw, registration_mm=registration_mm, filled=filled)
+                   sensor_positions=Pw, registration_mm=registration_mm, filled=filled,
+                   ahead=ahead)
     return dict(positions=pos, source=source, filled=filled, mirrored=mirrored,
                 front=(ori["front"] if ori is not None else np.full((T, 3), np.nan)),
                 up=up, contact=contact, floor=floor, lengths=lengths, quality=q,
