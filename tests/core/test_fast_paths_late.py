@@ -81,9 +81,10 @@ def test_the_bone_fit_in_stretches_of_frames_is_the_one_piece_fit(monkeypatch, l
     ref = B.fit_lengths(pos, js.parents, lengths)
     ref_l = B.bone_lengths(pos, js.parents, weights=rng.random((300, len(js))))
     monkeypatch.setattr(parallel, "WORKERS", 2)
-    monkeypatch.setattr(B, "SPLIT_FRAMES", 100)
-    assert len(parallel.split_parts(300, 100)) == 2
-    assert _same(B.fit_lengths(pos, js.parents, lengths), ref)
+    # two stretches (the second starts at frame 150), then more stretches than workers
+    for split in (150, 60, 7):
+        monkeypatch.setattr(B, "SPLIT_FRAMES", split)
+        assert _same(B.fit_lengths(pos, js.parents, lengths), ref), split
     rng = np.random.default_rng(4)
     _motion(rng, T=300)
     w = rng.random((300, len(js)))
