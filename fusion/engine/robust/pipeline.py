@@ -164,28 +164,14 @@ def _joint_parts(T: int, J: int) -> list:
     return split_parts(J, 1)
 
 
-# The robust average in blocks of this many frames: its take-long (C, T, J, 3) temporaries
-# then stay in the core's cache (measured on the 10-minute take: a third less CPU than in
-# one piece, 512-2,048 frames about alike)
-AVERAGE_BLOCK = 1024
-
-
 def _robust_average(P, w, **kw):
-    """weighted.robust_average over stretches of frames side by side, each in blocks of
-    AVERAGE_BLOCK frames: it works per joint and frame (its sums are over the sensors), so
-    the stretches and blocks give the same numbers."""
-    T = P.shape[1]
-    parts = _frame_parts(T)
-    if len(parts) == 1 and T <= AVERAGE_BLOCK:
+    """weighted.robust_average over stretches of frames side by side: it works per joint and
+    frame (its sums are over the sensors), so the stretches give the same numbers."""
+    parts = _frame_parts(P.shape[1])
+    if len(parts) == 1:
         return robust_average(P, w, **kw)
-
-    def part(ab):
-        a, b = ab
-        n = max(1, -(-(b - a) // AVERAGE_BLOCK))
-        edges = np.linspace(a, b, n + 1).astype(int)
-        return [robust_average(P[:, x:y], w[:, x:y], **kw)
-                for x, y in zip(edges[:-1], edges[1:])]
-    out = [o for blocks in thread_map(part, parts) for o in blocks]
+    out = thread_map(lambda ab: robust_average(P[:, ab[0]:ab[1]], w[:, ab[0]:ab[1]], **kw),
+                     parts)
     return (np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out]),
             np.concatenate([o[2] for o in out]), np.concatenate([o[3] for o in out], axis=1))
 
