@@ -342,3 +342,47 @@ def test_rows_dot_in_blocks_is_the_one_blas_call():
         u = rng.normal(size=3)
         for x in (P[0, :, 0], P[:, :, 2], np.ascontiguousarray(P[1, :, 1]), P[1], P):
             assert _same(blas.rows_dot(x, u), x @ u)
+
+
+def test_the_robust_average_source_is_the_one_of_the_share_at_argmax():
+    """robust_average's source reads the largest share with share.max (no gather): the
+    labels are those of the share at argmax, the sensor or blend or none, with sole
+    sensors, ties, unused sensors and a NaN position included."""
+    from fusion.engine.robust.weighted import robust_average
+    from fusion.result import SOURCE_BLEND, SOURCE_NONE
+    rng = np.random.default_rng(21)
+    C, T, J = 4, 300, 20
+    P = rng.normal(size=(C, T, J, 3)) * 0.02
+    w = rng.random((C, T, J)).astype(np.float32)
+    w[1:, :60] = 0                                     # sensor 0 alone
+    w[:, 60:80] = 0                                    # nobody
+    w[2, 80:120] = w[3, 80:120] = 0.5                  # ties
+    w[0, 80:120] = w[1, 80:120] = 0
+    P[3, 120:130, 5] = np.nan
+    P[2, 130:140] = P[0, 130:140] + 1.0                # far: rejected
+    pos, source, dis, share = robust_average(P, w)
+    top = np.argmax(share, axis=0)
+    top_share = np.take_along_axis(share, top[None], axis=0)[0]
+    n = (np.where(np.isfinite(P).all(-1), w, 0) > 0).sum(axis=0)
+    ref = np.where(n == 0, SOURCE_NONE, np.where(top_share >= 0.999, top, SOURCE_BLEND))
+    assert np.array_equal(source, ref)
+    assert (source[:60] == 0).all() and (source[60:80] == SOURCE_NONE).all()
+    assert (source[80:120] == SOURCE_BLEND).all()
+
+
+def test_the_robust_average_distances_per_sensor_are_the_stacked_ones():
+    """weighted._dist_to: each sensor's distance to the centre on its own, the numbers of
+    the (C, T, J, 3) difference's (einsum and norm3 alike), NaN and infinities included."""
+    from fusion.engine.robust import weighted as W
+    rng = np.random.default_rng(22)
+    P0 = rng.normal(size=(4, 50, 20, 3)).astype(np.float32)
+    P0[1, 3, 4] = np.inf
+    P0[2, 5, 6, 1] = np.nan
+    centre = rng.normal(size=(50, 20, 3)).astype(np.float32)
+    centre[7, 8, 2] = -np.inf
+    with np.errstate(invalid="ignore"):
+        assert _same(W._dist_to(P0, centre), W._norm(P0 - centre[None]))
+        assert _same(W._dist_to(P0, centre, norm3), norm3(P0 - centre[None]))
+        assert W._dist_to(P0, centre).dtype == np.float32
+        assert _same(W._dist_to(P0[:1], P0[0]), np.zeros((1, 50, 20), np.float32)[:, :, :]
+                     + W._norm(P0[:1] - P0[0][None]))

@@ -26,6 +26,17 @@ def _norm(v):
     return np.sqrt(np.einsum("...k,...k->...", v, v))
 
 
+def _dist_to(P0, centre, norm=_norm) -> np.ndarray:
+    """(C, T, J) norm(P0[c] - centre) per sensor: one sensor's difference at a time, not the
+    (C, T, J, 3) one (the same numbers, elementwise, with a quarter of the temporaries)."""
+    out = np.empty(P0.shape[:-1], np.result_type(P0, centre))
+    tmp = np.empty(centre.shape, out.dtype)
+    for c in range(P0.shape[0]):
+        np.subtract(P0[c], centre, out=tmp)
+        out[c] = norm(tmp)
+    return out
+
+
 def sensor_weights(R, O, D, F, *, mirrored=None, registration_mm=None,
                    inferred_weight: float = 0.1, not_tracked_weight: float = 0.02,
                    occluded_weight: float = 0.3, mirrored_weight: float = 0.5,
@@ -130,7 +141,7 @@ def robust_average(P, w, *, scale_m: float = 0.05, reject_m: float = 0.15,
         centre = P0[0]
     eff = w.copy()
     for _ in range(max(1, iterations)):
-        r = _norm(P0 - centre[None])
+        r = _dist_to(P0, centre)
         k = 1.0 / (1.0 + (r / scale_m) ** 2)
         eff = w * k
         # a sensor far from the consensus is rejected for that joint when some other sensor
@@ -145,11 +156,12 @@ def robust_average(P, w, *, scale_m: float = 0.05, reject_m: float = 0.15,
     s = eff.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         share = np.where(s > 0, eff / s, 0.0)
-        r = norm3(P0 - centre[None])
+        r = _dist_to(P0, centre, norm3)
         dis = np.sqrt((share * r ** 2).sum(axis=0))
     pos = np.where((n > 0)[..., None], centre.astype(np.float64), np.nan)
     dis = np.where(n > 0, dis, np.nan)
     top = np.argmax(share, axis=0)
-    top_share = np.take_along_axis(share, top[None], axis=0)[0]
+    # the largest share is the one at top (a NaN where argmax found one): no gather needed
+    top_share = share.max(axis=0)
     source = np.where(n == 0, SOURCE_NONE, np.where(top_share >= single_share, top, SOURCE_BLEND))
     return pos, source.astype(np.int64), dis, share
