@@ -28,12 +28,13 @@ from ..rigid import finite3, kabsch_cov, kabsch_frames, norm3
 # A frame agrees with a transform when more than half its joints are within this distance.
 INLIER_M = 0.10
 # The refinement's least-squares fits use at most this many overlapping frames, evenly
-# spread over the take (every frame of a shorter take). A rig is static: 1,500 frames hold
-# ~30,000 joint correspondences, and the fit's scatter from them is a fraction of a mm
-# (docs/accuracy.md, "Re-fuse"), while a 10-minute take's 18,000 frames would make a
-# sigma/rho Re-fuse register for seconds. The fit's figures (agreeing frames, residuals,
+# spread over the take (every frame of a shorter take). A rig is static: 1,000 frames hold
+# ~20,000 joint correspondences, and the fit's scatter from them is a few mm at most and
+# moves the fused motion by hundredths of a mm (docs/accuracy.md, "Smaller samples"),
+# while a 10-minute take's 18,000 frames would make a sigma/rho Re-fuse register for
+# seconds. Every take of the accuracy benches has fewer: their fits use every frame. The fit's figures (agreeing frames, residuals,
 # support, per-frame hypotheses) are measured on the frames MAX_FRAMES allows.
-MAX_FIT_FRAMES = 1500
+MAX_FIT_FRAMES = 1000
 # Everything a pair's fit measures (the proposals, the refinement, the per-frame figures
 # the gates and the report read) uses at most this many of its overlapping frames, evenly
 # spread over the take: every frame of a shorter take. The counts (frames agreeing,
@@ -41,7 +42,7 @@ MAX_FIT_FRAMES = 1500
 # means the same on a long take as on a short one; ``frames`` is always the exact count.
 # A 10-minute take at 30 fps has 18,000 frames: measuring each pair on every one of them
 # was most of a sigma/rho Re-fuse (docs/accuracy.md, "Re-fuse").
-MAX_FRAMES = 3000
+MAX_FRAMES = 2000
 
 
 @dataclass
