@@ -192,7 +192,7 @@ def test_the_fit_from_a_spread_subset_is_the_full_fit():
     every frame."""
     Pa, Pb, R, tr = _rig_pair(3000)
     full = fit_pair(Pa, Pb, allow_swap=False, max_fit_frames=10 ** 9)
-    part = fit_pair(Pa, Pb, allow_swap=False)                  # MAX_FIT_FRAMES (1,500)
+    part = fit_pair(Pa, Pb, allow_swap=False)                  # MAX_FIT_FRAMES (1,000)
     # the subset's scatter is statistical (measured 0.006-0.017 degrees, 0.3-0.7 mm over
     # seeds and 3,000-18,000 frames), of the order of the full fit's own error
     for f in (full, part):
