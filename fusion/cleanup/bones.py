@@ -98,7 +98,7 @@ def length_std_mm(pos, parents) -> np.ndarray:
 # frames per stretch of a long take's bone fit, the stretches side by side on the pool
 # (every frame is fitted on its own: the same numbers in any split). More stretches than
 # cores: a stretch's joint tracks then stay in the core's cache through the iterations
-# (measured on the 10-minute take: 40 % less CPU than 9,000-frame stretches)
+# (the 10-minute take's fit on one thread: 61-64 -> 58 ms against two 9,000-frame halves)
 SPLIT_FRAMES = 3000
 
 
