@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..parallel import thread_map
+from ..parallel import split_parts, thread_map
 from ..rigid import norm3
 from .gaps import topological_order
 
@@ -95,10 +95,8 @@ def length_std_mm(pos, parents) -> np.ndarray:
     return out
 
 
-# frames per stretch of a long take's bone fit, the stretches side by side on the pool
-# (every frame is fitted on its own: the same numbers in any split). More stretches than
-# cores: a stretch's joint tracks then stay in the core's cache through the iterations
-# (the 10-minute take's fit on one thread: 61-64 -> 58 ms against two 9,000-frame halves)
+# frames per stretch of a long take's bone fit run side by side (every frame is fitted on
+# its own: the same numbers in any split)
 SPLIT_FRAMES = 3000
 
 
@@ -106,9 +104,7 @@ def fit_lengths(pos, parents, lengths, iterations: int = 4) -> np.ndarray:
     """pos (T, J, 3) -> positions with every bone exactly lengths[j] long, close to pos in
     the least-squares sense (see the module docstring)."""
     pos = np.asarray(pos, np.float64)
-    n = max(1, pos.shape[0] // SPLIT_FRAMES)
-    edges = [round(i * pos.shape[0] / n) for i in range(n + 1)]
-    parts = list(zip(edges[:-1], edges[1:]))
+    parts = split_parts(pos.shape[0], SPLIT_FRAMES)
     if len(parts) > 1:
         leads = [[] for _ in parts]
         out = thread_map(lambda k: _fit_lengths(pos[parts[k][0]:parts[k][1]], parents,
