@@ -394,11 +394,14 @@ def _register_cached(ev, faced, P, scores, params, names) -> Registration:
     from .pairwise import MAX_FRAMES            # the pair fits' sample size is an input too
     h.update(repr(MAX_FRAMES).encode())
     key = h.hexdigest()
+    # the rays' lengths the depth biases are removed along: the positions' alone
+    from .pairwise import ray_norms
+    norms = lambda: _positions_cached(ev, P, "ray_norms", ray_norms)
     cache = _robust_cache(ev).setdefault("registration", {})
     hit = cache.get(key)
     if hit is None:
         out = register(faced, P, S1, scores.valid, ev.extrinsics, params, names,
-                       mirror=ev.joint_set.mirror)
+                       mirror=ev.joint_set.mirror, norms=norms)
         if len(cache) >= 4:
             cache.clear()
         # kept without the debiased skeletons (take-long, read by the geometry only):
@@ -409,7 +412,7 @@ def _register_cached(ev, faced, P, scores, params, names) -> Registration:
     else:
         out = copy.copy(hit)
         if hit.bias_m is not None:
-            out.positions = debiased(P, hit.bias_m)
+            out.positions = debiased(P, hit.bias_m, norms)
     out.warnings = list(hit.warnings)
     return out
 

@@ -399,28 +399,45 @@ class Registration:
     bias_m: Optional[np.ndarray] = None      # (C,) each sensor's depth bias (0: none)
 
 
-def debiased(positions, bias) -> Optional[np.ndarray]:
+def debiased(positions, bias, norms=None) -> Optional[np.ndarray]:
     """The skeletons (C, T, J, 3) with each sensor's depth bias (C,) removed along its
-    rays (pairwise.unbias), the sensors side by side; None when no bias is set."""
+    rays (pairwise.unbias), the sensors side by side; None when no bias is set. norms:
+    pairwise.ray_norms(positions) if known (it depends on the positions alone: a caller
+    with the same positions keeps it), or a call returning it.
+
+    Each sensor is written once into the new array (unbias's own operations, into it):
+    a take-long copy first would be a pass over the whole take for nothing."""
     bias = np.asarray(bias, np.float64)
     if not bias.any():
         return None
-    from .pairwise import unbias
-    corrected = positions.copy()
+    from .pairwise import ray_norms
+    if callable(norms):
+        norms = norms()
+    corrected = np.empty_like(positions)
 
     def one(c):
-        corrected[c] = unbias(positions[c], float(bias[c]))
-    thread_map(one, np.flatnonzero(bias))
+        out, P = corrected[c], positions[c]
+        b = float(bias[c])
+        if not b:
+            out[...] = P
+            return
+        n = ray_norms(P) if norms is None else norms[c]
+        # pairwise.unbias(P, b, n), in place in the output
+        np.multiply(P, b, out=out)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out /= n
+        out += P
+    thread_map(one, range(len(bias)))
     return corrected
 
 
 def register(faced, positions, S1, valid, extrinsics, params, sensor_names,
-             mirror=None) -> Registration:
+             mirror=None, norms=None) -> Registration:
     """Registration from the joints with S1 > registration_min_s1 in the given faced (C, T)
     frames (spec 3); the take's extrinsics when it has them. ``registration_frames='all'``:
     the sensor graph (fusion.engine.graph: label hypotheses, depth bias, gates, loops);
     'faced': the earlier pairwise chain. ``mirror``: the joint set's left/right counterpart
-    of each joint (without it no label hypothesis is tried)."""
+    of each joint (without it no label hypothesis is tried). ``norms``: as debiased's."""
     P = positions
     C = P.shape[0]
     usable = usable_joints(S1, faced, params.registration_min_s1) & valid
@@ -452,7 +469,7 @@ def register(faced, positions, S1, valid, extrinsics, params, sensor_names,
                                     params.registration_iterations), C, ref)
         world = f"{sensor_names[ref]}'s camera space"
     reach = np.isfinite(W).all(axis=(1, 2))
-    corrected = debiased(P, bias)
+    corrected = debiased(P, bias, norms)
     if corrected is not None:
         P = corrected
     Wt = None
