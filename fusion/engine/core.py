@@ -401,7 +401,8 @@ def _register_cached(ev, faced, P, scores, params, names) -> Registration:
     hit = cache.get(key)
     if hit is None:
         out = register(faced, P, S1, scores.valid, ev.extrinsics, params, names,
-                       mirror=ev.joint_set.mirror, norms=norms)
+                       mirror=ev.joint_set.mirror, norms=norms,
+                       finite=scores.valid)      # finite3(P): position_terms' validity
         if len(cache) >= 4:
             cache.clear()
         # kept without the debiased skeletons (take-long, read by the geometry only):

@@ -97,16 +97,16 @@ def register_graph(P, usable, mirror, names=None, reference: int = 0, *,
                    gates: GraphGates = GraphGates(), allow_swap: bool = True,
                    bias: bool = True, bias_prior_m: float = 0.02, bias_ridge: float = 0.1,
                    min_joints: int = 6, inlier_m: float = PW.INLIER_M,
-                   fixed_bias=None) -> GraphResult:
+                   fixed_bias=None, finite=None) -> GraphResult:
     """Register C sensors. P (C, T, J, 3) camera-space joints on one timeline (NaN where
     missing); usable (C, T, J) joints allowed in the fits; mirror (J,) left/right
     counterparts; reference: preferred world sensor (another is taken when it cannot be
     registered with anyone: the one with the most link support). fixed_bias: optional (C,)
-    biases (NaN: estimate)."""
+    biases (NaN: estimate). finite: finite3(P) if the caller knows it (the same booleans)."""
     P = np.asarray(P, np.float64)
     C = P.shape[0]
     names = list(names) if names is not None else [f"sensor{c + 1}" for c in range(C)]
-    usable = np.asarray(usable, bool) & finite3(P)
+    usable = np.asarray(usable, bool) & (finite3(P) if finite is None else finite)
     fixed = (np.full(C, np.nan) if fixed_bias is None else np.asarray(fixed_bias, float))
     kw = dict(mirror=mirror, allow_swap=allow_swap, bias=bias, bias_prior_m=bias_prior_m,
               bias_ridge=bias_ridge, min_joints=min_joints, inlier_m=inlier_m,
@@ -389,19 +389,20 @@ class _Rel:
         self.R, self.t = M[:3, :3], M[:3, 3]
 
 
-def pair_residuals(P, usable, W, mirror, min_joints: int = 6) -> dict:
+def pair_residuals(P, usable, W, mirror, min_joints: int = 6, finite=None) -> dict:
     """(a, b) -> median over every frame the two share (>= min_joints joints) of the frame's
     median joint distance in the world, the better label hypothesis per frame when mirror
     is given: the registration's honest disagreement, no inlier selection. P bias-corrected;
     W (C, 4, 4) world_from_camera (every entry finite). On a long take the median is over a
-    spread sample of at most pairwise.MAX_FRAMES of the shared frames, like the fits'."""
+    spread sample of at most pairwise.MAX_FRAMES of the shared frames, like the fits'.
+    finite: finite3(P) if the caller knows it (the same booleans)."""
     C = P.shape[0]
     jobs = [(a, b) for a in range(C) for b in range(a + 1, C)
             if usable[a].any() and usable[b].any()]
     # each sensor's finite joints once, not once per pair it is in
     live = sorted({c for ab in jobs for c in ab})
-    ok = dict(zip(live, thread_map(lambda c: np.asarray(usable[c], bool) & finite3(P[c]),
-                                   live)))
+    ok = dict(zip(live, thread_map(lambda c: np.asarray(usable[c], bool) & (
+        finite3(P[c]) if finite is None else finite[c]), live)))
 
     def one(ab):
         a, b = ab

@@ -432,12 +432,13 @@ def debiased(positions, bias, norms=None) -> Optional[np.ndarray]:
 
 
 def register(faced, positions, S1, valid, extrinsics, params, sensor_names,
-             mirror=None, norms=None) -> Registration:
+             mirror=None, norms=None, finite=None) -> Registration:
     """Registration from the joints with S1 > registration_min_s1 in the given faced (C, T)
     frames (spec 3); the take's extrinsics when it has them. ``registration_frames='all'``:
     the sensor graph (fusion.engine.graph: label hypotheses, depth bias, gates, loops);
     'faced': the earlier pairwise chain. ``mirror``: the joint set's left/right counterpart
-    of each joint (without it no label hypothesis is tried). ``norms``: as debiased's."""
+    of each joint (without it no label hypothesis is tried). ``norms``: as debiased's;
+    ``finite``: finite3(positions) if the caller knows it (the same booleans)."""
     P = positions
     C = P.shape[0]
     usable = usable_joints(S1, faced, params.registration_min_s1) & valid
@@ -451,7 +452,7 @@ def register(faced, positions, S1, valid, extrinsics, params, sensor_names,
         W = extrinsics.copy()
         world = "the take's extrinsics"
     elif graph:
-        g = _graph(P, usable, params, sensor_names, mirror)
+        g = _graph(P, usable, params, sensor_names, mirror, finite)
         W, ref, bias, warnings = g.world_from_camera, g.reference, g.bias_m, list(g.warnings)
         world = f"{sensor_names[ref]}'s camera space"
         info = dict(state=list(g.state), reason=list(g.reason),
@@ -472,6 +473,7 @@ def register(faced, positions, S1, valid, extrinsics, params, sensor_names,
     corrected = debiased(P, bias, norms)
     if corrected is not None:
         P = corrected
+        finite = _debiased_finite(finite, bias, norms)
     Wt = None
     if params.registration == "frame" and extrinsics is None:
         Wt = per_frame(P, usable, W, params.registration_min_joints, ref,
@@ -482,7 +484,7 @@ def register(faced, positions, S1, valid, extrinsics, params, sensor_names,
     if graph and extrinsics is None:
         from . import graph as gr
         res_mm = gr.pair_residuals(P, usable, Wsafe, mirror if params.registration_label_swap
-                                   else None, params.registration_min_joints)
+                                   else None, params.registration_min_joints, finite)
     else:
         res_mm = residuals_mm(P, usable, Wsafe, params.registration_min_joints)
     residuals = {f"{sensor_names[a]}->{sensor_names[b]}": v for (a, b), v in res_mm.items()
@@ -496,7 +498,22 @@ def register(faced, positions, S1, valid, extrinsics, params, sensor_names,
                         positions=corrected, bias_m=bias)
 
 
-def _graph(P, usable, params, sensor_names, mirror):
+def _debiased_finite(finite, bias, norms):
+    """finite3 of debiased(P, bias) from finite3(P) and ray_norms(P), or None where either
+    is unknown. A finite point moved along its ray stays finite unless its ray has no
+    length (ray_norms NaN there: the point is made NaN), so a biased sensor's finite joints
+    are those whose ray norm is not NaN (the same booleans as finite3 of the result)."""
+    if finite is None or norms is None:
+        return None
+    if callable(norms):
+        norms = norms()
+    out = finite.copy()
+    for c in np.flatnonzero(bias):
+        out[c] &= ~np.isnan(norms[c, ..., 0])
+    return out
+
+
+def _graph(P, usable, params, sensor_names, mirror, finite=None):
     """The sensor graph (fusion.engine.graph) with the parameters' gates."""
     from . import graph as gr
     gates = gr.GraphGates(
@@ -510,7 +527,7 @@ def _graph(P, usable, params, sensor_names, mirror):
                              bias=params.registration_bias,
                              bias_prior_m=params.registration_bias_prior_m,
                              bias_ridge=params.registration_bias_ridge,
-                             min_joints=params.registration_min_joints)
+                             min_joints=params.registration_min_joints, finite=finite)
 
 
 def disagreement(positions, usable, reg: Registration) -> float:

@@ -38,3 +38,39 @@ def test_debiased_without_bias_is_none_and_leaves_the_positions():
     got = debiased(P, np.array([0.0, 0.0, 0.01, 0.0]))
     assert got[[0, 1, 3]].tobytes() == keep[[0, 1, 3]].tobytes()
     assert P.tobytes() == keep.tobytes()
+
+
+def test_debiased_finite_is_finite3_of_the_debiased_skeletons():
+    from fusion.engine.registration import _debiased_finite
+    from fusion.rigid import finite3
+    P = _skeletons()
+    P[2, 9, 1] = [0.0, 0.0, 1e-10]            # a ray too short to move along: made NaN
+    P[0, 3, 2] = [np.inf, 0.0, 1.0]
+    bias = np.array([0.0, 0.013, -0.004, 0.021])
+    norms = PW.ray_norms(P)
+    want = finite3(debiased(P, bias, norms))
+    for n in (norms, lambda: norms):
+        got = _debiased_finite(finite3(P), bias, n)
+        np.testing.assert_array_equal(got, want)
+    assert _debiased_finite(None, bias, norms) is None
+    assert _debiased_finite(finite3(P), bias, None) is None
+
+
+def test_register_graph_and_pair_residuals_with_a_known_finite_mask_are_unchanged():
+    from fusion.engine import graph as G
+    from fusion.rigid import finite3
+    rng = np.random.default_rng(7)
+    T, J = 120, 20
+    body = rng.normal(scale=0.3, size=(T, J, 3)) + np.array([0.0, 0.0, 2.5])
+    P = np.stack([body, body @ np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]]).T + 0.2])
+    P = P + rng.normal(scale=0.004, size=P.shape)
+    P[1, ::5, 2] = np.nan
+    usable = np.ones(P.shape[:3], bool)
+    a = G.register_graph(P, usable, None, allow_swap=False, bias=False)
+    b = G.register_graph(P, usable, None, allow_swap=False, bias=False, finite=finite3(P))
+    assert a.registered.all()                 # the test means something: both registered
+    assert a.world_from_camera.tobytes() == b.world_from_camera.tobytes()
+    W = np.where(np.isfinite(a.world_from_camera), a.world_from_camera, 0.0)
+    W[~a.registered] = np.eye(4)
+    res = G.pair_residuals(P, usable, W, None)
+    assert res and res == G.pair_residuals(P, usable, W, None, finite=finite3(P))
