@@ -159,7 +159,8 @@ def final_terms(scores: Scores, normals, world_positions, centres, valid, sensor
 
     # the terms are kept in the result: float32 halves their memory on long takes
     def f32(a):
-        return np.where(valid, a, np.nan).astype(np.float32)
+        # the terms are float32 already: no second copy
+        return np.where(valid, a, np.nan).astype(np.float32, copy=False)
     # the cameras' F and the other terms' copies side by side (each job its own array)
     out = thread_map(lambda job: one(job) if isinstance(job, int) else f32(job),
                      list(range(C)) + [scores.R, scores.O, scores.D])
