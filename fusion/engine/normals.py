@@ -15,7 +15,6 @@ import math
 import numpy as np
 
 from ..parallel import thread_map
-from ..rigid import norm3
 
 # Index of the 6 unique entries of a symmetric 3x3 matrix in the moment vector (after n, sx,
 # sy, sz): xx, xy, xz, yy, yz, zz.
@@ -223,4 +222,4 @@ def torso_front(positions, js) -> np.ndarray:
     left = (sl - sr) + (hl - hr)
     f = np.cross(left, up)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return f / norm3(f, keepdims=True)          # np.linalg.norm's numbers, faster
+        return f / np.linalg.norm(f, axis=-1, keepdims=True)
