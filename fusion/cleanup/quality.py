@@ -92,10 +92,10 @@ def quality(pos, js, fps: float, *, disagreement_m=None, contact=None, up=None,
     else:
         # the jitter (a filter of the whole motion) beside the sensors' offsets: independent
         # take-long numpy work, side by side on the thread pool (the same numbers)
-        jit, off = thread_map(lambda f: f(), (
+        jit, off = run_beside(
             lambda: jitter_mps2(pos, fps),
             lambda: None if sensor_positions is None else _sensor_offset_mm(sensor_positions,
-                                                                            pos)))
+                                                                            pos))
         bd = bone_dev_mm(pos, js.parents)
     q["jitter_mps2"] = jit
     q["bone_dev_mm"] = bd

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..rigid import finite3, norm3
 from ..take import INFERRED, TRACKED
-from ..parallel import thread_map
+from ..parallel import run_beside
 
 # F when a joint has no usable neighbourhood in the unified point cloud (spec 2)
 F_NO_NORMAL = 0.5
@@ -162,6 +162,6 @@ def final_terms(scores: Scores, normals, world_positions, centres, valid, sensor
         # the terms are float32 already: no second copy
         return np.where(valid, a, np.nan).astype(np.float32, copy=False)
     # the cameras' F and the other terms' copies side by side (each job its own array)
-    out = thread_map(lambda job: one(job) if isinstance(job, int) else f32(job),
-                     list(range(C)) + [scores.R, scores.O, scores.D])
+    out = run_beside(*(lambda c=c: one(c) for c in range(C)),
+                     *(lambda a=a: f32(a) for a in (scores.R, scores.O, scores.D)))
     return combine(*out[C:], Fs)

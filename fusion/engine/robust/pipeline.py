@@ -25,7 +25,7 @@ from ...cleanup import feet as FT_
 from ...cleanup import filters as FL_
 from ...cleanup import gaps as G_
 from ...cleanup import quality as Q_
-from ...parallel import run_beside, split_parts, thread_map, workers
+from ...parallel import run_beside, split_parts, thread_map
 from . import backviews as BV_
 from .orientation import orientation, relabel
 from .weighted import crossfade, robust_average, sensor_weights
@@ -152,9 +152,7 @@ SPLIT_FRAMES = 2000
 
 def _frame_parts(T: int) -> list:
     """[(start, stop)] frame stretches covering 0..T, one per worker (one for short takes)."""
-    n = max(1, min(workers(), T // SPLIT_FRAMES))
-    edges = np.linspace(0, T, n + 1).astype(int)
-    return list(zip(edges[:-1], edges[1:]))
+    return split_parts(T, SPLIT_FRAMES)
 
 
 def _joint_parts(T: int, J: int) -> list:
