@@ -106,6 +106,13 @@ def crossfade(w: np.ndarray, frames: int) -> np.ndarray:
     return w * np.maximum(ramp, (1.0 - others).astype(w.dtype, copy=False))
 
 
+# sensor-joint-frames per block of the robust average: its dozen temporaries of a block
+# stay in the core's cache instead of streaming take-long arrays through memory (a third
+# less time on long takes). Every number is its joint-frame's own (sums over the sensors
+# only), so the blocks give those of the one piece.
+BLOCK = 1 << 16
+
+
 def robust_average(P, w, *, scale_m: float = 0.05, reject_m: float = 0.15,
                    iterations: int = 2, single_share: float = 0.999):
     """Robust weighted average of C sensors' positions.
@@ -117,51 +124,145 @@ def robust_average(P, w, *, scale_m: float = 0.05, reject_m: float = 0.15,
     sensors from the result, NaN where none; share (C, T, J) each sensor's final share of
     the weight)."""
     P = np.asarray(P, np.float64)
-    w = np.where(finite3(P), np.asarray(w, np.float32), np.float32(0))
+    w = np.asarray(w)
     C, T, J = w.shape
-    # float32 inside (micrometres are plenty): half the memory traffic on take-long arrays.
+    step = max(1, BLOCK // max(1, C * J))
+    kw = dict(scale_m=scale_m, reject_m=reject_m, iterations=iterations,
+              single_share=single_share)
+    if T <= step:
+        return _average_block(P, w, **kw)
+    out = None
+    for a in range(0, T, step):
+        b = min(T, a + step)
+        r = _average_block(P[:, a:b], w[:, a:b], **kw)
+        if out is None:
+            out = (np.empty((T,) + r[0].shape[1:], r[0].dtype), np.empty((T, J), r[1].dtype),
+                   np.empty((T, J), r[2].dtype), np.empty((C, T, J), r[3].dtype))
+        out[0][a:b], out[1][a:b], out[2][a:b], out[3][:, a:b] = r
+    return out
+
+
+def _first_min(x):
+    """(np.argmin(x, axis=0), x.min(axis=0)) for a short first axis: argmin's choice (the
+    first minimum; the first NaN where there is one) from the fast min, counting the
+    slices before the first that holds it (argmin across the slices is a slow loop)."""
+    m = x.min(axis=0)
+    return _first_hit(x, m), m
+
+
+def _first_max(x):
+    """(np.argmax(x, axis=0), x.max(axis=0)) as _first_min."""
+    m = x.max(axis=0)
+    return _first_hit(x, m), m
+
+
+def _first_hit(x, m) -> np.ndarray:
+    """(...) intp the first c with x[c] == m (the extreme m of x along axis 0; where m is
+    NaN the first NaN: min and max propagate it), the last where none before it."""
+    C = x.shape[0]
+    if C == 1:
+        return np.zeros(m.shape, np.intp)
+    hit = x[:-1] == m
+    if np.isnan(m).any():
+        hit |= np.isnan(x[:-1])
+    # the number of leading misses
+    run = ~hit[0]
+    idx = run.astype(np.intp)
+    for c in range(1, C - 1):
+        run &= ~hit[c]
+        idx += run
+    return idx
+
+
+def _norm_of_diff(a, b, out=None) -> np.ndarray:
+    """norm3(a - b) for coordinate-major a, b (3, ...) (the same operations, on contiguous
+    coordinate planes instead of the 3-strided columns)."""
+    d = np.subtract(a[0], b[0], out=out)
+    d *= d
+    t = np.subtract(a[1], b[1])
+    t *= t
+    d += t
+    np.subtract(a[2], b[2], out=t)
+    t *= t
+    d += t
+    return np.sqrt(d, out=d)
+
+
+def _average_block(P, w, *, scale_m, reject_m, iterations, single_share):
+    """robust_average of a block of frames. Positions coordinate-major inside, (C, 3, T, J):
+    every operation then runs on contiguous (T, J) planes (a (T, J, 3) array's operations
+    with a (T, J) one broadcast along the coordinates run three elements at a time). The
+    numbers are those of the (T, J, 3) operations: sums over the sensors added one sensor
+    after the other, as .sum(axis=0) of their stack adds them, and the norms norm3's (for
+    float32 the bits of the einsum's; tests/core/test_fast_paths_middle.py checks both)."""
+    f32 = np.float32
+    w = np.where(finite3(P), np.asarray(w, f32), f32(0))
+    C, T, J = w.shape
+    # float32 inside (micrometres are plenty): half the memory traffic.
     # NaN -> 0 after the cast: the numbers of nan_to_num(P).astype(float32) (an infinity
     # stays one either way) without the float64 copy
-    P0 = P.astype(np.float32)
-    np.copyto(P0, np.float32(0), where=np.isnan(P0))
+    P0 = np.empty((C, 3, T, J), f32)
+    np.copyto(P0, np.asarray(P).transpose(0, 3, 1, 2), casting="same_kind")
+    np.copyto(P0, f32(0), where=np.isnan(P0))
     have = w > 0
     n = have.sum(axis=0)
     # weighted medoid: the sensor with the smallest weighted distance to the others
     if C > 1:
-        cost = np.zeros((C, T, J), np.float32)
+        cost = np.zeros((C, T, J), f32)
+        d = np.empty((T, J), f32)
         for a in range(C):
             for b in range(a + 1, C):
-                d = np.minimum(_norm(P0[a] - P0[b]), 2 * reject_m)
+                _norm_of_diff(P0[a], P0[b], out=d)
+                np.minimum(d, 2 * reject_m, out=d)
                 cost[a] += w[b] * d
                 cost[b] += w[a] * d
-        cost = np.where(have, cost, np.inf)
-        med = np.argmin(cost, axis=0)
-        centre = np.take_along_axis(P0, med[None, :, :, None], axis=0)[0]
+        np.copyto(cost, f32(np.inf), where=~have)
+        med, _ = _first_min(cost)
+        # the medoid's position: one gather (med's sensor, same coordinate, frame, joint)
+        rows = (med * (3 * T * J)).reshape(1, -1) + np.arange(T * J)
+        rows = rows + (np.arange(3) * (T * J))[:, None]
+        centre = np.take(P0.reshape(-1), rows).reshape(3, T, J)
     else:
-        centre = P0[0]
-    eff = w.copy()
+        centre = P0[0].copy()
+    r = np.empty((C, T, J), f32)
+    tmp = np.empty((T, J), f32)
     for _ in range(max(1, iterations)):
-        r = _dist_to(P0, centre)
-        k = 1.0 / (1.0 + (r / scale_m) ** 2)
-        eff = w * k
+        for c in range(C):
+            _norm_of_diff(P0[c], centre, out=r[c])
+        # eff = w / (1 + (r / scale_m) ** 2), the same operations in place
+        eff = r / scale_m
+        np.square(eff, out=eff)
+        eff += 1.0
+        np.divide(1.0, eff, out=eff)
+        np.multiply(w, eff, out=eff)
         # a sensor far from the consensus is rejected for that joint when some other sensor
         # is within reach of it (a lone sensor is kept: better than a hole)
         far = r > reject_m
-        near_other = (have & ~far).any(axis=0)
-        eff = np.where(far & near_other[None], 0.0, eff)
+        near_other = have[0] & ~far[0]
+        for c in range(1, C):
+            near_other |= have[c] & ~far[c]
+        far &= near_other
+        np.copyto(eff, f32(0), where=far)
         s = eff.sum(axis=0)
+        new = np.empty((3, T, J), f32)
+        for k in range(3):
+            np.multiply(eff[0], P0[0, k], out=new[k])
+            for c in range(1, C):
+                np.multiply(eff[c], P0[c, k], out=tmp)
+                new[k] += tmp
         with np.errstate(invalid="ignore", divide="ignore"):
-            new = (eff[..., None] * P0).sum(axis=0) / s[..., None]
-        centre = np.where((s > 0)[..., None], new, centre)
-    s = eff.sum(axis=0)
+            new /= s
+        centre = np.where(s > 0, new, centre)
     with np.errstate(invalid="ignore", divide="ignore"):
         share = np.where(s > 0, eff / s, 0.0)
-        r = _dist_to(P0, centre, norm3)
+        for c in range(C):
+            _norm_of_diff(P0[c], centre, out=r[c])
         dis = np.sqrt((share * r ** 2).sum(axis=0))
-    pos = np.where((n > 0)[..., None], centre.astype(np.float64), np.nan)
-    dis = np.where(n > 0, dis, np.nan)
-    top = np.argmax(share, axis=0)
-    # the largest share is the one at top (a NaN where argmax found one): no gather needed
-    top_share = share.max(axis=0)
-    source = np.where(n == 0, SOURCE_NONE, np.where(top_share >= single_share, top, SOURCE_BLEND))
+    none = n == 0
+    pos = np.empty((T, J, 3))
+    np.copyto(pos, centre.transpose(1, 2, 0))
+    pos[none] = np.nan
+    dis = np.where(none, np.nan, dis)
+    top, top_share = _first_max(share)
+    source = np.where(none, SOURCE_NONE, np.where(top_share >= single_share, top, SOURCE_BLEND))
     return pos, source.astype(np.int64), dis, share

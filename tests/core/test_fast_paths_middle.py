@@ -1,0 +1,140 @@
+"""The robust method's middle stages (resample, orientation, relabel, back-view weights,
+weighted average) on their faster paths compute exactly what the plain versions compute:
+blocks of frames, coordinate-major planes, the sensors' extreme values counted instead of
+argmin/argmax across them. Each is checked bit for bit against the straightforward version
+(kept here as the reference), NaN, infinities, unused and lone sensors included."""
+import numpy as np
+import pytest
+
+from fusion.engine.robust import weighted as W
+from fusion.result import SOURCE_BLEND, SOURCE_NONE
+from fusion.rigid import finite3, norm3
+
+
+def _same(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def _einsum_norm(v):
+    return np.sqrt(np.einsum("...k,...k->...", v, v))
+
+
+def _ref_dist_to(P0, centre, norm=_einsum_norm):
+    out = np.empty(P0.shape[:-1], np.result_type(P0, centre))
+    for c in range(P0.shape[0]):
+        out[c] = norm(P0[c] - centre)
+    return out
+
+
+def _ref_robust_average(P, w, *, scale_m=0.05, reject_m=0.15, iterations=2,
+                        single_share=0.999):
+    """The robust average as one piece on (C, T, J, 3) arrays (the plain version)."""
+    P = np.asarray(P, np.float64)
+    w = np.where(finite3(P), np.asarray(w, np.float32), np.float32(0))
+    C, T, J = w.shape
+    P0 = P.astype(np.float32)
+    np.copyto(P0, np.float32(0), where=np.isnan(P0))
+    have = w > 0
+    n = have.sum(axis=0)
+    if C > 1:
+        cost = np.zeros((C, T, J), np.float32)
+        for a in range(C):
+            for b in range(a + 1, C):
+                d = np.minimum(_einsum_norm(P0[a] - P0[b]), 2 * reject_m)
+                cost[a] += w[b] * d
+                cost[b] += w[a] * d
+        cost = np.where(have, cost, np.inf)
+        med = np.argmin(cost, axis=0)
+        centre = np.take_along_axis(P0, med[None, :, :, None], axis=0)[0]
+    else:
+        centre = P0[0]
+    eff = w.copy()
+    for _ in range(max(1, iterations)):
+        r = _ref_dist_to(P0, centre)
+        k = 1.0 / (1.0 + (r / scale_m) ** 2)
+        eff = w * k
+        far = r > reject_m
+        near_other = (have & ~far).any(axis=0)
+        eff = np.where(far & near_other[None], 0.0, eff)
+        s = eff.sum(axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            new = (eff[..., None] * P0).sum(axis=0) / s[..., None]
+        centre = np.where((s > 0)[..., None], new, centre)
+    s = eff.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = np.where(s > 0, eff / s, 0.0)
+        r = _ref_dist_to(P0, centre, norm3)
+        dis = np.sqrt((share * r ** 2).sum(axis=0))
+    pos = np.where((n > 0)[..., None], centre.astype(np.float64), np.nan)
+    dis = np.where(n > 0, dis, np.nan)
+    top = np.argmax(share, axis=0)
+    top_share = share.max(axis=0)
+    source = np.where(n == 0, SOURCE_NONE, np.where(top_share >= single_share, top, SOURCE_BLEND))
+    return pos, source.astype(np.int64), dis, share
+
+
+def _average_inputs(rng, C, T, J=20):
+    P = rng.normal(size=(1, T, J, 3)) + 0.03 * rng.normal(size=(C, T, J, 3))
+    P *= rng.choice([1.0, 1e-3, 30.0], size=(C, 1, J, 1))
+    w = rng.random((C, T, J)).astype(np.float32)
+    w[rng.random((C, T, J)) < 0.2] = 0
+    if C > 1:
+        w[1:, : T // 5] = 0                               # sensor 0 alone
+        P[C - 1, T // 3: T // 2] += 1.0                    # far: rejected
+    w[:, T // 5: T // 4] = 0                              # nobody
+    P[rng.random((C, T, J)) < 0.05] = np.nan
+    if T > 9:
+        P[0, 3, 1, 2] = np.inf
+        P[C - 1, 7, 2, 0] = -np.inf
+        P[0, 9, 3, 1] = np.nan
+    return P, w
+
+
+@pytest.mark.parametrize("C", [1, 2, 3, 4])
+def test_the_blocked_robust_average_is_the_one_piece_plain_one(C, monkeypatch):
+    """robust_average in blocks of frames (weighted.BLOCK made small: uneven blocks and a
+    last one of a frame), coordinate-major inside: the plain one-piece version's bits."""
+    rng = np.random.default_rng(40 + C)
+    for T, block in ((1, 1 << 16), (97, 1 << 16), (97, C * 20 * 8), (161, C * 20 * 10)):
+        monkeypatch.setattr(W, "BLOCK", block)
+        P, w = _average_inputs(rng, C, T)
+        with np.errstate(invalid="ignore", over="ignore"):
+            ref = _ref_robust_average(P, w)
+            got = W.robust_average(P, w)
+        for x, y in zip(ref, got):
+            assert _same(x, y)
+        assert got[0].flags["C_CONTIGUOUS"]
+
+
+def test_the_sensors_extremes_counted_are_argmin_and_argmax():
+    """_first_min/_first_max: argmin/argmax across the sensors (the first extreme, the first
+    NaN where there is one) and the min/max, ties, infinities and signed zeros included."""
+    rng = np.random.default_rng(5)
+    for C in (1, 2, 3, 4, 6):
+        x = rng.integers(0, 4, size=(C, 50, 7)).astype(np.float32)
+        x[rng.random(x.shape) < 0.1] = np.inf
+        x[rng.random(x.shape) < 0.1] = -np.inf
+        x[rng.random(x.shape) < 0.1] = -0.0
+        x[rng.random(x.shape) < 0.05] = np.nan
+        for fn, arg, ext in ((W._first_min, np.argmin, np.min), (W._first_max, np.argmax, np.max)):
+            i, m = fn(x)
+            assert _same(i, arg(x, axis=0)) and _same(m, ext(x, axis=0))
+        y = x[:, :, 0].copy()
+        y[np.isnan(y)] = 1.0                               # no NaN at all
+        for fn, arg in ((W._first_min, np.argmin), (W._first_max, np.argmax)):
+            assert _same(fn(y)[0], arg(y, axis=0))
+
+
+def test_the_coordinate_major_norm_is_norm3_and_the_float32_einsum():
+    """_norm_of_diff on (3, ...) planes: norm3 of the (..., 3) difference, which for float32
+    is the einsum's norm bit for bit (the plain robust average used the einsum)."""
+    rng = np.random.default_rng(8)
+    a = rng.normal(size=(5000, 3)) * rng.choice([1e-4, 1.0, 1e3], size=(5000, 1))
+    b = rng.normal(size=(5000, 3))
+    a[3, 1], b[4, 0], a[5, 2] = np.nan, np.inf, -np.inf
+    a, b = a.astype(np.float32), b.astype(np.float32)
+    with np.errstate(invalid="ignore", over="ignore"):
+        ref = norm3(a - b)
+        assert _same(ref, _einsum_norm(a - b))
+        assert _same(W._norm_of_diff(np.ascontiguousarray(a.T), np.ascontiguousarray(b.T)), ref)
