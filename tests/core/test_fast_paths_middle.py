@@ -127,7 +127,7 @@ def test_the_sensors_extremes_counted_are_argmin_and_argmax():
 
 
 def test_the_coordinate_major_norm_is_norm3_and_the_float32_einsum():
-    """_norm_of_diff on (3, ...) planes: norm3 of the (..., 3) difference, which for float32
+    """norm3_planes on (3, ...) planes: norm3 of the (..., 3) difference, which for float32
     is the einsum's norm bit for bit (the plain robust average used the einsum)."""
     rng = np.random.default_rng(8)
     a = rng.normal(size=(5000, 3)) * rng.choice([1e-4, 1.0, 1e3], size=(5000, 1))
@@ -137,4 +137,35 @@ def test_the_coordinate_major_norm_is_norm3_and_the_float32_einsum():
     with np.errstate(invalid="ignore", over="ignore"):
         ref = norm3(a - b)
         assert _same(ref, _einsum_norm(a - b))
-        assert _same(W._norm_of_diff(np.ascontiguousarray(a.T), np.ascontiguousarray(b.T)), ref)
+        assert _same(W.norm3_planes(np.ascontiguousarray(a.T), np.ascontiguousarray(b.T)), ref)
+
+
+@pytest.mark.parametrize("workers", [1, 4])
+def test_the_consensus_in_blocks_of_coordinate_planes_is_the_plain_one(monkeypatch, workers):
+    """orientation._consensus in blocks of frames (made small: uneven blocks, a last one of
+    a frame) and stretches side by side, coordinate-major inside: the plain version's
+    flips (tests/core/test_fast_paths_late.py keeps it)."""
+    import importlib
+    from fusion import parallel
+    from fusion.joints import KINECT_V1
+    from tests.core.test_fast_paths_late import _consensus_reference, _motion
+    O = importlib.import_module("fusion.engine.robust.orientation")
+    monkeypatch.setattr(parallel, "WORKERS", workers)
+    monkeypatch.setattr(O, "CONSENSUS_SPLIT", 60)
+    rng = np.random.default_rng(31)
+    js = KINECT_V1
+    mi = np.asarray(js.mirror)
+    L = int((mi != np.arange(len(mi))).sum())
+    for C, T, rows in ((2, 50, 1 << 13), (3, 201, 7 * L), (4, 181, 30 * L)):
+        monkeypatch.setattr(O, "CONSENSUS_ROWS", rows)
+        J = len(js)
+        base = _motion(rng, T=T)
+        mirrored = rng.random((C, T)) < 0.3
+        Pw = base[None] + 0.02 * rng.normal(size=(C, T, J, 3))
+        Pw[mirrored] = Pw[mirrored][:, mi]
+        flips = rng.random((C, T)) < 0.2
+        valid = rng.random((C, T, J)) > 0.1
+        Pw[~valid] = np.nan
+        confident = rng.random((C, T)) > 0.3
+        got = O._consensus(Pw, valid, js, mirrored ^ flips, confident)
+        assert _same(got, _consensus_reference(Pw, valid, js, mirrored ^ flips, confident))

@@ -30,7 +30,8 @@ import numpy as np
 from ...blas import rows_dot
 from ...rigid import norm3
 from ..normals import torso_front
-from ...parallel import run_beside, thread_map
+from .weighted import norm3_planes
+from ...parallel import run_beside, split_parts, thread_map
 
 
 def estimate_up(Pw, valid, js) -> np.ndarray:
@@ -402,11 +403,19 @@ def _lateral_sign(Pw, js, left):
     return m
 
 
+# frames x lateral joints per block of the consensus: a block's per-sensor temporaries
+# (positions as labelled and swapped, the others' sums) stay in the core's cache. Every
+# frame is judged on its own (sums over the joints of that frame), so blocks, and the
+# stretches of frames the pool runs side by side, give the numbers of the one piece.
+CONSENSUS_ROWS = 1 << 13
+CONSENSUS_SPLIT = 2000
+
+
 def _consensus(Pw, valid, js, mirrored, confident):
     """Side-on sensor-frames (not confident) take the labelling closer to the other
     sensors' confident skeletons; a confident one is overruled only when the swapped
     labelling is closer by a factor of two to at least two other sensors' consensus."""
-    C = Pw.shape[0]
+    C, T = Pw.shape[:2]
     mi = np.asarray(js.mirror)
     lat = np.flatnonzero(mi != np.arange(len(mi)))
     # only the lateral joints are compared, and a lateral joint's counterpart is lateral:
@@ -414,25 +423,48 @@ def _consensus(Pw, valid, js, mirrored, confident):
     where = {j: k for k, j in enumerate(lat)}
     mil = np.array([where[mi[j]] for j in lat], int)
     mask = np.asarray(mirrored, bool)
-    T, L = Pw.shape[1], lat.size
+    valid = np.asarray(valid, bool)
+    confident = np.asarray(confident, bool)
+    out = mask.copy()
+    step = max(1, CONSENSUS_ROWS // max(1, lat.size))
 
-    def as_labelled():
-        rows = _source_rows(mask, mi, Pw.shape[2], lat)
-        vfix = _take_rows(np.asarray(valid), rows, C, T, L)
-        return _take_rows(Pw, rows, C, T, L), vfix, confident[..., None] & vfix
-    # the swapped labelling, fixed[:, :, mil]: the lateral joints read with the mask
-    # inverted (one gather of the take instead of one per sensor), beside the other
-    (fixed, vfix, use_all), swapped = run_beside(
-        as_labelled,
-        lambda: _take_rows(Pw, _source_rows(~mask, mi, Pw.shape[2], lat), C, T, L))
-    held = np.where(use_all[..., None], fixed, 0)                     # (C, T, L, 3)
-    out = mirrored.copy()
+    def part(ab):
+        for a in range(ab[0], ab[1], step):
+            b = min(ab[1], a + step)
+            out[:, a:b] ^= _consensus_block(Pw[:, a:b], valid[:, a:b], mask[:, a:b],
+                                            confident[:, a:b], mi, lat, mil)
+    thread_map(part, split_parts(T, CONSENSUS_SPLIT))
+    return out
 
-    def one(c):
-        """Sensor c's frames judged against the others' consensus (sensors side by side)."""
+
+def _consensus_block(Pw, valid, mask, confident, mi, lat, mil):
+    """The flips (C, T) of _consensus on a block of frames. Positions coordinate-major
+    inside, (C, 3, T, L): every operation runs on contiguous (T, L) planes (the (T, L, 3)
+    ones with a (T, L) mask or count broadcast run three elements at a time); the
+    numbers are those of the (T, L, 3) operations (norm3's, elementwise)."""
+    C, T, J = Pw.shape[:3]
+    L = lat.size
+    frame_rows = (np.arange(T) * J)[:, None]
+    lab = np.where(mask[..., None], mi[lat], lat)             # (C, T, L) joint as labelled
+    fixed = np.empty((C, 3, T, L), Pw.dtype)                   # the lateral joints as labelled
+    swapped = np.empty((C, 3, T, L), Pw.dtype)                 # and with left and right swapped
+    vfix = np.empty((C, T, L), bool)
+    for c in range(C):
+        rows = lab[c] + frame_rows
+        vfix[c] = np.take(np.ascontiguousarray(valid[c]).reshape(-1), rows)
+        rows *= 3
+        sw = (np.where(mask[c][:, None], lat, mi[lat]) + frame_rows) * 3
+        flat = np.ascontiguousarray(Pw[c]).reshape(-1)
+        for k in range(3):
+            # (mode clip: the rows are in range, and take then writes to out unbuffered)
+            np.take(flat[k:], rows, out=fixed[c, k], mode="clip")
+            np.take(flat[k:], sw, out=swapped[c, k], mode="clip")
+    use_all = confident[..., None] & vfix
+    held = np.where(use_all[:, None], fixed, 0)                   # (C, 3, T, L)
+    flips = np.zeros((C, T), bool)
+    for c in range(C):
+        # sensor c's frames judged against the others' consensus
         others = [o for o in range(C) if o != c]
-        if not others:
-            return
         # the others' sums added one sensor after the other (what .sum(0) of their stack
         # adds, without the stacked copy)
         n = use_all[others[0]].astype(np.int64)
@@ -441,15 +473,13 @@ def _consensus(Pw, valid, js, mirrored, confident):
             n += use_all[o]
             tot += held[o]
         with np.errstate(invalid="ignore"):
-            ref = np.divide(tot, n[..., None], out=tot)              # (T, L, 3)
-        p = fixed[c]
+            ref = np.divide(tot, n, out=tot)                          # (3, T, L)
         vc = vfix[c]
         ok = vc & np.take(vc, mil, axis=1) & (n > 0) & (np.take(n, mil, axis=1) > 0)
-        d_as = np.where(ok, norm3(p - ref), 0).sum(1)
-        d_sw = np.where(ok, norm3(swapped[c] - ref), 0).sum(1)
+        d_as = np.where(ok, norm3_planes(fixed[c], ref), 0).sum(1)
+        d_sw = np.where(ok, norm3_planes(swapped[c], ref), 0).sum(1)
         judged = ok.sum(1) >= 4
         flip_amb = judged & ~confident[c] & (d_sw < d_as)
         strong = judged & confident[c] & (d_sw < 0.5 * d_as) & (n.min(1) >= 1)
-        out[c] ^= flip_amb | strong
-    thread_map(one, range(C))
-    return out
+        flips[c] = flip_amb | strong
+    return flips

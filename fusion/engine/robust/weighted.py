@@ -174,9 +174,9 @@ def _first_hit(x, m) -> np.ndarray:
     return idx
 
 
-def _norm_of_diff(a, b, out=None) -> np.ndarray:
-    """norm3(a - b) for coordinate-major a, b (3, ...) (the same operations, on contiguous
-    coordinate planes instead of the 3-strided columns)."""
+def norm3_planes(a, b, out=None) -> np.ndarray:
+    """norm3(a - b) for coordinate-major a, b (3, ...): the same operations, on contiguous
+    coordinate planes instead of 3-strided columns."""
     d = np.subtract(a[0], b[0], out=out)
     d *= d
     t = np.subtract(a[1], b[1])
@@ -212,7 +212,7 @@ def _average_block(P, w, *, scale_m, reject_m, iterations, single_share):
         d = np.empty((T, J), f32)
         for a in range(C):
             for b in range(a + 1, C):
-                _norm_of_diff(P0[a], P0[b], out=d)
+                norm3_planes(P0[a], P0[b], out=d)
                 np.minimum(d, 2 * reject_m, out=d)
                 cost[a] += w[b] * d
                 cost[b] += w[a] * d
@@ -228,7 +228,7 @@ def _average_block(P, w, *, scale_m, reject_m, iterations, single_share):
     tmp = np.empty((T, J), f32)
     for _ in range(max(1, iterations)):
         for c in range(C):
-            _norm_of_diff(P0[c], centre, out=r[c])
+            norm3_planes(P0[c], centre, out=r[c])
         # eff = w / (1 + (r / scale_m) ** 2), the same operations in place
         eff = r / scale_m
         np.square(eff, out=eff)
@@ -256,7 +256,7 @@ def _average_block(P, w, *, scale_m, reject_m, iterations, single_share):
     with np.errstate(invalid="ignore", divide="ignore"):
         share = np.where(s > 0, eff / s, 0.0)
         for c in range(C):
-            _norm_of_diff(P0[c], centre, out=r[c])
+            norm3_planes(P0[c], centre, out=r[c])
         dis = np.sqrt((share * r ** 2).sum(axis=0))
     none = n == 0
     pos = np.empty((T, J, 3))
