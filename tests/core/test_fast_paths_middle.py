@@ -169,3 +169,63 @@ def test_the_consensus_in_blocks_of_coordinate_planes_is_the_plain_one(monkeypat
         confident = rng.random((C, T)) > 0.3
         got = O._consensus(Pw, valid, js, mirrored ^ flips, confident)
         assert _same(got, _consensus_reference(Pw, valid, js, mirrored ^ flips, confident))
+
+
+def _ref_resample(P, sample_us, out_us, fps: float, max_gap: float = 1.6):
+    """The plain version. P (C, T, J, 3) positions of the nearest camera frame per output slot (NaN: none);
+    sample_us (C, T) that frame's timestamp (-1 or NaN: none); out_us (T,) output times.
+    Returns new (C, T, J, 3) positions."""
+    P = np.asarray(P, np.float64)
+    out = P.copy()
+    C, T, J = P.shape[:3]
+    period = 1e6 / fps
+    tq = np.asarray(out_us, np.float64)
+
+    def one(c):
+        s = np.asarray(sample_us[c], np.float64)
+        ok = np.isfinite(s) & (s >= 0)
+        if ok.sum() < 2:
+            return
+        # each camera frame once, in time order; all joints share the frame times, so the
+        # interpolation runs on the whole skeleton at once, and a joint missing in either
+        # neighbouring frame (NaN) keeps its nearest frame's value
+        ts, first = np.unique(s[ok], return_index=True)
+        if ts.size < 2:
+            return
+        frame = np.flatnonzero(ok)[first]                           # (N,) of ts
+        k = np.searchsorted(ts, tq, side="right")                   # ts[k-1] <= tq < ts[k]
+        kk = np.clip(k, 1, ts.size - 1)
+        t0, t1 = ts[kk - 1], ts[kk]
+        use = (k > 0) & (k < ts.size) & (t1 - t0 <= max_gap * period)
+        w = ((tq - t0) / np.maximum(t1 - t0, 1.0))[:, None, None]
+        # P[c, frame][kk - 1] (1 - w) + P[c, frame][kk] w, with fewer take-long temporaries
+        v = P[c, frame[kk - 1]]
+        v *= 1 - w
+        v += P[c, frame[kk]] * w                                    # (T, J, 3)
+        good = use[:, None] & finite3(v) & finite3(P[c])
+        np.copyto(out[c], v, where=good[..., None])
+    # each camera into its own row: the cameras side by side
+    for c in range(C):
+        one(c)
+    return out
+
+
+def test_the_resampled_rows_written_once_are_the_copied_and_patched_ones():
+    """resample writing each camera's row once (interpolated, then the nearest frame's value
+    where it cannot be): the plain version's copy-then-patch bits, with missing and
+    repeated timestamps, NaN joints, an infinity, and cameras with under two frames."""
+    from fusion.engine.robust.resample import resample
+    rng = np.random.default_rng(17)
+    C, T, J, fps = 5, 240, 20, 30.0
+    P = rng.normal(size=(C, T, J, 3))
+    P[rng.random((C, T, J)) < 0.05] = np.nan
+    P[1, 10, 2, 1] = np.inf
+    out_us = np.arange(T) * 1e6 / fps
+    sample = out_us[None] + rng.uniform(-16000, 16000, size=(C, T))
+    sample[rng.random((C, T)) < 0.05] = -1
+    sample[0, 50:70] = np.nan
+    sample[2, 100:140] = sample[2, 99]                     # one frame held: repeated times
+    sample[3, :-1] = -1                                     # one frame only: kept as it is
+    sample[4, 60:80] = sample[4, 60:80] + 2e5              # out of order, gaps
+    for s in (sample, np.full((C, T), -1.0)):
+        assert _same(resample(P, s, out_us, fps), _ref_resample(P, s, out_us, fps))

@@ -21,7 +21,9 @@ def resample(P, sample_us, out_us, fps: float, max_gap: float = 1.6):
     sample_us (C, T) that frame's timestamp (-1 or NaN: none); out_us (T,) output times.
     Returns new (C, T, J, 3) positions."""
     P = np.asarray(P, np.float64)
-    out = P.copy()
+    # every camera's row is written once: interpolated where it can be, the nearest
+    # frame's value elsewhere (no copy of the take first)
+    out = np.empty(P.shape, np.float64)
     C, T, J = P.shape[:3]
     period = 1e6 / fps
     tq = np.asarray(out_us, np.float64)
@@ -29,13 +31,14 @@ def resample(P, sample_us, out_us, fps: float, max_gap: float = 1.6):
     def one(c):
         s = np.asarray(sample_us[c], np.float64)
         ok = np.isfinite(s) & (s >= 0)
-        if ok.sum() < 2:
-            return
-        # each camera frame once, in time order; all joints share the frame times, so the
-        # interpolation runs on the whole skeleton at once, and a joint missing in either
-        # neighbouring frame (NaN) keeps its nearest frame's value
-        ts, first = np.unique(s[ok], return_index=True)
-        if ts.size < 2:
+        ts = first = None
+        if ok.sum() >= 2:
+            # each camera frame once, in time order; all joints share the frame times, so
+            # the interpolation runs on the whole skeleton at once, and a joint missing in
+            # either neighbouring frame (NaN) keeps its nearest frame's value
+            ts, first = np.unique(s[ok], return_index=True)
+        if ts is None or ts.size < 2:
+            out[c] = P[c]
             return
         frame = np.flatnonzero(ok)[first]                           # (N,) of ts
         k = np.searchsorted(ts, tq, side="right")                   # ts[k-1] <= tq < ts[k]
@@ -43,12 +46,16 @@ def resample(P, sample_us, out_us, fps: float, max_gap: float = 1.6):
         t0, t1 = ts[kk - 1], ts[kk]
         use = (k > 0) & (k < ts.size) & (t1 - t0 <= max_gap * period)
         w = ((tq - t0) / np.maximum(t1 - t0, 1.0))[:, None, None]
-        # P[c, frame][kk - 1] (1 - w) + P[c, frame][kk] w, with fewer take-long temporaries
-        v = P[c, frame[kk - 1]]
+        # P[c, frame][kk - 1] (1 - w) + P[c, frame][kk] w, written into the camera's row
+        # (take's mode clip: the frames are in range, and it then writes out unbuffered)
+        v = out[c]
+        np.take(P[c], frame[kk - 1], axis=0, out=v, mode="clip")
         v *= 1 - w
-        v += P[c, frame[kk]] * w                                    # (T, J, 3)
-        good = use[:, None] & finite3(v) & finite3(P[c])
-        np.copyto(out[c], v, where=good[..., None])
+        nxt = np.take(P[c], frame[kk], axis=0)
+        nxt *= w
+        v += nxt                                                    # (T, J, 3)
+        keep = ~(use[:, None] & finite3(v) & finite3(P[c]))
+        v[keep] = P[c][keep]
     # each camera into its own row: the cameras side by side
     thread_map(one, range(C))
     return out
