@@ -229,3 +229,45 @@ def test_the_resampled_rows_written_once_are_the_copied_and_patched_ones():
     sample[4, 60:80] = sample[4, 60:80] + 2e5              # out of order, gaps
     for s in (sample, np.full((C, T), -1.0)):
         assert _same(resample(P, s, out_us, fps), _ref_resample(P, s, out_us, fps))
+
+
+def _ref_crossfade(w, frames):
+    """The cross-fade with the distances by running max/min (the plain version)."""
+    w = np.asarray(w)
+    if frames <= 0 or w.shape[1] == 0:
+        return w.copy()
+    C, T, J = w.shape
+    absent = w <= 0
+    big = 10 * (T + frames + 1)
+    idx = np.arange(T, dtype=np.int32 if big < 2 ** 31 else np.int64)[None, :, None]
+    last = np.where(absent, idx, -big)
+    np.maximum.accumulate(last, axis=1, out=last)
+    np.subtract(idx, last, out=last)
+    nxt = np.where(absent, idx, big)[:, ::-1]
+    np.minimum.accumulate(nxt, axis=1, out=nxt)
+    nxt = nxt[:, ::-1]
+    nxt -= idx
+    dist = np.minimum(last, nxt, out=last)
+    ramp = np.clip(dist / np.float32(frames + 1.0), 0.0, 1.0).astype(w.dtype, copy=False)
+    others = np.clip(w.sum(axis=0, keepdims=True) - w, 0.0, 1.0)
+    return w * np.maximum(ramp, (1.0 - others).astype(w.dtype, copy=False))
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_the_crossfade_ramp_by_dilation_is_the_running_distance_one(dtype):
+    """crossfade's ramp grown by dilating the absences (up to DILATE_FRAMES): the running
+    max/min distances' bits, with absences at the ends, everywhere and nowhere, short and
+    long ramps, a non-integer ramp length and the long-ramp path."""
+    rng = np.random.default_rng(23)
+    C, T, J = 3, 120, 6
+    w = rng.random((C, T, J)).astype(dtype)
+    w[rng.random((C, T, J)) < 0.15] = 0
+    w[0, :, 0] = 0                                          # absent everywhere
+    w[1, :, 1] = np.abs(w[1, :, 1]) + 0.1                   # nowhere
+    w[2, :3, 2] = 0
+    w[2, -2:, 2] = 0                                        # at the ends
+    w[:, 40:90, 3] = rng.random((C, 50)) + 0.5              # long runs
+    w[1, 60, 4] = -0.0
+    for frames in (0, 1, 2, 5, 7, 16, 17, 40, 2.5, 200):
+        assert _same(W.crossfade(w, frames), _ref_crossfade(w, frames)), frames
+    assert _same(W.crossfade(w[:, :1], 5), _ref_crossfade(w[:, :1], 5))

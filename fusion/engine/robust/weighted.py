@@ -88,8 +88,37 @@ def crossfade(w: np.ndarray, frames: int) -> np.ndarray:
     w = np.asarray(w)
     if frames <= 0 or w.shape[1] == 0:
         return w.copy()
-    C, T, J = w.shape
-    absent = w <= 0
+    ramp = _ramp(w <= 0, frames, w.dtype)
+    others = np.clip(w.sum(axis=0, keepdims=True) - w, 0.0, 1.0)
+    return w * np.maximum(ramp, (1.0 - others).astype(w.dtype, copy=False))
+
+
+# up to this many frames the ramp is grown by dilating the absences one frame at a time
+# (a few passes over booleans); longer ramps take the distances by running max/min
+DILATE_FRAMES = 16
+
+
+def _ramp(absent, frames, dtype) -> np.ndarray:
+    """(C, T, J) the cross-fade ramp: the distance in frames to the nearest absent frame
+    (along axis 1, the take's ends not absent) over frames + 1, capped to [0, 1], as the
+    float64 quotient cast to dtype."""
+    C, T, J = absent.shape
+    if float(frames).is_integer() and frames <= DILATE_FRAMES:
+        F = int(frames)
+        # the ramp takes only the values k / (F + 1) of the distances k <= F + 1 (the rest
+        # clip to 1): computed once each as below (int / float32 is a float64 quotient)
+        lut = np.clip(np.arange(F + 2) / np.float32(frames + 1.0), 0.0, 1.0).astype(dtype)
+        ramp = np.zeros(absent.shape, dtype)
+        # near: an absent frame within k frames; where there is none, the distance is > k
+        near = absent
+        for k in range(F + 1):
+            if k:
+                grown = near.copy()
+                grown[:, 1:] |= near[:, :-1]
+                grown[:, :-1] |= near[:, 1:]
+                near = grown
+            np.copyto(ramp, lut[k + 1], where=~near)
+        return ramp
     big = 10 * (T + frames + 1)
     # frame numbers as int32 where they fit: half the memory of the take-long index arrays
     idx = np.arange(T, dtype=np.int32 if big < 2 ** 31 else np.int64)[None, :, None]
@@ -101,9 +130,7 @@ def crossfade(w: np.ndarray, frames: int) -> np.ndarray:
     nxt = nxt[:, ::-1]
     nxt -= idx                                             # frames to the next one
     dist = np.minimum(last, nxt, out=last)
-    ramp = np.clip(dist / np.float32(frames + 1.0), 0.0, 1.0).astype(w.dtype, copy=False)
-    others = np.clip(w.sum(axis=0, keepdims=True) - w, 0.0, 1.0)
-    return w * np.maximum(ramp, (1.0 - others).astype(w.dtype, copy=False))
+    return np.clip(dist / np.float32(frames + 1.0), 0.0, 1.0).astype(dtype, copy=False)
 
 
 # sensor-joint-frames per block of the robust average: its dozen temporaries of a block
