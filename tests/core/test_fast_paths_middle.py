@@ -271,3 +271,22 @@ def test_the_crossfade_ramp_by_dilation_is_the_running_distance_one(dtype):
     for frames in (0, 1, 2, 5, 7, 16, 17, 40, 2.5, 200):
         assert _same(W.crossfade(w, frames), _ref_crossfade(w, frames)), frames
     assert _same(W.crossfade(w[:, :1], 5), _ref_crossfade(w[:, :1], 5))
+
+
+def test_the_two_leg_nanmean_is_numpys():
+    """orientation._nanmean2: np.nanmean over the stack of the two legs' vectors, bit for
+    bit, with one or both NaN, infinities and signed zeros."""
+    import importlib
+    import warnings
+    O = importlib.import_module("fusion.engine.robust.orientation")
+    rng = np.random.default_rng(4)
+    a, b = rng.normal(size=(2, 3, 200, 3))
+    a[rng.random(a.shape) < 0.2] = np.nan
+    b[rng.random(b.shape) < 0.2] = np.nan
+    a[0, :5], b[0, :5] = np.nan, np.nan
+    a[1, 5], b[1, 6], a[2, 7], b[2, 7] = np.inf, -np.inf, -0.0, np.nan
+    b[1, 8], a[1, 9], b[1, 9] = -0.0, -0.0, 0.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ref = np.nanmean(np.stack([a, b]), axis=0)
+    assert _same(O._nanmean2(a, b), ref)

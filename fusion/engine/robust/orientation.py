@@ -34,6 +34,19 @@ from .weighted import norm3_planes
 from ...parallel import run_beside, split_parts, thread_map
 
 
+def _nanmean2(a, b) -> np.ndarray:
+    """np.nanmean(np.stack([a, b]), axis=0), the same numbers (its NaN set to 0, the two
+    added, divided by the count), without the stack and nanmean's copies (several times
+    faster). NaN where both are, without a warning."""
+    na, nb = np.isnan(a), np.isnan(b)
+    tot = np.where(na, 0.0, a)
+    tot += np.where(nb, 0.0, b)
+    cnt = (~na).astype(np.intp)
+    cnt += ~nb
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.true_divide(tot, cnt, out=tot, casting="unsafe")
+
+
 def estimate_up(Pw, valid, js) -> np.ndarray:
     """Unit up vector from the body: mean direction root -> neck over every valid
     sensor-frame (label-independent). Falls back to +y."""
@@ -42,7 +55,7 @@ def estimate_up(Pw, valid, js) -> np.ndarray:
     if not ok.any():
         return np.array([0.0, 1.0, 0.0])
     v = (Pw[..., neck, :] - Pw[..., root, :])[ok]
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = norm3(v, keepdims=True)
     m = (v / np.maximum(n, 1e-9)).mean(axis=0)
     nm = np.linalg.norm(m)
     return m / nm if nm > 1e-6 else np.array([0.0, 1.0, 0.0])
@@ -333,11 +346,8 @@ def _cue_vectors(Pw, valid, js, up, fps) -> tuple:
         h = js.parents[k]
         knees.append(hz(Pw[:, :, k] - 0.5 * (Pw[:, :, h] + Pw[:, :, a])))
     # both legs together: label-independent (all-NaN slices, frames without legs, give NaN)
-    import warnings
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        fv = np.nanmean(np.stack(feet), axis=0)                   # (C, T, 3)
-        kv = np.nanmean(np.stack(knees), axis=0)
+    fv = _nanmean2(*feet)                                           # (C, T, 3)
+    kv = _nanmean2(*knees)
     root = js.named("root")
     rp = Pw[:, :, root]
     rv = valid[:, :, root]
