@@ -290,3 +290,60 @@ def test_the_two_leg_nanmean_is_numpys():
         warnings.simplefilter("ignore", RuntimeWarning)
         ref = np.nanmean(np.stack([a, b]), axis=0)
     assert _same(O._nanmean2(a, b), ref)
+
+
+def _ref_sensor_weights(R, O, D, F, *, mirrored=None, registration_mm=None,
+                   inferred_weight: float = 0.1, not_tracked_weight: float = 0.02,
+                   occluded_weight: float = 0.3, mirrored_weight: float = 0.5,
+                   registration_scale_mm: float = 50.0) -> np.ndarray:
+    """(C, T, J) weights >= 0 (0 where there is no data).
+
+    R, O, D, F (C, T, J) float with NaN where the sensor has no data (the paper's terms);
+    mirrored (C, T) bool: the skeleton was relabelled; mirrored_weight a number, (C,) per
+    sensor or (C, T, J), its weight factor there; registration_mm (C,) the sensor's
+    registration residual (NaN: unknown, no penalty)."""
+    # float32 throughout: weights need no more, and the arrays are take-long
+    f32 = np.float32
+    R = np.asarray(R, f32)
+    valid = np.isfinite(R)
+    w = np.where(R >= 0.75, f32(1.0), np.where(R >= 0.25, f32(inferred_weight),
+                                                f32(not_tracked_weight)))
+    w *= np.where(np.asarray(O, f32) < 0.5, f32(occluded_weight), f32(1.0))   # NaN: not occluded
+    d = np.nan_to_num(np.asarray(D, f32), nan=1.0)
+    w *= f32(0.25) + f32(0.75) * d
+    f = np.nan_to_num(np.asarray(F, f32), nan=0.5)
+    w *= f32(0.3) + f32(0.7) * np.clip(f, 0, 1)
+    if mirrored is not None:
+        # one factor for every sensor, or one per sensor (C,) (measured: robust.backviews)
+        mw = np.asarray(mirrored_weight, f32)
+        if mw.ndim == 1:
+            mw = mw.reshape(-1, 1, 1)
+        w *= np.where(np.asarray(mirrored)[..., None], mw, f32(1.0))
+    if registration_mm is not None:
+        r = np.nan_to_num(np.asarray(registration_mm, np.float64), nan=0.0)
+        w *= (1.0 / (1.0 + (r / registration_scale_mm) ** 2)).astype(f32)[:, None, None]
+    w[~valid] = 0
+    return w
+
+
+
+def test_the_sensor_weights_in_blocks_are_the_one_piece_ones(monkeypatch):
+    """sensor_weights in blocks of frames (BLOCK made small): the one-piece version's bits,
+    with every kind of mirrored factor (none, one, per sensor, per joint-frame), a
+    registration residual or none, NaN terms and strided (joint-sliced) inputs."""
+    monkeypatch.setattr(W, "BLOCK", 3 * 4 * 7)
+    rng = np.random.default_rng(6)
+    C, T, J = 3, 53, 8
+    terms = []
+    for _ in range(4):
+        x = rng.uniform(-0.2, 1.2, size=(C, T, J + 2))
+        x[rng.random(x.shape) < 0.1] = np.nan
+        terms.append(x[:, :, 1:-1])                            # strided, float64
+    terms[1] = terms[1].astype(np.float32)
+    terms[2][0, 3, 2] = np.inf
+    mirrored = rng.random((C, T)) < 0.4
+    for mw in (0.5, np.array([0.2, 0.5, 0.9]), rng.random((C, T, J)).astype(np.float32)):
+        for mir in (None, mirrored):
+            for reg in (None, np.array([10.0, np.nan, 80.0])):
+                kw = dict(mirrored=mir, registration_mm=reg, mirrored_weight=mw)
+                assert _same(W.sensor_weights(*terms, **kw), _ref_sensor_weights(*terms, **kw))

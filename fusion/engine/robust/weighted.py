@@ -50,25 +50,43 @@ def sensor_weights(R, O, D, F, *, mirrored=None, registration_mm=None,
     # float32 throughout: weights need no more, and the arrays are take-long
     f32 = np.float32
     R = np.asarray(R, f32)
-    valid = np.isfinite(R)
-    w = np.where(R >= 0.75, f32(1.0), np.where(R >= 0.25, f32(inferred_weight),
-                                                f32(not_tracked_weight)))
-    w *= np.where(np.asarray(O, f32) < 0.5, f32(occluded_weight), f32(1.0))   # NaN: not occluded
-    d = np.nan_to_num(np.asarray(D, f32), nan=1.0)
-    w *= f32(0.25) + f32(0.75) * d
-    f = np.nan_to_num(np.asarray(F, f32), nan=0.5)
-    w *= f32(0.3) + f32(0.7) * np.clip(f, 0, 1)
+    O, D, F = np.asarray(O), np.asarray(D), np.asarray(F)
+    C, T, J = R.shape
+    mw = None
     if mirrored is not None:
         # one factor for every sensor, or one per sensor (C,) (measured: robust.backviews)
+        mirrored = np.asarray(mirrored)
         mw = np.asarray(mirrored_weight, f32)
         if mw.ndim == 1:
             mw = mw.reshape(-1, 1, 1)
-        w *= np.where(np.asarray(mirrored)[..., None], mw, f32(1.0))
+        per_frame = mw.ndim == 3 and mw.shape[1] == T     # else broadcast as it is
+    reg = None
     if registration_mm is not None:
         r = np.nan_to_num(np.asarray(registration_mm, np.float64), nan=0.0)
-        w *= (1.0 / (1.0 + (r / registration_scale_mm) ** 2)).astype(f32)[:, None, None]
-    w[~valid] = 0
-    return w
+        reg = (1.0 / (1.0 + (r / registration_scale_mm) ** 2)).astype(f32)[:, None, None]
+    out = np.empty((C, T, J), f32)
+    # in blocks of frames (every weight is its sensor-frame-joint's own): a block's
+    # temporaries stay in the core's cache
+    step = max(1, BLOCK // max(1, C * J))
+    for a in range(0, T, step):
+        f = slice(a, min(T, a + step))
+        Rb = R[:, f]
+        valid = np.isfinite(Rb)
+        w = np.where(Rb >= 0.75, f32(1.0), np.where(Rb >= 0.25, f32(inferred_weight),
+                                                     f32(not_tracked_weight)))
+        # NaN: not occluded
+        w *= np.where(np.asarray(O[:, f], f32) < 0.5, f32(occluded_weight), f32(1.0))
+        d = np.nan_to_num(np.asarray(D[:, f], f32), nan=1.0)
+        w *= f32(0.25) + f32(0.75) * d
+        fb = np.nan_to_num(np.asarray(F[:, f], f32), nan=0.5)
+        w *= f32(0.3) + f32(0.7) * np.clip(fb, 0, 1)
+        if mw is not None:
+            w *= np.where(mirrored[:, f, None], mw[:, f] if per_frame else mw, f32(1.0))
+        if reg is not None:
+            w *= reg
+        w[~valid] = 0
+        out[:, f] = w
+    return out
 
 
 def crossfade(w: np.ndarray, frames: int) -> np.ndarray:
