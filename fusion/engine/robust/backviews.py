@@ -38,6 +38,7 @@ import numpy as np
 
 from ...cleanup import filters as FL_
 from ...parallel import thread_map
+from ...rigid import finite3
 
 # a joint-frame counts as confident where the sensor TRACKS it (R >= 0.75, as the weights)
 TRACKED_R = 0.75
@@ -161,8 +162,8 @@ def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
         Pw, valid, R, mir = Pw[:, idx], valid[:, idx] & ~cut[None, :, None], R[:, idx], mir[:, idx]
         T = idx.size
     P = np.asarray(Pw, np.float64)
-    conf = (valid & (np.nan_to_num(np.asarray(R, np.float64), nan=0.0)
-                     >= TRACKED_R) & np.isfinite(P).all(axis=-1))
+    # (NaN >= TRACKED_R is False: the same booleans as with the NaN set to 0)
+    conf = valid & (R >= TRACKED_R) & finite3(P)
     front = conf & ~mir[:, :, None]
     back = conf & mir[:, :, None]
     P0 = np.where(conf[..., None], P, 0.0)
@@ -182,6 +183,7 @@ def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
                ratio=np.full(C, np.nan), ratio_point=np.full(C, np.nan),
                status=[""] * C)
     fmean = fsum / np.maximum(fn, 1)[..., None]
+    inv_fn = 1.0 / np.maximum(fn, 1)
 
     def one(c):
         """Sensor c's back-view figures into out (the sensors side by side: each writes
@@ -205,9 +207,11 @@ def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
         if not n_j.any():
             out["status"][c] = "no frontal overlap"
             return
-        inv_k = np.where(use, 1.0 / np.maximum(fn, 1), 0.0).sum(axis=0)
+        ik = np.where(use, inv_fn, 0.0)
+        inv_k = ik.sum(axis=0)
         vf = np.nan_to_num(v_front)
-        vb = np.where(use, e2, 0.0).sum() - (vf * inv_k).sum()
+        e2u = np.where(use, e2, 0.0)
+        vb = e2u.sum() - (vf * inv_k).sum()
         vfc = (vf * n_j).sum()
         # the back views' own variance is at least the frontal one's share of it: a
         # difference smaller than the frontal mean's error alone is noise of the estimate
@@ -220,8 +224,8 @@ def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
         out["ratio_point"][c] = (vfc / vb) * kcomp
         # the same in each bootstrap replicate (the same blocks of frames for the frontal
         # and the back figures): the factor is its upper bound
-        e2_r = counts @ blocks(np.where(use, e2, 0.0).sum(axis=1))
-        ik_r = counts @ blocks(np.where(use, 1.0 / np.maximum(fn, 1), 0.0))
+        e2_r = counts @ blocks(e2u.sum(axis=1))
+        ik_r = counts @ blocks(ik)
         n_r = counts @ blocks(use.astype(np.float64))
         vb_r = np.maximum(e2_r - (vf_r * ik_r).sum(axis=1), 1e-12)
         ratio_r = (vf_r * n_r).sum(axis=1) / vb_r * kcomp
