@@ -199,10 +199,11 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     # a hold of 0.15 s: a fast spin (up to about 300 degrees/s) may pass the line's
     # 90-degree ambiguity in that time
     hold = max(2, int(round(HOLD_S * fps)))
-    # the tracked line beside the cue vectors (which do not need it)
-    (g, seg, resumed), vectors = run_beside(
+    # the tracked line and the left/right pairs' differences beside the cue vectors (none
+    # needs the others; the pairs are projected on the tracked line's left below)
+    (g, seg, resumed, pairs), vectors = run_beside(
         lambda: _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg,
-                            gap_frames, hold, fps),
+                            gap_frames, hold, fps) + (_lateral_pairs(Pw, js),),
         lambda: _cue_vectors(Pw, valid, js, up, fps))
     hz = lambda v: v - rows_dot(v, up)[..., None] * up           # noqa: E731
     # where the torso front cannot be measured (a shoulder or hip missing), the other
@@ -212,7 +213,7 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     # the front's own: negating an operand negates every rounded product and sum)
     cues, lat_g = run_beside(
         lambda: _sign_cues(Pw, valid, js, g, up, fps, view, found, vectors),
-        lambda: _lateral_sign(Pw, js, np.cross(up, np.nan_to_num(g))))
+        lambda: _lateral_sign(Pw, js, np.cross(up, np.nan_to_num(g)), pairs))
     sign, conf, out["segments"] = _signs(seg, resumed, cues)
     front = g * sign[:, None]
     out["front"] = front
@@ -389,23 +390,34 @@ def _sign_cues(Pw, valid, js, g, up, fps, view, found, vectors=None) -> dict:
                                     -1, 1)
     return cues
 
-def _lateral_sign(Pw, js, left):
-    """(C, T) in [-1, 1]: the mean over the available left/right joint pairs of the sign of
-    (labelled left - right) . the actor's left (NaN where no pair or no front); negative:
-    mirrored labels."""
+def _lateral_pairs(Pw, js):
+    """(C, T, P, 3) labelled left minus right of the P left/right joint pairs (None: no
+    pairs): what _lateral_sign projects on the actor's left."""
     mi = np.asarray(js.mirror)
     pairs = [j for j in range(len(mi)) if mi[j] > j]
     if not pairs:
-        return np.full(Pw.shape[:2], np.nan)
+        return None
     # which of each pair is the left one: the joint set names it (roles via the shoulders)
     sl = js.named("shoulder_l")
     lefts = np.array([j if (j == sl or "left" in js.names[j].lower()) else mi[j]
                       for j in pairs])
     rights = mi[lefts]
+    # np.take: the same copies as fancy indexing, twice as fast along a middle axis
+    diff = np.take(Pw, lefts, axis=2)
+    diff -= np.take(Pw, rights, axis=2)
+    return diff
+
+
+def _lateral_sign(Pw, js, left, pairs=None):
+    """(C, T) in [-1, 1]: the mean over the available left/right joint pairs of the sign of
+    (labelled left - right) . the actor's left (NaN where no pair or no front); negative:
+    mirrored labels. pairs: _lateral_pairs of these inputs, if the caller has them."""
+    if pairs is None:
+        pairs = _lateral_pairs(Pw, js)
+    if pairs is None:
+        return np.full(Pw.shape[:2], np.nan)
     with np.errstate(invalid="ignore"):
-        # np.take: the same copies as fancy indexing, twice as fast along a middle axis
-        v = np.einsum("ctpk,tk->ctp", np.take(Pw, lefts, axis=2) - np.take(Pw, rights, axis=2),
-                      left)
+        v = np.einsum("ctpk,tk->ctp", pairs, left)
         fin = np.isfinite(v)
         n = fin.sum(-1)
         # the signs summed without nansum's copies (a sum of small integers: exact)
