@@ -347,3 +347,19 @@ def test_the_sensor_weights_in_blocks_are_the_one_piece_ones(monkeypatch):
             for reg in (None, np.array([10.0, np.nan, 80.0])):
                 kw = dict(mirrored=mir, registration_mm=reg, mirrored_weight=mw)
                 assert _same(W.sensor_weights(*terms, **kw), _ref_sensor_weights(*terms, **kw))
+
+
+def test_the_horizontal_part_one_coordinate_at_a_time_is_the_broadcast_one():
+    """orientation._horizontal: v - (v . up) up, the broadcast expression's bits, on the
+    shapes the stage uses (short and take-long rows, NaN rows)."""
+    import importlib
+    from fusion.blas import ROWS, rows_dot
+    O = importlib.import_module("fusion.engine.robust.orientation")
+    rng = np.random.default_rng(14)
+    up = rng.normal(size=3)
+    up /= np.linalg.norm(up)
+    for shape in ((3,), (5, 3), (4, ROWS + 7, 3), (2, 0, 3)):
+        v = rng.normal(size=shape)
+        if v.ndim > 1 and v.shape[-2] > 3:
+            v[..., 2, :] = np.nan
+        assert _same(O._horizontal(v, up), v - rows_dot(v, up)[..., None] * up)

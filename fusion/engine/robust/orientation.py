@@ -47,6 +47,17 @@ def _nanmean2(a, b) -> np.ndarray:
         return np.true_divide(tot, cnt, out=tot, casting="unsafe")
 
 
+def _horizontal(v, up) -> np.ndarray:
+    """v - (v . up) up for v (..., 3): the numbers of ``v - rows_dot(v, up)[..., None] * up``
+    (each product, then the difference), one coordinate at a time: the broadcast product
+    runs three elements at a time, several times slower on take-long arrays."""
+    d = rows_dot(v, up)
+    out = np.empty(np.shape(v), np.result_type(v, d, up))
+    for k in range(3):
+        np.multiply(d, up[k], out=out[..., k])
+    return np.subtract(v, out, out=out)
+
+
 def estimate_up(Pw, valid, js) -> np.ndarray:
     """Unit up vector from the body: mean direction root -> neck over every valid
     sensor-frame (label-independent). Falls back to +y."""
@@ -205,7 +216,7 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
         lambda: _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg,
                             gap_frames, hold, fps) + (_lateral_pairs(Pw, js),),
         lambda: _cue_vectors(Pw, valid, js, up, fps))
-    hz = lambda v: v - rows_dot(v, up)[..., None] * up           # noqa: E731
+    hz = lambda v: _horizontal(v, up)                             # noqa: E731
     # where the torso front cannot be measured (a shoulder or hip missing), the other
     # left/right pairs say it: labelled left minus right along the actor's left (up x
     # front). Its sign is linear in the front's, and the front is g times a sign per frame:
@@ -337,7 +348,7 @@ def _cue_vectors(Pw, valid, js, up, fps) -> tuple:
     horizontal foot (ankle -> foot) and knee-bend vectors of both legs together (C, T, 3),
     the actor's horizontal walking velocity (T, 3) and its speed (T,)."""
     T = Pw.shape[1]
-    hz = lambda v: v - rows_dot(v, up)[..., None] * up           # noqa: E731
+    hz = lambda v: _horizontal(v, up)                             # noqa: E731
     feet = []
     knees = []
     for side in ("l", "r"):
