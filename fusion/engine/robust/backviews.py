@@ -208,10 +208,9 @@ def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
             out["status"][c] = "no frontal overlap"
             return
         ik = np.where(use, inv_fn, 0.0)
-        inv_k = ik.sum(axis=0)
         vf = np.nan_to_num(v_front)
         e2u = np.where(use, e2, 0.0)
-        vb = e2u.sum() - (vf * inv_k).sum()
+        vb = e2u.sum() - (vf * ik.sum(axis=0)).sum()
         vfc = (vf * n_j).sum()
         # the back views' own variance is at least the frontal one's share of it: a
         # difference smaller than the frontal mean's error alone is noise of the estimate
