@@ -31,3 +31,26 @@ def rows_dot(x, u) -> np.ndarray:
         for a, b in zip(edges[:-1], edges[1:]):
             om[a:b] = xm[a:b] @ u
     return out
+
+
+# rows per block of an (N, 3) @ (3, 3) product: OpenBLAS's dgemm runs on several threads
+# once m * n * k exceeds 65536 * 4 (29,127 rows of 3 x 3 in the transposed layout)
+MAT_ROWS = 16384
+
+
+def rows_matmul(x, m) -> np.ndarray:
+    """x (N, 3) @ m (3, 3), m in any layout (e.g. ``R.T``): the numbers of ``x @ m``, in
+    blocks of rows below OpenBLAS's threading size. Every row of the product is computed by
+    the same kernel whichever block it is in (tests/core/test_fast_paths_early.py checks the
+    bits); no block is one row unless the whole array is (as rows_dot)."""
+    x = np.asarray(x)
+    n = x.shape[0]
+    if x.ndim != 2 or n <= MAT_ROWS:
+        return x @ m
+    out = np.empty((n, np.shape(m)[1]), np.result_type(x, m))
+    edges = list(range(0, n, MAT_ROWS)) + [n]
+    if edges[-1] - edges[-2] == 1:
+        edges[-2] -= 1
+    for a, b in zip(edges[:-1], edges[1:]):
+        np.matmul(x[a:b], m, out=out[a:b])
+    return out

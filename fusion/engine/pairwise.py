@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..blas import rows_matmul
 from ..rigid import finite3, kabsch_cov, kabsch_frames, norm3
 
 # A frame agrees with a transform when more than half its joints are within this distance.
@@ -140,8 +141,10 @@ def masked_median(d, M, n=None):
 def _frame_medians(R, t, Pa, Pb_h, M_h, cnt=None):
     """Median joint distance per frame and hypothesis: (H, F), inf where no joints; and the
     joint distances (H, F, J) (any value where M_h is False). cnt: M_h's counts if known."""
-    # one (N, 3) @ (3, 3) product: the same numbers as the stacked one, 2-3x faster
-    Y = (Pb_h.reshape(-1, 3) @ R.T).reshape(Pb_h.shape)
+    # one (N, 3) @ (3, 3) product: the same numbers as the stacked one, 2-3x faster; in
+    # blocks of rows, so OpenBLAS's threads (which spin after each call, taking a core from
+    # the pool the pairs run on) stay asleep
+    Y = rows_matmul(Pb_h.reshape(-1, 3), R.T).reshape(Pb_h.shape)
     Yr = Y.reshape(-1, 3)
     for i in range(3):                 # a column at a time: a broadcast (3,) add is slower
         Yr[:, i] += t[i]
@@ -597,7 +600,7 @@ def _finish(d: _Pair, R, t, ba, bb, used, twin, T, select_thr=None) -> PairFit:
     # no frame agreed even with the best proposal: its (poor) figures still say how far
     # apart the sensors are
     src, dst = used if used is not None else (np.zeros((0, 3)), np.zeros((0, 3)))
-    r = norm3(unbias(src, bb) @ R.T + t - unbias(dst, ba))
+    r = norm3(rows_matmul(unbias(src, bb), R.T) + t - unbias(dst, ba))
     return PairFit(R=R, t=t, bias_a=float(ba), bias_b=float(bb), residual_mm=resid,
                    rms_mm=float(np.sqrt(np.mean(r ** 2)) * 1000.0) if r.size else np.inf,
                    inlier_frames=_to_take(good.sum(), d), frames=int(d.overlap),

@@ -74,3 +74,39 @@ def test_register_graph_and_pair_residuals_with_a_known_finite_mask_are_unchange
     W[~a.registered] = np.eye(4)
     res = G.pair_residuals(P, usable, W, None)
     assert res and res == G.pair_residuals(P, usable, W, None, finite=finite3(P))
+
+
+def test_rows_matmul_in_blocks_is_the_one_blas_call():
+    """fusion.blas.rows_matmul: x @ m (3 x 3, plain or transposed) in blocks of rows (OpenBLAS
+    on the calling thread), the one call's bits; no one-row remainder."""
+    from fusion import blas
+    rng = np.random.default_rng(30)
+    n = blas.MAT_ROWS
+    for N in (1, 7, n, n + 1, n + 2, 2 * n + 1, 3 * n + 5, 100_000):
+        x = rng.normal(size=(N, 3)) * 2.0
+        R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        for m in (R, R.T, rng.normal(size=(3, 3))):
+            got = blas.rows_matmul(x, m)
+            assert got.shape == (N, 3) and got.tobytes() == (x @ m).tobytes()
+    x = rng.normal(size=(2 * n + 3, 3))
+    x[5] = np.nan
+    assert np.array_equal(blas.rows_matmul(x, R.T), x @ R.T, equal_nan=True)
+
+
+def test_frame_medians_are_the_stacked_products_on_long_arrays():
+    """pairwise._frame_medians on arrays longer than a block: the distances of the plain
+    (N, 3) @ R.T product, bit for bit."""
+    rng = np.random.default_rng(31)
+    H, F, J = 2, 900, 25                          # 45,000 rows: several blocks
+    Pa = rng.normal(size=(F, J, 3))
+    Pb_h = rng.normal(size=(H, F, J, 3))
+    M_h = rng.random((H, F, J)) > 0.2
+    R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    t = rng.normal(size=3)
+    med, d = PW._frame_medians(R, t, Pa, Pb_h, M_h)
+    Y = (Pb_h.reshape(-1, 3) @ R.T).reshape(Pb_h.shape) + t - Pa[None]
+    from fusion.rigid import norm3
+    want = norm3(Y)
+    assert d.tobytes() == want.tobytes()
+    ref = PW.masked_median(want, M_h)
+    assert med.tobytes() == np.where(np.isfinite(ref), ref, np.inf).tobytes()
