@@ -60,3 +60,36 @@ def split_parts(n: int, min_size: int) -> list:
         k = 1
     edges = [round(i * n / k) for i in range(k + 1)]
     return list(zip(edges[:-1], edges[1:]))
+
+
+def run_aside(first, then) -> tuple:
+    """(first(), then()) with first on a thread of its own beside then on the calling
+    thread: then keeps the pool for its own jobs, first runs its jobs on its thread (as a
+    pool job does). For two stages in that order that read the same inputs and write
+    nothing the other reads: an error is raised as if they had run one after the other
+    (first's, else then's). One worker (or already inside a pool): one after the other."""
+    if workers() <= 1 or getattr(_inside, "busy", False):
+        a = first()
+        return a, then()
+    box = {}
+
+    def job():
+        _inside.busy = True
+        try:
+            box["out"] = first()
+        except BaseException as e:          # re-raised on the calling thread
+            box["err"] = e
+
+    t = threading.Thread(target=job, name="run_aside", daemon=True)
+    t.start()
+    try:
+        b = then()
+    except BaseException:
+        t.join()
+        if "err" in box:
+            raise box["err"] from None
+        raise
+    t.join()
+    if "err" in box:
+        raise box["err"]
+    return box["out"], b

@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import Cancelled, TakeError
+from ..parallel import run_aside
 from ..params import FusionParams, IMAGE_PARAMS, METHODS, REGISTRATION_MODES  # noqa: F401
 from ..result import FusionResult
 from . import gating as gt
@@ -177,11 +178,11 @@ def compute(ev: Evidence, params: FusionParams) -> FusionResult:
 class _Early:
     """Stages 0-7 of one parameter set (everything before the fusion method)."""
 
-    def __init__(self, **kw):
+    def __init__(self, stage=None, **kw):
         self.__dict__.update(kw)
         # the robust method's own position-only stages of these inputs (orientation,
         # resampling, the weighted average per weight parameters): see robust.method
-        self.stage = {}
+        self.stage = {} if stage is None else stage
 
 
 # how many parameter sets' early stages the evidence keeps: the current one and the one
@@ -242,17 +243,29 @@ def _early(full_ev, params) -> _Early:
     reg, geo, gating = _register(ev, params, scores, gating)
     reg.positions = None                      # in the geometry now; nothing else reads it
     mirror = gt.check_mirrors(gating, geo, ev.has_color, params)
-    terms = sc.final_terms(scores, geo.normals, geo.positions, geo.centres, geo.valid,
-                           ev.has_depth, gating.front)
-    geo.normals = None                        # the largest array: not needed any more
-    swap_warnings = gt.swap_back(mirror, geo, terms, js)
+
+    def finish():
+        terms = sc.final_terms(scores, geo.normals, geo.positions, geo.centres, geo.valid,
+                               ev.has_depth, gating.front)
+        geo.normals = None                    # the largest array: not needed any more
+        return terms, gt.swap_back(mirror, geo, terms, js)
+    stage = {}
+    if params.method == "robust" and not mirror.unmirrored.any():
+        # the robust method's orientation (and the resampling it reads) needs the world
+        # positions, validity, views and faces only, none of which the final terms or
+        # swap_back change here (nothing is swapped back): it runs beside them into the
+        # robust stage cache, where the method finds it (robust.method.orient_ahead)
+        (terms, swap_warnings), _ = run_aside(
+            finish, lambda: rb.orient_ahead(ev, geo, gating, params, stage))
+    else:
+        terms, swap_warnings = finish()
     warnings = (list(ev.warnings) + scores.warnings + gating.warnings
                 + reg.warnings
                 + (_unreachable_warnings(reg, names) if reg.info is None else [])
                 + mirror.warnings
                 + swap_warnings + gt.face_coverage_warnings(gating, geo, ev.has_color, params))
     return _Early(ev=ev, names=names, pre_mirrored=pre_mirrored, terms=terms, geo=geo,
-                  gating=gating, reg=reg, mirror=mirror, warnings=warnings)
+                  gating=gating, reg=reg, mirror=mirror, warnings=warnings, stage=stage)
 
 
 def _positions_cached(ev, P, name, fn):

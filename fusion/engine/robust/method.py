@@ -58,6 +58,39 @@ def sensor_residuals(residuals: dict, names) -> np.ndarray:
     return out
 
 
+def _world(ev, geo, params):
+    """The world positions the robust stages read: resampled at the output times where
+    the evidence has the camera frames' times (robust_resample)."""
+    sample = getattr(ev, "sample_us", None)
+    if params.robust_resample and sample is not None:
+        return resample(geo.positions, sample, ev.timestamps_us, ev.fps)
+    return geo.positions
+
+
+# where orient_ahead leaves the world positions it read, for robust to take
+AHEAD = "ahead_positions"
+
+
+def orient_ahead(ev, geo, gating, params, cache) -> None:
+    """The orientation stage of robust(ev, ..., geo, gating, ..., params, cache=cache), run
+    before it (core runs it beside the final terms, which it does not read): the same call
+    on the same arrays, its result kept in ``cache`` where pipeline.run finds it, with the
+    world positions it read for robust to use (then dropped from the cache). Nothing when
+    the orientation stage is off or there is nothing to orient."""
+    C, T = geo.valid.shape[:2]
+    if not (params.robust_relabel and C and T) or cache is None or "orientation" in cache:
+        return
+    Pw = _world(ev, geo, params)
+    pipeline._orient(Pw, geo.valid, ev.joint_set, ev.fps, geo.view, _found(gating, geo),
+                     cache, [])                  # its warnings: pipeline.run's own call
+    cache[AHEAD] = Pw
+
+
+def _found(gating, geo):
+    """The faces found where a sensor has a skeleton (None: no faces searched)."""
+    return (gating.found & geo.available) if gating.gated else None
+
+
 def robust(ev, terms, geo, gating, reg, force, exclude, params, pre_mirrored=None,
            cache=None):
     from ...cleanup.quality import summarise
@@ -69,13 +102,11 @@ def robust(ev, terms, geo, gating, reg, force, exclude, params, pre_mirrored=Non
     # of a cache entry's memory on long takes)
     warm = cache is not None and "relabelled" in cache and (
         "orientation" in cache or not params.robust_relabel)
+    ahead = cache.pop(AHEAD, None) if cache is not None else None
     Pw = None
     if not warm:
-        Pw = geo.positions
-        sample = getattr(ev, "sample_us", None)
-        if params.robust_resample and sample is not None:
-            Pw = resample(geo.positions, sample, ev.timestamps_us, ev.fps)
-    found = (gating.found & geo.available) if gating.gated else None
+        Pw = ahead if ahead is not None else _world(ev, geo, params)
+    found = _found(gating, geo)
     out = pipeline.run(Pw, geo.valid, ev.states, terms, js, ev.fps, params, view=geo.view,
                        force=force, exclude=exclude,
                        found=found, registration_mm=sensor_residuals(reg.residuals_mm, names),
