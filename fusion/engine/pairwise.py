@@ -495,6 +495,11 @@ def _score_coeffs(Rs, ts, cx, ca):
     return Psi
 
 
+# the largest m n k of one block of _proposal_costs' product (OpenBLAS's dgemm runs on
+# several threads above 65536 * 4)
+COST_BLOCK = 65536 * 4
+
+
 def _proposal_costs(Rs, ts, A, X, M, cnt, min_joints, inlier_m, chunk=None):
     """Per proposal the truncated cost _propose ranks by: over the frames, the mean of
     min(better hypothesis' frame mean of min(joint distance, inlier_m), inlier_m); a frame
@@ -509,8 +514,18 @@ def _proposal_costs(Rs, ts, A, X, M, cnt, min_joints, inlier_m, chunk=None):
     # as few products as memory allows (each packs the whole of Phi again): a take's
     # 120 proposals x 300 frames x 2 hypotheses x 20 joints are one (12 MB)
     chunk = chunk or max(1, 2_000_000 // Phi.shape[1])
+    N = Phi.shape[1]
     for k0 in range(0, len(Rs), chunk):
-        D = Psi[k0:k0 + chunk] @ Phi                                     # (k, N) squared
+        Pk = Psi[k0:k0 + chunk]
+        # (k, N) squared distances, in blocks of columns below OpenBLAS's threading size
+        # (m n k <= 65536 * 4): its threads spin for ~0.1 s after a threaded call, taking a
+        # core from the pool the pairs are fitted on. A column's sums are its own (17
+        # products), rounded as the kernel of that size rounds them (the proposals' order,
+        # hence the fit, is that of the one product unless two costs agree to ~1e-15)
+        D = np.empty((len(Pk), N))
+        cols = max(2, COST_BLOCK // (17 * len(Pk)))
+        for a in range(0, N, cols):
+            np.matmul(Pk, Phi[:, a:a + cols], out=D[:, a:a + cols])
         np.maximum(D, 0.0, out=D)        # rounding can take a near-zero square below 0
         np.sqrt(D, out=D)
         # per frame the mean of truncated joint distances, not the median: the twin differs

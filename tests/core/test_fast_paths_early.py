@@ -110,3 +110,25 @@ def test_frame_medians_are_the_stacked_products_on_long_arrays():
     assert d.tobytes() == want.tobytes()
     ref = PW.masked_median(want, M_h)
     assert med.tobytes() == np.where(np.isfinite(ref), ref, np.inf).tobytes()
+
+
+def test_proposal_costs_in_column_blocks_rank_as_the_one_product(monkeypatch):
+    """_proposal_costs' product in blocks of columns (OpenBLAS on the calling thread): the
+    costs of the one product to rounding (1e-12), the same ranking."""
+    rng = np.random.default_rng(32)
+    F, J = 300, 25
+    A = rng.normal(size=(F, J, 3)) * 0.3 + np.array([0.0, 0.0, 2.5])
+    R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    X = np.stack([(A - 0.1) @ R, (A[:, ::-1] - 0.1) @ R]) + rng.normal(size=(2, F, J, 3)) * 0.02
+    M = rng.random((2, F, J)) > 0.15
+    cnt = M.sum(-1)
+    K = 120
+    Rs = np.stack([np.linalg.qr(R.T + rng.normal(size=(3, 3)) * s)[0]
+                   for s in rng.random(K) * 0.05])
+    ts = rng.normal(size=(K, 3)) * 0.05 + 0.1
+    got = PW._proposal_costs(Rs, ts, A, X, M, cnt, 6, 0.1)
+    with monkeypatch.context() as m:
+        m.setattr(PW, "COST_BLOCK", 10 ** 12)          # one product
+        one = PW._proposal_costs(Rs, ts, A, X, M, cnt, 6, 0.1)
+    assert np.allclose(got, one, rtol=1e-12, atol=0)
+    assert np.array_equal(np.argsort(got, kind="stable"), np.argsort(one, kind="stable"))
