@@ -34,7 +34,7 @@ from .evidence import Evidence, collect, used_cameras
 from .faces import FALLBACK
 from .geometry import Geometry, geometry
 from .prefetch import EarlyPass
-from .registration import Registration, debiased, disagreement, register, usable_joints
+from .registration import Registration, debiased, disagreement, register_poses, usable_joints
 from .robust import method as rb
 
 
@@ -330,8 +330,8 @@ def _register(ev: Evidence, params, scores: sc.Scores, gating: gt.Gating):
     gap filling or continuity (second pass). Without gating, one pass on every frame."""
     P, names = ev.positions, list(ev.sensor_names)
 
-    def reg_from(faced) -> Registration:
-        return _register_cached(ev, faced, P, scores, params, names)
+    def reg_from(faced, pending=None) -> Registration:
+        return _register_cached(ev, faced, P, scores, params, names, pending)
 
     def geo_of(reg) -> Geometry:
         # the skeletons with each sensor's depth bias removed, where it was estimated
@@ -339,16 +339,24 @@ def _register(ev: Evidence, params, scores: sc.Scores, gating: gt.Gating):
         return geometry(reg, Pb, scores.valid, scores.has_depth, ev.moments, ev.has_depth,
                         params, ev.joint_set)
 
+    def reg_geo(faced):
+        """The one pass's registration and geometry: the registration's pair residuals
+        (which the geometry does not read) measured beside the geometry."""
+        pending = []
+        reg = reg_from(faced, pending)
+        if not pending:
+            return reg, geo_of(reg)
+        _, geo = run_aside(pending[0], lambda: geo_of(reg))
+        return reg, geo
+
     if not gating.gated:
-        reg = reg_from(gating.faced)
-        geo = geo_of(reg)
+        reg, geo = reg_geo(gating.faced)
         gating.faced = geo.available.copy()
         return reg, geo, gating
     if params.registration_frames == "all":
         # registration needs no faces (both label hypotheses per frame and pair): one pass
         # on every frame the sensors track, then the front and continuity with it
-        reg = reg_from(scores.available)
-        geo = geo_of(reg)
+        reg, geo = reg_geo(scores.available)
         gating = gt.follow_front(gating, geo, params)
         gating.faced &= geo.available
         if params.method != "paper":
@@ -380,11 +388,15 @@ def _register(ev: Evidence, params, scores: sc.Scores, gating: gt.Gating):
     return reg, geo, gating
 
 
-def _register_cached(ev, faced, P, scores, params, names) -> Registration:
+def _register_cached(ev, faced, P, scores, params, names, pending=None) -> Registration:
     """registration.register, reused from the evidence's cache when its inputs are the same
     (the usable joints, the positions, the extrinsics and every registration parameter):
     a Re-fuse that changes only how the joints are fused (weights, filter, bones, feet)
-    does not register again. Registration is most of a re-fuse's time on long takes."""
+    does not register again. Registration is most of a re-fuse's time on long takes.
+
+    pending: a list, or None. Given, a registration computed here comes back without its
+    pair residuals and the call that measures them (sets them and keeps the registration
+    in the cache) is appended to it: the caller runs it (before reading residuals_mm)."""
     import copy
     import hashlib
     # (registering from R and O alone, D taken as 1, would make the registration independent
@@ -413,16 +425,26 @@ def _register_cached(ev, faced, P, scores, params, names) -> Registration:
     cache = _robust_cache(ev).setdefault("registration", {})
     hit = cache.get(key)
     if hit is None:
-        out = register(faced, P, S1, scores.valid, ev.extrinsics, params, names,
-                       mirror=ev.joint_set.mirror, norms=norms,
-                       finite=scores.valid)      # finite3(P): position_terms' validity
-        if len(cache) >= 4:
-            cache.clear()
-        # kept without the debiased skeletons (take-long, read by the geometry only):
-        # rebuilt from the biases on a hit, the same numbers
-        cache[key] = hit = copy.copy(out)
-        hit.positions = None
-        out = copy.copy(out)
+        out, residuals = register_poses(faced, P, S1, scores.valid, ev.extrinsics, params,
+                                        names, mirror=ev.joint_set.mirror, norms=norms,
+                                        finite=scores.valid)  # finite3(P): position_terms'
+        out.warnings = list(out.warnings)
+
+        def keep():
+            out.residuals_mm = residuals()
+            if len(cache) >= 4:
+                cache.clear()
+            # kept without the debiased skeletons (take-long, read by the geometry only):
+            # rebuilt from the biases on a hit, the same numbers (and only once complete)
+            hit = copy.copy(out)
+            hit.positions = None
+            hit.warnings = list(out.warnings)
+            cache[key] = hit
+        if pending is None:
+            keep()
+        else:
+            pending.append(keep)
+        return out
     else:
         out = copy.copy(hit)
         if hit.bias_m is not None:

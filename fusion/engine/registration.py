@@ -439,6 +439,18 @@ def register(faced, positions, S1, valid, extrinsics, params, sensor_names,
     'faced': the earlier pairwise chain. ``mirror``: the joint set's left/right counterpart
     of each joint (without it no label hypothesis is tried). ``norms``: as debiased's;
     ``finite``: finite3(positions) if the caller knows it (the same booleans)."""
+    reg, residuals = register_poses(faced, positions, S1, valid, extrinsics, params,
+                                    sensor_names, mirror, norms, finite)
+    reg.residuals_mm = residuals()
+    return reg
+
+
+def register_poses(faced, positions, S1, valid, extrinsics, params, sensor_names,
+                   mirror=None, norms=None, finite=None):
+    """register's poses, and its residuals to come: (Registration with residuals_mm None,
+    a call returning its residuals_mm). The residuals read the (debiased) positions and
+    the poses only, and nothing else of the registration reads them: a caller may measure
+    them beside the next stage (core._register)."""
     P = positions
     C = P.shape[0]
     usable = usable_joints(S1, faced, params.registration_min_s1) & valid
@@ -481,21 +493,24 @@ def register(faced, positions, S1, valid, extrinsics, params, sensor_names,
                        mirror=mirror if params.registration_label_swap else None,
                        smooth_frames=params.registration_frame_smooth)
     Wsafe = np.where(reach[:, None, None], W, np.eye(4))
-    if graph and extrinsics is None:
-        from . import graph as gr
-        res_mm = gr.pair_residuals(P, usable, Wsafe, mirror if params.registration_label_swap
-                                   else None, params.registration_min_joints, finite)
-    else:
-        res_mm = residuals_mm(P, usable, Wsafe, params.registration_min_joints)
-    residuals = {f"{sensor_names[a]}->{sensor_names[b]}": v for (a, b), v in res_mm.items()
-                 if reach[a] and reach[b]}
+    swap = mirror if params.registration_label_swap else None
+
+    def residuals() -> dict:
+        if graph and extrinsics is None:
+            from . import graph as gr
+            res_mm = gr.pair_residuals(P, usable, Wsafe, swap, params.registration_min_joints,
+                                       finite)
+        else:
+            res_mm = residuals_mm(P, usable, Wsafe, params.registration_min_joints)
+        return {f"{sensor_names[a]}->{sensor_names[b]}": v for (a, b), v in res_mm.items()
+                if reach[a] and reach[b]}
     state = (list(info["state"]) if info is not None else
              ["reference" if c == ref and extrinsics is None else
               "registered" if reach[c] else "unreachable" for c in range(C)])
     return Registration(world_from_camera=W, world_from_camera_t=Wt, reach=reach,
-                        residuals_mm=residuals, world=world, reference=ref, state=state,
+                        residuals_mm=None, world=world, reference=ref, state=state,
                         time_offset_us=np.zeros(C, np.int64), warnings=warnings, info=info,
-                        positions=corrected, bias_m=bias)
+                        positions=corrected, bias_m=bias), residuals
 
 
 def _debiased_finite(finite, bias, norms):

@@ -102,7 +102,7 @@ def test_orientation_ahead_is_the_orientation_in_order(walk, params, monkeypatch
     assert rb.AHEAD not in stage
     assert ("orientation" in stage) == params.robust_relabel
     with monkeypatch.context() as m:
-        m.setattr(core, "run_aside", lambda a, b: (a(), None))     # no orientation ahead
+        m.setattr(rb, "orient_ahead", lambda *a: None)        # no orientation ahead
         want = core.compute(_bare(walk), params)
     _same(got, want)
 
@@ -125,3 +125,50 @@ def test_an_error_in_the_final_terms_comes_first(walk, monkeypatch):
     monkeypatch.setattr(pl, "_orient", bad_orient)
     with pytest.raises(RuntimeError, match="orientation"):
         core.compute(_bare(walk), FusionParams(method="robust", sigma=1.25))
+
+
+def test_pair_residuals_beside_the_geometry_are_those_in_order(walk, monkeypatch):
+    """The registration's pair residuals measured beside the geometry: the same result and
+    residuals as one after the other, and the registration cache keeps complete entries."""
+    from fusion.engine import graph
+    p = FusionParams(method="robust", sigma=1.15, rho=2.3)
+    monkeypatch.setattr(parallel, "WORKERS", 2)
+    ev = _bare(walk)
+    got = core.compute(ev, p)
+    assert got.residuals_mm and all(np.isfinite(v) for v in got.residuals_mm.values())
+    for hit in ev._robust_cache["registration"].values():
+        assert hit.residuals_mm == got.residuals_mm and hit.positions is None
+    with monkeypatch.context() as m:
+        m.setattr(core, "run_aside", lambda a, b: (a(), b()))
+        want = core.compute(_bare(walk), p)
+    assert got.residuals_mm == want.residuals_mm
+    _same(got, want)
+    # the residuals come first: their error, whatever the geometry does
+    def bad_residuals(*a, **k):
+        raise ValueError("residuals")
+
+    def bad_geometry(*a, **k):
+        raise RuntimeError("geometry")
+    monkeypatch.setattr(graph, "pair_residuals", bad_residuals)
+    monkeypatch.setattr(core, "geometry", bad_geometry)
+    ev = _bare(walk)
+    with pytest.raises(ValueError, match="residuals"):
+        core.compute(ev, p)
+    assert not ev._robust_cache.get("registration")          # nothing half-done kept
+
+
+def test_register_is_its_poses_and_their_residuals(walk):
+    from fusion.engine.registration import register, register_poses, usable_joints
+    ev = walk.evidence
+    p = FusionParams(method="robust")
+    S1 = walk.terms["S1"]                    # any scores: the same for both calls
+    faced = np.isfinite(ev.positions).all(-1).any(-1)
+    valid = np.isfinite(ev.positions).all(-1)
+    a = register(faced, ev.positions, S1, valid, None, p, ev.sensor_names,
+                 mirror=ev.joint_set.mirror)
+    b, residuals = register_poses(faced, ev.positions, S1, valid, None, p, ev.sensor_names,
+                                  mirror=ev.joint_set.mirror)
+    assert b.residuals_mm is None
+    assert residuals() == a.residuals_mm and a.residuals_mm
+    assert a.world_from_camera.tobytes() == b.world_from_camera.tobytes()
+    assert usable_joints(S1, faced, 2.0).any()

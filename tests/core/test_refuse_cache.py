@@ -126,11 +126,12 @@ def test_a_registration_reused_from_the_cache_rebuilds_its_debiased_skeletons(fu
     for hit in fused.evidence._robust_cache["registration"].values():
         assert hit.positions is None
     calls = []
-    real = core.register
-    monkeypatch.setattr(core, "register", lambda *a, **k: calls.append(1) or real(*a, **k))
+    real = core.register_poses
+    monkeypatch.setattr(core, "register_poses",
+                        lambda *a, **k: calls.append(1) or real(*a, **k))
     r = refuse(fused, p)
     assert calls == []                                  # the registration was reused
-    monkeypatch.setattr(core, "register", real)
+    monkeypatch.setattr(core, "register_poses", real)
     _same(r, _fresh(fused, p))
     entry = fused.evidence._robust_cache["early"][core._early_key(p)]
     assert entry.reg.positions is None and entry.reg.bias_m is not None
