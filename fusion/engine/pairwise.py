@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..blas import rows_matmul
 from ..rigid import finite3, kabsch_cov, kabsch_frames, norm3
 
 # A frame agrees with a transform when more than half its joints are within this distance.
@@ -140,8 +141,10 @@ def masked_median(d, M, n=None):
 def _frame_medians(R, t, Pa, Pb_h, M_h, cnt=None):
     """Median joint distance per frame and hypothesis: (H, F), inf where no joints; and the
     joint distances (H, F, J) (any value where M_h is False). cnt: M_h's counts if known."""
-    # one (N, 3) @ (3, 3) product: the same numbers as the stacked one, 2-3x faster
-    Y = (Pb_h.reshape(-1, 3) @ R.T).reshape(Pb_h.shape)
+    # one (N, 3) @ (3, 3) product: the same numbers as the stacked one, 2-3x faster; in
+    # blocks of rows, so OpenBLAS's threads (which spin after each call, taking a core from
+    # the pool the pairs run on) stay asleep
+    Y = rows_matmul(Pb_h.reshape(-1, 3), R.T).reshape(Pb_h.shape)
     Yr = Y.reshape(-1, 3)
     for i in range(3):                 # a column at a time: a broadcast (3,) add is slower
         Yr[:, i] += t[i]
@@ -492,6 +495,11 @@ def _score_coeffs(Rs, ts, cx, ca):
     return Psi
 
 
+# the largest m n k of one block of _proposal_costs' product (OpenBLAS's dgemm runs on
+# several threads above 65536 * 4)
+COST_BLOCK = 65536 * 4
+
+
 def _proposal_costs(Rs, ts, A, X, M, cnt, min_joints, inlier_m, chunk=None):
     """Per proposal the truncated cost _propose ranks by: over the frames, the mean of
     min(better hypothesis' frame mean of min(joint distance, inlier_m), inlier_m); a frame
@@ -506,8 +514,18 @@ def _proposal_costs(Rs, ts, A, X, M, cnt, min_joints, inlier_m, chunk=None):
     # as few products as memory allows (each packs the whole of Phi again): a take's
     # 120 proposals x 300 frames x 2 hypotheses x 20 joints are one (12 MB)
     chunk = chunk or max(1, 2_000_000 // Phi.shape[1])
+    N = Phi.shape[1]
     for k0 in range(0, len(Rs), chunk):
-        D = Psi[k0:k0 + chunk] @ Phi                                     # (k, N) squared
+        Pk = Psi[k0:k0 + chunk]
+        # (k, N) squared distances, in blocks of columns below OpenBLAS's threading size
+        # (m n k <= 65536 * 4): its threads spin for ~0.1 s after a threaded call, taking a
+        # core from the pool the pairs are fitted on. A column's sums are its own (17
+        # products), rounded as the kernel of that size rounds them (the proposals' order,
+        # hence the fit, is that of the one product unless two costs agree to ~1e-15)
+        D = np.empty((len(Pk), N))
+        cols = max(2, COST_BLOCK // (17 * len(Pk)))
+        for a in range(0, N, cols):
+            np.matmul(Pk, Phi[:, a:a + cols], out=D[:, a:a + cols])
         np.maximum(D, 0.0, out=D)        # rounding can take a near-zero square below 0
         np.sqrt(D, out=D)
         # per frame the mean of truncated joint distances, not the median: the twin differs
@@ -597,7 +615,7 @@ def _finish(d: _Pair, R, t, ba, bb, used, twin, T, select_thr=None) -> PairFit:
     # no frame agreed even with the best proposal: its (poor) figures still say how far
     # apart the sensors are
     src, dst = used if used is not None else (np.zeros((0, 3)), np.zeros((0, 3)))
-    r = norm3(unbias(src, bb) @ R.T + t - unbias(dst, ba))
+    r = norm3(rows_matmul(unbias(src, bb), R.T) + t - unbias(dst, ba))
     return PairFit(R=R, t=t, bias_a=float(ba), bias_b=float(bb), residual_mm=resid,
                    rms_mm=float(np.sqrt(np.mean(r ** 2)) * 1000.0) if r.size else np.inf,
                    inlier_frames=_to_take(good.sum(), d), frames=int(d.overlap),
