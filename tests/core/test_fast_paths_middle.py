@@ -363,3 +363,16 @@ def test_the_horizontal_part_one_coordinate_at_a_time_is_the_broadcast_one():
         if v.ndim > 1 and v.shape[-2] > 3:
             v[..., 2, :] = np.nan
         assert _same(O._horizontal(v, up), v - rows_dot(v, up)[..., None] * up)
+
+
+def test_the_bootstrap_products_in_blocks_of_rows_are_the_one_product():
+    """backviews._boot: the bootstrap counts' products in blocks of rows (OpenBLAS kept on
+    the calling thread) give the one product's bits, vectors and matrices, a last block of
+    one row folded into the one before."""
+    from fusion.engine.robust import backviews as BV
+    rng = np.random.default_rng(2)
+    for n, m in ((200, 60), (200, 120), (200, 7), (64, 60), (65, 30), (129, 7), (201, 33),
+                 (3, 5)):
+        counts = rng.multinomial(m, np.full(m, 1.0 / m), size=n).astype(np.int64)
+        for x in (rng.normal(size=m), rng.normal(size=(m, 20)), rng.random((m, 1))):
+            assert _same(BV._boot(counts, x), counts @ x)

@@ -132,6 +132,29 @@ def _bootstrap(T, fps):
     return (lambda a: np.add.reduceat(a, starts, axis=0)), counts
 
 
+# replicates per product of the bootstrap counts: (BOOTSTRAP, blocks) @ (blocks, ...) as one
+# call is large enough for OpenBLAS to run it on its threads, which then spin for a while
+# and take a core from the pool; in blocks of this many rows it stays on the calling thread
+BOOT_ROWS = 64
+
+
+def _boot(counts, x) -> np.ndarray:
+    """counts @ x in blocks of BOOT_ROWS rows: the numbers of the one product. Each row's
+    result is its own dot products, by the same kernel as long as every block but the last
+    is a multiple of the kernel's group of rows (a multiple of 16 here: the rows left over
+    at the end go through its remainder path in both); no block is one row."""
+    n = counts.shape[0]
+    if n <= BOOT_ROWS:
+        return counts @ x
+    out = np.empty((n,) + np.shape(x)[1:], np.result_type(counts, x))
+    edges = list(range(0, n, BOOT_ROWS)) + [n]
+    if edges[-1] - edges[-2] == 1:
+        edges[-2] -= 16
+    for a, b in zip(edges[:-1], edges[1:]):
+        out[a:b] = counts[a:b] @ x
+    return out
+
+
 def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
             min_frames=None) -> dict:
     """The back views' figures per sensor.
@@ -175,7 +198,7 @@ def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
         v_front = np.where(den.sum(axis=0) > 0, num.sum(axis=0) / den.sum(axis=0), np.nan)
     blocks, counts = _bootstrap(T, fps)
     with np.errstate(invalid="ignore", divide="ignore"):
-        vf_r = np.nan_to_num((counts @ blocks(num)) / (counts @ blocks(den)))  # (BOOT, J)
+        vf_r = np.nan_to_num(_boot(counts, blocks(num)) / _boot(counts, blocks(den)))  # (BOOT, J)
     n_front = int(front_frames.sum())
     out = dict(v_front=v_front, front_frames=n_front, k_front=float(k_front),
                v_back=np.full(C, np.nan), v_front_c=np.full(C, np.nan),
@@ -223,9 +246,9 @@ def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,
         out["ratio_point"][c] = (vfc / vb) * kcomp
         # the same in each bootstrap replicate (the same blocks of frames for the frontal
         # and the back figures): the factor is its upper bound
-        e2_r = counts @ blocks(e2u.sum(axis=1))
-        ik_r = counts @ blocks(ik)
-        n_r = counts @ blocks(use.astype(np.float64))
+        e2_r = _boot(counts, blocks(e2u.sum(axis=1)))
+        ik_r = _boot(counts, blocks(ik))
+        n_r = _boot(counts, blocks(use.astype(np.float64)))
         vb_r = np.maximum(e2_r - (vf_r * ik_r).sum(axis=1), 1e-12)
         ratio_r = (vf_r * n_r).sum(axis=1) / vb_r * kcomp
         out["ratio"][c] = float(np.percentile(ratio_r, UPPER_PERCENTILE))
