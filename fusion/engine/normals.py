@@ -21,6 +21,7 @@ from ..parallel import thread_map
 _IU = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
 MOMENTS = 10
 _GRID = 24           # samples across a neighbourhood box, at most
+_U16_MAX = np.iinfo(np.uint16).max
 
 
 def depth_samples(depth_mm: np.ndarray, K, joints_cam: np.ndarray, radius_m: float,
@@ -42,13 +43,16 @@ def depth_samples(depth_mm: np.ndarray, K, joints_cam: np.ndarray, radius_m: flo
     ok = np.isfinite(joints_cam).all(axis=1) & (joints_cam[:, 2] > 0.1)
     if not ok.any():
         return surface, mom
-    jc = joints_cam[ok]
+    where = np.flatnonzero(ok)
+    jc = joints_cam[where]
     nj = len(jc)
     # K.project's arithmetic, inline: every z here is > 0.1, so none of its NaN cases
     x, y, z = jc[:, 0], jc[:, 1], jc[:, 2]
     u0 = np.rint(K.cx + K.fx * x / z).astype(np.int64)
     v0 = np.rint(K.cy - K.fy * y / z).astype(np.int64)
-    inside = (u0 >= 0) & (u0 < W) & (v0 >= 0) & (v0 < H)
+    # the joints' pixel range: where every window and box below lies inside the image (the
+    # usual case) the clamping and the in-image masks are skipped (they would change nothing)
+    umin, umax, vmin, vmax = int(u0.min()), int(u0.max()), int(v0.min()), int(v0.max())
     # Every window and box below is a square of pixel rows x columns around a joint: the
     # rows (J, n) and columns (J, n) are computed once and broadcast, and the image is read
     # through flat indices (a 2-D fancy index costs several times more)
@@ -58,20 +62,26 @@ def depth_samples(depth_mm: np.ndarray, K, joints_cam: np.ndarray, radius_m: flo
     half = max(int(window_px) // 2, 0)
     o = np.arange(-half, half + 1)
     vr, ur = v0[:, None] + o, u0[:, None] + o
-    inb = ((vr >= 0) & (vr < H))[:, :, None] & ((ur >= 0) & (ur < W))[:, None, :]
-    win = flat.take(np.minimum(np.maximum(vr, 0), H - 1)[:, :, None] * W
-                    + np.minimum(np.maximum(ur, 0), W - 1)[:, None, :]).reshape(nj, -1)
-    good = inb.reshape(nj, -1) & (win > 0)
+    if vmin - half >= 0 and vmax + half < H and umin - half >= 0 and umax + half < W:
+        win = flat.take(vr[:, :, None] * W + ur[:, None, :]).reshape(nj, -1)
+        good = win > 0
+        inside = True
+    else:
+        inb = ((vr >= 0) & (vr < H))[:, :, None] & ((ur >= 0) & (ur < W))[:, None, :]
+        win = flat.take(np.minimum(np.maximum(vr, 0), H - 1)[:, :, None] * W
+                        + np.minimum(np.maximum(ur, 0), W - 1)[:, None, :]).reshape(nj, -1)
+        good = inb.reshape(nj, -1) & (win > 0)
+        inside = (u0 >= 0) & (u0 < W) & (v0 >= 0) & (v0 < H)
     # median of the valid pixels by sorting (invalid ones sorted to the end); nanmedian is
-    # several times slower on these tiny windows
-    srt = np.sort(np.where(good, win, np.iinfo(np.uint16).max), axis=1).astype(np.float64)
+    # several times slower on these tiny windows. The two middle values of each row are
+    # read in one gather (flat indices) and only they are made floats
+    srt = np.sort(np.where(good, win, _U16_MAX), axis=1)
     k = good.sum(axis=1)
-    rows = np.arange(nj)
-    lo = srt[rows, np.maximum(k - 1, 0) // 2]
-    hi = srt[rows, np.maximum(k, 1) // 2 - (k == 0)]
-    sz = np.where(inside & (k > 0), (lo + hi) / 2000.0, np.nan)
-    where = np.flatnonzero(ok)
-    surface[where] = sz
+    base = np.arange(nj) * srt.shape[1]
+    mid = srt.reshape(-1).take(np.concatenate([base + np.maximum(k - 1, 0) // 2,
+                                               base + (np.maximum(k, 1) // 2 - (k == 0))]))
+    mid = mid.astype(np.float64)
+    surface[where] = np.where((k > 0) & inside, (mid[:nj] + mid[nj:]) / 2000.0, np.nan)
 
     # Neighbourhood: a pixel box that covers the sphere of radius_m at the joint's depth,
     # one common box size for all joints of the frame so the gather is one fancy index. Large
@@ -89,28 +99,45 @@ def depth_samples(depth_mm: np.ndarray, K, joints_cam: np.ndarray, radius_m: flo
     # float32 throughout: the moments are stored as float32 anyway, and the products of a
     # few hundred offsets of at most radius_m are far inside its precision; half the time
     f32 = np.float32
-    rin, cin = (vr >= 0) & (vr < H), (ur >= 0) & (ur < W)
-    d = flat.take(np.minimum(np.maximum(vr, 0), H - 1)[:, None, :] * W
-                  + np.minimum(np.maximum(ur, 0), W - 1)[None, :, :]).astype(f32) * f32(0.001)
-    inb = d > 0
-    if not (rin.all() and cin.all()):       # a box that leaves the image
+    if vmin - b >= 0 and vmax + int(r[-1]) < H and umin - b >= 0 and umax + int(r[-1]) < W:
+        d = flat.take(vr[:, None, :] * W + ur[None, :, :]).astype(f32)
+        d *= f32(0.001)
+        inb = d > 0
+    else:                                   # a box that leaves the image
+        rin, cin = (vr >= 0) & (vr < H), (ur >= 0) & (ur < W)
+        d = flat.take(np.minimum(np.maximum(vr, 0), H - 1)[:, None, :] * W
+                      + np.minimum(np.maximum(ur, 0), W - 1)[None, :, :]).astype(f32)
+        d *= f32(0.001)
+        inb = d > 0
         inb &= rin[:, None, :] & cin[None, :, :]
     jc32 = jc.astype(f32)
-    px = (ur.astype(f32) - f32(K.cx))[None, :, :] * (d / f32(K.fx)) - jc32[:, 0]
-    py = -(vr.astype(f32) - f32(K.cy))[:, None, :] * (d / f32(K.fy)) - jc32[:, 1]
+    # (the products and sums below in place, each the operation the expression would do)
+    dx = d / f32(K.fx)
+    dy = dx if f32(K.fy) == f32(K.fx) else d / f32(K.fy)
+    px = (ur.astype(f32) - f32(K.cx))[None, :, :] * dx
+    px -= jc32[:, 0]
+    py = -(vr.astype(f32) - f32(K.cy))[:, None, :] * dy
+    py -= jc32[:, 1]
     pz = d - jc32[:, 2]
-    m = inb & (px * px + py * py + pz * pz <= f32(radius_m * radius_m))
+    s = px * px
+    s += py * py
+    s += pz * pz
+    m = s <= f32(radius_m * radius_m)
+    m &= inb
     N = m.shape[0] * m.shape[1]
-    mf = m.astype(f32).reshape(N, nj)
-    P = np.empty((N, nj, 3), f32)
-    np.multiply(px.reshape(N, nj), mf, out=P[..., 0])
-    np.multiply(py.reshape(N, nj), mf, out=P[..., 1])
-    np.multiply(pz.reshape(N, nj), mf, out=P[..., 2])
+    # the mask and the points side by side (N, J, 4): the count and the three sums are one
+    # sum over the points (each still added row after row, in point order)
+    P = np.empty((N, nj, 4), f32)
+    mf = P[..., 0]
+    mf[...] = m.reshape(N, nj)
+    np.multiply(px.reshape(N, nj), mf, out=P[..., 1])
+    np.multiply(py.reshape(N, nj), mf, out=P[..., 2])
+    np.multiply(pz.reshape(N, nj), mf, out=P[..., 3])
     mm = np.empty((nj, MOMENTS))
-    mm[:, 0] = mf.sum(axis=0)
-    mm[:, 1:4] = P.sum(axis=0)
+    mm[:, :4] = P.sum(axis=0)
     # (J, 3, N) @ (J, N, 3): one product of a matrix with its own transpose per joint
-    outer = np.matmul(P.transpose(1, 2, 0), P.transpose(1, 0, 2))
+    Pp = P[..., 1:]
+    outer = np.matmul(Pp.transpose(1, 2, 0), Pp.transpose(1, 0, 2))
     mm[:, 4:] = outer.reshape(nj, 9)[:, [0, 1, 2, 4, 5, 8]]
     mm *= stride * stride
     mom[where] = mm

@@ -181,3 +181,27 @@ def test_unified_normals_same_on_one_thread_and_several(monkeypatch):
     for a, b in zip(one, many):
         assert np.array_equal(a, b, equal_nan=True)
     assert np.isfinite(one[0]).any() and np.isnan(one[0]).any()
+
+
+def test_depth_samples_inside_path_equals_border_path():
+    # joints whose windows and boxes all lie inside the image take the unclamped path; the
+    # same joints sampled together with one at the border (the clamped path, the same box
+    # size: the border joint is further away) give the same bits, and the pixel-by-pixel
+    # reference agrees with both
+    rng = np.random.default_rng(5)
+    v, u = np.mgrid[0:480, 0:640].astype(float)
+    z = 2.0 + 0.03 * np.sin(u / 11.0) * np.cos(v / 19.0) + 0.002 * rng.normal(size=u.shape)
+    depth = np.round(z * 1000).astype(np.uint16)
+    depth[rng.random(depth.shape) < 0.05] = 0
+    pix = np.array([[320, 240], [150, 100], [500, 380], [200, 420]], float)
+    zj = 2.01 + 0.004 * np.arange(len(pix))
+    inner = np.stack([(pix[:, 0] - K.cx) * zj / K.fx, -(pix[:, 1] - K.cy) * zj / K.fy, zj], 1)
+    edge = np.array([[(1 - K.cx) * 3.0 / K.fx, 0.0, 3.0]])        # at column 1, 3 m away
+    for radius, window in [(0.08, 5), (0.25, 3)]:
+        s1, m1 = N.depth_samples(depth, K, inner, radius, window)
+        s2, m2 = N.depth_samples(depth, K, np.concatenate([inner, edge]), radius, window)
+        assert np.array_equal(s1, s2[:4]) and np.array_equal(m1, m2[:4])
+        ref_s, ref_m = _samples_reference(depth, K, inner, radius, window)
+        assert np.allclose(s1, ref_s, atol=1e-9)
+        scale = ref_m[:, :1] * radius ** np.array([0, 1, 1, 1, 2, 2, 2, 2, 2, 2])
+        assert np.all(np.abs(m1 - ref_m) <= 1e-5 * scale)
