@@ -24,6 +24,8 @@ keeps the recorded clock, so hardware-synchronised takes are not resampled for n
 """
 from __future__ import annotations
 
+import threading
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -795,6 +797,43 @@ def _near_counts(coef, Gx, tt, F: int, J: int, inlier_m: float) -> np.ndarray:
     return close
 
 
+class _Scratch(threading.local):
+    """The calling thread's buffer for the consensus fits' point sums (see ``_kept``)."""
+    depth = 0
+    buf = None
+
+
+_scratch = _Scratch()
+
+
+@contextmanager
+def _kept():
+    """While inside, ``_scratch_empty`` hands out one buffer kept by the thread, dropped
+    when the outermost ``with`` ends. The point sums of a batch of fits are the stage's one
+    array of megabytes; a new one per batch was new memory each time (the allocator gives
+    the freed one back to the system), about 30,000 page faults and a tenth of the clock
+    stage's CPU on a 150-frame take, as kernel time, beside the decoding threads."""
+    _scratch.depth += 1
+    try:
+        yield
+    finally:
+        _scratch.depth -= 1
+        if _scratch.depth == 0:
+            _scratch.buf = None
+
+
+def _scratch_empty(shape) -> np.ndarray:
+    """np.empty(shape) (float64), a view of the kept buffer inside ``_kept``: the caller
+    writes every element before reading it and drops the view before the next call."""
+    n = int(np.prod(shape))
+    if _scratch.depth == 0:
+        return np.empty(shape)
+    if _scratch.buf is None or _scratch.buf.size < n:
+        _scratch.buf = None                 # the old one freed before the larger one
+        _scratch.buf = np.empty(n)
+    return _scratch.buf[:n].reshape(shape)
+
+
 def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M):
     """The robust residual of many fits at once (each as ``rigid_loss`` alone; the batch
     only shares the numpy calls). Q, P (B, F, J, 3): b's joints (on a's rows, labelled as
@@ -816,7 +855,7 @@ def _consensus_batch(Q, P, FQ, FP, hypotheses, swap, inlier_m=CONSENSUS_INLIER_M
     Pz = np.where(Mn[..., None], P.reshape(B, N, 3), 0.0)
     # the sums' products, and one more row: a point missing in either skeleton is put
     # far away in the proposals' distances below
-    Gx = np.empty((B, N_SUMS + 1, N))
+    Gx = _scratch_empty((B, N_SUMS + 1, N))
     G = point_sums(Qz, Pz, out=Gx[:, :N_SUMS])          # (B, 22, N), 0 where not M
     Gx[:, N_SUMS] = np.where(Mn, 0.0, 1e6)
     Gf = G.reshape(B, N_SUMS, F, J).sum(-1)             # per frame
@@ -1111,6 +1150,12 @@ def estimate_clocks(take, locked=None, mode: str = "auto", exclude=(), refine=Tr
     least-squares solution over the sensor graph (a loop of three sensors averages their
     errors), pairs that disagree with it by more than a frame are dropped as wrong basins
     and named in a warning."""
+    # every pair's scans and the keep checks reuse one buffer for the fits' point sums
+    with _kept():
+        return _estimate_clocks(take, locked, mode, exclude, refine, drift, max_offset_s)
+
+
+def _estimate_clocks(take, locked, mode, exclude, refine, drift, max_offset_s) -> ClockResult:
     cams = take.cameras
     C = len(cams)
     locked = dict(locked or {})
