@@ -343,3 +343,58 @@ def test_packed_items_are_the_listed_ones():
     joined = K._Packed.join([scan._items(offs[:3], 0.0, 0.0, (False, True), 60),
                              scan._items(offs[3:], 0.0, 0.0, (False, True), 60)])
     np.testing.assert_array_equal(K._batch_losses(joined, 12, scan.swap)[0], a)
+
+
+def test_kept_buffer_gives_the_numbers_of_new_arrays():
+    """Inside ``_kept`` the fits' point sums reuse one buffer (grown when a batch needs
+    more, reused by smaller ones): every scan gives bit for bit what new arrays give, and
+    the buffer is dropped when the outermost ``with`` (estimate_clocks') ends."""
+    Pa, sa, Pb, sb = _pair(mirror=True)
+    offs = -0.23e6 + np.arange(-30, 31, 3) * PERIOD + 77.0
+
+    def scan_all():
+        s = K._ResidualScan(Pa, sa, Pb, sb, JS, PERIOD)
+        # small batches, a large one, small ones again (reused, then grown buffers)
+        return (s.quick_many(offs[:2], 30), s.loss_free_many(offs[:7]),
+                s.quick_many(offs), s.quick_many(offs[:3], 30), s.loss_many(offs[3:9]))
+
+    assert K._scratch.depth == 0 and K._scratch.buf is None
+    want = scan_all()
+    with K._kept():
+        with K._kept():
+            got = scan_all()
+            assert K._scratch.buf is not None
+        assert K._scratch.buf is not None            # kept until the outermost ends
+        got2 = scan_all()
+    assert K._scratch.depth == 0 and K._scratch.buf is None
+    for g, g2, w in zip(got, got2, want):
+        np.testing.assert_array_equal(g, w)
+        np.testing.assert_array_equal(g2, w)
+    # a failing stage drops it too
+    with pytest.raises(RuntimeError):
+        with K._kept():
+            scan_all()
+            raise RuntimeError("stop")
+    assert K._scratch.depth == 0 and K._scratch.buf is None
+
+
+def test_estimate_clocks_keeps_the_buffer_for_its_scans_only(monkeypatch):
+    """estimate_clocks runs its scans inside ``_kept`` and leaves no buffer behind."""
+    seen = []
+    orig = K._consensus_batch
+
+    def spy(*a, **k):
+        seen.append(K._scratch.depth)
+        return orig(*a, **k)
+
+    monkeypatch.setattr(K, "_consensus_batch", spy)
+    from fusion.sim import simulate
+    from fusion.readers import load_take
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        simulate(d, "walk360", sensors=2, seed=4, frames=90, force=True, depth=False,
+                 color=False)
+        res = K.estimate_clocks(load_take(d))
+    assert seen and all(s == 1 for s in seen)
+    assert K._scratch.depth == 0 and K._scratch.buf is None
+    assert len(res.clocks) == 2
