@@ -45,20 +45,29 @@ def depth_samples(depth_mm: np.ndarray, K, joints_cam: np.ndarray, radius_m: flo
         return surface, mom
     where = np.flatnonzero(ok)
     jc = joints_cam[where]
-    nj = len(jc)
     # K.project's arithmetic, inline: every z here is > 0.1, so none of its NaN cases
     x, y, z = jc[:, 0], jc[:, 1], jc[:, 2]
     u0 = np.rint(K.cx + K.fx * x / z).astype(np.int64)
     v0 = np.rint(K.cy - K.fy * y / z).astype(np.int64)
     # the joints' pixel range: where every window and box below lies inside the image (the
     # usual case) the clamping and the in-image masks are skipped (they would change nothing)
-    umin, umax, vmin, vmax = int(u0.min()), int(u0.max()), int(v0.min()), int(v0.max())
+    span = int(u0.min()), int(u0.max()), int(v0.min()), int(v0.max())
     # Every window and box below is a square of pixel rows x columns around a joint: the
     # rows (J, n) and columns (J, n) are computed once and broadcast, and the image is read
     # through flat indices (a 2-D fancy index costs several times more)
     flat = depth_mm.reshape(-1)
+    surface[where] = _window_depth(flat, H, W, u0, v0, span, window_px)
+    mom[where] = _box_moments(flat, H, W, K, jc, u0, v0, span, radius_m)
+    return surface, mom
 
-    # Occlusion: robust depth in a small window.
+
+def _window_depth(flat, H, W, u0, v0, span, window_px):
+    """The occlusion term's surface depth (m) at each joint's pixel (u0, v0): the median
+    valid depth of the window_px x window_px window there (NaN: none, or the pixel is off
+    the image). ``flat``: the (H, W) image's pixels; ``span``: the pixels' (u min, u max,
+    v min, v max)."""
+    umin, umax, vmin, vmax = span
+    nj = len(u0)
     half = max(int(window_px) // 2, 0)
     o = np.arange(-half, half + 1)
     vr, ur = v0[:, None] + o, u0[:, None] + o
@@ -81,8 +90,15 @@ def depth_samples(depth_mm: np.ndarray, K, joints_cam: np.ndarray, radius_m: flo
     mid = srt.reshape(-1).take(np.concatenate([base + np.maximum(k - 1, 0) // 2,
                                                base + (np.maximum(k, 1) // 2 - (k == 0))]))
     mid = mid.astype(np.float64)
-    surface[where] = np.where((k > 0) & inside, (mid[:nj] + mid[nj:]) / 2000.0, np.nan)
+    return np.where((k > 0) & inside, (mid[:nj] + mid[nj:]) / 2000.0, np.nan)
 
+
+def _box_moments(flat, H, W, K, jc, u0, v0, span, radius_m):
+    """(J, 10) moments of the depth points within radius_m of each joint ``jc`` (J, 3)
+    (camera space, z > 0.1, at pixel (u0, v0)), relative to the joint (see depth_samples)."""
+    umin, umax, vmin, vmax = span
+    nj = len(jc)
+    z = jc[:, 2]
     # Neighbourhood: a pixel box that covers the sphere of radius_m at the joint's depth,
     # one common box size for all joints of the frame so the gather is one fancy index. Large
     # boxes are sampled on a grid of at most ~_GRID x _GRID pixels (a plane fit needs far fewer
@@ -140,8 +156,7 @@ def depth_samples(depth_mm: np.ndarray, K, joints_cam: np.ndarray, radius_m: flo
     outer = np.matmul(Pp.transpose(1, 2, 0), Pp.transpose(1, 0, 2))
     mm[:, 4:] = outer.reshape(nj, 9)[:, [0, 1, 2, 4, 5, 8]]
     mm *= stride * stride
-    mom[where] = mm
-    return surface, mom
+    return mm
 
 
 def unpack(mom: np.ndarray):
