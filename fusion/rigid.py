@@ -33,6 +33,28 @@ def finite3(v) -> np.ndarray:
     return out
 
 
+def pose_inverse(m) -> np.ndarray:
+    """The inverse of a 4x4 rigid pose [R t; 0 1] as [R^T -R^T t; 0 1], written out without
+    LAPACK: OpenBLAS threads even a 4x4 inverse, and its idle threads then spin for a while
+    and take a core from the engine's own pool. A matrix that is not rigid to 1e-9 (a
+    scale, a shear, a bottom row other than 0 0 0 1, a NaN) gets np.linalg.inv."""
+    m = np.asarray(m, np.float64)
+    if m.shape != (4, 4):
+        return np.linalg.inv(m)
+    R, t = m[:3, :3], m[:3, 3]
+    Rt = R.T.copy()
+    # R R^T - I elementwise (no BLAS call): rigid to rounding, or the general inverse
+    g = Rt[:, :, None] * Rt[:, None, :]
+    g = g[0] + g[1] + g[2]
+    if not (np.isfinite(m).all() and m[3, 0] == 0 and m[3, 1] == 0 and m[3, 2] == 0
+            and m[3, 3] == 1 and np.abs(g - np.eye(3)).max() < 1e-9):
+        return np.linalg.inv(m)
+    out = np.eye(4)
+    out[:3, :3] = Rt
+    out[:3, 3] = -(Rt[:, 0] * t[0] + Rt[:, 1] * t[1] + Rt[:, 2] * t[2])
+    return out
+
+
 def kabsch(P: np.ndarray, Q: np.ndarray, w: "np.ndarray | None" = None, scale=False):
     """Weighted rigid (optionally similarity) fit of point sets P -> Q.
 

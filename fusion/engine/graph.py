@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..rigid import finite3
+from ..rigid import finite3, pose_inverse
 from . import pairwise as PW
 from ..parallel import thread_map
 
@@ -122,7 +122,7 @@ def register_graph(P, usable, mirror, names=None, reference: int = 0, *,
         if (a, b) in pairs:
             return pairs[(a, b)].a_from_b, pairs[(a, b)]
         f = pairs[(b, a)]
-        return np.linalg.inv(f.a_from_b), f
+        return pose_inverse(f.a_from_b), f
 
     ok = {k for k, v in links.items() if v == "ok"}
     warnings = []
@@ -357,7 +357,7 @@ def _check_loops(W, parent, depth, ok, pairs, link, gates, refused):
         if not (np.isfinite(W[a]).all() and np.isfinite(W[b]).all()):
             continue
         T, f = link(a, b)
-        d = np.linalg.inv(W[a] @ T) @ W[b]
+        d = pose_inverse(W[a] @ T) @ W[b]
         r, tmm = _rot_deg(d[:3, :3]), float(np.linalg.norm(d[:3, 3]) * 1000)
         good = r <= gates.loop_max_deg and tmm <= gates.loop_max_mm
         loops.append((a, b, r, tmm, good))
@@ -406,7 +406,7 @@ def pair_residuals(P, usable, W, mirror, min_joints: int = 6, finite=None) -> di
 
     def one(ab):
         a, b = ab
-        return PW.evaluate_pair(_Rel(np.linalg.inv(W[a]) @ W[b]), P[a], P[b], ok[a],
+        return PW.evaluate_pair(_Rel(pose_inverse(W[a]) @ W[b]), P[a], P[b], ok[a],
                                 ok[b], mirror, min_joints=min_joints,
                                 max_frames=PW.MAX_FRAMES, masks_finite=True)
     return {ab: e["all_frames_mm"] for ab, e in zip(jobs, thread_map(one, jobs)) if e["frames"]}

@@ -154,7 +154,7 @@ def pairwise(positions: np.ndarray, usable: np.ndarray, min_joints: int, iterati
             m = to_matrix(R, t)
             out[(a, b)] = dict(T=m, n=int(inl.sum()), rms=rms,
                                frames=int((per_frame >= min_joints).sum()))
-            out[(b, a)] = dict(T=np.linalg.inv(m), n=int(inl.sum()), rms=rms,
+            out[(b, a)] = dict(T=rigid.pose_inverse(m), n=int(inl.sum()), rms=rms,
                                frames=out[(a, b)]["frames"])
     return out
 
@@ -343,7 +343,7 @@ def _smooth_poses(Wt, W_take, fitted, n):
         idx = np.flatnonzero(fitted[c])
         if idx.size == 0 or not np.isfinite(W_take[c]).all():
             continue
-        inv = np.linalg.inv(W_take[c])
+        inv = rigid.pose_inverse(W_take[c])
         D = inv[None] @ Wt[c, idx]                          # corrections, camera side
         rv, tr = _rotvec(D[:, :3, :3]), D[:, :3, 3]
         h = n // 2
