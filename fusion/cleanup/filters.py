@@ -103,72 +103,101 @@ def filtfilt(x, cutoff_hz, fs_hz: float, order: int = 2, pad: "int | None" = Non
     N = X.shape[1]
     fc = np.broadcast_to(np.asarray(cutoff_hz, np.float64), shape[1:]).reshape(-1)
     active = (fc > 0) & (fc < fs_hz / 2)
-    out = X.copy()
     if not active.any():
-        return out.reshape(shape)
+        return X.copy().reshape(shape)
     cols = np.flatnonzero(active)
     # coefficients per channel: (S, 6, n_active)
     uniq = {}
     for c in cols:
         uniq.setdefault(float(fc[c]), []).append(c)
     S = (order + 1) // 2
-    sos = np.zeros((S, 6, cols.size))
-    pos = {c: i for i, c in enumerate(cols)}
-    for f, cs in uniq.items():
-        s = butterworth_sos(f, fs_hz, order)
-        for c in cs:
-            sos[:, :, pos[c]] = s
     if pad is None:
         # a few time constants of the lowest cutoff, at least the scipy default
         pad = int(np.ceil(3 * fs_hz / max(fc[cols].min(), 1e-6) / np.pi)) + 3 * (2 * S + 1)
     pad = int(min(max(pad, 0), T - 1))
-    Y = X[:, cols]
-    if pad > 0:
-        head = 2 * Y[0] - Y[pad:0:-1]
-        tail = 2 * Y[-1] - Y[-2:-pad - 2:-1]
-        Y = np.concatenate([head, Y, tail])
     if method == "iir":
+        sos = np.zeros((S, 6, cols.size))
+        pos = {c: i for i, c in enumerate(cols)}
+        for f, cs in uniq.items():
+            s = butterworth_sos(f, fs_hz, order)
+            for c in cs:
+                sos[:, :, pos[c]] = s
+        Y = X[:, cols]
+        if pad > 0:
+            head = 2 * Y[0] - Y[pad:0:-1]
+            tail = 2 * Y[-1] - Y[-2:-pad - 2:-1]
+            Y = np.concatenate([head, Y, tail])
         # the reference: the recursion run forwards, then backwards (a Python loop over the
         # frames; the FFT path below gives the same response at a fraction of the time)
         Y = _sosfilt(sos, Y)
         Y = _sosfilt(sos, Y[::-1])[::-1]
-    else:
-        # The forward-backward filter's response is |H|^2, real: applied in the frequency
-        # domain it is exactly zero phase. The padded signal is made periodic by its own
-        # odd reflection plus a linear detrend, so the wrap-around of the circular
-        # convolution lands in the padding, which is cut off.
-        n = Y.shape[0]
-        ramp = np.linspace(0.0, 1.0, n)[:, None]
-        trend = Y[0] + (Y[-1] - Y[0]) * ramp
-        R = Y - trend
-        # room for the kernel's tails (a few time constants of the lowest cutoff) so the
-        # circular convolution is a linear one; a 5-smooth length keeps the FFT fast
-        tail = int(np.ceil(8 * fs_hz / max(fc[cols].min(), 1e-6))) + 16
-        nfft = _fast_len(n + tail)
-        # each channel's transform along the last axis of a contiguous (channels, frames)
-        # copy: the same numbers as along axis 0, several times faster (numpy < 2's
-        # inverse transform along a strided axis especially)
-        Rt = np.ascontiguousarray(R.T)
-        f = np.fft.rfftfreq(nfft, 1.0 / fs_hz)
-        gain = np.empty((cols.size, f.size))
-        for fc_, cs in uniq.items():
-            gain[[pos[c] for c in cs]] = sos_gain2(butterworth_sos(fc_, fs_hz, order), f,
-                                                   fs_hz)[None, :]
+        if pad > 0:
+            Y = Y[pad:-pad]
+        out = X.copy()
+        out[:, cols] = Y
+        return out.reshape(shape)
+    return _fft_filtfilt(X, cols, uniq, fs_hz, order, pad,
+                         float(fc[cols].min())).reshape(shape)
 
-        def part(ab):
-            # channels a..b: each channel's transform is its own (the same numbers in any
-            # split), so a long take's channels run in stretches side by side
-            a, b = ab
-            F = np.fft.rfft(Rt[a:b], nfft, axis=-1)
-            F *= gain[a:b]
-            return np.fft.irfft(F, nfft, axis=-1)[:, :n]
-        parts = split_parts(cols.size, max(1, FFT_SPLIT // max(nfft, 1)))
-        Yt = thread_map(part, parts)
-        Y = (Yt[0] if len(Yt) == 1 else np.concatenate(Yt)).T + trend
-    if pad > 0:
-        Y = Y[pad:-pad]
-    out[:, cols] = Y
-    return out.reshape(shape)
+
+# channels per block of the FFT filter: each block's padding, detrend, transforms and
+# output pass through buffers a few channels wide, which stay in cache and are reused by
+# the allocator (whole-take temporaries cost about as much as the transforms themselves)
+FFT_BLOCK = 8
+
+
+def _fft_filtfilt(X, cols, uniq, fs_hz, order, pad, fc_min):
+    """filtfilt's FFT path: X (T, N) float64, cols the filtered channels (ascending), uniq
+    {cutoff: [channels]}, pad the reflected frames at each end, fc_min the lowest cutoff.
+
+    The forward-backward filter's response is |H|^2, real: applied in the frequency domain
+    it is exactly zero phase. The padded signal is made periodic by its own odd reflection
+    plus a linear detrend, so the wrap-around of the circular convolution lands in the
+    padding, which is cut off. Each channel's numbers are its own (its transform along a
+    contiguous row), so any grouping of channels into blocks and stretches gives the same
+    bits."""
+    T, N = X.shape
+    n = T + 2 * pad
+    # room for the kernel's tails (a few time constants of the lowest cutoff) so the
+    # circular convolution is a linear one; a 5-smooth length keeps the FFT fast
+    nfft = _fast_len(n + int(np.ceil(8 * fs_hz / max(fc_min, 1e-6))) + 16)
+    f = np.fft.rfftfreq(nfft, 1.0 / fs_hz)
+    gains = np.empty((len(uniq), f.size))
+    which = np.empty(N, np.intp)
+    for i, (fc_, cs) in enumerate(uniq.items()):
+        gains[i] = sos_gain2(butterworth_sos(fc_, fs_hz, order), f, fs_hz)
+        which[cs] = i
+    ramp = np.linspace(0.0, 1.0, n)
+    out = np.empty_like(X)
+    if cols.size < N:
+        rest = np.setdiff1d(np.arange(N), cols)
+        out[:, rest] = X[:, rest]
+
+    def block(a, b):
+        c = cols[a:b]
+        sel = slice(int(c[0]), int(c[-1]) + 1) if c[-1] - c[0] == b - a - 1 else c
+        # (channels, frames): the odd reflections 2 x[0] - x[k] at both ends
+        buf = np.empty((b - a, n))
+        mid = buf[:, pad:pad + T]
+        mid[...] = X[:, sel].T
+        if pad > 0:
+            buf[:, :pad] = 2 * mid[:, :1] - mid[:, pad:0:-1]
+            buf[:, pad + T:] = 2 * mid[:, -1:] - mid[:, -2:-pad - 2:-1]
+        y0 = buf[:, :1].copy()
+        trend = y0 + (buf[:, -1:] - y0) * ramp
+        buf -= trend
+        F = np.fft.rfft(buf, nfft, axis=-1)
+        F *= gains[0] if len(gains) == 1 else gains[which[c]]
+        y = np.fft.irfft(F, nfft, axis=-1)[:, pad:pad + T]
+        y += trend[:, pad:pad + T]
+        out[:, sel] = y.T
+
+    def part(ab):
+        for a in range(ab[0], ab[1], FFT_BLOCK):
+            block(a, min(a + FFT_BLOCK, ab[1]))
+    # a long take's channels in stretches side by side
+    thread_map(part, split_parts(cols.size, max(1, FFT_SPLIT // max(nfft, 1))))
+    return out
 
 
 def one_euro(x, fs_hz: float, min_cutoff: float = 1.0, beta: float = 0.5,
