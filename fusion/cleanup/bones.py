@@ -20,6 +20,12 @@ from .gaps import topological_order
 
 
 def _wmedian(x, w):
+    if w.size and (w == 1.0).all():
+        # unit weights (a measured joint-frame counts once): the cumulative weights are
+        # 1, 2, ..., n exactly, so the weighted median is the ((n - 1) // 2)-th smallest
+        # value: a selection instead of a sort
+        k = (x.size - 1) // 2
+        return float(np.partition(x, k)[k])
     o = np.argsort(x)
     x, w = x[o], w[o]
     c = np.cumsum(w)
@@ -128,10 +134,18 @@ def _fit_lengths(pos, parents, lengths, iterations, lead=None):
             p = parents[j]
             d = x[j] - x[p]
             n = norm3(d, keepdims=True)
-            corr = np.where(n > 1e-9, (n - lengths[j]) / np.maximum(n, 1e-9), 0.0) * d
-            x[j] -= 0.5 * corr
-            x[p] += 0.5 * corr
+            if (n > 1e-9).all():
+                # no zero-length bone: the guarded expression's numbers without its guards
+                d *= (n - lengths[j]) / n
+            else:
+                d = np.where(n > 1e-9, (n - lengths[j]) / np.maximum(n, 1e-9), 0.0) * d
+            d *= 0.5
+            x[j] -= d
+            x[p] += d
     x = enforce_lengths(x.transpose(1, 0, 2), parents, lengths, lead)
     # the translation that best matches the input (mean offset over the joints)
-    off = np.nanmean(pos - x, axis=1, keepdims=True)
-    return x + np.nan_to_num(off)
+    d = pos - x
+    # no NaN: nanmean is the mean (the same sum over the joints and division by their count)
+    off = (d.mean(axis=1, keepdims=True) if not np.isnan(d).any()
+           else np.nan_to_num(np.nanmean(d, axis=1, keepdims=True)))
+    return x + off

@@ -93,8 +93,10 @@ def fill_long(pos, parents, lengths=None):
         off = pos[:, j] - pos[:, p]
         ok = have0[:, j] & finite3(off)
         L = lengths[j]
+        offk = off[ok]
+        nk = norm3(offk)
         if not np.isfinite(L):
-            L = float(np.median(norm3(off[ok]))) if ok.any() else np.nan
+            L = float(np.median(nk)) if ok.any() else np.nan
         if not ok.any():
             # never seen: hang it below the parent at a token length (stated in the
             # result's warnings by the caller)
@@ -108,7 +110,7 @@ def fill_long(pos, parents, lengths=None):
         t = np.arange(T)
         tk, tm = t[ok], t[miss]
         with np.errstate(invalid="ignore", divide="ignore"):
-            u = off[ok] / norm3(off[ok], keepdims=True)
+            u = offk / nk[:, None]
         ui = np.empty((tm.size, 3))
         for k in range(3):
             ui[:, k] = np.interp(tm, tk, u[:, k])

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..parallel import run_beside, thread_map
-from ..rigid import norm3
+from ..rigid import finite3, norm3
 from .filters import filtfilt
 from .feet import foot_slide_mm
 
@@ -36,13 +36,22 @@ def jitter_mps2(pos, fps: float, smooth_hz: float = 2.0, joints=None) -> np.ndar
     out = np.zeros(pos.shape[:2])
     if T < 3:
         return out
-    filled = np.where(np.isfinite(pos), pos, 0.0)
-    ref = filtfilt(filled, min(smooth_hz, 0.45 * fps), fps, order=2)
-    r = filled - ref
-    acc = np.zeros_like(r)
-    acc[1:-1] = r[2:] - 2 * r[1:-1] + r[:-2]
-    out = norm3(acc) * fps * fps
-    return np.where(np.isfinite(pos).all(-1), out, np.nan)
+    ok = finite3(pos)
+    whole = bool(ok.all())
+    filled = pos if whole else np.where(np.isfinite(pos), pos, 0.0)
+    r = filled - filtfilt(filled, min(smooth_hz, 0.45 * fps), fps, order=2)
+    # the second difference r[t+1] - 2 r[t] + r[t-1] in place (the same operations in the
+    # same order as the expression, without its take-long temporaries)
+    acc = np.empty_like(r)
+    acc[0] = acc[-1] = 0.0
+    mid = acc[1:-1]
+    np.multiply(r[1:-1], 2, out=mid)
+    np.subtract(r[2:], mid, out=mid)
+    mid += r[:-2]
+    out = norm3(acc)
+    out *= fps
+    out *= fps
+    return out if whole else np.where(ok, out, np.nan)
 
 
 def bone_dev_mm(pos, parents, joints=None) -> np.ndarray:
@@ -50,11 +59,21 @@ def bone_dev_mm(pos, parents, joints=None) -> np.ndarray:
     bones (the others' columns left 0)."""
     pos = np.asarray(pos, np.float64)
     out = np.zeros(pos.shape[:2])
-    for j, p in enumerate(parents):
-        if p >= 0 and (joints is None or j in joints):
-            L = norm3(pos[:, j] - pos[:, p])
-            med = np.nanmedian(L) if np.isfinite(L).any() else np.nan
-            out[:, j] = np.abs(L - med) * 1000
+    idx = [j for j, p in enumerate(parents) if p >= 0 and (joints is None or j in joints)]
+    if not idx:
+        return out
+    # all the bones in one pass: their lengths (T, bones), each bone's median over the take
+    L = norm3(np.take(pos, idx, axis=1) - np.take(pos, [parents[j] for j in idx], axis=1))
+    if pos.shape[0] >= 600 and np.isfinite(L).all():
+        # no NaN: nanmedian is the median (along contiguous rows, one call for them all)
+        med = np.median(np.ascontiguousarray(L.T), axis=1)
+    else:
+        med = np.array([np.nanmedian(L[:, k]) if np.isfinite(L[:, k]).any() else np.nan
+                        for k in range(len(idx))])
+    d = L - med
+    np.abs(d, out=d)
+    d *= 1000
+    out[:, idx] = d
     return out
 
 
@@ -79,8 +98,7 @@ def quality(pos, js, fps: float, *, disagreement_m=None, contact=None, up=None,
             if off is None:
                 return None
             if moved:
-                off[..., moved] = norm3(np.take(sensor_positions, moved, axis=2)
-                                        - np.take(pos, moved, axis=1)[None]) * 1000
+                off[..., moved] = _distances_mm(sensor_positions, pos, moved)
             return _mean_over_joints(off)
 
         def jitter_bones():
@@ -134,14 +152,37 @@ def quality_ahead(pos, js, fps: float, kept, *, sensor_positions=None) -> Ahead:
     off = None
     if sensor_positions is not None:
         # every joint's distances (the moved ones are overwritten later)
-        off = norm3(np.asarray(sensor_positions) - pos[None]) * 1000
+        off = _distances_mm(sensor_positions, pos)
     bones = [j for j in kept if js.parents[j] < 0 or js.parents[j] in kept]
     return Ahead(kept, jit, off, bone_dev_mm(pos, js.parents, joints=bones))
 
 
 def _sensor_offset_mm(sensor_positions, pos) -> np.ndarray:
     """(C, T) the mean distance (mm) of each sensor's joints from the fused ones."""
-    return _mean_over_joints(norm3(np.asarray(sensor_positions) - pos[None]) * 1000)
+    return _mean_over_joints(_distances_mm(sensor_positions, pos))
+
+
+# frames per stretch of the sensors' distances: the (C, frames, J, 3) differences of a
+# stretch stay in cache (the whole take's are ~90 MB of temporaries on a 10-minute take)
+DIST_FRAMES = 256
+
+
+def _distances_mm(sensor_positions, pos, joints=None) -> np.ndarray:
+    """(C, T, J) |sensor_positions - pos| * 1000 (mm) per sensor, frame and joint; joints:
+    only these joints' (C, T, len(joints)). The numbers of the one expression over the
+    whole take, a stretch of frames at a time."""
+    sp = np.asarray(sensor_positions)
+    pos = np.asarray(pos)
+    if joints is not None:
+        sp, pos = np.take(sp, joints, axis=2), np.take(pos, joints, axis=1)
+    C, T, J = sp.shape[:3]
+    out = np.empty((C, T, J), np.result_type(sp, pos, 1000.0))
+    for a in range(0, T, DIST_FRAMES):
+        b = min(a + DIST_FRAMES, T)
+        d = norm3(sp[:, a:b] - pos[None, a:b])
+        d *= 1000
+        out[:, a:b] = d
+    return out
 
 
 def _mean_over_joints(d) -> np.ndarray:

@@ -68,3 +68,111 @@ def test_filtfilt_in_blocks_of_channels_is_the_whole_take_filter(monkeypatch, wo
     monkeypatch.setattr(FL, "FFT_BLOCK", 8)
     assert _same(FL.filtfilt(x, c, 30.0, pad=0, order=3),
                  _filtfilt_reference(x, c, 30.0, order=3, pad=0))
+
+
+def _motion(rng, T, J):
+    t = np.arange(T)[:, None, None] / 30.0
+    return (rng.normal(size=(1, J, 3)) + 0.1 * np.sin(2 * t + rng.normal(size=(1, J, 3)))
+            + 0.003 * rng.normal(size=(T, J, 3)))
+
+
+def _jitter_reference(pos, fps, smooth_hz=2.0):
+    pos = np.asarray(pos, np.float64)
+    filled = np.where(np.isfinite(pos), pos, 0.0)
+    r = filled - FL.filtfilt(filled, min(smooth_hz, 0.45 * fps), fps, order=2)
+    acc = np.zeros_like(r)
+    acc[1:-1] = r[2:] - 2 * r[1:-1] + r[:-2]
+    out = np.linalg.norm(acc, axis=-1) * fps * fps
+    return np.where(np.isfinite(pos).all(-1), out, np.nan)
+
+
+def _bone_dev_reference(pos, parents):
+    out = np.zeros(pos.shape[:2])
+    for j, p in enumerate(parents):
+        if p >= 0:
+            L = np.linalg.norm(pos[:, j] - pos[:, p], axis=-1)
+            med = np.nanmedian(L) if np.isfinite(L).any() else np.nan
+            out[:, j] = np.abs(L - med) * 1000
+    return out
+
+
+@pytest.mark.parametrize("T", [300, 301, 1200, 1201])
+@pytest.mark.parametrize("holes", [False, True])
+def test_the_quality_figures_without_temporaries_are_the_expressions(T, holes):
+    from fusion.cleanup import quality as Q
+    from fusion.joints import KINECT_V1 as js
+    rng = np.random.default_rng(T + holes)
+    pos = _motion(rng, T, len(js))
+    sp = pos[None] + 0.01 * rng.normal(size=(3,) + pos.shape)
+    sp[1, 5:40, 3] = np.nan
+    if holes:
+        pos[10:20, 4] = np.nan
+        pos[:, 7, 1] = np.nan                                # a bone never measured
+    assert _same(Q.jitter_mps2(pos, 30.0), _jitter_reference(pos, 30.0))
+    assert _same(Q.bone_dev_mm(pos, js.parents), _bone_dev_reference(pos, js.parents))
+    sub = [1, 4, 9]
+    ref = _bone_dev_reference(pos, js.parents)
+    assert _same(Q.bone_dev_mm(pos, js.parents, joints=sub)[:, sub], ref[:, sub])
+    d = np.linalg.norm(sp - pos[None], axis=-1) * 1000
+    assert _same(Q._distances_mm(sp, pos), d)
+    assert _same(Q._distances_mm(sp, pos, sub), d[..., sub])
+
+
+def _fit_lengths_reference(pos, parents, lengths, iterations=4):
+    from fusion.cleanup.bones import enforce_lengths
+    from fusion.cleanup.gaps import topological_order
+    x = np.ascontiguousarray(np.asarray(pos, np.float64).transpose(1, 0, 2))
+    order = [j for j in topological_order(parents) if parents[j] >= 0
+             and np.isfinite(lengths[j])]
+    for _ in range(iterations):
+        for j in order:
+            p = parents[j]
+            d = x[j] - x[p]
+            n = np.linalg.norm(d, axis=-1, keepdims=True)
+            corr = np.where(n > 1e-9, (n - lengths[j]) / np.maximum(n, 1e-9), 0.0) * d
+            x[j] -= 0.5 * corr
+            x[p] += 0.5 * corr
+    x = enforce_lengths(x.transpose(1, 0, 2), parents, lengths)
+    off = np.nanmean(pos - x, axis=1, keepdims=True)
+    return x + np.nan_to_num(off)
+
+
+@pytest.mark.parametrize("case", ["plain", "zero_bone", "nan"])
+def test_the_bone_fit_without_guards_is_the_guarded_one(monkeypatch, case):
+    from fusion.cleanup import bones as B
+    from fusion.joints import KINECT_V1 as js
+    monkeypatch.setattr(parallel, "WORKERS", 1)
+    rng = np.random.default_rng(7)
+    pos = _motion(rng, 500, len(js))
+    if case == "zero_bone":
+        pos[100:103, 5] = pos[100:103, js.parents[5]]
+    if case == "nan":
+        pos[200:210, 8] = np.nan
+    lengths = B.bone_lengths(np.nan_to_num(pos), js.parents)
+    lengths[3] = np.nan                                     # a bone left as it is
+    ref = _fit_lengths_reference(pos, js.parents, lengths)
+    assert _same(B.fit_lengths(pos, js.parents, lengths), ref)
+
+
+def test_the_unit_weight_median_is_the_sorted_weighted_one():
+    from fusion.cleanup import bones as B
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3, 4, 7, 100, 101):
+        x = np.round(rng.normal(size=n), 1)                 # ties
+        o = np.argsort(x)
+        c = np.cumsum(np.ones(n))
+        assert B._wmedian(x, np.ones(n)) == float(x[o][np.searchsorted(c, 0.5 * c[-1])])
+    # measured weights (0 or 1) as bone_lengths takes them
+    pos = _motion(rng, 400, 5)
+    w = (rng.random((400, 5)) > 0.3).astype(float)
+    ref = []
+    for j, p in enumerate([-1, 0, 1, 2, 1]):
+        if p < 0:
+            ref.append(np.nan)
+            continue
+        L = np.linalg.norm(pos[:, j] - pos[:, p], axis=-1)
+        ok = w[:, j] > 0
+        o = np.argsort(L[ok])
+        c = np.cumsum(w[ok, j][o])
+        ref.append(float(L[ok][o][np.searchsorted(c, 0.5 * c[-1])]))
+    assert _same(B.bone_lengths(pos, [-1, 0, 1, 2, 1], weights=w), np.array(ref))
