@@ -350,6 +350,81 @@ def _pieces(free, conf, a0, b0, radius):
     return pieces
 
 
+def _padded(a, b, width, T):
+    """(S, width) frame indices a[i] + k (clamped into the take) and where k < b[i] - a[i]."""
+    k = np.arange(width)
+    ix = a[:, None] + k[None]
+    return np.minimum(ix, T - 1), ix < b[:, None]
+
+
+def _runs_median(conf, a, b) -> np.ndarray:
+    """(R,) np.median(conf[a[i]:b[i]]) of each run (non-empty), from one sort of the runs
+    laid out as rows: the middle value, or (lo + hi) / 2 of the middle two (as
+    statistics.median and np.median take it); NaN where the run has a NaN."""
+    n = b - a
+    ix, ok = _padded(a, b, int(n.max()), conf.shape[0])
+    x = np.where(ok, conf[ix], np.inf)
+    bad = np.isnan(x).any(axis=1)
+    x.sort(axis=1)
+    r = np.arange(a.size)
+    h = n // 2
+    lo, hi = x[r, np.maximum(h - 1, 0)], x[r, h]
+    return np.where(bad, np.nan, np.where(n % 2 == 1, hi, (lo + hi) / 2))
+
+
+def _pieces_many(free, conf, runs, radius):
+    """``_pieces`` of every run (a0, b0) in runs, the same numbers, as arrays in the order
+    of the runs and then of the frames: (run index, start, stop (P,), anchor (P, 3)).
+    Each piece's running sums are np.cumsum's along the rows of the runs laid out side by
+    side (padded), which adds in ``_pieces``'s order, so every test and anchor is its own.
+    A round finds each stretch's first split; the rest of a split stretch is the next
+    round's (runs of similar length together, so the padding stays small)."""
+    T = free.shape[0]
+    ab = np.asarray(runs, np.intp).reshape(-1, 2)
+    if not ab.shape[0]:
+        z = np.zeros(0, np.intp)
+        return z, z, z, np.zeros((0, 3))
+    sure = 0.5 * _runs_median(conf, ab[:, 0], ab[:, 1])
+    r2 = radius * radius
+    todo = (np.arange(len(ab)), ab[:, 0], ab[:, 1])
+    found = []
+    while todo[0].size:
+        ri, a, b = todo
+        n = b - a
+        # widths 16, 32, 64, ...: one padded block per width
+        wd = np.maximum(16, 1 << np.ceil(np.log2(np.maximum(n, 1))).astype(np.intp))
+        nxt = []
+        for width in np.unique(wd):
+            g = np.flatnonzero(wd == width)
+            rg, ag, bg, ng = ri[g], a[g], b[g], n[g]
+            ix, ok = _padded(ag, bg, int(width), T)
+            cf = conf[ix]
+            w = np.where(ok, np.maximum(cf, 1e-6), 0.0)
+            X = free[ix]
+            C = np.cumsum(np.where(ok[..., None], X * w[..., None], 0.0), axis=1)
+            W = np.cumsum(w, axis=1)
+            # frame k (k >= 1) against the piece's sums up to frame k - 1
+            nk = W[:, :-1]
+            x1 = X[:, 1:]
+            dx = x1[..., 0] - C[:, :-1, 0] / nk
+            dy = x1[..., 1] - C[:, :-1, 1] / nk
+            dz = x1[..., 2] - C[:, :-1, 2] / nk
+            s = sure[rg][:, None]
+            keep = (cf[:, 1:] < s) | (nk < s) | (dx * dx + dy * dy + dz * dz <= r2)
+            split = ok[:, 1:] & ~keep
+            has = split.any(axis=1)
+            stop = np.where(has, split.argmax(axis=1) + 1, ng)
+            rows = np.arange(g.size)
+            found.append((rg, ag, ag + stop, C[rows, stop - 1] / W[rows, stop - 1][:, None]))
+            if has.any():
+                nxt.append((rg[has], ag[has] + stop[has], bg[has]))
+        todo = (tuple(np.concatenate([t[k] for t in nxt]) for k in range(3)) if nxt
+                else (np.zeros(0, np.intp),) * 3)
+    run, s0, s1, m = (np.concatenate([f[k] for f in found]) for k in range(4))
+    o = np.lexsort((s0, run))
+    return run[o], s0[o], s1[o], m[o]
+
+
 def _gliding(free, conf, s0, s1, fps, up, glide_mps, radius_m) -> bool:
     """A piece along which the foot moves steadily (the confidence-weighted straight-line
     fit of its horizontal path) faster than ``glide_mps`` and, over the piece, farther
@@ -376,28 +451,94 @@ def _gliding(free, conf, s0, s1, fps, up, glide_mps, radius_m) -> bool:
     return speed > glide_mps and speed * span / fps > radius_m
 
 
+# a batched glide fit whose speed or drift is this near its threshold (m/s, m) is decided
+# by ``_gliding`` itself: the batched sums round differently (by ~1e-16 relative), never
+# by this much, so the decisions are ``_gliding``'s
+GLIDE_RECHECK = 1e-7
+
+
+def _gliding_many(free, conf, spans, fps, up, glide_mps, radius_m) -> np.ndarray:
+    """(len(spans),) bool ``_gliding`` of each piece (s0, s1) in spans, the fits of all of
+    them in a few calls over their frames laid end to end (np.add.reduceat per piece)
+    instead of a dozen small numpy calls per piece."""
+    M = len(spans)
+    out = np.zeros(M, bool)
+    if glide_mps is None or fps is None or not M:
+        return out
+    se = np.asarray(spans, np.intp).reshape(M, 2)
+    sel = np.flatnonzero(se[:, 1] - se[:, 0] >= 3)
+    if not sel.size:
+        return out
+    a, n = se[sel, 0], se[sel, 1] - se[sel, 0]
+    starts = np.concatenate([[0], np.cumsum(n)[:-1]])
+    k = np.arange(int(n.sum())) - np.repeat(starts, n)       # frame within its piece
+    idx = np.repeat(a, n) + k
+    c = conf[idx]
+    w = np.maximum(c, 1e-6)
+    ws = np.add.reduceat(w, starts)
+    tt = k.astype(np.float64)
+    tt -= np.repeat(np.add.reduceat(w * tt, starts) / ws, n)
+    F = free[idx]
+    seg = F - np.repeat(np.add.reduceat(w[:, None] * F, starts, axis=0) / ws[:, None], n,
+                        axis=0)
+    wt = w * tt
+    den = np.maximum(np.add.reduceat(wt * tt, starts), 1e-12)
+    slope = np.add.reduceat(wt[:, None] * seg, starts, axis=0) / den[:, None] * fps
+    slope -= (slope[:, 0] * up[0] + slope[:, 1] * up[1] + slope[:, 2] * up[2])[:, None] * up
+    speed = np.sqrt((slope * slope).sum(axis=1))
+    seen = c > 0
+    cnt = np.add.reduceat(seen.astype(np.intp), starts)
+    last = np.maximum.reduceat(np.where(seen, k, -1), starts)
+    first = np.minimum.reduceat(np.where(seen, k, np.iinfo(np.intp).max), starts)
+    drift = speed * np.where(cnt >= 3, last - first, 0) / fps
+    dec = (speed > glide_mps) & (drift > radius_m)
+    close = ((np.abs(speed - glide_mps) < GLIDE_RECHECK)
+             | (np.abs(drift - radius_m) < GLIDE_RECHECK) | ~np.isfinite(drift))
+    for i in np.flatnonzero(close):
+        dec[i] = _gliding(free, conf, int(a[i]), int(a[i] + n[i]), fps, up, glide_mps,
+                          radius_m)
+    out[sel] = dec
+    return out
+
+
 def _anchored(free, runs, radius, blend, conf=None, fps=None, up=None, glide_mps=None):
     """Lock targets (T, 3) for the contact runs: each run is split where the free foot
     drifts more than ``radius`` from the mean of its current piece (a foot that pivots
     gets a new anchor instead of being dragged back), the move to a new anchor spread over
     ``blend`` frames; a gliding piece (``_gliding``) is not held. conf (T,) the foot's
     confidence (the fusion weights; default all 1) weights each anchor and decides which
-    frames may start a new piece. NaN outside the held pieces."""
+    frames may start a new piece. NaN outside the held pieces. (All pieces of all runs at
+    once: ``_pieces_many``, ``_gliding_many``; the numbers of the piece-by-piece loop.)"""
     T = free.shape[0]
     tgt = np.full((T, 3), np.nan)
     conf = np.ones(T) if conf is None else np.asarray(conf, np.float64)
     up = np.array([0.0, 1.0, 0.0]) if up is None else np.asarray(up, np.float64)
-    for a0, b0 in runs:
-        pieces = [p for p in _pieces(free, conf, a0, b0, radius)
-                  if not _gliding(free, conf, p[0], p[1], fps, up, glide_mps, radius)]
-        for k, (s0, s1, m) in enumerate(pieces):
-            tgt[s0:s1] = m
-            if k > 0 and pieces[k - 1][1] == s0:
-                prev = pieces[k - 1][2]
-                for i in range(min(blend, s1 - s0)):
-                    w = (i + 1.0) / (blend + 1.0)
-                    tgt[s0 + i] = prev * (1 - w) + m * w
+    run, s0, s1, m = _pieces_many(free, conf, runs, radius)
+    if not run.size:
+        return tgt
+    keep = ~_gliding_many(free, conf, np.stack([s0, s1], axis=1), fps, up, glide_mps,
+                          radius)
+    n = s1 - s0
+    k = np.flatnonzero(keep)
+    tgt[_frames_of(s0[k], n[k])] = np.repeat(m[k], n[k], axis=0)
+    # a held piece right after a held piece of its run: the move to its anchor is spread
+    # over its first frames
+    after = np.zeros(run.size, bool)
+    after[1:] = keep[1:] & keep[:-1] & (run[1:] == run[:-1])
+    k = np.flatnonzero(after)
+    if k.size and blend > 0:
+        nb = np.minimum(blend, n[k])
+        i = _frames_of(np.zeros_like(nb), nb)
+        w = ((i + 1.0) / (blend + 1.0))[:, None]
+        tgt[np.repeat(s0[k], nb) + i] = (np.repeat(m[k - 1], nb, axis=0) * (1 - w)
+                                         + np.repeat(m[k], nb, axis=0) * w)
     return tgt
+
+
+def _frames_of(start, n) -> np.ndarray:
+    """The frames start[i] .. start[i] + n[i] - 1 of every span, laid end to end."""
+    tot = int(n.sum())
+    return np.repeat(start - np.concatenate([[0], np.cumsum(n)[:-1]]), n) + np.arange(tot)
 
 
 def _fade(delta, inside, frames):

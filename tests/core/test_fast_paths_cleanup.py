@@ -176,3 +176,84 @@ def test_the_unit_weight_median_is_the_sorted_weighted_one():
         c = np.cumsum(w[ok, j][o])
         ref.append(float(L[ok][o][np.searchsorted(c, 0.5 * c[-1])]))
     assert _same(B.bone_lengths(pos, [-1, 0, 1, 2, 1], weights=w), np.array(ref))
+
+
+def _anchored_reference(free, runs, radius, blend, conf, fps, up, glide_mps):
+    """The piece-by-piece loop: ``_pieces`` per run, ``_gliding`` per piece."""
+    from fusion.cleanup import feet as FT
+    tgt = np.full((free.shape[0], 3), np.nan)
+    for a0, b0 in runs:
+        pieces = [p for p in FT._pieces(free, conf, a0, b0, radius)
+                  if not FT._gliding(free, conf, p[0], p[1], fps, up, glide_mps, radius)]
+        for k, (s0, s1, m) in enumerate(pieces):
+            tgt[s0:s1] = m
+            if k > 0 and pieces[k - 1][1] == s0:
+                prev = pieces[k - 1][2]
+                for i in range(min(blend, s1 - s0)):
+                    w = (i + 1.0) / (blend + 1.0)
+                    tgt[s0 + i] = prev * (1 - w) + m * w
+    return tgt
+
+
+def _foot_track(rng, T):
+    """A foot that plants, pivots, shuffles (glides) and lifts, with sensor noise."""
+    x = np.zeros((T, 3))
+    v = np.zeros(3)
+    for t in range(1, T):
+        if rng.random() < 0.05:
+            v = rng.normal(size=3) * rng.choice([0.0, 0.002, 0.01, 0.04])
+            v[1] = 0.0
+        x[t] = x[t - 1] + v
+    return x + 0.003 * rng.normal(size=(T, 3))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_all_pieces_at_once_are_the_piece_by_piece_lock_targets(monkeypatch, seed):
+    from fusion.cleanup import feet as FT
+    rng = np.random.default_rng(seed)
+    T = 3000
+    free = _foot_track(rng, T)
+    conf = np.clip(rng.normal(0.8, 0.3, T), 0.0, 1.0)
+    conf[rng.random(T) < 0.05] = 0.0                         # filled frames
+    if seed == 5:
+        conf[100:110] = np.nan                               # a run with no median
+    c = rng.random(T) < 0.7
+    c[:300], c[300] = True, False                            # a long run (wide padding)
+    c[-2:] = False, True                                     # a one-frame run at the end
+    runs = FT._runs(c)
+    up = np.array([0.0, 1.0, 0.0])
+    for radius, blend, glide in ((0.03, 3, 0.15), (0.01, 5, 0.05), (0.05, 0, None)):
+        ref = _anchored_reference(free, runs, radius, blend, conf, 30.0, up, glide)
+        assert _same(FT._anchored(free, runs, radius, blend, conf, 30.0, up, glide), ref)
+    # every glide decision through the exact per-piece fit gives the same
+    monkeypatch.setattr(FT, "GLIDE_RECHECK", 1e9)
+    ref = _anchored_reference(free, runs, 0.03, 3, conf, 30.0, up, 0.15)
+    assert _same(FT._anchored(free, runs, 0.03, 3, conf, 30.0, up, 0.15), ref)
+
+
+def test_batched_glide_fits_are_the_per_piece_ones_without_the_recheck(monkeypatch):
+    """The batched fits alone decide as ``_gliding`` (the recheck is for ties only)."""
+    from fusion.cleanup import feet as FT
+    rng = np.random.default_rng(11)
+    T = 4000
+    free = _foot_track(rng, T)
+    conf = np.clip(rng.normal(0.8, 0.3, T), 0.0, 1.0)
+    edges = np.sort(rng.choice(np.arange(1, T), 600, replace=False))
+    spans = np.stack([np.r_[0, edges[:-1]], edges], axis=1)
+    up = np.array([0.0, 1.0, 0.0])
+    ref = [FT._gliding(free, conf, int(a), int(b), 30.0, up, 0.1, 0.02) for a, b in spans]
+    assert any(ref) and not all(ref)
+    monkeypatch.setattr(FT, "GLIDE_RECHECK", 0.0)
+    assert FT._gliding_many(free, conf, spans, 30.0, up, 0.1, 0.02).tolist() == ref
+    assert not FT._gliding_many(free, conf, spans, 30.0, up, None, 0.02).any()
+
+
+def test_the_runs_medians_are_np_medians():
+    from fusion.cleanup import feet as FT
+    rng = np.random.default_rng(5)
+    x = np.round(rng.random(500), 2)
+    x[40] = np.nan
+    a = np.array([0, 3, 10, 35, 100, 100, 499])
+    b = np.array([1, 5, 17, 45, 400, 101, 500])
+    ref = np.array([np.median(x[i:j]) for i, j in zip(a, b)])
+    assert _same(FT._runs_median(x, a, b), ref)
