@@ -63,7 +63,9 @@ def enforce_lengths(pos, parents, lengths, _lead=None) -> np.ndarray:
     direction it had in pos. A zero-length (or missing) bone keeps the direction of the
     previous frame (or +y)."""
     pos = np.asarray(pos, np.float64)
-    out = pos.copy()
+    # in pos's own memory order: the bone fit hands in a joint-major (J, T, 3) array seen
+    # as (T, J, 3), whose joints' tracks are then contiguous here too
+    out = pos.copy(order="K")
     T = pos.shape[0]
     for j in topological_order(parents):
         p = parents[j]
@@ -72,7 +74,7 @@ def enforce_lengths(pos, parents, lengths, _lead=None) -> np.ndarray:
         d = pos[:, j] - pos[:, p]
         n = norm3(d)
         bad = ~(n > 1e-9)
-        u = d / np.where(bad, 1.0, n)[:, None]
+        u = d / (np.where(bad, 1.0, n) if bad.any() else n)[:, None]
         if _lead is not None and bad[:1].any():
             # a stretch that starts on such a bone: its direction is the previous
             # stretch's (the caller then runs the take in one piece)
@@ -144,8 +146,9 @@ def _fit_lengths(pos, parents, lengths, iterations, lead=None):
             x[p] += d
     x = enforce_lengths(x.transpose(1, 0, 2), parents, lengths, lead)
     # the translation that best matches the input (mean offset over the joints)
-    d = pos - x
+    # (x is joint-major: both results made in frame-major order, as the means sum it)
+    d = np.subtract(pos, x, order="C")
     # no NaN: nanmean is the mean (the same sum over the joints and division by their count)
     off = (d.mean(axis=1, keepdims=True) if not np.isnan(d).any()
            else np.nan_to_num(np.nanmean(d, axis=1, keepdims=True)))
-    return x + off
+    return np.add(x, off, order="C")

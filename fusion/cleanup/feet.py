@@ -232,8 +232,13 @@ def adaptive_contacts(foot, v, up, floor, fps, *, speed_mps, height_m, min_frame
     loose = (h < h_stay) & (v < v_stay)
     c = seeds.copy()
     r2 = r_stay * r_stay
-    for a0, b0 in _runs(seeds):
-        centre = _median_rows(foot[a0:b0])
+    runs = _runs(seeds)
+    if runs:
+        # every seed's median spot at once (per axis: _median_rows's numbers)
+        ab = np.asarray(runs, np.intp)
+        centres = np.stack([_runs_median(foot[:, i], ab[:, 0], ab[:, 1]) for i in range(3)],
+                           axis=1)
+    for (a0, b0), centre in zip(runs, centres if runs else ()):
 
         def near(t):
             d = foot[t] - centre
@@ -357,19 +362,30 @@ def _padded(a, b, width, T):
     return np.minimum(ix, T - 1), ix < b[:, None]
 
 
-def _runs_median(conf, a, b) -> np.ndarray:
-    """(R,) np.median(conf[a[i]:b[i]]) of each run (non-empty), from one sort of the runs
-    laid out as rows: the middle value, or (lo + hi) / 2 of the middle two (as
+def _width_groups(n):
+    """[(width, rows)]: the stretches of lengths n grouped by the power of two (at least
+    16) that holds them, so that padded rows waste at most half their width."""
+    wd = np.maximum(16, 1 << np.ceil(np.log2(np.maximum(n, 1))).astype(np.intp))
+    return [(int(w), np.flatnonzero(wd == w)) for w in np.unique(wd)]
+
+
+def _runs_median(x, a, b) -> np.ndarray:
+    """(R,) np.median(x[a[i]:b[i]]) of each run (non-empty) of x (T,), from sorts of the
+    runs laid out as rows: the middle value, or (lo + hi) / 2 of the middle two (as
     statistics.median and np.median take it); NaN where the run has a NaN."""
-    n = b - a
-    ix, ok = _padded(a, b, int(n.max()), conf.shape[0])
-    x = np.where(ok, conf[ix], np.inf)
-    bad = np.isnan(x).any(axis=1)
-    x.sort(axis=1)
-    r = np.arange(a.size)
-    h = n // 2
-    lo, hi = x[r, np.maximum(h - 1, 0)], x[r, h]
-    return np.where(bad, np.nan, np.where(n % 2 == 1, hi, (lo + hi) / 2))
+    a, b = np.asarray(a, np.intp), np.asarray(b, np.intp)
+    out = np.empty(a.size)
+    for width, g in _width_groups(b - a):
+        n = b[g] - a[g]
+        ix, ok = _padded(a[g], b[g], width, x.shape[0])
+        v = np.where(ok, x[ix], np.inf)
+        bad = np.isnan(v).any(axis=1)
+        v.sort(axis=1)
+        r = np.arange(g.size)
+        h = n // 2
+        lo, hi = v[r, np.maximum(h - 1, 0)], v[r, h]
+        out[g] = np.where(bad, np.nan, np.where(n % 2 == 1, hi, (lo + hi) / 2))
+    return out
 
 
 def _pieces_many(free, conf, runs, radius):
@@ -391,13 +407,10 @@ def _pieces_many(free, conf, runs, radius):
     while todo[0].size:
         ri, a, b = todo
         n = b - a
-        # widths 16, 32, 64, ...: one padded block per width
-        wd = np.maximum(16, 1 << np.ceil(np.log2(np.maximum(n, 1))).astype(np.intp))
         nxt = []
-        for width in np.unique(wd):
-            g = np.flatnonzero(wd == width)
+        for width, g in _width_groups(n):
             rg, ag, bg, ng = ri[g], a[g], b[g], n[g]
-            ix, ok = _padded(ag, bg, int(width), T)
+            ix, ok = _padded(ag, bg, width, T)
             cf = conf[ix]
             w = np.where(ok, np.maximum(cf, 1e-6), 0.0)
             X = free[ix]

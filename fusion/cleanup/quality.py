@@ -212,7 +212,9 @@ def summarise(q: dict, js, sensor_names=None, contact=None) -> dict:
 
     def stats(k):
         a = np.asarray(q[k], np.float64)
-        fin = a[np.isfinite(a)]
+        # all finite (the usual case): the array itself, no boolean gather (the same
+        # values in the same order)
+        fin = a.ravel() if np.isfinite(a).all() else a[np.isfinite(a)]
         return dict(mean=_f(fin.mean()) if fin.size else None,
                     p95=_f(np.percentile(fin, 95)) if fin.size else None,
                     max=_f(fin.max()) if fin.size else None)

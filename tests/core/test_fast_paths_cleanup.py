@@ -132,7 +132,7 @@ def _fit_lengths_reference(pos, parents, lengths, iterations=4):
             corr = np.where(n > 1e-9, (n - lengths[j]) / np.maximum(n, 1e-9), 0.0) * d
             x[j] -= 0.5 * corr
             x[p] += 0.5 * corr
-    x = enforce_lengths(x.transpose(1, 0, 2), parents, lengths)
+    x = np.ascontiguousarray(enforce_lengths(x.transpose(1, 0, 2), parents, lengths))
     off = np.nanmean(pos - x, axis=1, keepdims=True)
     return x + np.nan_to_num(off)
 
@@ -151,7 +151,12 @@ def test_the_bone_fit_without_guards_is_the_guarded_one(monkeypatch, case):
     lengths = B.bone_lengths(np.nan_to_num(pos), js.parents)
     lengths[3] = np.nan                                     # a bone left as it is
     ref = _fit_lengths_reference(pos, js.parents, lengths)
-    assert _same(B.fit_lengths(pos, js.parents, lengths), ref)
+    out = B.fit_lengths(pos, js.parents, lengths)
+    assert _same(out, ref) and out.flags.c_contiguous
+    # enforce_lengths keeps the memory order it is given, and its numbers
+    ref = B.enforce_lengths(pos, js.parents, lengths)
+    xt = np.ascontiguousarray(pos.transpose(1, 0, 2)).transpose(1, 0, 2)
+    assert ref.flags.c_contiguous and _same(B.enforce_lengths(xt, js.parents, lengths), ref)
 
 
 def test_the_unit_weight_median_is_the_sorted_weighted_one():
@@ -251,9 +256,14 @@ def test_batched_glide_fits_are_the_per_piece_ones_without_the_recheck(monkeypat
 def test_the_runs_medians_are_np_medians():
     from fusion.cleanup import feet as FT
     rng = np.random.default_rng(5)
-    x = np.round(rng.random(500), 2)
+    x = np.round(rng.random(3000), 2)
     x[40] = np.nan
-    a = np.array([0, 3, 10, 35, 100, 100, 499])
-    b = np.array([1, 5, 17, 45, 400, 101, 500])
+    a = np.array([0, 3, 10, 35, 100, 100, 499, 600, 2999])
+    b = np.array([1, 5, 17, 45, 400, 101, 500, 2600, 3000])     # widths 16 .. 2048
     ref = np.array([np.median(x[i:j]) for i, j in zip(a, b)])
     assert _same(FT._runs_median(x, a, b), ref)
+    # the seeds' median spots as adaptive_contacts takes them: _median_rows's numbers
+    foot = rng.normal(size=(3000, 3))
+    foot[700, 1] = np.nan
+    got = np.stack([FT._runs_median(foot[:, i], a, b) for i in range(3)], axis=1)
+    assert _same(got, np.array([FT._median_rows(foot[i:j]) for i, j in zip(a, b)]))
