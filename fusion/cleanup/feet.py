@@ -271,8 +271,10 @@ def hold_unseen_ends(pos, measured, js, fps: float, *, speed_mps: float = 0.25):
     between them; the foot and the ankle are then held at the first median (the ankle at
     its median offset from the foot). A foot moving when first seen keeps the filled
     values (no evidence says where it came from). Returns
-    the new positions (the filled mask is the caller's, unchanged)."""
-    pos = np.array(pos, np.float64)
+    the new positions (the filled mask is the caller's, unchanged): a copy where a foot was
+    held, else pos itself (as float64; nothing to change, nothing copied)."""
+    pos = np.asarray(pos, np.float64)
+    src = pos
     measured = np.asarray(measured, bool)
     T = pos.shape[0]
     k = max(2, int(round(2 * SPEED_SPAN_S * fps)))
@@ -291,6 +293,8 @@ def hold_unseen_ends(pos, measured, js, fps: float, *, speed_mps: float = 0.25):
             if float(norm3(m2 - m1)) >= speed_mps * dt:
                 continue
             off = np.median(pos[w[:k], a] - pos[w[:k], f], axis=0)
+            if pos is src:
+                pos = pos.copy()        # the caller's array stays as it was
             pos[unseen, f] = m1
             pos[unseen, a] = m1 + off
     return pos

@@ -40,10 +40,17 @@ def _runs(missing):
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
 
 
-def interpolate_short(pos, max_frames: int):
+def _own(pos, overwrite):
+    """pos as float64, a copy unless overwrite (the caller's own array, edited in place)."""
+    if overwrite and isinstance(pos, np.ndarray) and pos.dtype == np.float64:
+        return pos
+    return np.array(pos, np.float64)
+
+
+def interpolate_short(pos, max_frames: int, *, overwrite: bool = False):
     """Linear interpolation of interior NaN runs of at most max_frames frames, per joint.
-    pos (T, J, 3). Returns (new pos, filled (T, J) bool)."""
-    pos = np.array(pos, np.float64)
+    pos (T, J, 3) (filled in place with overwrite). Returns (new pos, filled (T, J) bool)."""
+    pos = _own(pos, overwrite)
     T, J = pos.shape[:2]
     filled = np.zeros((T, J), bool)
     if max_frames <= 0:
@@ -59,11 +66,12 @@ def interpolate_short(pos, max_frames: int):
     return pos, filled
 
 
-def fill_long(pos, parents, lengths=None):
+def fill_long(pos, parents, lengths=None, *, overwrite: bool = False):
     """Fill every remaining NaN of pos (T, J, 3) from the parent chain (see the module
-    docstring). lengths (J,) bone lengths (parent -> joint), NaN/None: measured here as the
-    median. Returns (new pos, filled (T, J) bool, never_seen (J,) bool)."""
-    pos = np.array(pos, np.float64)
+    docstring; in place with overwrite). lengths (J,) bone lengths (parent -> joint),
+    NaN/None: measured here as the median. Returns (new pos, filled (T, J) bool,
+    never_seen (J,) bool)."""
+    pos = _own(pos, overwrite)
     T, J = pos.shape[:2]
     filled = np.zeros((T, J), bool)
     never = np.zeros(J, bool)
@@ -144,8 +152,10 @@ def short_guesses(measured, tracked, max_frames: int):
     return out
 
 
-def fill_gaps(pos, parents, max_interp_frames: int = 10, lengths=None):
-    """Both steps. Returns (pos with no NaN, filled (T, J) bool, never_seen (J,) bool)."""
-    pos, f1 = interpolate_short(pos, max_interp_frames)
-    pos, f2, never = fill_long(pos, parents, lengths)
+def fill_gaps(pos, parents, max_interp_frames: int = 10, lengths=None, *,
+              overwrite: bool = False):
+    """Both steps (on one copy of pos, or on pos itself with overwrite). Returns (pos with
+    no NaN, filled (T, J) bool, never_seen (J,) bool)."""
+    pos, f1 = interpolate_short(pos, max_interp_frames, overwrite=overwrite)
+    pos, f2, never = fill_long(pos, parents, lengths, overwrite=True)
     return pos, f1 | f2, never

@@ -267,3 +267,19 @@ def test_the_runs_medians_are_np_medians():
     foot[700, 1] = np.nan
     got = np.stack([FT._runs_median(foot[:, i], a, b) for i in range(3)], axis=1)
     assert _same(got, np.array([FT._median_rows(foot[i:j]) for i, j in zip(a, b)]))
+
+
+def test_gap_filling_in_place_is_the_copying_one():
+    from fusion.cleanup import gaps as G
+    from fusion.joints import KINECT_V1 as js
+    rng = np.random.default_rng(8)
+    pos = _motion(rng, 300, len(js))
+    pos[20:25, 3] = np.nan                                   # short: interpolated
+    pos[100:200, 7] = np.nan                                 # long: from the parent
+    pos[:30, 11] = np.nan                                    # the take's start
+    keep = pos.copy()
+    ref = G.fill_gaps(pos, js.parents, 10)
+    assert _same(pos, keep)                                  # the input untouched
+    mine = pos.copy()
+    out = G.fill_gaps(mine, js.parents, 10, overwrite=True)
+    assert out[0] is mine and all(_same(a, b) for a, b in zip(out, ref))

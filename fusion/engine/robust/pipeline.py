@@ -344,7 +344,9 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
         pos[drop] = np.nan
     measured = finite3(pos)
     if params.gap_fill:
-        pos, filled, never = G_.fill_gaps(pos, js.parents, params.gap_interp_frames)
+        # filled in place: pos is this run's own copy
+        pos, filled, never = G_.fill_gaps(pos, js.parents, params.gap_interp_frames,
+                                          overwrite=True)
         if never.any():
             warnings.append("no sensor ever saw " + ", ".join(js.names[j] for j in
                             np.flatnonzero(never)) + ": placed at a token offset from the "
