@@ -177,7 +177,11 @@ def _fft_filtfilt(X, cols, uniq, fs_hz, order, pad, fc_min):
         c = cols[a:b]
         sel = slice(int(c[0]), int(c[-1]) + 1) if c[-1] - c[0] == b - a - 1 else c
         # (channels, frames): the odd reflections 2 x[0] - x[k] at both ends
-        buf = np.empty((b - a, n))
+        # nfft wide, zeros after the signal: the transform's own zero padding, without
+        # its copy
+        full = np.empty((b - a, nfft))
+        full[:, n:] = 0.0
+        buf = full[:, :n]
         mid = buf[:, pad:pad + T]
         mid[...] = X[:, sel].T
         if pad > 0:
@@ -186,7 +190,7 @@ def _fft_filtfilt(X, cols, uniq, fs_hz, order, pad, fc_min):
         y0 = buf[:, :1].copy()
         trend = y0 + (buf[:, -1:] - y0) * ramp
         buf -= trend
-        F = np.fft.rfft(buf, nfft, axis=-1)
+        F = np.fft.rfft(full, axis=-1)
         F *= gains[0] if len(gains) == 1 else gains[which[c]]
         y = np.fft.irfft(F, nfft, axis=-1)[:, pad:pad + T]
         y += trend[:, pad:pad + T]
