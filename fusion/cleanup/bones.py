@@ -63,8 +63,8 @@ def enforce_lengths(pos, parents, lengths, _lead=None) -> np.ndarray:
     direction it had in pos. A zero-length (or missing) bone keeps the direction of the
     previous frame (or +y)."""
     pos = np.asarray(pos, np.float64)
-    # in pos's own memory order: the bone fit hands in a joint-major (J, T, 3) array seen
-    # as (T, J, 3), whose joints' tracks are then contiguous here too
+    # in pos's own memory order: the bone fit hands in a component-major (J, 3, T) array
+    # seen as (T, J, 3), whose joints' tracks are then contiguous here too
     out = pos.copy(order="K")
     T = pos.shape[0]
     for j in topological_order(parents):
@@ -126,16 +126,21 @@ def fit_lengths(pos, parents, lengths, iterations: int = 4) -> np.ndarray:
 
 
 def _fit_lengths(pos, parents, lengths, iterations, lead=None):
-    # joint-major (J, T, 3): each step reads and writes two joints' whole tracks, which are
-    # then contiguous (the same arithmetic, several times less memory traffic on long takes)
-    x = np.ascontiguousarray(pos.transpose(1, 0, 2))
+    # component-major (J, 3, T): each step reads and writes two joints' whole tracks, and
+    # each coordinate of a track is contiguous (the same arithmetic, elementwise, as on
+    # (T, J, 3); contiguous passes instead of strided ones on long takes)
+    x = np.ascontiguousarray(pos.transpose(1, 2, 0))
     order = [j for j in topological_order(parents) if parents[j] >= 0
              and np.isfinite(lengths[j])]
     for _ in range(max(0, iterations)):
         for j in order:
             p = parents[j]
             d = x[j] - x[p]
-            n = norm3(d, keepdims=True)
+            # norm3's sum, x*x + y*y + z*z in that order
+            n = d[0] * d[0]
+            n += d[1] * d[1]
+            n += d[2] * d[2]
+            np.sqrt(n, out=n)
             if (n > 1e-9).all():
                 # no zero-length bone: the guarded expression's numbers without its guards
                 d *= (n - lengths[j]) / n
@@ -144,9 +149,9 @@ def _fit_lengths(pos, parents, lengths, iterations, lead=None):
             d *= 0.5
             x[j] -= d
             x[p] += d
-    x = enforce_lengths(x.transpose(1, 0, 2), parents, lengths, lead)
+    x = enforce_lengths(x.transpose(2, 0, 1), parents, lengths, lead)
     # the translation that best matches the input (mean offset over the joints)
-    # (x is joint-major: both results made in frame-major order, as the means sum it)
+    # (x is component-major: both results made in frame-major order, as the means sum it)
     d = np.subtract(pos, x, order="C")
     # no NaN: nanmean is the mean (the same sum over the joints and division by their count)
     off = (d.mean(axis=1, keepdims=True) if not np.isnan(d).any()
