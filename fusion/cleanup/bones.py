@@ -39,22 +39,26 @@ def bone_lengths(pos, parents, weights=None) -> np.ndarray:
     pos = np.asarray(pos, np.float64)
     T, J = pos.shape[:2]
     out = np.full(J, np.nan)
+    idx = [j for j in range(J) if parents[j] >= 0]
+    if not idx:
+        return out
+    # every bone's lengths in one pass, each bone's then a contiguous row
+    L = np.ascontiguousarray(norm3(np.take(pos, idx, axis=1)
+                                   - np.take(pos, [parents[j] for j in idx], axis=1)).T)
+    W = (None if weights is None
+         else np.ascontiguousarray(np.take(np.asarray(weights, np.float64), idx, axis=1).T))
 
-    def one(j):
-        p = parents[j]
-        if p < 0:
-            return
-        L = norm3(pos[:, j] - pos[:, p])
-        w = np.ones(T) if weights is None else np.asarray(weights[:, j], np.float64)
-        ok = np.isfinite(L) & (w > 0)
+    def one(k):
+        w = np.ones(T) if W is None else W[k]
+        ok = np.isfinite(L[k]) & (w > 0)
         if ok.any():
-            out[j] = _wmedian(L[ok], w[ok])
-    # each bone on its own (a sort per bone): the bones side by side on long takes
+            out[idx[k]] = _wmedian(L[k][ok], w[ok])
+    # each bone on its own (a selection or sort per bone): side by side on long takes
     if T >= SPLIT_FRAMES:
-        thread_map(one, range(J))
+        thread_map(one, range(len(idx)))
     else:
-        for j in range(J):
-            one(j)
+        for k in range(len(idx)):
+            one(k)
     return out
 
 

@@ -181,6 +181,15 @@ def test_the_unit_weight_median_is_the_sorted_weighted_one():
         c = np.cumsum(w[ok, j][o])
         ref.append(float(L[ok][o][np.searchsorted(c, 0.5 * c[-1])]))
     assert _same(B.bone_lengths(pos, [-1, 0, 1, 2, 1], weights=w), np.array(ref))
+    # unweighted, with holes and a bone never measured
+    pos[10:30, 2] = np.nan
+    pos[:, 4] = np.nan
+    ref = [np.nan]
+    for j, p in list(enumerate([-1, 0, 1, 2, 1]))[1:]:
+        L = np.linalg.norm(pos[:, j] - pos[:, p], axis=-1)
+        L = L[np.isfinite(L)]
+        ref.append(float(np.sort(L)[(L.size - 1) // 2]) if L.size else np.nan)
+    assert _same(B.bone_lengths(pos, [-1, 0, 1, 2, 1]), np.array(ref))
 
 
 def _anchored_reference(free, runs, radius, blend, conf, fps, up, glide_mps):
