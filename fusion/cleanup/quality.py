@@ -94,19 +94,28 @@ def quality(pos, js, fps: float, *, disagreement_m=None, contact=None, up=None,
         # (``quality_ahead``): only the moved joints' are computed here
         moved = [j for j in range(J) if j not in ahead.kept]
         jit, off, bd = ahead.jitter, ahead.offset_d, ahead.bone_dev
-        def offsets():
-            if off is None:
-                return None
+        def offsets(c0, c1):
+            # sensors c0..c1 (each sensor's offsets are its own)
+            o = off[c0:c1]
             if moved:
-                off[..., moved] = _distances_mm(sensor_positions, pos, moved)
-            return _mean_over_joints(off)
+                o[..., moved] = _distances_mm(np.asarray(sensor_positions)[c0:c1], pos,
+                                              moved)
+            return _mean_over_joints(o)
 
         def jitter_bones():
             if moved:
                 jit[:, moved] = jitter_mps2(pos, fps, joints=moved)
                 redo = [j for j in range(J) if j in moved or js.parents[j] in moved]
                 bd[:, redo] = bone_dev_mm(pos, js.parents, joints=redo)[:, redo]
-        off = run_beside(offsets, jitter_bones)[0]
+        if off is None:
+            jitter_bones()
+        else:
+            # the sensors' offsets in two halves beside the moved joints' jitter and
+            # bones: three jobs of about the same size for the pool's two threads
+            h = (off.shape[0] + 1) // 2
+            r = run_beside(lambda: offsets(0, h), lambda: offsets(h, off.shape[0]),
+                           jitter_bones)
+            off = np.concatenate([r[0], r[1]])
     else:
         # the jitter (a filter of the whole motion) beside the sensors' offsets: independent
         # take-long numpy work, side by side on the thread pool (the same numbers)

@@ -292,3 +292,28 @@ def test_gap_filling_in_place_is_the_copying_one():
     mine = pos.copy()
     out = G.fill_gaps(mine, js.parents, 10, overwrite=True)
     assert out[0] is mine and all(_same(a, b) for a, b in zip(out, ref))
+
+
+@pytest.mark.parametrize("C", [0, 1, 2, 3])
+def test_quality_ahead_with_the_offsets_in_halves_is_the_whole_quality(monkeypatch, C):
+    from fusion.cleanup import quality as Q
+    from fusion.cleanup.feet import leg_joints
+    from fusion.joints import KINECT_V1 as js
+    monkeypatch.setattr(parallel, "WORKERS", 2)
+    rng = np.random.default_rng(C)
+    T, J = 400, len(js)
+    before = _motion(rng, T, J)
+    moved = leg_joints(js)
+    after = before.copy()
+    for j in moved:
+        after[100:300, j] += 0.01 * rng.normal(size=(200, 3))
+    sp = None if C == 0 else before[None] + 0.02 * rng.normal(size=(C, T, J, 3))
+    if C:
+        sp[0, 50:80, sorted(moved)[0]] = np.nan
+    kw = dict(disagreement_m=rng.random((T, J)), contact=rng.random((T, 2)) > 0.5,
+              up=np.array([0, 1.0, 0]), sensor_positions=sp)
+    ref = Q.quality(after, js, 30.0, **kw)
+    ahead = Q.quality_ahead(before, js, 30.0, [j for j in range(J) if j not in moved],
+                            sensor_positions=sp)
+    got = Q.quality(after, js, 30.0, ahead=ahead, **kw)
+    assert set(got) == set(ref) and all(_same(got[k], ref[k]) for k in ref)
