@@ -392,22 +392,36 @@ def _runs_median(x, a, b) -> np.ndarray:
     return out
 
 
+# the longest contact run _pieces_many lays out as a padded row (frames)
+LONG_RUN = 512
+
+
 def _pieces_many(free, conf, runs, radius):
     """``_pieces`` of every run (a0, b0) in runs, the same numbers, as arrays in the order
     of the runs and then of the frames: (run index, start, stop (P,), anchor (P, 3)).
     Each piece's running sums are np.cumsum's along the rows of the runs laid out side by
     side (padded), which adds in ``_pieces``'s order, so every test and anchor is its own.
     A round finds each stretch's first split; the rest of a split stretch is the next
-    round's (runs of similar length together, so the padding stays small)."""
+    round's (runs of similar length together, so the padding stays small). A run longer
+    than LONG_RUN frames goes through ``_pieces`` itself: a long plant split into many
+    pieces would take a round per piece over its whole remaining length."""
     T = free.shape[0]
     ab = np.asarray(runs, np.intp).reshape(-1, 2)
     if not ab.shape[0]:
         z = np.zeros(0, np.intp)
         return z, z, z, np.zeros((0, 3))
-    sure = 0.5 * _runs_median(conf, ab[:, 0], ab[:, 1])
-    r2 = radius * radius
-    todo = (np.arange(len(ab)), ab[:, 0], ab[:, 1])
     found = []
+    long_ = np.flatnonzero(ab[:, 1] - ab[:, 0] > LONG_RUN)
+    for i in long_:
+        ps = _pieces(free, conf, int(ab[i, 0]), int(ab[i, 1]), radius)
+        found.append((np.full(len(ps), i, np.intp), np.array([p[0] for p in ps], np.intp),
+                      np.array([p[1] for p in ps], np.intp), np.array([p[2] for p in ps])))
+    short = np.flatnonzero(ab[:, 1] - ab[:, 0] <= LONG_RUN)
+    sure = np.full(len(ab), np.nan)
+    if short.size:
+        sure[short] = 0.5 * _runs_median(conf, ab[short, 0], ab[short, 1])
+    r2 = radius * radius
+    todo = (short, ab[short, 0], ab[short, 1])
     while todo[0].size:
         ri, a, b = todo
         n = b - a

@@ -239,6 +239,10 @@ def test_all_pieces_at_once_are_the_piece_by_piece_lock_targets(monkeypatch, see
     for radius, blend, glide in ((0.03, 3, 0.15), (0.01, 5, 0.05), (0.05, 0, None)):
         ref = _anchored_reference(free, runs, radius, blend, conf, 30.0, up, glide)
         assert _same(FT._anchored(free, runs, radius, blend, conf, 30.0, up, glide), ref)
+    # the long runs through the plain loop (here every run over 40 frames)
+    monkeypatch.setattr(FT, "LONG_RUN", 40)
+    ref = _anchored_reference(free, runs, 0.02, 3, conf, 30.0, up, 0.15)
+    assert _same(FT._anchored(free, runs, 0.02, 3, conf, 30.0, up, 0.15), ref)
     # every glide decision through the exact per-piece fit gives the same
     monkeypatch.setattr(FT, "GLIDE_RECHECK", 1e9)
     ref = _anchored_reference(free, runs, 0.03, 3, conf, 30.0, up, 0.15)
