@@ -20,6 +20,12 @@ from .gaps import topological_order
 
 
 def _wmedian(x, w):
+    if w.size and (w == 1.0).all():
+        # unit weights (a measured joint-frame counts once): the cumulative weights are
+        # 1, 2, ..., n exactly, so the weighted median is the ((n - 1) // 2)-th smallest
+        # value: a selection instead of a sort
+        k = (x.size - 1) // 2
+        return float(np.partition(x, k)[k])
     o = np.argsort(x)
     x, w = x[o], w[o]
     c = np.cumsum(w)
@@ -33,22 +39,26 @@ def bone_lengths(pos, parents, weights=None) -> np.ndarray:
     pos = np.asarray(pos, np.float64)
     T, J = pos.shape[:2]
     out = np.full(J, np.nan)
+    idx = [j for j in range(J) if parents[j] >= 0]
+    if not idx:
+        return out
+    # every bone's lengths in one pass, each bone's then a contiguous row
+    L = np.ascontiguousarray(norm3(np.take(pos, idx, axis=1)
+                                   - np.take(pos, [parents[j] for j in idx], axis=1)).T)
+    W = (None if weights is None
+         else np.ascontiguousarray(np.take(np.asarray(weights, np.float64), idx, axis=1).T))
 
-    def one(j):
-        p = parents[j]
-        if p < 0:
-            return
-        L = norm3(pos[:, j] - pos[:, p])
-        w = np.ones(T) if weights is None else np.asarray(weights[:, j], np.float64)
-        ok = np.isfinite(L) & (w > 0)
+    def one(k):
+        w = np.ones(T) if W is None else W[k]
+        ok = np.isfinite(L[k]) & (w > 0)
         if ok.any():
-            out[j] = _wmedian(L[ok], w[ok])
-    # each bone on its own (a sort per bone): the bones side by side on long takes
+            out[idx[k]] = _wmedian(L[k][ok], w[ok])
+    # each bone on its own (a selection or sort per bone): side by side on long takes
     if T >= SPLIT_FRAMES:
-        thread_map(one, range(J))
+        thread_map(one, range(len(idx)))
     else:
-        for j in range(J):
-            one(j)
+        for k in range(len(idx)):
+            one(k)
     return out
 
 
@@ -57,7 +67,9 @@ def enforce_lengths(pos, parents, lengths, _lead=None) -> np.ndarray:
     direction it had in pos. A zero-length (or missing) bone keeps the direction of the
     previous frame (or +y)."""
     pos = np.asarray(pos, np.float64)
-    out = pos.copy()
+    # in pos's own memory order: the bone fit hands in a component-major (J, 3, T) array
+    # seen as (T, J, 3), whose joints' tracks are then contiguous here too
+    out = pos.copy(order="K")
     T = pos.shape[0]
     for j in topological_order(parents):
         p = parents[j]
@@ -66,7 +78,7 @@ def enforce_lengths(pos, parents, lengths, _lead=None) -> np.ndarray:
         d = pos[:, j] - pos[:, p]
         n = norm3(d)
         bad = ~(n > 1e-9)
-        u = d / np.where(bad, 1.0, n)[:, None]
+        u = d / (np.where(bad, 1.0, n) if bad.any() else n)[:, None]
         if _lead is not None and bad[:1].any():
             # a stretch that starts on such a bone: its direction is the previous
             # stretch's (the caller then runs the take in one piece)
@@ -118,20 +130,34 @@ def fit_lengths(pos, parents, lengths, iterations: int = 4) -> np.ndarray:
 
 
 def _fit_lengths(pos, parents, lengths, iterations, lead=None):
-    # joint-major (J, T, 3): each step reads and writes two joints' whole tracks, which are
-    # then contiguous (the same arithmetic, several times less memory traffic on long takes)
-    x = np.ascontiguousarray(pos.transpose(1, 0, 2))
+    # component-major (J, 3, T): each step reads and writes two joints' whole tracks, and
+    # each coordinate of a track is contiguous (the same arithmetic, elementwise, as on
+    # (T, J, 3); contiguous passes instead of strided ones on long takes)
+    x = np.ascontiguousarray(pos.transpose(1, 2, 0))
     order = [j for j in topological_order(parents) if parents[j] >= 0
              and np.isfinite(lengths[j])]
     for _ in range(max(0, iterations)):
         for j in order:
             p = parents[j]
             d = x[j] - x[p]
-            n = norm3(d, keepdims=True)
-            corr = np.where(n > 1e-9, (n - lengths[j]) / np.maximum(n, 1e-9), 0.0) * d
-            x[j] -= 0.5 * corr
-            x[p] += 0.5 * corr
-    x = enforce_lengths(x.transpose(1, 0, 2), parents, lengths, lead)
+            # norm3's sum, x*x + y*y + z*z in that order
+            n = d[0] * d[0]
+            n += d[1] * d[1]
+            n += d[2] * d[2]
+            np.sqrt(n, out=n)
+            if (n > 1e-9).all():
+                # no zero-length bone: the guarded expression's numbers without its guards
+                d *= (n - lengths[j]) / n
+            else:
+                d = np.where(n > 1e-9, (n - lengths[j]) / np.maximum(n, 1e-9), 0.0) * d
+            d *= 0.5
+            x[j] -= d
+            x[p] += d
+    x = enforce_lengths(x.transpose(2, 0, 1), parents, lengths, lead)
     # the translation that best matches the input (mean offset over the joints)
-    off = np.nanmean(pos - x, axis=1, keepdims=True)
-    return x + np.nan_to_num(off)
+    # (x is component-major: both results made in frame-major order, as the means sum it)
+    d = np.subtract(pos, x, order="C")
+    # no NaN: nanmean is the mean (the same sum over the joints and division by their count)
+    off = (d.mean(axis=1, keepdims=True) if not np.isnan(d).any()
+           else np.nan_to_num(np.nanmean(d, axis=1, keepdims=True)))
+    return np.add(x, off, order="C")
