@@ -30,7 +30,32 @@ import numpy as np
 from ...blas import rows_dot
 from ...rigid import norm3
 from ..normals import torso_front
-from ...parallel import run_beside, thread_map
+from .weighted import norm3_planes
+from ...parallel import run_beside, split_parts, thread_map
+
+
+def _nanmean2(a, b) -> np.ndarray:
+    """np.nanmean(np.stack([a, b]), axis=0), the same numbers (its NaN set to 0, the two
+    added, divided by the count), without the stack and nanmean's copies (several times
+    faster). NaN where both are, without a warning."""
+    na, nb = np.isnan(a), np.isnan(b)
+    tot = np.where(na, 0.0, a)
+    tot += np.where(nb, 0.0, b)
+    cnt = (~na).astype(np.intp)
+    cnt += ~nb
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.true_divide(tot, cnt, out=tot, casting="unsafe")
+
+
+def _horizontal(v, up) -> np.ndarray:
+    """v - (v . up) up for v (..., 3): the numbers of ``v - rows_dot(v, up)[..., None] * up``
+    (each product, then the difference), one coordinate at a time: the broadcast product
+    runs three elements at a time, several times slower on take-long arrays."""
+    d = rows_dot(v, up)
+    out = np.empty(np.shape(v), np.result_type(v, d, up))
+    for k in range(3):
+        np.multiply(d, up[k], out=out[..., k])
+    return np.subtract(v, out, out=out)
 
 
 def estimate_up(Pw, valid, js) -> np.ndarray:
@@ -41,7 +66,7 @@ def estimate_up(Pw, valid, js) -> np.ndarray:
     if not ok.any():
         return np.array([0.0, 1.0, 0.0])
     v = (Pw[..., neck, :] - Pw[..., root, :])[ok]
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = norm3(v, keepdims=True)
     m = (v / np.maximum(n, 1e-9)).mean(axis=0)
     nm = np.linalg.norm(m)
     return m / nm if nm > 1e-6 else np.array([0.0, 1.0, 0.0])
@@ -185,12 +210,13 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     # a hold of 0.15 s: a fast spin (up to about 300 degrees/s) may pass the line's
     # 90-degree ambiguity in that time
     hold = max(2, int(round(HOLD_S * fps)))
-    # the tracked line beside the cue vectors (which do not need it)
-    (g, seg, resumed), vectors = run_beside(
+    # the tracked line and the left/right pairs' differences beside the cue vectors (none
+    # needs the others; the pairs are projected on the tracked line's left below)
+    (g, seg, resumed, pairs), vectors = run_beside(
         lambda: _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg,
-                            gap_frames, hold, fps),
+                            gap_frames, hold, fps) + (_lateral_pairs(Pw, js),),
         lambda: _cue_vectors(Pw, valid, js, up, fps))
-    hz = lambda v: v - rows_dot(v, up)[..., None] * up           # noqa: E731
+    hz = lambda v: _horizontal(v, up)                             # noqa: E731
     # where the torso front cannot be measured (a shoulder or hip missing), the other
     # left/right pairs say it: labelled left minus right along the actor's left (up x
     # front). Its sign is linear in the front's, and the front is g times a sign per frame:
@@ -198,7 +224,7 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     # the front's own: negating an operand negates every rounded product and sum)
     cues, lat_g = run_beside(
         lambda: _sign_cues(Pw, valid, js, g, up, fps, view, found, vectors),
-        lambda: _lateral_sign(Pw, js, np.cross(up, np.nan_to_num(g))))
+        lambda: _lateral_sign(Pw, js, np.cross(up, np.nan_to_num(g)), pairs))
     sign, conf, out["segments"] = _signs(seg, resumed, cues)
     front = g * sign[:, None]
     out["front"] = front
@@ -322,7 +348,7 @@ def _cue_vectors(Pw, valid, js, up, fps) -> tuple:
     horizontal foot (ankle -> foot) and knee-bend vectors of both legs together (C, T, 3),
     the actor's horizontal walking velocity (T, 3) and its speed (T,)."""
     T = Pw.shape[1]
-    hz = lambda v: v - rows_dot(v, up)[..., None] * up           # noqa: E731
+    hz = lambda v: _horizontal(v, up)                             # noqa: E731
     feet = []
     knees = []
     for side in ("l", "r"):
@@ -332,11 +358,8 @@ def _cue_vectors(Pw, valid, js, up, fps) -> tuple:
         h = js.parents[k]
         knees.append(hz(Pw[:, :, k] - 0.5 * (Pw[:, :, h] + Pw[:, :, a])))
     # both legs together: label-independent (all-NaN slices, frames without legs, give NaN)
-    import warnings
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        fv = np.nanmean(np.stack(feet), axis=0)                   # (C, T, 3)
-        kv = np.nanmean(np.stack(knees), axis=0)
+    fv = _nanmean2(*feet)                                           # (C, T, 3)
+    kv = _nanmean2(*knees)
     root = js.named("root")
     rp = Pw[:, :, root]
     rv = valid[:, :, root]
@@ -378,23 +401,34 @@ def _sign_cues(Pw, valid, js, g, up, fps, view, found, vectors=None) -> dict:
                                     -1, 1)
     return cues
 
-def _lateral_sign(Pw, js, left):
-    """(C, T) in [-1, 1]: the mean over the available left/right joint pairs of the sign of
-    (labelled left - right) . the actor's left (NaN where no pair or no front); negative:
-    mirrored labels."""
+def _lateral_pairs(Pw, js):
+    """(C, T, P, 3) labelled left minus right of the P left/right joint pairs (None: no
+    pairs): what _lateral_sign projects on the actor's left."""
     mi = np.asarray(js.mirror)
     pairs = [j for j in range(len(mi)) if mi[j] > j]
     if not pairs:
-        return np.full(Pw.shape[:2], np.nan)
+        return None
     # which of each pair is the left one: the joint set names it (roles via the shoulders)
     sl = js.named("shoulder_l")
     lefts = np.array([j if (j == sl or "left" in js.names[j].lower()) else mi[j]
                       for j in pairs])
     rights = mi[lefts]
+    # np.take: the same copies as fancy indexing, twice as fast along a middle axis
+    diff = np.take(Pw, lefts, axis=2)
+    diff -= np.take(Pw, rights, axis=2)
+    return diff
+
+
+def _lateral_sign(Pw, js, left, pairs=None):
+    """(C, T) in [-1, 1]: the mean over the available left/right joint pairs of the sign of
+    (labelled left - right) . the actor's left (NaN where no pair or no front); negative:
+    mirrored labels. pairs: _lateral_pairs of these inputs, if the caller has them."""
+    if pairs is None:
+        pairs = _lateral_pairs(Pw, js)
+    if pairs is None:
+        return np.full(Pw.shape[:2], np.nan)
     with np.errstate(invalid="ignore"):
-        # np.take: the same copies as fancy indexing, twice as fast along a middle axis
-        v = np.einsum("ctpk,tk->ctp", np.take(Pw, lefts, axis=2) - np.take(Pw, rights, axis=2),
-                      left)
+        v = np.einsum("ctpk,tk->ctp", pairs, left)
         fin = np.isfinite(v)
         n = fin.sum(-1)
         # the signs summed without nansum's copies (a sum of small integers: exact)
@@ -402,11 +436,19 @@ def _lateral_sign(Pw, js, left):
     return m
 
 
+# frames x lateral joints per block of the consensus: a block's per-sensor temporaries
+# (positions as labelled and swapped, the others' sums) stay in the core's cache. Every
+# frame is judged on its own (sums over the joints of that frame), so blocks, and the
+# stretches of frames the pool runs side by side, give the numbers of the one piece.
+CONSENSUS_ROWS = 1 << 13
+CONSENSUS_SPLIT = 2000
+
+
 def _consensus(Pw, valid, js, mirrored, confident):
     """Side-on sensor-frames (not confident) take the labelling closer to the other
     sensors' confident skeletons; a confident one is overruled only when the swapped
     labelling is closer by a factor of two to at least two other sensors' consensus."""
-    C = Pw.shape[0]
+    C, T = Pw.shape[:2]
     mi = np.asarray(js.mirror)
     lat = np.flatnonzero(mi != np.arange(len(mi)))
     # only the lateral joints are compared, and a lateral joint's counterpart is lateral:
@@ -414,25 +456,48 @@ def _consensus(Pw, valid, js, mirrored, confident):
     where = {j: k for k, j in enumerate(lat)}
     mil = np.array([where[mi[j]] for j in lat], int)
     mask = np.asarray(mirrored, bool)
-    T, L = Pw.shape[1], lat.size
+    valid = np.asarray(valid, bool)
+    confident = np.asarray(confident, bool)
+    out = mask.copy()
+    step = max(1, CONSENSUS_ROWS // max(1, lat.size))
 
-    def as_labelled():
-        rows = _source_rows(mask, mi, Pw.shape[2], lat)
-        vfix = _take_rows(np.asarray(valid), rows, C, T, L)
-        return _take_rows(Pw, rows, C, T, L), vfix, confident[..., None] & vfix
-    # the swapped labelling, fixed[:, :, mil]: the lateral joints read with the mask
-    # inverted (one gather of the take instead of one per sensor), beside the other
-    (fixed, vfix, use_all), swapped = run_beside(
-        as_labelled,
-        lambda: _take_rows(Pw, _source_rows(~mask, mi, Pw.shape[2], lat), C, T, L))
-    held = np.where(use_all[..., None], fixed, 0)                     # (C, T, L, 3)
-    out = mirrored.copy()
+    def part(ab):
+        for a in range(ab[0], ab[1], step):
+            b = min(ab[1], a + step)
+            out[:, a:b] ^= _consensus_block(Pw[:, a:b], valid[:, a:b], mask[:, a:b],
+                                            confident[:, a:b], mi, lat, mil)
+    thread_map(part, split_parts(T, CONSENSUS_SPLIT))
+    return out
 
-    def one(c):
-        """Sensor c's frames judged against the others' consensus (sensors side by side)."""
+
+def _consensus_block(Pw, valid, mask, confident, mi, lat, mil):
+    """The flips (C, T) of _consensus on a block of frames. Positions coordinate-major
+    inside, (C, 3, T, L): every operation runs on contiguous (T, L) planes (the (T, L, 3)
+    ones with a (T, L) mask or count broadcast run three elements at a time); the
+    numbers are those of the (T, L, 3) operations (norm3's, elementwise)."""
+    C, T, J = Pw.shape[:3]
+    L = lat.size
+    frame_rows = (np.arange(T) * J)[:, None]
+    lab = np.where(mask[..., None], mi[lat], lat)             # (C, T, L) joint as labelled
+    fixed = np.empty((C, 3, T, L), Pw.dtype)                   # the lateral joints as labelled
+    swapped = np.empty((C, 3, T, L), Pw.dtype)                 # and with left and right swapped
+    vfix = np.empty((C, T, L), bool)
+    for c in range(C):
+        rows = lab[c] + frame_rows
+        vfix[c] = np.take(np.ascontiguousarray(valid[c]).reshape(-1), rows)
+        rows *= 3
+        sw = (np.where(mask[c][:, None], lat, mi[lat]) + frame_rows) * 3
+        flat = np.ascontiguousarray(Pw[c]).reshape(-1)
+        for k in range(3):
+            # (mode clip: the rows are in range, and take then writes to out unbuffered)
+            np.take(flat[k:], rows, out=fixed[c, k], mode="clip")
+            np.take(flat[k:], sw, out=swapped[c, k], mode="clip")
+    use_all = confident[..., None] & vfix
+    held = np.where(use_all[:, None], fixed, 0)                   # (C, 3, T, L)
+    flips = np.zeros((C, T), bool)
+    for c in range(C):
+        # sensor c's frames judged against the others' consensus
         others = [o for o in range(C) if o != c]
-        if not others:
-            return
         # the others' sums added one sensor after the other (what .sum(0) of their stack
         # adds, without the stacked copy)
         n = use_all[others[0]].astype(np.int64)
@@ -441,15 +506,13 @@ def _consensus(Pw, valid, js, mirrored, confident):
             n += use_all[o]
             tot += held[o]
         with np.errstate(invalid="ignore"):
-            ref = np.divide(tot, n[..., None], out=tot)              # (T, L, 3)
-        p = fixed[c]
+            ref = np.divide(tot, n, out=tot)                          # (3, T, L)
         vc = vfix[c]
         ok = vc & np.take(vc, mil, axis=1) & (n > 0) & (np.take(n, mil, axis=1) > 0)
-        d_as = np.where(ok, norm3(p - ref), 0).sum(1)
-        d_sw = np.where(ok, norm3(swapped[c] - ref), 0).sum(1)
+        d_as = np.where(ok, norm3_planes(fixed[c], ref), 0).sum(1)
+        d_sw = np.where(ok, norm3_planes(swapped[c], ref), 0).sum(1)
         judged = ok.sum(1) >= 4
         flip_amb = judged & ~confident[c] & (d_sw < d_as)
         strong = judged & confident[c] & (d_sw < 0.5 * d_as) & (n.min(1) >= 1)
-        out[c] ^= flip_amb | strong
-    thread_map(one, range(C))
-    return out
+        flips[c] = flip_amb | strong
+    return flips
