@@ -74,16 +74,28 @@ def geometry(reg: Registration, positions, valid, has_depth, moments, sensor_has
                 un, cen, Pw[:, a:b, root][:, :, None], Pw[:, a:b, top][:, :, None])
     # each sensor's idea of the actor's front: its root normal, signed by its torso normal
     # (and the torso normal itself where the root has no usable neighbourhood or the plane
-    # fit is more than 60 degrees off the torso's)
-    torso = nrm.torso_front(Pw, js)                                  # (C, T, 3)
-    rn = normals[:, :, root]
+    # fit is more than 60 degrees off the torso's); and its view of the actor
+    torso, sensor_front, view = (np.empty((C, T, 3)) for _ in range(3))
+    available = np.empty((C, T), bool)
+    # per sensor, the sensors side by side: every step is per frame (the numbers of the
+    # stacked computation), and the gathers of a few joints from the take-long positions
+    # are the stage's longest serial stretch otherwise
+    thread_map(lambda c: _fronts(c, Pw, valid, normals, centres, js, root, torso,
+                                 sensor_front, view, available), range(C))
+    return Geometry(positions=Pw, valid=valid, available=available, centres=centres,
+                    normals=normals, torso=torso, sensor_front=sensor_front, view=view)
+
+
+def _fronts(c, Pw, valid, normals, centres, js, root, torso, sensor_front, view, available):
+    """Sensor c's torso front, sensor front, view and available frames, into the outputs."""
+    torso[c] = tc = nrm.torso_front(Pw[c], js)                        # (T, 3)
+    rn = normals[c, :, root]
     with np.errstate(invalid="ignore"):
-        dot = np.sum(rn * torso, axis=-1)
+        dot = np.sum(rn * tc, axis=-1)
         rn = np.where((dot < 0)[..., None], -rn, rn)
         good = finite3(rn) & (np.abs(dot) >= 0.5)
-    sensor_front = np.where(good[..., None], rn, torso)
+    sensor_front[c] = np.where(good[..., None], rn, tc)
     with np.errstate(invalid="ignore", divide="ignore"):
-        view = centres - Pw[:, :, root]
-        view = view / norm3(view, keepdims=True)
-    return Geometry(positions=Pw, valid=valid, available=valid.any(axis=2), centres=centres,
-                    normals=normals, torso=torso, sensor_front=sensor_front, view=view)
+        v = centres[c] - Pw[c, :, root]
+        view[c] = v / norm3(v, keepdims=True)
+    available[c] = valid[c].any(axis=1)
