@@ -78,7 +78,8 @@ def bone_dev_mm(pos, parents, joints=None) -> np.ndarray:
 
 
 def quality(pos, js, fps: float, *, disagreement_m=None, contact=None, up=None,
-            sensor_positions=None, registration_mm=None, filled=None, ahead=None) -> dict:
+            sensor_positions=None, registration_mm=None, filled=None, ahead=None,
+            disagreement_mm=None) -> dict:
     """The per-joint-and-frame figures (see the module docstring). pos (T, J, 3) final;
     disagreement_m (T, J) from the weighted fusion; contact (T, 2); up (3,);
     sensor_positions (C, T, J, 3) the relabelled world positions each sensor gave; ahead:
@@ -87,8 +88,12 @@ def quality(pos, js, fps: float, *, disagreement_m=None, contact=None, up=None,
     pos = np.asarray(pos, np.float64)
     T, J = pos.shape[:2]
     q = {}
-    q["disagreement_mm"] = (np.zeros((T, J)) if disagreement_m is None
-                            else np.asarray(disagreement_m, np.float64) * 1000)
+    if disagreement_mm is not None:
+        # already in mm (``disagreement_in_mm`` of disagreement_m, computed earlier)
+        q["disagreement_mm"] = disagreement_mm
+    else:
+        q["disagreement_mm"] = (np.zeros((T, J)) if disagreement_m is None
+                                else disagreement_in_mm(disagreement_m))
     if ahead is not None:
         # the figures of the joints the foot lock left alone were computed beside it
         # (``quality_ahead``): only the moved joints' are computed here
@@ -138,6 +143,11 @@ def quality(pos, js, fps: float, *, disagreement_m=None, contact=None, up=None,
     if registration_mm is not None:
         q["registration_mm"] = np.asarray(registration_mm, np.float64)
     return q
+
+
+def disagreement_in_mm(disagreement_m) -> np.ndarray:
+    """(T, J) float64 mm: quality's disagreement_mm of the average's disagreement (m)."""
+    return np.asarray(disagreement_m, np.float64) * 1000
 
 
 class Ahead:
@@ -215,20 +225,39 @@ def _f(x):
     return round(x, 3) if np.isfinite(x) else None
 
 
-def summarise(q: dict, js, sensor_names=None, contact=None) -> dict:
-    """Take-level figures of ``quality``'s output, JSON-ready."""
-    out = {}
+def _stats(a) -> dict:
+    """mean, p95, max of the finite values of a (the summary of one figure)."""
+    a = np.asarray(a, np.float64)
+    # all finite (the usual case): the array itself, no boolean gather (the same values in
+    # the same order)
+    fin = a.ravel() if np.isfinite(a).all() else a[np.isfinite(a)]
+    return dict(mean=_f(fin.mean()) if fin.size else None,
+                p95=_f(np.percentile(fin, 95)) if fin.size else None,
+                max=_f(fin.max()) if fin.size else None)
 
-    def stats(k):
-        a = np.asarray(q[k], np.float64)
-        # all finite (the usual case): the array itself, no boolean gather (the same
-        # values in the same order)
-        fin = a.ravel() if np.isfinite(a).all() else a[np.isfinite(a)]
-        return dict(mean=_f(fin.mean()) if fin.size else None,
-                    p95=_f(np.percentile(fin, 95)) if fin.size else None,
-                    max=_f(fin.max()) if fin.size else None)
+
+def _per_joint_median(dis, js) -> dict:
+    pj = _nanmedian(dis, 0) if dis.size else []
+    return {js.names[j]: _f(pj[j]) for j in range(len(pj))}
+
+
+def summarise_disagreement(disagreement_mm, js) -> dict:
+    """The figures of ``summarise`` that read only ``disagreement_mm`` (T, J): it is known
+    from the weighted average on, so they can be computed beside the later stages and
+    handed to ``summarise(..., ahead=)`` (the same numbers)."""
+    dis = np.asarray(disagreement_mm, np.float64)
+    return {"disagreement_mm": _stats(dis),
+            "disagreement_per_joint_mm": _per_joint_median(dis, js)}
+
+
+def summarise(q: dict, js, sensor_names=None, contact=None, ahead=None) -> dict:
+    """Take-level figures of ``quality``'s output, JSON-ready; ahead: the
+    ``summarise_disagreement`` of q's disagreement, computed earlier (else here)."""
+    out = {}
+    keys = QUALITY_KEYS if ahead is None else tuple(k for k in QUALITY_KEYS if k not in ahead)
     # the figures side by side (each a take-long partition)
-    out.update(zip(QUALITY_KEYS, thread_map(stats, QUALITY_KEYS)))
+    got = dict(zip(keys, thread_map(lambda k: _stats(q[k]), keys)))
+    out.update((k, got[k] if k in got else ahead[k]) for k in QUALITY_KEYS)
     bd = np.asarray(q["bone_dev_mm"])
     # per bone standard deviation of the length (mm), the figure the targets quote
     # RMS deviation from the median length: the bone's length spread
@@ -243,9 +272,9 @@ def summarise(q: dict, js, sensor_names=None, contact=None) -> dict:
         out["contact_fraction"] = _f(c.mean()) if c.size else None
         out["skate_in_contact_mm_per_frame"] = _f(inside.mean()) if inside.size else 0.0
     out["filled_fraction"] = _f(np.asarray(q["filled"]).mean()) if np.size(q["filled"]) else 0.0
-    dis = np.asarray(q["disagreement_mm"], np.float64)
-    pj = _nanmedian(dis, 0) if dis.size else []
-    out["disagreement_per_joint_mm"] = {js.names[j]: _f(pj[j]) for j in range(len(pj))}
+    out["disagreement_per_joint_mm"] = (
+        ahead["disagreement_per_joint_mm"] if ahead is not None
+        else _per_joint_median(np.asarray(q["disagreement_mm"], np.float64), js))
     if "registration_mm" in q and sensor_names is not None:
         out["registration_mm"] = {n: _f(v) for n, v in zip(sensor_names, q["registration_mm"])}
     if "sensor_offset_mm" in q and sensor_names is not None:

@@ -119,7 +119,8 @@ def robust(ev, terms, geo, gating, reg, force, exclude, params, pre_mirrored=Non
         warnings.append(f"{n} sensor-frames used with left and right swapped back "
                         "(back-facing, mirrored skeletons)")
     front = out["front"]
-    summary = summarise(out["quality"], js, names, out["contact"])
+    summary = summarise(out["quality"], js, names, out["contact"],
+                        ahead=out.get("summary_ahead"))
     # the factor each sensor's back views were used with, and what it was measured from
     bv = backviews.summary(out["backviews"], out["mirrored_weights"], names,
                            params.robust_mirrored_weight, params.robust_inferred_weight)

@@ -271,6 +271,12 @@ def _average(Pw, valid, terms, mirrored, registration_mm, force, exclude, params
     return pos, source, dis, share, tracked_any, w.sum(axis=0)
 
 
+def _beside(*fns) -> list:
+    """run_beside for the stages this module runs side by side (one name to switch them
+    one after the other in a comparison)."""
+    return run_beside(*fns)
+
+
 def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
         registration_mm=None, pre_mirrored=None, cache=None, force=None,
         exclude=None) -> dict:
@@ -293,7 +299,8 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
     up (3,), contact (T, 2), floor, lengths (J,), quality (dict of arrays), orientation,
     warnings, share (C, T, J) each sensor's share of the weight, mirrored_weights (C,) the
     factor of each sensor's mirrored views and backviews the measure behind it
-    (robust.backviews.measure; None: the fixed factor)."""
+    (robust.backviews.measure; None: the fixed factor), summary_ahead the
+    quality.summarise_disagreement of the quality's disagreement_mm."""
     C, T, J = valid.shape
     warnings = []
     ori = None
@@ -331,26 +338,37 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
         if cache is not None:
             cache["average"] = avg
     pos, source, dis, share, tracked_any, wsum = avg[1]
-    # the late stages edit their inputs' copies only: the cached average stays as it was
-    pos = pos.copy()
-    filled = np.zeros((T, J), bool)
-    if params.gap_fill and params.gap_guesses:
-        # in seconds: how fast a limb's pose drifts from the tracked frames' is a matter
-        # of time, not of the frame rate
-        drop = G_.short_guesses(finite3(pos), tracked_any,
-                                int(round(params.gap_guess_s * fps)))
-        if force is not None:
-            drop &= ~force.any(axis=0)      # the user chose that sensor there, guess or not
-        pos[drop] = np.nan
-    measured = finite3(pos)
-    if params.gap_fill:
-        # filled in place: pos is this run's own copy
-        pos, filled, never = G_.fill_gaps(pos, js.parents, params.gap_interp_frames,
-                                          overwrite=True)
-        if never.any():
-            warnings.append("no sensor ever saw " + ", ".join(js.names[j] for j in
-                            np.flatnonzero(never)) + ": placed at a token offset from the "
-                            "parent joint (marked filled)")
+
+    def gaps():
+        # the late stages edit their inputs' copies only: the cached average stays as it was
+        pos_ = pos.copy()
+        filled_ = np.zeros((T, J), bool)
+        if params.gap_fill and params.gap_guesses:
+            # in seconds: how fast a limb's pose drifts from the tracked frames' is a
+            # matter of time, not of the frame rate
+            drop = G_.short_guesses(finite3(pos_), tracked_any,
+                                    int(round(params.gap_guess_s * fps)))
+            if force is not None:
+                drop &= ~force.any(axis=0)  # the user chose that sensor there, guess or not
+            pos_[drop] = np.nan
+        measured_ = finite3(pos_)
+        never = None
+        if params.gap_fill:
+            # filled in place: pos_ is this run's own copy
+            pos_, filled_, never = G_.fill_gaps(pos_, js.parents, params.gap_interp_frames,
+                                                overwrite=True)
+        return pos_, filled_, measured_, never
+
+    def disagreement():
+        # read from the average alone: its figures (and the summary's) beside the gaps
+        # (mostly Python loops) instead of after the cleanup
+        dmm = Q_.disagreement_in_mm(dis)
+        return dmm, Q_.summarise_disagreement(dmm, js)
+    (pos, filled, measured, never), (dis_mm, summary_ahead) = _beside(gaps, disagreement)
+    if never is not None and never.any():
+        warnings.append("no sensor ever saw " + ", ".join(js.names[j] for j in
+                        np.flatnonzero(never)) + ": placed at a token offset from the "
+                        "parent joint (marked filled)")
     source = np.where(filled, SOURCE_FILLED, source)
     up = ori["up"] if ori is not None else np.array([0.0, 1.0, 0.0])
     # how surely the sensors saw each fused joint-frame: the total weight behind it, 1 for
@@ -361,11 +379,11 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
         p, js, fps, [j for j in range(J) if j not in moved], sensor_positions=Pw))
     pos, contact, floor, lengths, ahead = _cleanup(pos, measured, js, fps, params, up,
                                                    warnings, conf, beside=ahead)
-    q = Q_.quality(pos, js, fps, disagreement_m=dis, contact=contact, up=up,
+    q = Q_.quality(pos, js, fps, disagreement_mm=dis_mm, contact=contact, up=up,
                    sensor_positions=Pw, registration_mm=registration_mm, filled=filled,
                    ahead=ahead)
     return dict(positions=pos, source=source, filled=filled, mirrored=mirrored,
                 front=(ori["front"] if ori is not None else np.full((T, 3), np.nan)),
                 up=up, contact=contact, floor=floor, lengths=lengths, quality=q,
                 orientation=ori, warnings=warnings, share=share,
-                mirrored_weights=mw, backviews=backviews)
+                mirrored_weights=mw, backviews=backviews, summary_ahead=summary_ahead)
