@@ -72,3 +72,61 @@ def test_the_pipeline_with_the_gaps_beside_the_disagreement_is_the_serial_one(mo
     assert repr(a["summary_ahead"]) == repr(b["summary_ahead"])
     assert repr(a["summary_ahead"]) == repr(Q.summarise_disagreement(
         a["quality"]["disagreement_mm"], JS))
+
+
+@pytest.mark.parametrize("mw", [0.4, "per_sensor", "per_frame"])
+def test_sensor_weights_from_the_base_weights_are_the_plain_ones(mw):
+    from fusion.engine.robust import weighted as W
+    rng = np.random.default_rng(7)
+    C, T, J = 3, 500, len(JS)
+    R = rng.choice([1.0, 0.5, 0.1, np.nan], (C, T, J))
+    O = rng.choice([0.0, 1.0, np.nan], (C, T, J))
+    D = np.where(rng.random((C, T, J)) < 0.1, np.nan, rng.random((C, T, J)))
+    F = np.where(rng.random((C, T, J)) < 0.1, np.nan, rng.uniform(-0.2, 1.2, (C, T, J)))
+    mir = rng.random((C, T)) < 0.3
+    m = {0.4: 0.4, "per_sensor": np.array([0.3, 0.5, 0.7]),
+         "per_frame": rng.uniform(0.1, 0.6, (C, T, J)).astype(np.float32)}[mw]
+    kw = dict(mirrored=mir, registration_mm=np.array([5.0, np.nan, 30.0]),
+              inferred_weight=0.15, mirrored_weight=m)
+    plain = W.sensor_weights(R, O, D, F, **kw)
+    base = W.base_weights(R, O, D, F, inferred_weight=0.15)
+    assert plain.tobytes() == W.sensor_weights(R, O, D, F, base=base, **kw).tobytes()
+    # a stretch of joints of the base (a view, as the average's joint stretches pass it)
+    base = W.base_weights(R, O, D, F, inferred_weight=0.15)
+    j = (slice(None), slice(None), slice(4, 11))
+    kw_j = dict(kw, mirrored_weight=m[j] if np.ndim(m) == 3 else m)
+    part = W.sensor_weights(R[j], O[j], D[j], F[j], base=base[j], **kw_j)
+    assert part.tobytes() == np.ascontiguousarray(plain[j]).tobytes()
+
+
+def test_the_pipeline_with_the_base_weights_beside_the_measure_is_the_serial_one(
+        monkeypatch):
+    from fusion.engine.robust import orientation as O_
+    rng = np.random.default_rng(12)
+    C, T, J = 3, 300, len(JS)
+    pos, _, _ = _case(rng, T=T, nan=False)
+    Pw = pos[None] + rng.normal(0, 0.01, (C, T, J, 3))
+    valid = rng.random((C, T, J)) > 0.1
+    Pw[~valid] = np.nan
+    states = np.where(valid, 2, 0).astype(np.int8)
+    terms = {k: np.where(valid, rng.uniform(0.3, 1.0, (C, T, J)), np.nan)
+             for k in ("R", "O", "D", "F")}
+    terms["R"] = np.where(valid, rng.choice([1.0, 0.5], (C, T, J)), np.nan)
+    pre = np.zeros((C, T), bool)
+    pre[2, 50:200] = True                        # back views (swapped in camera space)
+    p = FusionParams(method="robust", robust_relabel=False)
+
+    def go(cache):
+        return PL.run(Pw, valid, states, terms, JS, 30.0, p, pre_mirrored=pre,
+                      registration_mm=np.array([5.0, 8.0, 12.0]), cache=cache)
+    calls = []
+    bw = PL._base_weights
+    monkeypatch.setattr(PL, "_base_weights", lambda *a: calls.append(1) or bw(*a))
+    a, a2 = go(None), go({})
+    assert len(calls) == 2 and a["backviews"] is not None
+    monkeypatch.setattr(PL, "_aside", lambda f, t: (f(), t()))
+    b = go(None)
+    for r in (a2, b):
+        for k in ("positions", "source", "share", "mirrored_weights"):
+            assert np.asarray(a[k]).tobytes() == np.asarray(r[k]).tobytes(), k
+        assert a["warnings"] == r["warnings"]

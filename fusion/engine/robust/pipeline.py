@@ -25,10 +25,10 @@ from ...cleanup import feet as FT_
 from ...cleanup import filters as FL_
 from ...cleanup import gaps as G_
 from ...cleanup import quality as Q_
-from ...parallel import run_beside, split_parts, thread_map
+from ...parallel import run_aside, run_beside, split_parts, thread_map
 from . import backviews as BV_
 from .orientation import orientation, relabel
-from .weighted import crossfade, robust_average, sensor_weights
+from .weighted import base_weights, crossfade, robust_average, sensor_weights
 
 FILTERS = ("butterworth", "one_euro", "none")
 
@@ -230,11 +230,19 @@ def _backview_weights(Pw, valid, terms, mirrored, js, fps, params, force, exclud
     return out
 
 
+def _base_weights(terms, params):
+    """weighted.base_weights of the terms (what _average's weights read before the mirrored
+    factors)."""
+    return base_weights(terms["R"], terms["O"], terms["D"], terms["F"],
+                        inferred_weight=params.robust_inferred_weight)
+
+
 def _average(Pw, valid, terms, mirrored, registration_mm, force, exclude, params,
-             mirrored_weight=None):
+             mirrored_weight=None, base=None):
     """Weights, cross-fade and the robust average: (positions, source, disagreement,
     share, tracked (T, J) some sensor tracks the joint-frame, the total weight (T, J)).
-    mirrored_weight (C,) the factor per sensor (None: robust_mirrored_weight)."""
+    mirrored_weight (C,) the factor per sensor (None: robust_mirrored_weight); base the
+    _base_weights of terms computed earlier (overwritten) or None."""
     valid = _overridden(valid, force, exclude)
     if mirrored_weight is None:
         mirrored_weight = params.robust_mirrored_weight
@@ -256,7 +264,7 @@ def _average(Pw, valid, terms, mirrored, registration_mm, force, exclude, params
         wj = sensor_weights(terms["R"][j], terms["O"][j], terms["D"][j], terms["F"][j],
                             mirrored=mirrored, registration_mm=registration_mm,
                             inferred_weight=params.robust_inferred_weight,
-                            mirrored_weight=mw)
+                            mirrored_weight=mw, base=None if base is None else base[j])
         wj = crossfade(np.where(valid[j], wj, 0.0), params.robust_crossfade_frames)
         # a cross-faded weight can reach 0 at a lone frame; keep the data there
         w[j] = np.where(valid[j] & (wj <= 0), 1e-6, wj)
@@ -275,6 +283,11 @@ def _beside(*fns) -> list:
     """run_beside for the stages this module runs side by side (one name to switch them
     one after the other in a comparison)."""
     return run_beside(*fns)
+
+
+def _aside(first, then) -> tuple:
+    """run_aside for the stages this module runs side by side (see _beside)."""
+    return run_aside(first, then)
 
 
 def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
@@ -323,8 +336,17 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
         if cache is not None:
             cache["relabelled"] = prep
     Pw, valid, states, terms, mirrored = prep
-    mw, backviews = _backview_weights(Pw, valid, terms, mirrored, js, fps, params, force,
-                                      exclude, cache)
+    def measure():
+        return _backview_weights(Pw, valid, terms, mirrored, js, fps, params, force,
+                                 exclude, cache)
+    base = None
+    if params.robust_mirrored_auto and (cache is None or "average" not in cache):
+        # the average will be computed: its weights' product of the terms (which the
+        # mirrored factors do not enter) on a thread beside the back-view measure, which
+        # keeps the pool
+        base, (mw, backviews) = _aside(lambda: _base_weights(terms, params), measure)
+    else:
+        mw, backviews = measure()
     # the weighted average depends on the weight parameters, the mirrored factors and the
     # overrides only
     key = None
@@ -334,7 +356,7 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
     avg = cache.get("average") if cache is not None else None
     if avg is None or avg[0] != key:
         avg = (key, _average(Pw, valid, terms, mirrored, registration_mm, force, exclude,
-                             params, mw))
+                             params, mw, base=base))
         if cache is not None:
             cache["average"] = avg
     pos, source, dis, share, tracked_any, wsum = avg[1]

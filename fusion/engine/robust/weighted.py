@@ -37,16 +37,53 @@ def _dist_to(P0, centre, norm=_norm) -> np.ndarray:
     return out
 
 
+def _base_block(Rb, Ob, Db, Fb, inferred_weight, not_tracked_weight, occluded_weight):
+    """The terms' product of one block of sensor_weights (float32)."""
+    f32 = np.float32
+    w = np.where(Rb >= 0.75, f32(1.0), np.where(Rb >= 0.25, f32(inferred_weight),
+                                                 f32(not_tracked_weight)))
+    # NaN: not occluded
+    w *= np.where(np.asarray(Ob, f32) < 0.5, f32(occluded_weight), f32(1.0))
+    d = np.nan_to_num(np.asarray(Db, f32), nan=1.0)
+    w *= f32(0.25) + f32(0.75) * d
+    fb = np.nan_to_num(np.asarray(Fb, f32), nan=0.5)
+    w *= f32(0.3) + f32(0.7) * np.clip(fb, 0, 1)
+    return w
+
+
+def _blocks(C, T, J):
+    # in blocks of frames (every weight is its sensor-frame-joint's own): a block's
+    # temporaries stay in the core's cache
+    step = max(1, BLOCK // max(1, C * J))
+    return [slice(a, min(T, a + step)) for a in range(0, T, step)]
+
+
+def base_weights(R, O, D, F, *, inferred_weight: float = 0.1,
+                 not_tracked_weight: float = 0.02, occluded_weight: float = 0.3) -> np.ndarray:
+    """(C, T, J) float32 the part of ``sensor_weights`` that reads the terms alone (not the
+    mirrored factor nor the registration): it can be computed before the mirrored factors
+    are measured and handed to ``sensor_weights(..., base=)`` (the same numbers)."""
+    R = np.asarray(R, np.float32)
+    O, D, F = np.asarray(O), np.asarray(D), np.asarray(F)
+    C, T, J = R.shape
+    out = np.empty((C, T, J), np.float32)
+    for f in _blocks(C, T, J):
+        out[:, f] = _base_block(R[:, f], O[:, f], D[:, f], F[:, f], inferred_weight,
+                                not_tracked_weight, occluded_weight)
+    return out
+
+
 def sensor_weights(R, O, D, F, *, mirrored=None, registration_mm=None,
                    inferred_weight: float = 0.1, not_tracked_weight: float = 0.02,
                    occluded_weight: float = 0.3, mirrored_weight: float = 0.5,
-                   registration_scale_mm: float = 50.0) -> np.ndarray:
+                   registration_scale_mm: float = 50.0, base=None) -> np.ndarray:
     """(C, T, J) weights >= 0 (0 where there is no data).
 
     R, O, D, F (C, T, J) float with NaN where the sensor has no data (the paper's terms);
     mirrored (C, T) bool: the skeleton was relabelled; mirrored_weight a number, (C,) per
     sensor or (C, T, J), its weight factor there; registration_mm (C,) the sensor's
-    registration residual (NaN: unknown, no penalty)."""
+    registration residual (NaN: unknown, no penalty); base: ``base_weights`` of these terms
+    and weights, computed earlier (float32 (C, T, J), overwritten: the result)."""
     # float32 throughout: weights need no more, and the arrays are take-long
     f32 = np.float32
     R = np.asarray(R, f32)
@@ -64,28 +101,24 @@ def sensor_weights(R, O, D, F, *, mirrored=None, registration_mm=None,
     if registration_mm is not None:
         r = np.nan_to_num(np.asarray(registration_mm, np.float64), nan=0.0)
         reg = (1.0 / (1.0 + (r / registration_scale_mm) ** 2)).astype(f32)[:, None, None]
-    out = np.empty((C, T, J), f32)
-    # in blocks of frames (every weight is its sensor-frame-joint's own): a block's
-    # temporaries stay in the core's cache
-    step = max(1, BLOCK // max(1, C * J))
-    for a in range(0, T, step):
-        f = slice(a, min(T, a + step))
+    if base is not None:
+        assert base.shape == (C, T, J) and base.dtype == f32
+    out = np.empty((C, T, J), f32) if base is None else base
+    for f in _blocks(C, T, J):
         Rb = R[:, f]
         valid = np.isfinite(Rb)
-        w = np.where(Rb >= 0.75, f32(1.0), np.where(Rb >= 0.25, f32(inferred_weight),
-                                                     f32(not_tracked_weight)))
-        # NaN: not occluded
-        w *= np.where(np.asarray(O[:, f], f32) < 0.5, f32(occluded_weight), f32(1.0))
-        d = np.nan_to_num(np.asarray(D[:, f], f32), nan=1.0)
-        w *= f32(0.25) + f32(0.75) * d
-        fb = np.nan_to_num(np.asarray(F[:, f], f32), nan=0.5)
-        w *= f32(0.3) + f32(0.7) * np.clip(fb, 0, 1)
+        if base is None:
+            w = _base_block(Rb, O[:, f], D[:, f], F[:, f], inferred_weight,
+                            not_tracked_weight, occluded_weight)
+        else:
+            w = base[:, f]                  # a view: the factors below are applied in place
         if mw is not None:
             w *= np.where(mirrored[:, f, None], mw[:, f] if per_frame else mw, f32(1.0))
         if reg is not None:
             w *= reg
         w[~valid] = 0
-        out[:, f] = w
+        if base is None:
+            out[:, f] = w
     return out
 
 
