@@ -279,6 +279,29 @@ def _average(Pw, valid, terms, mirrored, registration_mm, force, exclude, params
     return pos, source, dis, share, tracked_any, w.sum(axis=0)
 
 
+def _gaps(pos, tracked_any, js, fps, params, force):
+    """The gap stages on a copy of the average's positions (the cached average stays as it
+    was): (positions, filled (T, J), measured (T, J) before the filling, never (J,) the
+    joints no sensor ever saw, or None without gap filling)."""
+    pos = pos.copy()
+    filled = np.zeros(pos.shape[:2], bool)
+    if params.gap_fill and params.gap_guesses:
+        # in seconds: how fast a limb's pose drifts from the tracked frames' is a matter
+        # of time, not of the frame rate
+        drop = G_.short_guesses(finite3(pos), tracked_any,
+                                int(round(params.gap_guess_s * fps)))
+        if force is not None:
+            drop &= ~force.any(axis=0)      # the user chose that sensor there, guess or not
+        pos[drop] = np.nan
+    measured = finite3(pos)
+    never = None
+    if params.gap_fill:
+        # filled in place: pos is this run's own copy
+        pos, filled, never = G_.fill_gaps(pos, js.parents, params.gap_interp_frames,
+                                          overwrite=True)
+    return pos, filled, measured, never
+
+
 def _beside(*fns) -> list:
     """run_beside for the stages this module runs side by side (one name to switch them
     one after the other in a comparison)."""
@@ -361,32 +384,13 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
             cache["average"] = avg
     pos, source, dis, share, tracked_any, wsum = avg[1]
 
-    def gaps():
-        # the late stages edit their inputs' copies only: the cached average stays as it was
-        pos_ = pos.copy()
-        filled_ = np.zeros((T, J), bool)
-        if params.gap_fill and params.gap_guesses:
-            # in seconds: how fast a limb's pose drifts from the tracked frames' is a
-            # matter of time, not of the frame rate
-            drop = G_.short_guesses(finite3(pos_), tracked_any,
-                                    int(round(params.gap_guess_s * fps)))
-            if force is not None:
-                drop &= ~force.any(axis=0)  # the user chose that sensor there, guess or not
-            pos_[drop] = np.nan
-        measured_ = finite3(pos_)
-        never = None
-        if params.gap_fill:
-            # filled in place: pos_ is this run's own copy
-            pos_, filled_, never = G_.fill_gaps(pos_, js.parents, params.gap_interp_frames,
-                                                overwrite=True)
-        return pos_, filled_, measured_, never
-
     def disagreement():
         # read from the average alone: its figures (and the summary's) beside the gaps
         # (mostly Python loops) instead of after the cleanup
         dmm = Q_.disagreement_in_mm(dis)
         return dmm, Q_.summarise_disagreement(dmm, js)
-    (pos, filled, measured, never), (dis_mm, summary_ahead) = _beside(gaps, disagreement)
+    (pos, filled, measured, never), (dis_mm, summary_ahead) = _beside(
+        lambda: _gaps(pos, tracked_any, js, fps, params, force), disagreement)
     if never is not None and never.any():
         warnings.append("no sensor ever saw " + ", ".join(js.names[j] for j in
                         np.flatnonzero(never)) + ": placed at a token offset from the "
