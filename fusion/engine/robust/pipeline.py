@@ -25,10 +25,10 @@ from ...cleanup import feet as FT_
 from ...cleanup import filters as FL_
 from ...cleanup import gaps as G_
 from ...cleanup import quality as Q_
-from ...parallel import run_beside, split_parts, thread_map
+from ...parallel import run_aside, run_beside, split_parts, thread_map
 from . import backviews as BV_
 from .orientation import orientation, relabel
-from .weighted import crossfade, robust_average, sensor_weights
+from .weighted import base_weights, crossfade, robust_average, sensor_weights
 
 FILTERS = ("butterworth", "one_euro", "none")
 
@@ -230,11 +230,19 @@ def _backview_weights(Pw, valid, terms, mirrored, js, fps, params, force, exclud
     return out
 
 
+def _base_weights(terms, params):
+    """weighted.base_weights of the terms (what _average's weights read before the mirrored
+    factors)."""
+    return base_weights(terms["R"], terms["O"], terms["D"], terms["F"],
+                        inferred_weight=params.robust_inferred_weight)
+
+
 def _average(Pw, valid, terms, mirrored, registration_mm, force, exclude, params,
-             mirrored_weight=None):
+             mirrored_weight=None, base=None):
     """Weights, cross-fade and the robust average: (positions, source, disagreement,
     share, tracked (T, J) some sensor tracks the joint-frame, the total weight (T, J)).
-    mirrored_weight (C,) the factor per sensor (None: robust_mirrored_weight)."""
+    mirrored_weight (C,) the factor per sensor (None: robust_mirrored_weight); base the
+    _base_weights of terms computed earlier (overwritten) or None."""
     valid = _overridden(valid, force, exclude)
     if mirrored_weight is None:
         mirrored_weight = params.robust_mirrored_weight
@@ -256,7 +264,7 @@ def _average(Pw, valid, terms, mirrored, registration_mm, force, exclude, params
         wj = sensor_weights(terms["R"][j], terms["O"][j], terms["D"][j], terms["F"][j],
                             mirrored=mirrored, registration_mm=registration_mm,
                             inferred_weight=params.robust_inferred_weight,
-                            mirrored_weight=mw)
+                            mirrored_weight=mw, base=None if base is None else base[j])
         wj = crossfade(np.where(valid[j], wj, 0.0), params.robust_crossfade_frames)
         # a cross-faded weight can reach 0 at a lone frame; keep the data there
         w[j] = np.where(valid[j] & (wj <= 0), 1e-6, wj)
@@ -269,6 +277,40 @@ def _average(Pw, valid, terms, mirrored, registration_mm, force, exclude, params
                                               reject_m=params.robust_reject_m)
     # and the total weight behind each fused joint-frame
     return pos, source, dis, share, tracked_any, w.sum(axis=0)
+
+
+def _gaps(pos, tracked_any, js, fps, params, force):
+    """The gap stages on a copy of the average's positions (the cached average stays as it
+    was): (positions, filled (T, J), measured (T, J) before the filling, never (J,) the
+    joints no sensor ever saw, or None without gap filling)."""
+    pos = pos.copy()
+    filled = np.zeros(pos.shape[:2], bool)
+    if params.gap_fill and params.gap_guesses:
+        # in seconds: how fast a limb's pose drifts from the tracked frames' is a matter
+        # of time, not of the frame rate
+        drop = G_.short_guesses(finite3(pos), tracked_any,
+                                int(round(params.gap_guess_s * fps)))
+        if force is not None:
+            drop &= ~force.any(axis=0)      # the user chose that sensor there, guess or not
+        pos[drop] = np.nan
+    measured = finite3(pos)
+    never = None
+    if params.gap_fill:
+        # filled in place: pos is this run's own copy
+        pos, filled, never = G_.fill_gaps(pos, js.parents, params.gap_interp_frames,
+                                          overwrite=True)
+    return pos, filled, measured, never
+
+
+def _beside(*fns) -> list:
+    """run_beside for the stages this module runs side by side (one name to switch them
+    one after the other in a comparison)."""
+    return run_beside(*fns)
+
+
+def _aside(first, then) -> tuple:
+    """run_aside for the stages this module runs side by side (see _beside)."""
+    return run_aside(first, then)
 
 
 def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
@@ -293,7 +335,8 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
     up (3,), contact (T, 2), floor, lengths (J,), quality (dict of arrays), orientation,
     warnings, share (C, T, J) each sensor's share of the weight, mirrored_weights (C,) the
     factor of each sensor's mirrored views and backviews the measure behind it
-    (robust.backviews.measure; None: the fixed factor)."""
+    (robust.backviews.measure; None: the fixed factor), summary_ahead the
+    quality.summarise_disagreement of the quality's disagreement_mm."""
     C, T, J = valid.shape
     warnings = []
     ori = None
@@ -316,8 +359,17 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
         if cache is not None:
             cache["relabelled"] = prep
     Pw, valid, states, terms, mirrored = prep
-    mw, backviews = _backview_weights(Pw, valid, terms, mirrored, js, fps, params, force,
-                                      exclude, cache)
+    def measure():
+        return _backview_weights(Pw, valid, terms, mirrored, js, fps, params, force,
+                                 exclude, cache)
+    base = None
+    if params.robust_mirrored_auto and (cache is None or "average" not in cache):
+        # the average will be computed: its weights' product of the terms (which the
+        # mirrored factors do not enter) on a thread beside the back-view measure, which
+        # keeps the pool
+        base, (mw, backviews) = _aside(lambda: _base_weights(terms, params), measure)
+    else:
+        mw, backviews = measure()
     # the weighted average depends on the weight parameters, the mirrored factors and the
     # overrides only
     key = None
@@ -327,30 +379,22 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
     avg = cache.get("average") if cache is not None else None
     if avg is None or avg[0] != key:
         avg = (key, _average(Pw, valid, terms, mirrored, registration_mm, force, exclude,
-                             params, mw))
+                             params, mw, base=base))
         if cache is not None:
             cache["average"] = avg
     pos, source, dis, share, tracked_any, wsum = avg[1]
-    # the late stages edit their inputs' copies only: the cached average stays as it was
-    pos = pos.copy()
-    filled = np.zeros((T, J), bool)
-    if params.gap_fill and params.gap_guesses:
-        # in seconds: how fast a limb's pose drifts from the tracked frames' is a matter
-        # of time, not of the frame rate
-        drop = G_.short_guesses(finite3(pos), tracked_any,
-                                int(round(params.gap_guess_s * fps)))
-        if force is not None:
-            drop &= ~force.any(axis=0)      # the user chose that sensor there, guess or not
-        pos[drop] = np.nan
-    measured = finite3(pos)
-    if params.gap_fill:
-        # filled in place: pos is this run's own copy
-        pos, filled, never = G_.fill_gaps(pos, js.parents, params.gap_interp_frames,
-                                          overwrite=True)
-        if never.any():
-            warnings.append("no sensor ever saw " + ", ".join(js.names[j] for j in
-                            np.flatnonzero(never)) + ": placed at a token offset from the "
-                            "parent joint (marked filled)")
+
+    def disagreement():
+        # read from the average alone: its figures (and the summary's) beside the gaps
+        # (mostly Python loops) instead of after the cleanup
+        dmm = Q_.disagreement_in_mm(dis)
+        return dmm, Q_.summarise_disagreement(dmm, js)
+    (pos, filled, measured, never), (dis_mm, summary_ahead) = _beside(
+        lambda: _gaps(pos, tracked_any, js, fps, params, force), disagreement)
+    if never is not None and never.any():
+        warnings.append("no sensor ever saw " + ", ".join(js.names[j] for j in
+                        np.flatnonzero(never)) + ": placed at a token offset from the "
+                        "parent joint (marked filled)")
     source = np.where(filled, SOURCE_FILLED, source)
     up = ori["up"] if ori is not None else np.array([0.0, 1.0, 0.0])
     # how surely the sensors saw each fused joint-frame: the total weight behind it, 1 for
@@ -361,11 +405,11 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
         p, js, fps, [j for j in range(J) if j not in moved], sensor_positions=Pw))
     pos, contact, floor, lengths, ahead = _cleanup(pos, measured, js, fps, params, up,
                                                    warnings, conf, beside=ahead)
-    q = Q_.quality(pos, js, fps, disagreement_m=dis, contact=contact, up=up,
+    q = Q_.quality(pos, js, fps, disagreement_mm=dis_mm, contact=contact, up=up,
                    sensor_positions=Pw, registration_mm=registration_mm, filled=filled,
                    ahead=ahead)
     return dict(positions=pos, source=source, filled=filled, mirrored=mirrored,
                 front=(ori["front"] if ori is not None else np.full((T, 3), np.nan)),
                 up=up, contact=contact, floor=floor, lengths=lengths, quality=q,
                 orientation=ori, warnings=warnings, share=share,
-                mirrored_weights=mw, backviews=backviews)
+                mirrored_weights=mw, backviews=backviews, summary_ahead=summary_ahead)
