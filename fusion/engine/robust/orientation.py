@@ -24,6 +24,7 @@ Plain arrays in and out; world positions in any frame whose up axis the body def
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 
@@ -198,25 +199,21 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     """
     Pw = np.asarray(Pw, np.float64)
     C, T, J = Pw.shape[:3]
-    # the up axis beside the labelled torso fronts (independent take-long work)
-    up, tf = run_beside(
-        lambda: estimate_up(Pw, valid, js) if up is None else np.asarray(up, np.float64),
-        lambda: torso_front(Pw, js) if T and C else None)       # (C, T, 3) labelled
-    e1, e2 = _basis(up)
-    out = dict(mirrored=np.zeros((C, T), bool), front=np.full((T, 3), np.nan), up=up,
-               segments=[], confidence=np.zeros(T))
     if T == 0 or C == 0:
-        return out
+        up = estimate_up(Pw, valid, js) if up is None else np.asarray(up, np.float64)
+        return dict(mirrored=np.zeros((C, T), bool), front=np.full((T, 3), np.nan), up=up,
+                    segments=[], confidence=np.zeros(T))
     # a hold of 0.15 s: a fast spin (up to about 300 degrees/s) may pass the line's
     # 90-degree ambiguity in that time
     hold = max(2, int(round(HOLD_S * fps)))
-    # the tracked line and the left/right pairs' differences beside the cue vectors (none
-    # needs the others; the pairs are projected on the tracked line's left below)
-    (g, seg, resumed, pairs), vectors = run_beside(
-        lambda: _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg,
-                            gap_frames, hold, fps) + (_lateral_pairs(Pw, js),),
-        lambda: _cue_vectors(Pw, valid, js, up, fps))
-    hz = lambda v: _horizontal(v, up)                             # noqa: E731
+    # two chains of similar length side by side: the up axis then the cue vectors (which
+    # need only it), beside the labelled torso fronts and the left/right pairs (which need
+    # nothing) then the tracked line and the fronts' horizontal part (which need the up
+    # axis, long ready by then). None needs the other chain's remaining work.
+    (up, vectors), (tf, htf, g, seg, resumed, pairs) = _front_chains(
+        Pw, valid, js, up, fps, smooth_frames, min_strength, max_turn_deg, gap_frames, hold)
+    out = dict(mirrored=np.zeros((C, T), bool), front=np.full((T, 3), np.nan), up=up,
+               segments=[], confidence=np.zeros(T))
     # where the torso front cannot be measured (a shoulder or hip missing), the other
     # left/right pairs say it: labelled left minus right along the actor's left (up x
     # front). Its sign is linear in the front's, and the front is g times a sign per frame:
@@ -232,7 +229,7 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
 
     # 3. per sensor-frame: labelled front against the actor's front
     with np.errstate(invalid="ignore"):
-        d = np.einsum("ctk,tk->ct", hz(tf), front)
+        d = np.einsum("ctk,tk->ct", htf, front)
     lat = lat_g * sign[None, :] + 0.0                # + 0.0: a zero stays +0.0
     d = np.where(np.isfinite(d), d, lat)
     mirrored = np.nan_to_num(d) < 0
@@ -243,6 +240,38 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     out["dot"] = d
     return out
 
+
+
+def _front_chains(Pw, valid, js, up, fps, smooth_frames, min_strength, max_turn_deg,
+                  gap_frames, hold):
+    """orientation's independent take-long work in two chains side by side: ((up,
+    _cue_vectors), (labelled torso fronts tf, their horizontal part, _line_front's g, seg,
+    resumed, _lateral_pairs)). The second waits for the up axis, the first's opening step
+    (in order on one thread, the first runs before the second: no wait there)."""
+    box = {}
+    ready = threading.Event()
+
+    def first():
+        try:
+            box["up"] = (estimate_up(Pw, valid, js) if up is None
+                         else np.asarray(up, np.float64))
+        finally:
+            ready.set()
+        return box["up"], _cue_vectors(Pw, valid, js, box["up"], fps)
+
+    def second():
+        tf = torso_front(Pw, js)                                  # (C, T, 3) labelled
+        pairs = _lateral_pairs(Pw, js)
+        ready.wait()
+        if "up" not in box:               # the first chain failed: its error is raised
+            return None
+        u = box["up"]
+        e1, e2 = _basis(u)
+        g, seg, resumed = _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg,
+                                      gap_frames, hold, fps)
+        return tf, _horizontal(tf, u), g, seg, resumed, pairs
+
+    return run_beside(first, second)
 
 
 HOLD_S = 0.15
