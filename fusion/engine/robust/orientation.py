@@ -515,12 +515,13 @@ def _consensus_block(Pw, valid, mask, confident, mi, lat, mil):
         rows = lab[c] + frame_rows
         vfix[c] = np.take(np.ascontiguousarray(valid[c]).reshape(-1), rows)
         rows *= 3
-        sw = (np.where(mask[c][:, None], lat, mi[lat]) + frame_rows) * 3
         flat = np.ascontiguousarray(Pw[c]).reshape(-1)
         for k in range(3):
             # (mode clip: the rows are in range, and take then writes to out unbuffered)
             np.take(flat[k:], rows, out=fixed[c, k], mode="clip")
-            np.take(flat[k:], sw, out=swapped[c, k], mode="clip")
+    # swapped: each lateral joint's counterpart as labelled (lab with mil is the other
+    # labelling), copied from the block-sized planes, not gathered again from the take
+    np.take(fixed, mil, axis=3, out=swapped, mode="clip")
     use_all = confident[..., None] & vfix
     held = np.where(use_all[:, None], fixed, 0)                   # (C, 3, T, L)
     flips = np.zeros((C, T), bool)

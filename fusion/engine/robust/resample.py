@@ -54,8 +54,13 @@ def resample(P, sample_us, out_us, fps: float, max_gap: float = 1.6):
         nxt = np.take(P[c], frame[kk], axis=0)
         nxt *= w
         v += nxt                                                    # (T, J, 3)
-        keep = ~(use[:, None] & finite3(v) & finite3(P[c]))
-        v[keep] = P[c][keep]
+        # the nearest frame's value where not interpolated: a masked copy in place (the
+        # same values as v[keep] = P[c][keep], without the selected rows' copy)
+        keep = finite3(v)
+        keep &= finite3(P[c])
+        keep &= use[:, None]
+        np.logical_not(keep, out=keep)
+        np.copyto(v, P[c], where=keep[..., None])
     # each camera into its own row: the cameras side by side
     thread_map(one, range(C))
     return out
