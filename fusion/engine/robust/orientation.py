@@ -411,10 +411,19 @@ def _cue_vectors(Pw, valid, js, up, fps) -> tuple:
     knees = []
     for side in ("l", "r"):
         a, f = js.named("ankle_" + side), js.named("foot_" + side)
-        feet.append(hz(Pw[:, :, f] - Pw[:, :, a]))
         k = js.parents[a]
         h = js.parents[k]
-        knees.append(hz(Pw[:, :, k] - 0.5 * (Pw[:, :, h] + Pw[:, :, a])))
+        # foot - ankle and knee - (hip + ankle) / 2 on (C, T) coordinate planes (the
+        # numbers of the (C, T, 3) expressions, whose slices ran three elements at a time)
+        fa = np.empty(Pw.shape[:2] + (3,), Pw.dtype)
+        kb = np.empty_like(fa)
+        for x in range(3):
+            np.subtract(Pw[:, :, f, x], Pw[:, :, a, x], out=fa[..., x])
+            mid = Pw[:, :, h, x] + Pw[:, :, a, x]
+            mid *= 0.5
+            np.subtract(Pw[:, :, k, x], mid, out=kb[..., x])
+        feet.append(hz(fa))
+        knees.append(hz(kb))
     # both legs together: label-independent (all-NaN slices, frames without legs, give NaN)
     fv = _nanmean2(*feet)                                           # (C, T, 3)
     kv = _nanmean2(*knees)
