@@ -79,3 +79,30 @@ def test_orientation_of_an_empty_take():
     out = O.orientation(np.zeros((0, 5, len(js), 3)), np.zeros((0, 5, len(js)), bool), js)
     assert out["mirrored"].shape == (0, 5) and out["segments"] == []
     assert _same(out["up"], np.array([0.0, 1.0, 0.0]))
+
+
+def _cue_vectors_reference(Pw, valid, js, up, fps):
+    """The plain (C, T, 3) expressions of the legs' vectors (the rest as _cue_vectors)."""
+    hz = lambda v: O._horizontal(v, up)                          # noqa: E731
+    feet, knees = [], []
+    for side in ("l", "r"):
+        a, f = js.named("ankle_" + side), js.named("foot_" + side)
+        feet.append(hz(Pw[:, :, f] - Pw[:, :, a]))
+        k = js.parents[a]
+        h = js.parents[k]
+        knees.append(hz(Pw[:, :, k] - 0.5 * (Pw[:, :, h] + Pw[:, :, a])))
+    return O._nanmean2(*feet), O._nanmean2(*knees)
+
+
+def test_legs_vectors_and_up_axis_on_coordinate_planes_are_the_plain_ones():
+    rng = np.random.default_rng(6)
+    js, Pw, valid = _take(rng)
+    up = O.estimate_up(Pw, valid, js)
+    root, neck = js.named("root"), js.named("neck")
+    ok = valid[..., root] & valid[..., neck]
+    v = (Pw[..., neck, :] - Pw[..., root, :])[ok]
+    m = (v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)).mean(axis=0)
+    assert _same(up, m / np.linalg.norm(m))
+    got = O._cue_vectors(Pw, valid, js, up, 30.0)
+    for a, b in zip(got[:2], _cue_vectors_reference(Pw, valid, js, up, 30.0)):
+        assert _same(a, b)

@@ -65,7 +65,12 @@ def estimate_up(Pw, valid, js) -> np.ndarray:
     ok = valid[..., root] & valid[..., neck]
     if not ok.any():
         return np.array([0.0, 1.0, 0.0])
-    v = (Pw[..., neck, :] - Pw[..., root, :])[ok]
+    # neck - root on coordinate planes (the numbers of the (..., 3) difference, whose
+    # slices ran three elements at a time)
+    d = np.empty(Pw.shape[:-2] + (3,), np.result_type(Pw.dtype, np.float64))
+    for x in range(3):
+        np.subtract(Pw[..., neck, x], Pw[..., root, x], out=d[..., x])
+    v = d[ok]
     n = norm3(v, keepdims=True)
     m = (v / np.maximum(n, 1e-9)).mean(axis=0)
     nm = np.linalg.norm(m)
