@@ -106,3 +106,22 @@ def test_legs_vectors_and_up_axis_on_coordinate_planes_are_the_plain_ones():
     got = O._cue_vectors(Pw, valid, js, up, 30.0)
     for a, b in zip(got[:2], _cue_vectors_reference(Pw, valid, js, up, 30.0)):
         assert _same(a, b)
+
+
+@pytest.mark.parametrize("js_name", ["KINECT_V1", "KINECT_V2", "AZURE_KINECT"])
+def test_lateral_pairs_by_runs_of_joints_are_the_gathered_differences(js_name):
+    import fusion.joints as JN
+    js = getattr(JN, js_name, None)
+    if js is None:
+        pytest.skip(f"no joint set {js_name}")
+    rng = np.random.default_rng(7)
+    Pw = rng.normal(size=(3, 50, len(js), 3))
+    Pw[0, 3:9] = np.nan
+    mi = np.asarray(js.mirror)
+    pairs = [j for j in range(len(mi)) if mi[j] > j]
+    sl = js.named("shoulder_l")
+    lefts = np.array([j if (j == sl or "left" in js.names[j].lower()) else mi[j]
+                      for j in pairs])
+    ref = Pw[:, :, lefts] - Pw[:, :, mi[lefts]]
+    assert _same(O._lateral_pairs(Pw, js), ref)
+    assert O._runs([1, 2, 3, 7, 8], [4, 5, 9, 10, 11]) == [(0, 2), (2, 3), (3, 5)]

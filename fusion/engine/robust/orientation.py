@@ -485,10 +485,23 @@ def _lateral_pairs(Pw, js):
     lefts = np.array([j if (j == sl or "left" in js.names[j].lower()) else mi[j]
                       for j in pairs])
     rights = mi[lefts]
-    # np.take: the same copies as fancy indexing, twice as fast along a middle axis
-    diff = np.take(Pw, lefts, axis=2)
-    diff -= np.take(Pw, rights, axis=2)
+    # left minus right written straight into the result, one run of consecutive joints
+    # (on both sides) at a time: slices, no gathered copies (the same differences)
+    diff = np.empty(Pw.shape[:2] + (lefts.size,) + Pw.shape[3:], Pw.dtype)
+    for a, b in _runs(lefts, rights):
+        l, r, n = lefts[a], rights[a], b - a
+        np.subtract(Pw[:, :, l:l + n], Pw[:, :, r:r + n], out=diff[:, :, a:b])
     return diff
+
+
+def _runs(lefts, rights) -> list:
+    """[(a, b)]: the stretches of pairs whose left and right joints both go up by one."""
+    out, a = [], 0
+    for i in range(1, len(lefts) + 1):
+        if i == len(lefts) or lefts[i] != lefts[i - 1] + 1 or rights[i] != rights[i - 1] + 1:
+            out.append((a, i))
+            a = i
+    return out
 
 
 def _lateral_sign(Pw, js, left, pairs=None):
