@@ -24,12 +24,12 @@ Plain arrays in and out; world positions in any frame whose up axis the body def
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 
 from ...blas import rows_dot
 from ...rigid import norm3
-from ..normals import torso_front
 from .weighted import norm3_planes
 from ...parallel import run_beside, split_parts, thread_map
 
@@ -65,7 +65,12 @@ def estimate_up(Pw, valid, js) -> np.ndarray:
     ok = valid[..., root] & valid[..., neck]
     if not ok.any():
         return np.array([0.0, 1.0, 0.0])
-    v = (Pw[..., neck, :] - Pw[..., root, :])[ok]
+    # neck - root on coordinate planes (the numbers of the (..., 3) difference, whose
+    # slices ran three elements at a time)
+    d = np.empty(Pw.shape[:-2] + (3,), np.result_type(Pw.dtype, np.float64))
+    for x in range(3):
+        np.subtract(Pw[..., neck, x], Pw[..., root, x], out=d[..., x])
+    v = d[ok]
     n = norm3(v, keepdims=True)
     m = (v / np.maximum(n, 1e-9)).mean(axis=0)
     nm = np.linalg.norm(m)
@@ -89,6 +94,36 @@ def _box(x, k, axis=0):
     cs = np.cumsum(np.pad(x, pad), axis=0)
     cs = np.concatenate([np.zeros((1,) + cs.shape[1:]), cs], axis=0)
     return cs[k:] - cs[:-k]
+
+
+def _torso_front(P, js) -> np.ndarray:
+    """normals.torso_front of P (C, T, J, 3), the same numbers (np.cross's products and
+    differences, the norm's squares summed in order, each coordinate divided), on (C, T)
+    coordinate planes: the (C, T, 3) slices of a take-long array ran three elements at a
+    time, several times slower."""
+    n = js.named
+    sl, sr, hl, hr = n("shoulder_l"), n("shoulder_r"), n("hip_l"), n("hip_r")
+    nk, rt = n("neck"), n("root")
+    left, up = [], []
+    for k in range(3):
+        a = P[..., sl, k] - P[..., sr, k]
+        a += P[..., hl, k] - P[..., hr, k]
+        left.append(a)
+        up.append(P[..., nk, k] - P[..., rt, k])
+    f = np.empty(P.shape[:-2] + (3,), np.result_type(P, np.float64))
+    tmp = np.empty(P.shape[:-2], f.dtype)
+    for k, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):       # np.cross(left, up)
+        np.multiply(left[i], up[j], out=f[..., k])
+        np.multiply(left[j], up[i], out=tmp)
+        f[..., k] -= tmp
+    s = f[..., 0] * f[..., 0]
+    s += f[..., 1] * f[..., 1]
+    s += f[..., 2] * f[..., 2]
+    np.sqrt(s, out=s)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for k in range(3):
+            f[..., k] /= s
+    return f
 
 
 def _source_rows(mask, mirror, J: int, cols=None) -> np.ndarray:
@@ -198,25 +233,21 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     """
     Pw = np.asarray(Pw, np.float64)
     C, T, J = Pw.shape[:3]
-    # the up axis beside the labelled torso fronts (independent take-long work)
-    up, tf = run_beside(
-        lambda: estimate_up(Pw, valid, js) if up is None else np.asarray(up, np.float64),
-        lambda: torso_front(Pw, js) if T and C else None)       # (C, T, 3) labelled
-    e1, e2 = _basis(up)
-    out = dict(mirrored=np.zeros((C, T), bool), front=np.full((T, 3), np.nan), up=up,
-               segments=[], confidence=np.zeros(T))
     if T == 0 or C == 0:
-        return out
+        up = estimate_up(Pw, valid, js) if up is None else np.asarray(up, np.float64)
+        return dict(mirrored=np.zeros((C, T), bool), front=np.full((T, 3), np.nan), up=up,
+                    segments=[], confidence=np.zeros(T))
     # a hold of 0.15 s: a fast spin (up to about 300 degrees/s) may pass the line's
     # 90-degree ambiguity in that time
     hold = max(2, int(round(HOLD_S * fps)))
-    # the tracked line and the left/right pairs' differences beside the cue vectors (none
-    # needs the others; the pairs are projected on the tracked line's left below)
-    (g, seg, resumed, pairs), vectors = run_beside(
-        lambda: _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg,
-                            gap_frames, hold, fps) + (_lateral_pairs(Pw, js),),
-        lambda: _cue_vectors(Pw, valid, js, up, fps))
-    hz = lambda v: _horizontal(v, up)                             # noqa: E731
+    # two chains of similar length side by side: the up axis then the cue vectors (which
+    # need only it), beside the labelled torso fronts and the left/right pairs (which need
+    # nothing) then the tracked line and the fronts' horizontal part (which need the up
+    # axis, long ready by then). None needs the other chain's remaining work.
+    (up, vectors), (tf, htf, g, seg, resumed, pairs) = _front_chains(
+        Pw, valid, js, up, fps, smooth_frames, min_strength, max_turn_deg, gap_frames, hold)
+    out = dict(mirrored=np.zeros((C, T), bool), front=np.full((T, 3), np.nan), up=up,
+               segments=[], confidence=np.zeros(T))
     # where the torso front cannot be measured (a shoulder or hip missing), the other
     # left/right pairs say it: labelled left minus right along the actor's left (up x
     # front). Its sign is linear in the front's, and the front is g times a sign per frame:
@@ -232,7 +263,7 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
 
     # 3. per sensor-frame: labelled front against the actor's front
     with np.errstate(invalid="ignore"):
-        d = np.einsum("ctk,tk->ct", hz(tf), front)
+        d = np.einsum("ctk,tk->ct", htf, front)
     lat = lat_g * sign[None, :] + 0.0                # + 0.0: a zero stays +0.0
     d = np.where(np.isfinite(d), d, lat)
     mirrored = np.nan_to_num(d) < 0
@@ -243,6 +274,38 @@ def orientation(Pw, valid, js, *, view=None, found=None, fps: float = 30.0, up=N
     out["dot"] = d
     return out
 
+
+
+def _front_chains(Pw, valid, js, up, fps, smooth_frames, min_strength, max_turn_deg,
+                  gap_frames, hold):
+    """orientation's independent take-long work in two chains side by side: ((up,
+    _cue_vectors), (labelled torso fronts tf, their horizontal part, _line_front's g, seg,
+    resumed, _lateral_pairs)). The second waits for the up axis, the first's opening step
+    (in order on one thread, the first runs before the second: no wait there)."""
+    box = {}
+    ready = threading.Event()
+
+    def first():
+        try:
+            box["up"] = (estimate_up(Pw, valid, js) if up is None
+                         else np.asarray(up, np.float64))
+        finally:
+            ready.set()
+        return box["up"], _cue_vectors(Pw, valid, js, box["up"], fps)
+
+    def second():
+        tf = _torso_front(Pw, js)                                 # (C, T, 3) labelled
+        pairs = _lateral_pairs(Pw, js)
+        ready.wait()
+        if "up" not in box:               # the first chain failed: its error is raised
+            return None
+        u = box["up"]
+        e1, e2 = _basis(u)
+        g, seg, resumed = _line_front(tf, e1, e2, smooth_frames, min_strength, max_turn_deg,
+                                      gap_frames, hold, fps)
+        return tf, _horizontal(tf, u), g, seg, resumed, pairs
+
+    return run_beside(first, second)
 
 
 HOLD_S = 0.15
@@ -353,10 +416,19 @@ def _cue_vectors(Pw, valid, js, up, fps) -> tuple:
     knees = []
     for side in ("l", "r"):
         a, f = js.named("ankle_" + side), js.named("foot_" + side)
-        feet.append(hz(Pw[:, :, f] - Pw[:, :, a]))
         k = js.parents[a]
         h = js.parents[k]
-        knees.append(hz(Pw[:, :, k] - 0.5 * (Pw[:, :, h] + Pw[:, :, a])))
+        # foot - ankle and knee - (hip + ankle) / 2 on (C, T) coordinate planes (the
+        # numbers of the (C, T, 3) expressions, whose slices ran three elements at a time)
+        fa = np.empty(Pw.shape[:2] + (3,), Pw.dtype)
+        kb = np.empty_like(fa)
+        for x in range(3):
+            np.subtract(Pw[:, :, f, x], Pw[:, :, a, x], out=fa[..., x])
+            mid = Pw[:, :, h, x] + Pw[:, :, a, x]
+            mid *= 0.5
+            np.subtract(Pw[:, :, k, x], mid, out=kb[..., x])
+        feet.append(hz(fa))
+        knees.append(hz(kb))
     # both legs together: label-independent (all-NaN slices, frames without legs, give NaN)
     fv = _nanmean2(*feet)                                           # (C, T, 3)
     kv = _nanmean2(*knees)
@@ -413,10 +485,23 @@ def _lateral_pairs(Pw, js):
     lefts = np.array([j if (j == sl or "left" in js.names[j].lower()) else mi[j]
                       for j in pairs])
     rights = mi[lefts]
-    # np.take: the same copies as fancy indexing, twice as fast along a middle axis
-    diff = np.take(Pw, lefts, axis=2)
-    diff -= np.take(Pw, rights, axis=2)
+    # left minus right written straight into the result, one run of consecutive joints
+    # (on both sides) at a time: slices, no gathered copies (the same differences)
+    diff = np.empty(Pw.shape[:2] + (lefts.size,) + Pw.shape[3:], Pw.dtype)
+    for a, b in _runs(lefts, rights):
+        l, r, n = lefts[a], rights[a], b - a
+        np.subtract(Pw[:, :, l:l + n], Pw[:, :, r:r + n], out=diff[:, :, a:b])
     return diff
+
+
+def _runs(lefts, rights) -> list:
+    """[(a, b)]: the stretches of pairs whose left and right joints both go up by one."""
+    out, a = [], 0
+    for i in range(1, len(lefts) + 1):
+        if i == len(lefts) or lefts[i] != lefts[i - 1] + 1 or rights[i] != rights[i - 1] + 1:
+            out.append((a, i))
+            a = i
+    return out
 
 
 def _lateral_sign(Pw, js, left, pairs=None):
@@ -486,12 +571,13 @@ def _consensus_block(Pw, valid, mask, confident, mi, lat, mil):
         rows = lab[c] + frame_rows
         vfix[c] = np.take(np.ascontiguousarray(valid[c]).reshape(-1), rows)
         rows *= 3
-        sw = (np.where(mask[c][:, None], lat, mi[lat]) + frame_rows) * 3
         flat = np.ascontiguousarray(Pw[c]).reshape(-1)
         for k in range(3):
             # (mode clip: the rows are in range, and take then writes to out unbuffered)
             np.take(flat[k:], rows, out=fixed[c, k], mode="clip")
-            np.take(flat[k:], sw, out=swapped[c, k], mode="clip")
+    # swapped: each lateral joint's counterpart as labelled (lab with mil is the other
+    # labelling), copied from the block-sized planes, not gathered again from the take
+    np.take(fixed, mil, axis=3, out=swapped, mode="clip")
     use_all = confident[..., None] & vfix
     held = np.where(use_all[:, None], fixed, 0)                   # (C, 3, T, L)
     flips = np.zeros((C, T), bool)
