@@ -21,6 +21,21 @@ def norm3(v, keepdims: bool = False) -> np.ndarray:
     return out[..., None] if keepdims else out
 
 
+def norm3_planes(a, b, out=None) -> np.ndarray:
+    """norm3(a - b) for coordinate-major a, b (3, ...): the same operations, on contiguous
+    coordinate planes instead of 3-strided columns (for float32 also the bits of the
+    einsum norm; tests/core/test_fast_paths_middle.py checks both)."""
+    d = np.subtract(a[0], b[0], out=out)
+    d *= d
+    t = np.subtract(a[1], b[1])
+    t *= t
+    d += t
+    np.subtract(a[2], b[2], out=t)
+    t *= t
+    d += t
+    return np.sqrt(d, out=d)
+
+
 def finite3(v) -> np.ndarray:
     """``np.isfinite(v).all(-1)`` for a last axis of length 3, without the slow reduction
     over it (the same booleans)."""

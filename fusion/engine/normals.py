@@ -257,11 +257,35 @@ def orient_away_from_axis(normals, centres, root, spine):
 def torso_front(positions, js) -> np.ndarray:
     """The actor's front from a skeleton (..., J, 3): (shoulder_l - shoulder_r) x up with up
     the mean of neck - root, normalised. With the Kinect's left = actor's left this points out
-    of the chest. NaN where the joints are missing."""
-    sl, sr = positions[..., js.named("shoulder_l"), :], positions[..., js.named("shoulder_r"), :]
-    hl, hr = positions[..., js.named("hip_l"), :], positions[..., js.named("hip_r"), :]
-    up = positions[..., js.named("neck"), :] - positions[..., js.named("root"), :]
-    left = (sl - sr) + (hl - hr)
-    f = np.cross(left, up)
+    of the chest. NaN where the joints are missing.
+
+    Computed on (...) coordinate planes: the numbers of np.cross's products and differences,
+    the norm's squares summed in order and each coordinate divided (tests/core/
+    test_orient_chains.py checks the bits), without the (..., 3) slices of a take-long array,
+    which run three elements at a time."""
+    P = np.asarray(positions)
+    if P.ndim == 2:                       # one skeleton: as a take of one frame
+        return torso_front(P[None], js)[0]
+    n = js.named
+    sl, sr, hl, hr = n("shoulder_l"), n("shoulder_r"), n("hip_l"), n("hip_r")
+    nk, rt = n("neck"), n("root")
+    left, up = [], []
+    for k in range(3):
+        a = P[..., sl, k] - P[..., sr, k]
+        a += P[..., hl, k] - P[..., hr, k]
+        left.append(a)
+        up.append(P[..., nk, k] - P[..., rt, k])
+    f = np.empty(P.shape[:-2] + (3,), np.result_type(P, np.float64))
+    tmp = np.empty(P.shape[:-2], f.dtype)
+    for k, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):       # np.cross(left, up)
+        np.multiply(left[i], up[j], out=f[..., k])
+        np.multiply(left[j], up[i], out=tmp)
+        f[..., k] -= tmp
+    s = f[..., 0] * f[..., 0]
+    s += f[..., 1] * f[..., 1]
+    s += f[..., 2] * f[..., 2]
+    np.sqrt(s, out=s)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return f / np.linalg.norm(f, axis=-1, keepdims=True)
+        for k in range(3):
+            f[..., k] /= s
+    return f

@@ -105,14 +105,19 @@ def ray_norms(P: np.ndarray) -> np.ndarray:
     return np.where(n > 1e-9, n, np.nan)
 
 
-def unbias(P: np.ndarray, bias: float, norms=None) -> np.ndarray:
+def unbias(P: np.ndarray, bias: float, norms=None, out=None) -> np.ndarray:
     """Move camera-space points (..., 3) by ``bias`` metres away from the sensor along their
-    ray: the inverse of the Kinect's pull towards the sensor. norms: ray_norms(P) if known."""
+    ray: the inverse of the Kinect's pull towards the sensor. norms: ray_norms(P) if known;
+    out: an array of P's shape to write the result into (else a new one, or P itself
+    when there is no bias)."""
     if not bias:
-        return P
+        if out is None:
+            return P
+        out[...] = P
+        return out
     n = ray_norms(P) if norms is None else norms
     # P + bias * P / n, in one take-long array instead of three
-    out = np.multiply(P, bias)
+    out = np.multiply(P, bias, out=out)
     with np.errstate(invalid="ignore", divide="ignore"):
         out /= n
     out += P

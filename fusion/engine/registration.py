@@ -410,23 +410,14 @@ def debiased(positions, bias, norms=None) -> Optional[np.ndarray]:
     bias = np.asarray(bias, np.float64)
     if not bias.any():
         return None
-    from .pairwise import ray_norms
+    from .pairwise import unbias
     if callable(norms):
         norms = norms()
     corrected = np.empty_like(positions)
 
     def one(c):
-        out, P = corrected[c], positions[c]
-        b = float(bias[c])
-        if not b:
-            out[...] = P
-            return
-        n = ray_norms(P) if norms is None else norms[c]
-        # pairwise.unbias(P, b, n), in place in the output
-        np.multiply(P, b, out=out)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out /= n
-        out += P
+        unbias(positions[c], float(bias[c]), None if norms is None else norms[c],
+               out=corrected[c])
     thread_map(one, range(len(bias)))
     return corrected
 

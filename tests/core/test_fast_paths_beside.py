@@ -62,7 +62,7 @@ def test_the_pipeline_with_the_gaps_beside_the_disagreement_is_the_serial_one(mo
         return PL.run(Pw, valid, states, terms, JS, 30.0, p,
                       registration_mm=np.array([5.0, 8.0, 12.0]))
     a = go()
-    monkeypatch.setattr(PL, "_beside", lambda *fns: [f() for f in fns])
+    monkeypatch.setattr(PL, "run_beside", lambda *fns: [f() for f in fns])
     b = go()
     for k in ("positions", "source", "filled", "contact", "lengths"):
         assert np.asarray(a[k]).tobytes() == np.asarray(b[k]).tobytes(), k
@@ -124,7 +124,7 @@ def test_the_pipeline_with_the_base_weights_beside_the_measure_is_the_serial_one
     monkeypatch.setattr(PL, "_base_weights", lambda *a: calls.append(1) or bw(*a))
     a, a2 = go(None), go({})
     assert len(calls) == 2 and a["backviews"] is not None
-    monkeypatch.setattr(PL, "_aside", lambda f, t: (f(), t()))
+    monkeypatch.setattr(PL, "run_aside", lambda f, t: (f(), t()))
     b = go(None)
     for r in (a2, b):
         for k in ("positions", "source", "share", "mirrored_weights"):

@@ -368,21 +368,3 @@ def test_the_robust_average_source_is_the_one_of_the_share_at_argmax():
     assert np.array_equal(source, ref)
     assert (source[:60] == 0).all() and (source[60:80] == SOURCE_NONE).all()
     assert (source[80:120] == SOURCE_BLEND).all()
-
-
-def test_the_robust_average_distances_per_sensor_are_the_stacked_ones():
-    """weighted._dist_to: each sensor's distance to the centre on its own, the numbers of
-    the (C, T, J, 3) difference's (einsum and norm3 alike), NaN and infinities included."""
-    from fusion.engine.robust import weighted as W
-    rng = np.random.default_rng(22)
-    P0 = rng.normal(size=(4, 50, 20, 3)).astype(np.float32)
-    P0[1, 3, 4] = np.inf
-    P0[2, 5, 6, 1] = np.nan
-    centre = rng.normal(size=(50, 20, 3)).astype(np.float32)
-    centre[7, 8, 2] = -np.inf
-    with np.errstate(invalid="ignore"):
-        assert _same(W._dist_to(P0, centre), W._norm(P0 - centre[None]))
-        assert _same(W._dist_to(P0, centre, norm3), norm3(P0 - centre[None]))
-        assert W._dist_to(P0, centre).dtype == np.float32
-        assert _same(W._dist_to(P0[:1], P0[0]), np.zeros((1, 50, 20), np.float32)[:, :, :]
-                     + W._norm(P0[:1] - P0[0][None]))

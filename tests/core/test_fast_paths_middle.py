@@ -8,7 +8,7 @@ import pytest
 
 from fusion.engine.robust import weighted as W
 from fusion.result import SOURCE_BLEND, SOURCE_NONE
-from fusion.rigid import finite3, norm3
+from fusion.rigid import finite3, norm3, norm3_planes
 
 
 def _same(a, b):
@@ -137,7 +137,7 @@ def test_the_coordinate_major_norm_is_norm3_and_the_float32_einsum():
     with np.errstate(invalid="ignore", over="ignore"):
         ref = norm3(a - b)
         assert _same(ref, _einsum_norm(a - b))
-        assert _same(W.norm3_planes(np.ascontiguousarray(a.T), np.ascontiguousarray(b.T)), ref)
+        assert _same(norm3_planes(np.ascontiguousarray(a.T), np.ascontiguousarray(b.T)), ref)
 
 
 @pytest.mark.parametrize("workers", [1, 4])

@@ -25,13 +25,24 @@ def _take(rng, C=3, T=240):
     return js, Pw, valid
 
 
+def _plain_torso_front(positions, js):
+    """normals.torso_front as np.cross and np.linalg.norm of the (..., 3) vectors (the
+    reference its coordinate planes reproduce)."""
+    sl, sr = positions[..., js.named("shoulder_l"), :], positions[..., js.named("shoulder_r"), :]
+    hl, hr = positions[..., js.named("hip_l"), :], positions[..., js.named("hip_r"), :]
+    up = positions[..., js.named("neck"), :] - positions[..., js.named("root"), :]
+    f = np.cross((sl - sr) + (hl - hr), up)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return f / np.linalg.norm(f, axis=-1, keepdims=True)
+
+
 def test_torso_fronts_on_coordinate_planes_are_normals_torso_front():
     rng = np.random.default_rng(3)
     js, Pw, _ = _take(rng)
     Pw[0, 5, js.named("shoulder_l")] = Pw[0, 5, js.named("shoulder_r")]
     Pw[0, 5, js.named("hip_l")] = Pw[0, 5, js.named("hip_r")]  # no lateral: 0/0
     Pw[2, 7] = 0.0                                              # -0.0 and 0.0 products
-    got, ref = O._torso_front(Pw, js), normals.torso_front(Pw, js)
+    got, ref = normals.torso_front(Pw, js), _plain_torso_front(Pw, js)
     assert got.shape == ref.shape
     assert _same(got, ref)
     assert np.array_equal(np.signbit(got), np.signbit(ref))
@@ -46,7 +57,7 @@ def test_the_two_front_chains_are_the_plain_steps(monkeypatch, workers):
     (up, vectors), (tf, htf, g, seg, resumed, pairs) = O._front_chains(
         Pw, valid, js, None, fps, 5, 0.3, 45.0, 15, hold)
     up0 = O.estimate_up(Pw, valid, js)
-    tf0 = normals.torso_front(Pw, js)
+    tf0 = _plain_torso_front(Pw, js)
     e1, e2 = O._basis(up0)
     ref = O._line_front(tf0, e1, e2, 5, 0.3, 45.0, 15, hold, fps)
     assert _same(up, up0)

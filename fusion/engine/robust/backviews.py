@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...blas import rows_matmul
 from ...cleanup import filters as FL_
 from ...parallel import thread_map
 from ...rigid import finite3
@@ -143,16 +144,7 @@ def _boot(counts, x) -> np.ndarray:
     result is its own dot products, by the same kernel as long as every block but the last
     is a multiple of the kernel's group of rows (a multiple of 16 here: the rows left over
     at the end go through its remainder path in both); no block is one row."""
-    n = counts.shape[0]
-    if n <= BOOT_ROWS:
-        return counts @ x
-    out = np.empty((n,) + np.shape(x)[1:], np.result_type(counts, x))
-    edges = list(range(0, n, BOOT_ROWS)) + [n]
-    if edges[-1] - edges[-2] == 1:
-        edges[-2] -= 16
-    for a, b in zip(edges[:-1], edges[1:]):
-        out[a:b] = counts[a:b] @ x
-    return out
+    return rows_matmul(counts, x, rows=BOOT_ROWS, fold=16)
 
 
 def measure(Pw, valid, R, mirrored, fps, *, cutoffs=None, order=2, scale_m=0.05,

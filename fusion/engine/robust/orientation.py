@@ -29,8 +29,8 @@ import threading
 import numpy as np
 
 from ...blas import rows_dot
-from ...rigid import norm3
-from .weighted import norm3_planes
+from ...rigid import norm3, norm3_planes
+from ..normals import torso_front
 from ...parallel import run_beside, split_parts, thread_map
 
 
@@ -94,36 +94,6 @@ def _box(x, k, axis=0):
     cs = np.cumsum(np.pad(x, pad), axis=0)
     cs = np.concatenate([np.zeros((1,) + cs.shape[1:]), cs], axis=0)
     return cs[k:] - cs[:-k]
-
-
-def _torso_front(P, js) -> np.ndarray:
-    """normals.torso_front of P (C, T, J, 3), the same numbers (np.cross's products and
-    differences, the norm's squares summed in order, each coordinate divided), on (C, T)
-    coordinate planes: the (C, T, 3) slices of a take-long array ran three elements at a
-    time, several times slower."""
-    n = js.named
-    sl, sr, hl, hr = n("shoulder_l"), n("shoulder_r"), n("hip_l"), n("hip_r")
-    nk, rt = n("neck"), n("root")
-    left, up = [], []
-    for k in range(3):
-        a = P[..., sl, k] - P[..., sr, k]
-        a += P[..., hl, k] - P[..., hr, k]
-        left.append(a)
-        up.append(P[..., nk, k] - P[..., rt, k])
-    f = np.empty(P.shape[:-2] + (3,), np.result_type(P, np.float64))
-    tmp = np.empty(P.shape[:-2], f.dtype)
-    for k, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):       # np.cross(left, up)
-        np.multiply(left[i], up[j], out=f[..., k])
-        np.multiply(left[j], up[i], out=tmp)
-        f[..., k] -= tmp
-    s = f[..., 0] * f[..., 0]
-    s += f[..., 1] * f[..., 1]
-    s += f[..., 2] * f[..., 2]
-    np.sqrt(s, out=s)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        for k in range(3):
-            f[..., k] /= s
-    return f
 
 
 def _source_rows(mask, mirror, J: int, cols=None) -> np.ndarray:
@@ -294,7 +264,7 @@ def _front_chains(Pw, valid, js, up, fps, smooth_frames, min_strength, max_turn_
         return box["up"], _cue_vectors(Pw, valid, js, box["up"], fps)
 
     def second():
-        tf = _torso_front(Pw, js)                                 # (C, T, 3) labelled
+        tf = torso_front(Pw, js)                                  # (C, T, 3) labelled
         pairs = _lateral_pairs(Pw, js)
         ready.wait()
         if "up" not in box:               # the first chain failed: its error is raised

@@ -302,17 +302,6 @@ def _gaps(pos, tracked_any, js, fps, params, force):
     return pos, filled, measured, never
 
 
-def _beside(*fns) -> list:
-    """run_beside for the stages this module runs side by side (one name to switch them
-    one after the other in a comparison)."""
-    return run_beside(*fns)
-
-
-def _aside(first, then) -> tuple:
-    """run_aside for the stages this module runs side by side (see _beside)."""
-    return run_aside(first, then)
-
-
 def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
         registration_mm=None, pre_mirrored=None, cache=None, force=None,
         exclude=None) -> dict:
@@ -367,7 +356,7 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
         # the average will be computed: its weights' product of the terms (which the
         # mirrored factors do not enter) on a thread beside the back-view measure, which
         # keeps the pool
-        base, (mw, backviews) = _aside(lambda: _base_weights(terms, params), measure)
+        base, (mw, backviews) = run_aside(lambda: _base_weights(terms, params), measure)
     else:
         mw, backviews = measure()
     # the weighted average depends on the weight parameters, the mirrored factors and the
@@ -389,7 +378,7 @@ def run(Pw, valid, states, terms, js, fps, params, *, view=None, found=None,
         # (mostly Python loops) instead of after the cleanup
         dmm = Q_.disagreement_in_mm(dis)
         return dmm, Q_.summarise_disagreement(dmm, js)
-    (pos, filled, measured, never), (dis_mm, summary_ahead) = _beside(
+    (pos, filled, measured, never), (dis_mm, summary_ahead) = run_beside(
         lambda: _gaps(pos, tracked_any, js, fps, params, force), disagreement)
     if never is not None and never.any():
         warnings.append("no sensor ever saw " + ", ".join(js.names[j] for j in

@@ -18,23 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...result import SOURCE_BLEND, SOURCE_NONE
-from ...rigid import finite3, norm3
-
-
-def _norm(v):
-    # |v| over the last axis; einsum avoids linalg.norm's temporaries on take-long arrays
-    return np.sqrt(np.einsum("...k,...k->...", v, v))
-
-
-def _dist_to(P0, centre, norm=_norm) -> np.ndarray:
-    """(C, T, J) norm(P0[c] - centre) per sensor: one sensor's difference at a time, not the
-    (C, T, J, 3) one (the same numbers, elementwise, with a quarter of the temporaries)."""
-    out = np.empty(P0.shape[:-1], np.result_type(P0, centre))
-    tmp = np.empty(centre.shape, out.dtype)
-    for c in range(P0.shape[0]):
-        np.subtract(P0[c], centre, out=tmp)
-        out[c] = norm(tmp)
-    return out
+from ...rigid import finite3, norm3_planes
 
 
 def _base_block(Rb, Ob, Db, Fb, inferred_weight, not_tracked_weight, occluded_weight):
@@ -250,20 +234,6 @@ def _first_hit(x, m) -> np.ndarray:
         run &= ~hit[c]
         idx += run
     return idx
-
-
-def norm3_planes(a, b, out=None) -> np.ndarray:
-    """norm3(a - b) for coordinate-major a, b (3, ...): the same operations, on contiguous
-    coordinate planes instead of 3-strided columns."""
-    d = np.subtract(a[0], b[0], out=out)
-    d *= d
-    t = np.subtract(a[1], b[1])
-    t *= t
-    d += t
-    np.subtract(a[2], b[2], out=t)
-    t *= t
-    d += t
-    return np.sqrt(d, out=d)
 
 
 def _average_block(P, w, *, scale_m, reject_m, iterations, single_share):
